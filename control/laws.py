@@ -1,0 +1,195 @@
+"""Control laws of the thesis (Li, NUS 2013) as small objects: parameters (thesis values as defaults),
+learned state, and `step(obs, dt) -> Output`, independent of any transport (DESIGN.md §7).
+
+Sign convention (rig/conventions.py): x is the joint angle, f the torque the robot exerts on the human,
+f = -(sensor Tz). With the target impedance model (4.1)
+    M_x (x_0'' - x'') + C_x (x_0' - x') + G_x (x_0 - x) = f,
+a push of the human (f < 0) moves the robot forward.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Observation:
+    t: float       # s
+    x: float       # rad
+    x_dot: float   # rad/s
+    f: float       # N m, robot on human (thesis sign)
+
+
+@dataclass
+class Output:
+    x_d: float                  # position demand for the inner loop, rad
+    x_0: float                  # rest position of the impedance model, rad
+    impedance_error: float      # x_d - x: inner-loop tracking error e_1 of (6.30)
+    params: dict = field(default_factory=dict)
+
+
+def _expm(a: np.ndarray) -> np.ndarray:
+    """Matrix exponential by scaling and squaring with a Taylor series (small matrices only)."""
+    norm = max(1.0, float(np.abs(a).sum()))
+    s = max(0, int(math.ceil(math.log2(norm))) + 1)
+    x = a / (2 ** s)
+    out, term = np.eye(len(a)), np.eye(len(a))
+    for k in range(1, 20):
+        term = term @ x / k
+        out = out + term
+    for _ in range(s):
+        out = out @ out
+    return out
+
+
+class ImpedanceFilter:
+    """f'(s) = f(s) / (M_x s^2 + C_x s + G_x) of (6.2), discretised exactly for a zero-order-held f."""
+
+    def __init__(self, m_x: float, c_x: float, g_x: float):
+        if m_x <= 0 or c_x < 0 or g_x < 0:
+            raise ValueError(f"impedance model needs M_x > 0, C_x >= 0, G_x >= 0 (got {m_x}, {c_x}, {g_x})")
+        self.m_x, self.c_x, self.g_x = m_x, c_x, g_x
+        self.z = np.zeros(2)  # f', f''
+        self._dt = None
+
+    def _discretise(self, dt: float):
+        a = np.array([[0.0, 1.0], [-self.g_x / self.m_x, -self.c_x / self.m_x]])
+        b = np.array([0.0, 1.0 / self.m_x])
+        aug = np.zeros((3, 3))
+        aug[:2, :2], aug[:2, 2] = a * dt, b * dt
+        e = _expm(aug)
+        self._ad, self._bd, self._dt = e[:2, :2], e[:2, 2], dt
+
+    def step(self, f: float, dt: float) -> float:
+        if self._dt is None or abs(dt - self._dt) > 1e-9:
+            self._discretise(dt)
+        self.z = self._ad @ self.z + self._bd * f
+        return float(self.z[0])
+
+    def reset(self):
+        self.z[:] = 0.0
+
+
+@dataclass
+class ImpedanceZeroStiffness:
+    """Position-based impedance control with zero stiffness: the thesis's baseline (ch. 5.5, 6.5).
+
+    The outer loop turns measured force into a position demand x_d = x_0 - f' (6.1)/(6.29) with
+    f' = f / (M_x s^2 + C_x s + G_x) (6.2); the drive's position loop tracks x_d (Fig. 1.1, Fig. 6.1).
+    Defaults: M_x = 0.01, C_x = 0.8, G_x = 0 (ch. 5.5 and 6.5), rest position 0.
+    """
+    M_x: float = 0.01
+    C_x: float = 0.8
+    G_x: float = 0.0
+    rest_position: float = 0.0
+    name: str = "impedance"
+
+    def __post_init__(self):
+        self.filter = ImpedanceFilter(self.M_x, self.C_x, self.G_x)
+
+    def reset(self):
+        self.filter.reset()
+
+    def step(self, obs: Observation, dt: float) -> Output:
+        f_prime = self.filter.step(obs.f, dt)
+        x_d = self.rest_position - f_prime
+        return Output(x_d=x_d, x_0=self.rest_position, impedance_error=x_d - obs.x, params={"f_prime": f_prime})
+
+
+def smooth_sign(v: float, eps: float) -> float:
+    """The smooth threshold function that Remark 29 asks for in place of sgn: tanh(v / eps)."""
+    return math.tanh(v / eps)
+
+
+@dataclass
+class ZeroForceAdaptive:
+    """Adaptive zero-force regulation for point-to-point movement (6.4)-(6.8), Theorem 7.
+
+    Rest position (6.4): x_0 = f' + x_h_hat - C_h_hat x' + x_delta, x_delta (6.5) = b1 sgn(x f) x + b2 sgn(x' f) x',
+    updating law (6.8): x_h_hat' = -g f, C_h_hat' = -g x' f, b1' = -g sgn(x f) x f, b2' = -g sgn(x' f) x' f,
+    on the position-based inner loop (6.28)-(6.30): x_d = x_0 - f'. Defaults: gamma = 0.06 (ch. 6.5, first case),
+    M_x = 0.01, C_x = 0.8, G_x = 0 as the baseline.
+
+    Choice (documented, `cancel_impedance`): with the f' term of (6.4) the impedance filter cancels exactly and
+    x_d = x_h_hat - C_h_hat x' + x_delta, i.e. the wrist moves only as fast as gamma integrates f: with gamma = 0.06
+    rad/(N m s) in SI units a 0.5 rad/s motion would need |f| = 8 N m, about twenty times the zero-stiffness
+    baseline (|f| = C_x x' = 0.4 N m), while Figs. 6.13-6.14 show a similar joint angle and a *smaller* torque than
+    the baseline. We therefore default to the implementation of Fig. 6.1 as the experiment describes it (the adapted
+    x_h_hat - C_h_hat x' + x_delta is the rest position fed to the impedance model, x_d = x_0 - f'), which keeps the
+    thesis's claim at the thesis's gamma; `cancel_impedance=True` gives (6.4) to the letter.
+    Initial x_h_hat = the first measured x (the thesis: "rest position is 0" with the wrist at 0).
+    """
+    gamma: float = 0.06
+    M_x: float = 0.01
+    C_x: float = 0.8
+    G_x: float = 0.0
+    sign_eps: float = 0.05
+    adapt_deadband: float = 0.0
+    projection: bool = True
+    velocity_filter_hz: float = 5.0
+    cancel_impedance: bool = False
+    name: str = "zero_force"
+
+    def __post_init__(self):
+        if self.gamma <= 0:
+            raise ValueError(f"gamma must be positive (6.8), got {self.gamma}")
+        self.filter = ImpedanceFilter(self.M_x, self.C_x, self.G_x)
+        self.reset()
+
+    def reset(self):
+        self.filter.reset()
+        self.x_h_hat = None
+        self.C_h_hat = 0.0
+        self.b1_hat = 0.0
+        self.b2_hat = 0.0
+        self.x_dot_f = 0.0
+
+    def step(self, obs: Observation, dt: float) -> Output:
+        # x' enters x_0 directly; the drive's quadcount velocity is coarse and one cycle late, so the regressor
+        # uses it low-passed (without the filter the velocity feed-through destabilises the inner loop)
+        if self.velocity_filter_hz > 0:
+            self.x_dot_f += (1 - math.exp(-2 * math.pi * self.velocity_filter_hz * dt)) * (obs.x_dot - self.x_dot_f)
+        else:
+            self.x_dot_f = obs.x_dot
+        x, xd, f, g = obs.x, self.x_dot_f, obs.f, self.gamma
+        if self.x_h_hat is None:
+            self.x_h_hat = x
+        s1 = smooth_sign(x * f, self.sign_eps)
+        s2 = smooth_sign(xd * f, self.sign_eps)
+        f_prime = self.filter.step(f, dt)
+        x_delta = self.b1_hat * s1 * x + self.b2_hat * s2 * xd                       # (6.5)
+        x_0 = self.x_h_hat - self.C_h_hat * xd + x_delta + (f_prime if self.cancel_impedance else 0.0)  # (6.4)
+        x_d = x_0 - f_prime                                                           # (6.29)
+        if abs(f) < self.adapt_deadband:  # Remark 26: adaptation off once the force is small
+            g = 0.0
+        # (6.8), explicit Euler at the control period
+        self.x_h_hat += -g * f * dt
+        self.C_h_hat += -g * xd * f * dt
+        self.b1_hat += -g * s1 * x * f * dt
+        self.b2_hat += -g * s2 * xd * f * dt
+        if self.projection:  # C_h/K_h, b1/K_h, b2/K_h are positive (Property 7): project the estimates there
+            self.C_h_hat = max(self.C_h_hat, 0.0)
+            self.b1_hat = max(self.b1_hat, 0.0)
+            self.b2_hat = max(self.b2_hat, 0.0)
+        return Output(x_d=x_d, x_0=x_0, impedance_error=x_d - x,
+                      params={"x_h_hat": self.x_h_hat, "C_h_hat": self.C_h_hat, "b1_hat": self.b1_hat,
+                              "b2_hat": self.b2_hat, "f_prime": f_prime})
+
+
+LAWS = {"impedance": ImpedanceZeroStiffness, "zero_force": ZeroForceAdaptive}
+
+
+def make_law(name: str, **params):
+    """A law by name with parameters (thesis defaults for the rest); unknown names or parameters are errors."""
+    try:
+        cls = LAWS[name]
+    except KeyError:
+        raise ValueError(f"unknown control law {name!r} (known: {', '.join(LAWS)})") from None
+    import dataclasses
+    known = {f.name for f in dataclasses.fields(cls)} - {"name"}
+    bad = set(params) - known
+    if bad:
+        raise ValueError(f"law {name!r} has no parameter(s) {', '.join(sorted(bad))} (known: {', '.join(sorted(known))})")
+    return cls(**params)

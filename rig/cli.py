@@ -1,0 +1,223 @@
+"""`rig`: the command line of the Nancy wrist HIL rig. `rig --help` lists the commands."""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_SCENARIO = ROOT / "scenarios" / "wrist_point_to_point.toml"
+LOGS = ROOT / "logs"
+
+
+class RigError(RuntimeError):
+    pass
+
+
+def _scenario(path):
+    from rig.scenario import load
+    return load(path)
+
+
+def cmd_run(args) -> int:
+    from rig.experiment import Metrics, log_path_for, plot, run_deterministic, score
+    scn = _scenario(args.scenario)
+    laws = args.law or scn.laws
+    out = Path(args.out)
+    logs = {}
+    for law in laws:
+        if law not in scn.laws and law not in __import__("control.laws", fromlist=["LAWS"]).LAWS:
+            raise RigError(f"unknown law {law!r}")
+        log = log_path_for(scn, law, args.executor, out)
+        t = time.perf_counter()
+        if args.executor == "deterministic":
+            run_deterministic(scn, law, log, progress=not args.quiet)
+        else:
+            from rig.launcher import run_rig
+            run_rig(scn, law, log, progress=not args.quiet)
+        logs[law] = log
+        print(f"  {law}: {log} ({time.perf_counter() - t:.1f} s wall)", file=sys.stderr)
+    metrics = [score(log, scn, law) for law, log in logs.items()]
+    print(f"\n{scn.name} ({args.executor} executor, {scn.duration:.1f} s, target {scn.human.final_target} rad)")
+    print(Metrics.header())
+    for m in metrics:
+        print(m.row())
+    if len(metrics) >= 2:
+        by = {m.law: m for m in metrics}
+        if "impedance" in by and "zero_force" in by:
+            ratio = by["zero_force"].rms_torque / by["impedance"].rms_torque
+            verdict = "less" if ratio < 1 else "MORE"
+            print(f"zero-force regulation needs {ratio:.3f} x the RMS torque of zero-stiffness impedance control "
+                  f"({verdict}; thesis Figs. 6.13-6.14: less)")
+    if not args.no_plot:
+        png = plot(logs, scn, out / f"{scn.name}-{args.executor}.png")
+        print(f"plot: {png}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    args.scenario = str(DEFAULT_SCENARIO)
+    args.law = None
+    return cmd_run(args)
+
+
+def cmd_service(args) -> int:
+    """One process of the rig executor (what the launcher and docker-compose start)."""
+    from rig.scenario import load
+    scn = load(args.scenario)
+    if args.zenoh:
+        scn.zenoh_endpoint = args.zenoh
+    if args.can_channel:
+        scn.bus.channel = args.can_channel
+    stop = {"flag": False}
+    if args.name == "router":
+        import zenoh
+        from rig.transport import config
+        endpoint = args.listen or scn.zenoh_endpoint
+        session = zenoh.open(config("router", endpoint))
+        signal.signal(signal.SIGINT, lambda *a: stop.update(flag=True))
+        signal.signal(signal.SIGTERM, lambda *a: stop.update(flag=True))
+        print(f"READY router {endpoint}", flush=True)
+        while not stop["flag"]:
+            time.sleep(0.1)
+        session.close()
+        return 0
+    import can
+    from rig.runtime import RealtimeRunner
+    from rig.transport import ZenohTransport
+    transport = ZenohTransport(scn.zenoh_endpoint, service=args.name, rig_id=scn.rig_id)
+
+    def can_factory(_channel):
+        return can.Bus(interface=scn.bus.interface, channel=scn.bus.channel, bitrate=scn.bus.bitrate)
+
+    runner = RealtimeRunner(scn.rig_id, transport, seed=scn.seed, can_factory=can_factory)
+    if args.name == "canbus":
+        from rig.vcan import CanHub
+        comp = CanHub(listen=args.listen or scn.bus.channel, bitrate=scn.bus.bitrate)
+    else:
+        from rig.experiment import build
+        comp = build(scn, args.name, args.law, Path(args.log))
+    signal.signal(signal.SIGINT, lambda *a: runner.stop())
+    signal.signal(signal.SIGTERM, lambda *a: runner.stop())
+    try:
+        runner.add(comp)
+        print(f"READY {args.name}", flush=True)
+        while not runner._stop.is_set():
+            runner.run(until_ns=runner.now_ns() + 200_000_000)
+            if getattr(comp, "error", None) is not None:
+                raise comp.error
+    finally:
+        runner.finish()
+        transport.close()
+    return 0
+
+
+def cmd_report(args) -> int:
+    from rig.experiment import Metrics, plot, score
+    scn = _scenario(args.scenario)
+    m = score(Path(args.log), scn, args.law or "?")
+    print(Metrics.header())
+    print(m.row())
+    if m.truncated:
+        print("(log was truncated and recovered)")
+    png = plot({args.law or "log": Path(args.log)}, scn, Path(args.log).with_suffix(".png"))
+    print(f"plot: {png}")
+    return 0
+
+
+def cmd_log(args) -> int:
+    from rig.mcaplog import read_log, recover
+    if args.action == "info":
+        messages, truncated = read_log(args.path)
+        counts = {}
+        for m in messages:
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+        print(f"{args.path}: {len(messages)} messages{' (truncated, recovered)' if truncated else ''}")
+        for topic, n in sorted(counts.items()):
+            print(f"  {n:>8}  {topic}")
+    else:
+        if not args.out:
+            raise RigError("log recover needs an output path: rig log recover IN.mcap OUT.mcap")
+        n = recover(args.path, args.out)
+        print(f"recovered {n} messages into {args.out}")
+    return 0
+
+
+def cmd_eds(args) -> int:
+    from rig import epos2
+    print(epos2.write_eds(Path(args.out) if args.out else epos2.EDS_PATH))
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from bench.run import main as bench_main
+    return bench_main(quick=args.quick)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rig", description="Nancy wrist HIL rig (Li, NUS 2013): emulated EPOS2 70/10 "
+                                "and ATI Mini40 on CAN, CANopen driver, thesis controllers, zenoh, MCAP.")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a scenario file with each of its laws and print the metrics table")
+    r.add_argument("scenario")
+    r.add_argument("--executor", choices=("deterministic", "rig"), default="deterministic")
+    r.add_argument("--law", action="append", help="law to run (repeatable; default: the scenario's laws)")
+    r.add_argument("--out", default=str(LOGS))
+    r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--no-plot", action="store_true")
+    r.set_defaults(fn=cmd_run)
+    d = sub.add_parser("demo", help="the point-to-point wrist experiment, both laws, through all rig processes")
+    d.add_argument("--executor", choices=("deterministic", "rig"), default="rig")
+    d.add_argument("--out", default=str(LOGS))
+    d.add_argument("--quiet", action="store_true")
+    d.add_argument("--no-plot", action="store_true")
+    d.set_defaults(fn=cmd_demo)
+    s = sub.add_parser("service", help="run one process of the rig executor (used by the launcher and docker compose)")
+    s.add_argument("name", choices=("router", "canbus", "sim", "driver", "controller", "human", "recorder"))
+    s.add_argument("--scenario", required=True)
+    s.add_argument("--law", default="zero_force")
+    s.add_argument("--log", default=str(LOGS / "rig.mcap"))
+    s.add_argument("--zenoh", help="zenoh endpoint (router: listen; others: connect)")
+    s.add_argument("--can-channel", help="CAN channel, overriding the scenario's [bus] channel")
+    s.add_argument("--listen", help="listen address of the router or the CAN hub")
+    s.set_defaults(fn=cmd_service)
+    rp = sub.add_parser("report", help="metrics and a plot from a log")
+    rp.add_argument("log")
+    rp.add_argument("--scenario", default=str(DEFAULT_SCENARIO))
+    rp.add_argument("--law")
+    rp.set_defaults(fn=cmd_report)
+    lg = sub.add_parser("log", help="inspect or recover an MCAP log")
+    lg.add_argument("action", choices=("info", "recover"))
+    lg.add_argument("path")
+    lg.add_argument("out", nargs="?")
+    lg.set_defaults(fn=cmd_log)
+    e = sub.add_parser("eds", help="write the EDS of the emulated EPOS2 70/10")
+    e.add_argument("--out")
+    e.set_defaults(fn=cmd_eds)
+    b = sub.add_parser("bench", help="benchmarks: executor speed, control rate, latency, memory")
+    b.add_argument("--quick", action="store_true")
+    b.set_defaults(fn=cmd_bench)
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    from drivers.sequence import DeviceError
+    from rig.scenario import ScenarioError
+    try:
+        return args.fn(args)
+    except (ScenarioError, DeviceError, RigError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

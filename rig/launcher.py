@@ -1,0 +1,122 @@
+"""The rig executor: one OS process per component (DESIGN.md §3), started and stopped by PID.
+
+`service_argv` is the one definition of each process's command line; docker-compose.yml runs the same
+commands (tests/test_compose.py checks it).
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from rig import topics
+from rig.scenario import Scenario
+
+# start order: transport first, then the recorder so it sees everything, the world, the services, the driver last
+SERVICES = ("router", "canbus", "recorder", "sim", "controller", "human", "driver")
+READY_TIMEOUT_S = 30.0
+
+
+def service_argv(name: str, scenario: str, law: str, log: str, zenoh: str | None = None,
+                 can_channel: str | None = None, listen: str | None = None, program=("rig",)) -> list[str]:
+    argv = [*program, "service", name, "--scenario", scenario, "--law", law, "--log", log]
+    if zenoh:
+        argv += ["--zenoh", zenoh]
+    if can_channel:
+        argv += ["--can-channel", can_channel]
+    if listen:
+        argv += ["--listen", listen]
+    return argv
+
+
+class RigProcesses:
+    """Starts the services in order (each reports READY on stdout), stops them in reverse, always."""
+
+    def __init__(self, scn: Scenario, law: str, log: Path, services=SERVICES, env=None):
+        self.scn = scn
+        self.law = law
+        self.log = log
+        self.services = services
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.outputs: dict[str, list[str]] = {}
+        self.env = dict(os.environ, **(env or {}))
+        self.env["PYTHONUNBUFFERED"] = "1"
+
+    def __enter__(self):
+        try:
+            for name in self.services:
+                self._start(name)
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    def _start(self, name: str):
+        argv = service_argv(name, str(self.scn.path), self.law, str(self.log), program=(sys.executable, "-m", "rig"))
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=self.env)
+        self.procs[name] = proc
+        lines: list[str] = []
+        self.outputs[name] = lines
+        ready = threading.Event()
+
+        def pump():
+            for line in proc.stdout:
+                lines.append(line.rstrip())
+                if line.startswith("READY"):
+                    ready.set()
+            ready.set()
+        threading.Thread(target=pump, daemon=True).start()
+        if not ready.wait(READY_TIMEOUT_S) or proc.poll() is not None:
+            tail = " | ".join(lines[-3:])
+            raise RuntimeError(f"service {name} did not start (exit {proc.poll()}): {tail}")
+
+    def alive(self) -> dict[str, bool]:
+        return {n: p.poll() is None for n, p in self.procs.items()}
+
+    def stop(self, timeout_s: float = 10.0):
+        for name in reversed(list(self.procs)):
+            p = self.procs[name]
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(5)
+
+
+def run_rig(scn: Scenario, law: str, log: Path, progress: bool = True) -> dict:
+    """Bring the rig up, run the experiment for scn.duration from the first joint state, bring it down."""
+    from rig.transport import ZenohTransport
+    first_state = threading.Event()
+    with RigProcesses(scn, law, log) as rig:
+        watcher = ZenohTransport(scn.zenoh_endpoint)
+        try:
+            watcher.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axis.joint),
+                              lambda k, p: first_state.set())
+            deadline = time.monotonic() + 30
+            while not first_state.wait(0.2):
+                dead = [n for n, up in rig.alive().items() if not up]
+                if dead or time.monotonic() > deadline:
+                    outs = {n: rig.outputs[n][-2:] for n in (dead or rig.procs)}
+                    raise RuntimeError(f"the rig did not start: stopped services {dead}; last output {outs}")
+            t0 = time.monotonic()
+            while (el := time.monotonic() - t0) < scn.duration:
+                if progress:
+                    print(f"\r  [{law}] rig running {el:5.1f} / {scn.duration:.1f} s", end="", file=sys.stderr, flush=True)
+                dead = [n for n, up in rig.alive().items() if not up]
+                if dead:
+                    raise RuntimeError(f"service(s) {dead} stopped: {[rig.outputs[n][-2:] for n in dead]}")
+                time.sleep(0.1)
+            if progress:
+                print(file=sys.stderr)
+        finally:
+            watcher.close()
+    return {n: o for n, o in rig.outputs.items()}

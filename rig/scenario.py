@@ -1,0 +1,127 @@
+"""Scenario files (TOML): plant, devices, human, controller laws and parameters, duration (DESIGN.md §8).
+
+`load` validates everything up front and raises ScenarioError with one line that names the file and the key.
+"""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+from control.laws import LAWS, make_law
+from drivers.driver import AxisConfig, DriverConfig
+from services.human import Intention
+from sim.params import WristParams, with_overrides
+
+
+class ScenarioError(ValueError):
+    pass
+
+
+@dataclass
+class BusConfig:
+    interface: str = "rigcan"         # any python-can interface: rigcan, socketcan, pcan, kvaser, ...
+    channel: str = "127.0.0.1:29536"  # rigcan: hub host:port; socketcan: vcan0 / can0
+    bitrate: int = 1_000_000
+
+
+@dataclass
+class Scenario:
+    name: str
+    path: Path
+    duration: float
+    seed: int
+    rig_id: str
+    laws: list[str]
+    law_params: dict
+    plant: WristParams
+    human: Intention
+    driver: DriverConfig
+    bus: BusConfig
+    period: float
+    flush_interval: float
+    zenoh_endpoint: str
+    description: str = ""
+    raw: dict = field(default_factory=dict)
+
+    def make_law(self, name: str):
+        return make_law(name, **self.law_params.get(name, {}))
+
+
+def _take(table: dict, cls, where: str, path: Path):
+    known = {f.name for f in fields(cls)}
+    bad = set(table) - known
+    if bad:
+        raise ScenarioError(f"{path}: unknown key(s) {', '.join(sorted(bad))} in [{where}] (known: {', '.join(sorted(known))})")
+    try:
+        return cls(**table)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{path}: [{where}] {exc}") from None
+
+
+def axis_from_plant(p: WristParams, overrides: dict) -> AxisConfig:
+    """The driver's device constants come from the same plant values the simulation uses (one definition)."""
+    base = dict(gear_ratio=p.gear.ratio, gear_efficiency=p.gear.efficiency, torque_constant=p.motor.torque_constant,
+                counts_per_turn=p.encoder.counts_per_turn, continuous_current=p.motor.nominal_current)
+    base.update(overrides)
+    return AxisConfig(**base)
+
+
+def load(path: Path | str) -> Scenario:
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {path} does not exist")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    top_known = {"name", "description", "duration", "seed", "rig_id", "control", "plant", "human", "controller",
+                 "driver", "bus", "recorder", "zenoh"}
+    bad = set(raw) - top_known
+    if bad:
+        raise ScenarioError(f"{path}: unknown top-level key(s) {', '.join(sorted(bad))}")
+    try:
+        duration = float(raw.get("duration", 10.0))
+        seed = int(raw.get("seed", 0))
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{path}: duration/seed must be numbers ({exc})") from None
+    if duration <= 0:
+        raise ScenarioError(f"{path}: duration must be positive, got {duration}")
+    try:
+        plant = with_overrides(WristParams(), raw.get("plant", {}))
+    except (KeyError, TypeError) as exc:
+        raise ScenarioError(f"{path}: [plant] {exc.args[0] if exc.args else exc}") from None
+    period = float(raw.get("control", {}).get("period", 0.001))
+    if not 0.0001 <= period <= 0.1:
+        raise ScenarioError(f"{path}: [control] period {period} s is outside 0.1 ms .. 100 ms")
+    human_tab = dict(raw.get("human", {}))
+    human_tab.setdefault("stiffness", plant.limb.stiffness)
+    human_tab.setdefault("damping", plant.limb.damping)
+    human = _take(human_tab, Intention, "human", path)
+    ctl = raw.get("controller", {})
+    laws = list(ctl.get("laws", ["impedance", "zero_force"]))
+    for law in laws:
+        if law not in LAWS:
+            raise ScenarioError(f"{path}: [controller] unknown law {law!r} (known: {', '.join(LAWS)})")
+    law_params = {k: v for k, v in ctl.get("params", {}).items()}
+    for law, params in law_params.items():
+        try:
+            make_law(law, **params)
+        except (ValueError, TypeError) as exc:
+            raise ScenarioError(f"{path}: [controller.params.{law}] {exc}") from None
+    drv = dict(raw.get("driver", {}))
+    axis_tab = drv.pop("axis", {})
+    try:
+        axis = axis_from_plant(plant, axis_tab)
+    except TypeError as exc:
+        raise ScenarioError(f"{path}: [driver.axis] {exc}") from None
+    drv_cfg = _take({**drv, "period_s": period}, DriverConfig, "driver", path)
+    drv_cfg.axis = axis
+    bus = _take(raw.get("bus", {}), BusConfig, "bus", path)
+    rec = raw.get("recorder", {})
+    return Scenario(name=str(raw.get("name", path.stem)), path=path, duration=duration, seed=seed,
+                    rig_id=str(raw.get("rig_id", "wrist")), laws=laws, law_params=law_params, plant=plant,
+                    human=human, driver=drv_cfg, bus=bus, period=period,
+                    flush_interval=float(rec.get("flush_interval", 0.25)),
+                    zenoh_endpoint=str(raw.get("zenoh", {}).get("endpoint", "tcp/127.0.0.1:7447")),
+                    description=str(raw.get("description", "")), raw=raw)

@@ -1,0 +1,50 @@
+"""Every key expression of the rig, defined once (DESIGN.md §6). All live under `nancy/<rig_id>/`."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rig import msgs
+
+ROOT = "nancy"
+
+
+@dataclass(frozen=True)
+class Topic:
+    suffix: str
+    msgtype: msgs.MsgType
+
+
+JOINT_STATE = Topic("joint/{joint}/state", msgs.JointState)
+WRENCH = Topic("wrench/{sensor}", msgs.Wrench)
+COMMAND = Topic("command/{joint}", msgs.JointCommand)
+CONTROLLER_STATE = Topic("controller/state", msgs.ControllerState)
+HUMAN_INTENT = Topic("human/intent", msgs.HumanIntent)
+TRUTH = Topic("truth/{joint}", msgs.Truth)
+EVENTS = Topic("events/{source}", msgs.Event)
+DRIVER_STATUS = Topic("driver/status", msgs.DriverStatus)
+CAN_STATS = Topic("can/stats", msgs.CanStats)
+CLOCK = Topic("clock", msgs.Clock)
+
+ALL = (JOINT_STATE, WRENCH, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, TRUTH, EVENTS, DRIVER_STATUS, CAN_STATS, CLOCK)
+
+
+def key(rig_id: str, topic: Topic, **names: str) -> str:
+    """Full key expression, e.g. key('demo', JOINT_STATE, joint='wrist') -> 'nancy/demo/joint/wrist/state'."""
+    return f"{ROOT}/{rig_id}/" + topic.suffix.format(**names)
+
+
+def everything(rig_id: str) -> str:
+    return f"{ROOT}/{rig_id}/**"
+
+
+def msgtype_for_key(keyexpr: str) -> msgs.MsgType:
+    """The message type carried on a concrete key (raises KeyError for a key outside the rig's tree)."""
+    parts = keyexpr.split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        raise KeyError(keyexpr)
+    rest = parts[2:]
+    for t in ALL:
+        pattern = t.suffix.split("/")
+        if len(pattern) == len(rest) and all(p.startswith("{") or p == r for p, r in zip(pattern, rest)):
+            return t.msgtype
+    raise KeyError(keyexpr)

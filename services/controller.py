@@ -1,0 +1,57 @@
+"""Controller service: runs one law of control/laws.py on the bus (DESIGN.md §7).
+
+Subscribes to the joint state and the wrench; when both of one control cycle (same stamp) have arrived it steps
+the law and publishes the position command (answering that stamp) and the controller's internal state.
+"""
+from __future__ import annotations
+
+from control.laws import Observation
+from rig import conventions, msgs, topics
+from rig.runtime import Component
+
+
+class ControllerService(Component):
+    name = "controller"
+
+    def __init__(self, law, joint: str = "wrist", sensor: str = "wrist_ft", period_s: float = 0.001):
+        self.law = law
+        self.joint = joint
+        self.sensor = sensor
+        self.period_s = period_s
+        self._state = None
+        self._wrench = None
+        self._last_stamp = None
+        self.steps = 0
+
+    def setup(self, ctx):
+        self.ctx = ctx
+        ctx.subscribe(ctx.key(topics.JOINT_STATE, joint=self.joint), self.on_state)
+        ctx.subscribe(ctx.key(topics.WRENCH, sensor=self.sensor), self.on_wrench)
+        self.k_cmd = ctx.key(topics.COMMAND, joint=self.joint)
+        self.k_state = ctx.key(topics.CONTROLLER_STATE)
+
+    def on_state(self, key, msg):
+        self._state = msg
+        self._try_step()
+
+    def on_wrench(self, key, msg):
+        self._wrench = msg
+        self._try_step()
+
+    def _try_step(self):
+        js, wr = self._state, self._wrench
+        if js is None or wr is None or js.stamp_ns != wr.stamp_ns or js.stamp_ns == self._last_stamp:
+            return
+        dt = self.period_s
+        if self._last_stamp is not None:
+            dt = min(max((js.stamp_ns - self._last_stamp) / 1e9, 0.1 * self.period_s), 10 * self.period_s)
+        self._last_stamp = js.stamp_ns
+        obs = Observation(t=js.stamp_ns / 1e9, x=js.position, x_dot=js.velocity,
+                          f=conventions.interaction_force(wr.torque_z))
+        out = self.law.step(obs, dt)
+        self.steps += 1
+        self.ctx.publish(self.k_cmd, msgs.JointCommand(mode=1, position=out.x_d, source_stamp_ns=js.stamp_ns,
+                                                      name=self.joint))
+        self.ctx.publish(self.k_state, msgs.ControllerState(
+            x=obs.x, x_dot=obs.x_dot, x_d=out.x_d, x_0=out.x_0, f=obs.f, impedance_error=out.impedance_error,
+            law=self.law.name, param_names=list(out.params), params=[float(v) for v in out.params.values()]))

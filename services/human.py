@@ -1,0 +1,89 @@
+"""Human-operator emulator: the CNS side of the limb (DESIGN.md §2). Publishes the intention q_h(t) and the limb
+impedance (5.2); the limb's mechanics act inside the plant.
+
+Profiles (ch. 5.5 / 6.5 experiments, Fig. 5.16): `point_to_point` moves the intention from the start angle to a
+target angle; `forward_back` moves it to target 1 and back to target 2. Each move is a minimum-jerk profile
+(Flash & Hogan 1985), the usual model of a voluntary point-to-point hand movement. The script's clock starts
+when the hand first feels the robot hold the wrist (the first joint state the driver publishes).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from rig import msgs, topics
+from rig.runtime import Component
+
+
+def minimum_jerk(s: float) -> tuple[float, float]:
+    """Normalised position and rate (per unit duration) of a minimum-jerk move, s in [0, 1]."""
+    s = min(max(s, 0.0), 1.0)
+    return 10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4
+
+
+@dataclass
+class Intention:
+    profile: str = "point_to_point"
+    start: float = 0.0
+    targets: list = field(default_factory=lambda: [0.5])
+    t_start: float = 1.0       # s after the robot is ready
+    move_time: float = 2.0     # s per move
+    hold_time: float = 2.0     # s between moves
+    stiffness: float = 5.0     # N m/rad, K_h
+    damping: float = 0.1       # N m s/rad, C_h
+
+    def __post_init__(self):
+        if self.profile not in ("point_to_point", "forward_back"):
+            raise ValueError(f"unknown intention profile {self.profile!r} (point_to_point, forward_back)")
+        if self.profile == "point_to_point" and len(self.targets) != 1:
+            raise ValueError("point_to_point takes one target angle")
+        if self.profile == "forward_back" and len(self.targets) != 2:
+            raise ValueError("forward_back takes two target angles")
+        if self.move_time <= 0:
+            raise ValueError("move_time must be positive")
+
+    def at(self, t: float) -> tuple[float, float]:
+        """(q_h, q_h') at script time t."""
+        q, t_move = self.start, self.t_start
+        for target in self.targets:
+            if t < t_move:
+                return q, 0.0
+            if t < t_move + self.move_time:
+                p, v = minimum_jerk((t - t_move) / self.move_time)
+                return q + (target - q) * p, (target - q) * v / self.move_time
+            q = target
+            t_move += self.move_time + self.hold_time
+        return q, 0.0
+
+    @property
+    def final_target(self) -> float:
+        return self.targets[-1]
+
+
+class HumanOperator(Component):
+    name = "human"
+
+    def __init__(self, intention: Intention, joint: str = "wrist", period_s: float = 0.005):
+        self.intention = intention
+        self.joint = joint
+        self.period_s = period_s
+        self.t_ready = None
+
+    def setup(self, ctx):
+        self.ctx = ctx
+        self.k_intent = ctx.key(topics.HUMAN_INTENT)
+        ctx.subscribe(ctx.key(topics.JOINT_STATE, joint=self.joint), self.on_state)
+        ctx.call_every(int(self.period_s * 1e9), self.tick)
+
+    def on_state(self, key, msg):
+        if self.t_ready is None:
+            self.t_ready = self.ctx.now_ns()
+
+    def script_time(self) -> float | None:
+        return None if self.t_ready is None else (self.ctx.now_ns() - self.t_ready) / 1e9
+
+    def tick(self):
+        t = self.script_time()
+        q_h, rate = self.intention.at(t) if t is not None else (self.intention.start, 0.0)
+        self.ctx.publish(self.k_intent, msgs.HumanIntent(intention=q_h, intention_rate=rate,
+                                                         stiffness=self.intention.stiffness,
+                                                         damping=self.intention.damping, active=True))

@@ -1,0 +1,104 @@
+"""MuJoCo model of the Nancy wrist: constant model (`mjModel`) apart from mutable state (`mjData`).
+
+Kinematic chain: forearm (fixed) -> wrist hinge about +z (armature G^2 J_m, viscous and Coulomb friction)
+-> flange -> F/T sensor site -> plate -> hand (the limb's mass, M_h of (5.1)). The limb's spring-damper
+(5.2) acts on the hand through `xfrc_applied`, so the simulated sensor measures it (MuJoCo applies
+forces injected into qfrc_applied outside the sensor's view: ../shared/reference/control.md §1.3).
+"""
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from sim.params import WristParams
+
+
+def wrist_mjcf(p: WristParams) -> str:
+    lk = p.link
+    plate_i = lk.plate_inertia_z
+    return f"""
+<mujoco model="nancy_wrist">
+  <option timestep="{p.physics_dt}" integrator="implicitfast" gravity="0 0 -9.81"/>
+  <worldbody>
+    <body name="forearm">
+      <body name="flange">
+        <joint name="wrist" type="hinge" axis="0 0 1" armature="{p.armature:.9g}"
+               damping="{lk.viscous_friction}" frictionloss="{lk.coulomb_friction}"/>
+        <inertial pos="0 0 0.005" mass="{lk.flange_mass + lk.sensor_mass}"
+                  diaginertia="{lk.flange_inertia_z} {lk.flange_inertia_z} {lk.flange_inertia_z}"/>
+        <body name="plate" pos="0 0 0.02">
+          <site name="ft_sensor" pos="0 0 0"/>
+          <inertial pos="{lk.plate_com} 0 0.003" mass="{lk.plate_mass}" diaginertia="{plate_i / 2} {plate_i / 2} {plate_i}"/>
+          <body name="hand" pos="{lk.grip_radius} 0 0.03">
+            <inertial pos="0 0 0" mass="{p.limb.hand_mass}" diaginertia="1e-4 1e-4 1e-4"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor name="motor" joint="wrist" gear="1"/>
+  </actuator>
+  <sensor>
+    <force name="ft_force" site="ft_sensor"/>
+    <torque name="ft_torque" site="ft_sensor"/>
+  </sensor>
+</mujoco>
+"""
+
+
+class WristPlant:
+    """The wrist's physics: `step(tau_motor, tau_human)` advances one physics step (joint torques, N m)."""
+
+    def __init__(self, params: WristParams):
+        self.params = params
+        self.model = mujoco.MjModel.from_xml_string(wrist_mjcf(params))
+        self.data = mujoco.MjData(self.model)
+        self._hand = self.model.body("hand").id
+        self._jnt_qpos = self.model.joint("wrist").qposadr[0]
+        self._jnt_dof = self.model.joint("wrist").dofadr[0]
+        f_adr = self.model.sensor("ft_force").adr[0]
+        t_adr = self.model.sensor("ft_torque").adr[0]
+        self._ft = (f_adr, t_adr)
+        self._site = self.model.site("ft_sensor").id
+        self.tau_human = 0.0
+
+    @property
+    def q(self) -> float:
+        return float(self.data.qpos[self._jnt_qpos])
+
+    @property
+    def q_dot(self) -> float:
+        return float(self.data.qvel[self._jnt_dof])
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def step(self, tau_motor: float, tau_human: float) -> None:
+        """Motor torque at the joint (after the gear) and the torque the human applies about the axis."""
+        d = self.data
+        d.ctrl[0] = tau_motor
+        self.tau_human = tau_human
+        # tangential force at the hand's centre (which is its grip point), world frame
+        pos = d.xipos[self._hand]
+        r = math.hypot(pos[0], pos[1])
+        force = tau_human / r
+        d.xfrc_applied[self._hand, 0] = -force * pos[1] / r
+        d.xfrc_applied[self._hand, 1] = force * pos[0] / r
+        mujoco.mj_step(self.model, d)
+
+    def sensor_wrench(self) -> np.ndarray:
+        """Wrench the tool side (plate + hand) applies to the sensor, in the sensor frame (ATI convention).
+
+        MuJoCo's force/torque sensors report what the parent exerts on the child subtree: minus that.
+        """
+        f_adr, t_adr = self._ft
+        return -np.concatenate([self.data.sensordata[f_adr:f_adr + 3], self.data.sensordata[t_adr:t_adr + 3]])
+
+    def reset(self, q: float = 0.0) -> None:
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self._jnt_qpos] = q
+        mujoco.mj_forward(self.model, self.data)

@@ -1,0 +1,76 @@
+"""The simulated world as one component: MuJoCo wrist plant, emulated EPOS2 and ATI on CAN, the limb's mechanics.
+
+Physics runs at params.physics_dt (1 kHz default). Each step: the EPOS2 drive computes the motor torque from its
+encoder reading; the human limb (5.2) acts on the hand from the latest intention; the plant steps. The limb's
+spring-damper is physics and stays here; only the CNS's commands (intention, impedance) cross the network.
+"""
+from __future__ import annotations
+
+from rig import conventions, msgs, topics
+from rig.runtime import Component
+from sim.ati import AtiNetCanOem, Calibration
+from sim.epos2 import Epos2Emulator
+from sim.params import WristParams
+from sim.plant import WristPlant
+
+
+class SimWorld(Component):
+    name = "sim"
+
+    def __init__(self, params: WristParams = WristParams(), node_id: int = 1, channel: str = "can0",
+                 joint: str = "wrist", ati_base_id: int = 0x7F, calibration: Calibration = Calibration(),
+                 truth_every: int = 1, clock_period_s: float = 0.1):
+        self.params = params
+        self.plant = WristPlant(params)
+        self.epos = Epos2Emulator(node_id, params)
+        self.ati = AtiNetCanOem(calibration, base_id=ati_base_id)
+        self.channel = channel
+        self.joint = joint
+        self.truth_every = truth_every
+        self.clock_period_s = clock_period_s
+        self.intent = None
+        self._intent_t = 0
+        self.steps = 0
+        self.t0 = None
+
+    def setup(self, ctx):
+        self.ctx = ctx
+        self.plant.reset()
+        self.epos.attach(ctx, ctx.can(self.channel, node="epos2"))
+        self.ati.attach(ctx, ctx.can(self.channel, node="ati"), self.plant.sensor_wrench)
+        ctx.subscribe(ctx.key(topics.HUMAN_INTENT), self.on_intent)
+        self.k_truth = ctx.key(topics.TRUTH, joint=self.joint)
+        self.k_clock = ctx.key(topics.CLOCK)
+        self.t0 = ctx.now_ns()
+        ctx.call_every(int(self.params.physics_dt * 1e9), self.tick)
+        ctx.call_every(int(self.clock_period_s * 1e9), lambda: ctx.publish(self.k_clock, msgs.Clock()))
+
+    def on_intent(self, key, msg):
+        self.intent = msg
+        self._intent_t = self.ctx.now_ns()
+
+    def human_torque(self, now_ns: int) -> tuple[float, float]:
+        """(torque the hand applies about the axis, intention q_h) from the limb model (5.2)."""
+        it = self.intent
+        if it is None or not it.active:
+            return 0.0, 0.0
+        lb = self.params.limb
+        q, qd = self.plant.q, self.plant.q_dot
+        q_h = it.intention + it.intention_rate * (now_ns - self._intent_t) / 1e9  # hold between CNS updates
+        t = (now_ns - self.t0) / 1e9
+        delta = (lb.delta_q * q + lb.delta_q_dot * qd) / (1.0 + q * q + qd * qd + t * t)
+        f = it.damping * qd + it.stiffness * (q - q_h) + delta
+        return conventions.human_torque(f), q_h
+
+    def tick(self):
+        now = self.ctx.now_ns()
+        dt = self.params.physics_dt
+        tau_m = self.epos.control_tick(self.plant.q, self.plant.q_dot, dt)
+        tau_h, q_h = self.human_torque(now)
+        self.plant.step(tau_m, tau_h)
+        self.steps += 1
+        if self.steps % self.truth_every == 0:
+            tz = float(self.plant.sensor_wrench()[5])
+            self.ctx.publish(self.k_truth, msgs.Truth(
+                q=self.plant.q, q_dot=self.plant.q_dot, tau_motor=tau_m, tau_human=tau_h,
+                f=-tau_h, q_h=q_h, sensor_torque_z=tz, motor_current=self.epos.current))
