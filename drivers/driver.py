@@ -62,8 +62,9 @@ class DriverConfig:
     ati_base_id: int = 0x7F
     heartbeat_ms: int = 50
     heartbeat_timeout_factor: float = 3.0
-    command_timeout_s: float = 0.05   # once armed: no valid command for this long -> quick stop
-    max_command_age_s: float = 0.01   # a command answering older state is stale and rejected
+    command_timeout_s: float = 0.25   # once armed: no valid command for this long -> quick stop (this VM class
+                                      # stalls processes for up to ~0.25 s: ../shared/reference/control.md §1.8)
+    max_command_age_s: float = 0.02   # a command answering older state is stale and rejected
     arming_timeout_s: float = 10.0    # enabled but never commanded for this long -> disable
     bias_samples: int = 200
     boot_timeout_s: float = 2.0
@@ -252,7 +253,7 @@ class Driver(Component):
 
     def _publish_sensors(self):
         a = self.cfg.axis
-        if self.state not in ("ready", "running"):
+        if self.state not in ("ready", "running", "safe"):
             return
         flags = FLAG_SAFE_STATE if self.state == "safe" else 0
         js = msgs.JointState(stamp_ns=self._sync_ns, name=a.joint, position=self.position_qc / a.qc_per_rad,

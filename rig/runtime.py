@@ -319,35 +319,31 @@ class RealtimeRunner(Context):
         for port in self._can_ports.values():
             port.start()
         heap = self._heap
-        try:
-            while not self._stop.is_set():
+        while not self._stop.is_set():
+            now = self.clock.now_ns()
+            if until_ns is not None and now >= until_ns:
+                break
+            while heap and heap[0][0] <= now:
+                t, _, timer, fn, args = heapq.heappop(heap)
+                if not timer.cancelled:
+                    self.late_ns.append(now - t) if len(self.late_ns) < 1_000_000 else None
+                    fn(*args)
                 now = self.clock.now_ns()
-                if until_ns is not None and now >= until_ns:
-                    break
-                while heap and heap[0][0] <= now:
-                    t, _, timer, fn, args = heapq.heappop(heap)
-                    if not timer.cancelled:
-                        self.late_ns.append(now - t) if len(self.late_ns) < 1_000_000 else None
-                        fn(*args)
-                    now = self.clock.now_ns()
-                deadline = heap[0][0] if heap else now + 50_000_000
-                if until_ns is not None:
-                    deadline = min(deadline, until_ns)
-                timeout = max(0.0, (deadline - self.clock.now_ns()) / 1e9)
+            deadline = heap[0][0] if heap else now + 50_000_000
+            if until_ns is not None:
+                deadline = min(deadline, until_ns)
+            timeout = max(0.0, (deadline - self.clock.now_ns()) / 1e9)
+            try:
+                kind, item = self._inbox.get(timeout=timeout) if timeout > 0 else self._inbox.get_nowait()
+            except queue.Empty:
+                continue
+            self._handle(kind, item)
+            while True:  # drain what arrived meanwhile before looking at timers again
                 try:
-                    kind, item = self._inbox.get(timeout=timeout) if timeout > 0 else self._inbox.get_nowait()
+                    kind, item = self._inbox.get_nowait()
                 except queue.Empty:
-                    continue
+                    break
                 self._handle(kind, item)
-                while True:  # drain what arrived meanwhile before looking at timers again
-                    try:
-                        kind, item = self._inbox.get_nowait()
-                    except queue.Empty:
-                        break
-                    self._handle(kind, item)
-        finally:
-            for port in self._can_ports.values():
-                port.stop()
 
     def _handle(self, kind, item):
         if kind == "msg":
@@ -366,6 +362,8 @@ class RealtimeRunner(Context):
                 c.finish()
             except Exception:  # a failing finish must not hide the others
                 traceback.print_exc()
+        for port in self._can_ports.values():
+            port.stop()
 
 
 class BusPort:
@@ -385,6 +383,8 @@ class BusPort:
         self._handlers.append(handler)
 
     def start(self):
+        if self._running:
+            return
         self._running = True
         self._thread = threading.Thread(target=self._read, name="can-reader", daemon=True)
         self._thread.start()

@@ -207,52 +207,57 @@ class CanSegment:
             self.ctx.call_at(max(t, self._busy_until), self._arbitrate)
 
     def _arbitrate(self) -> None:
+        """Put pending frames on the wire in identifier order. The bus timeline is the model's own: a frame
+        starts when the bus went idle (or when it was queued), not when a late wall-clock wake-up looks at it,
+        and frames whose end is already past are delivered at once (the hub catches up instead of starving
+        low-priority identifiers)."""
         now = self.ctx.now_ns()
-        ready = [p for p in self._pending if p[2] <= now]
-        if not ready:
-            self._arbitration_armed = bool(self._pending)
-            if self._pending:
-                self.ctx.call_at(min(p[2] for p in self._pending), self._arbitrate)
-            return
-        winner = min(ready)
-        self.arbitrations_lost += len(ready) - 1
-        self._pending.remove(winner)
-        msg, node_id = winner[4], winner[3]
-        nbits = msg_bits(msg)
-        if msg.arbitration_id in self.faults.corrupt_ids:
-            # error frame, then the controller retransmits automatically
-            nbits_err = nbits // 2 + ERROR_FRAME_BITS
-            self._occupy(now, nbits_err)
-            self.error_frames += 1
-            self.faults.corrupt_ids.discard(msg.arbitration_id)
-            self._pending.append(winner)
-            self.ctx.call_at(self._busy_until, self._arbitrate)
-            return
-        self._occupy(now, nbits)
-        self.ctx.call_at(self._busy_until, self._deliver, node_id, msg)
+        while self._pending:
+            start = max(self._busy_until, min(p[2] for p in self._pending))
+            if start > now:
+                self.ctx.call_at(start, self._arbitrate)
+                return
+            ready = [p for p in self._pending if p[2] <= start]
+            winner = min(ready)
+            self.arbitrations_lost += len(ready) - 1
+            self._pending.remove(winner)
+            msg, node_id = winner[4], winner[3]
+            nbits = msg_bits(msg)
+            if msg.arbitration_id in self.faults.corrupt_ids:
+                # an error frame destroys it half-way; the controller retransmits automatically
+                self._occupy(start, nbits // 2 + ERROR_FRAME_BITS)
+                self.error_frames += 1
+                self.faults.corrupt_ids.discard(msg.arbitration_id)
+                self._pending.append(winner)
+                continue
+            self._occupy(start, nbits)
+            if self._busy_until > now:
+                self.ctx.call_at(self._busy_until, self._frame_end, node_id, msg)
+                return
+            self._deliver(node_id, msg, self._busy_until)
+        self._arbitration_armed = False
 
-    def _occupy(self, now: int, nbits: int) -> None:
+    def _occupy(self, start: int, nbits: int) -> None:
         duration = nbits * 1_000_000_000 // self.bitrate
-        self._busy_until = now + duration
+        self._busy_until = start + duration
         self.bits += nbits
         self.busy_ns += duration
 
-    def _deliver(self, sender: int, msg: can.Message) -> None:
-        now = self.ctx.now_ns()
+    def _frame_end(self, sender: int, msg: can.Message) -> None:
+        self._deliver(sender, msg, self._busy_until)
+        self._arbitrate()
+
+    def _deliver(self, sender: int, msg: can.Message, t_end: int) -> None:
         if msg.arbitration_id in self.faults.drop_ids:
             self.dropped += 1
-        else:
-            self.frames += 1
-            out = can.Message(timestamp=now / 1e9, arbitration_id=msg.arbitration_id, data=msg.data, dlc=msg.dlc,
-                              is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                              channel=self.name)
-            for node_id, (deliver, own) in list(self._nodes.items()):
-                if node_id != sender or own:
-                    deliver(out)
-        if self._pending:
-            self.ctx.call_at(now, self._arbitrate)
-        else:
-            self._arbitration_armed = False
+            return
+        self.frames += 1
+        out = can.Message(timestamp=t_end / 1e9, arbitration_id=msg.arbitration_id, data=msg.data, dlc=msg.dlc,
+                          is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                          channel=self.name)
+        for node_id, (deliver, own) in list(self._nodes.items()):
+            if node_id != sender or own:
+                deliver(out)
 
     def load(self) -> float:
         elapsed = self.ctx.now_ns() - self.t_start
