@@ -1,0 +1,26 @@
+import os
+import socket
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIO = ROOT / "scenarios" / "wrist_point_to_point.toml"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def rig_scenario(tmp_path):
+    """The point-to-point scenario on free loopback ports (so tests never collide with a running rig)."""
+    zport, cport = free_port(), free_port()
+    text = SCENARIO.read_text().replace('channel = "127.0.0.1:29536"', f'channel = "127.0.0.1:{cport}"')
+    text += f'\n[zenoh]\nendpoint = "tcp/127.0.0.1:{zport}"\n'
+    path = tmp_path / "scenario.toml"
+    path.write_text(text)
+    return path

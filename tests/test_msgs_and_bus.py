@@ -1,0 +1,91 @@
+"""Schemas against an independent CDR decoder, and the CAN bit timing against the reference tables."""
+import math
+
+import can
+import pytest
+from mcap_ros2._dynamic import generate_dynamic
+
+from rig import msgs, topics
+from rig.runtime import DeterministicExecutor
+from rig.vcan import frame_bits, nominal_bits, worst_case_bits
+
+
+@pytest.mark.parametrize("mt", list(msgs.ALL.values()), ids=lambda m: m.short_name)
+def test_cdr_payload_decodes_with_mcap_ros2(mt):
+    values = {}
+    for name, ftype in mt.fields:
+        values[name] = {"string": "wrist", "float64": 1.25, "bool": True, "string[]": ["a", "bc"],
+                        "float64[]": [0.5, -2.0]}.get(ftype, 7)
+    msg = mt(**values)
+    payload = mt.encode(msg)
+    oracle = generate_dynamic(mt.name, mt.schema_text)[mt.name](payload)
+    for name, _ in mt.fields:
+        assert getattr(oracle, name) == values[name], name
+    assert mt.decode(payload) == msg
+    assert msgs.stamp_of(payload) == 7
+
+
+def test_malformed_payload_is_a_schema_error():
+    good = msgs.JointState.encode(msgs.JointState(name="wrist"))
+    for bad in (b"", good[:-3], b"\x00\x00\x00\x00" + good[4:], good + b"\x00" * 8):
+        with pytest.raises(msgs.SchemaError):
+            msgs.JointState.decode(bad)
+
+
+def test_every_topic_maps_to_its_type():
+    assert topics.msgtype_for_key("nancy/r/joint/wrist/state") is msgs.JointState
+    assert topics.msgtype_for_key("nancy/r/wrench/wrist_ft") is msgs.Wrench
+    with pytest.raises(KeyError):
+        topics.msgtype_for_key("nancy/r/nothing/here")
+
+
+def _bits_by_hand(arb_id: int, data: bytes) -> int:
+    """Independent bit-level oracle: build the frame bit by bit, CRC-15 bitwise, count stuff bits."""
+    bits = [0] + [(arb_id >> i) & 1 for i in range(10, -1, -1)] + [0, 0, 0]
+    bits += [(len(data) >> i) & 1 for i in range(3, -1, -1)]
+    for byte in data:
+        bits += [(byte >> i) & 1 for i in range(7, -1, -1)]
+    crc = 0
+    for b in bits:
+        nxt = ((crc >> 14) & 1) ^ b
+        crc = (crc << 1) & 0x7FFF
+        if nxt:
+            crc ^= 0x4599
+    bits += [(crc >> i) & 1 for i in range(14, -1, -1)]
+    stuffed, run, last = 0, 0, None
+    for b in bits:
+        run = run + 1 if b == last else 1
+        last = b
+        if run == 5:
+            stuffed += 1
+            last, run = 1 - b, 1
+    return len(bits) + stuffed + 13
+
+
+@pytest.mark.parametrize("arb_id,data", [(0x080, b""), (0x701, b"\x05"), (0x181, bytes(8)), (0x181, b"\xff" * 8),
+                                         (0x201, b"\x0f\x00\x10\x27\x00\x00\x00\x00"), (0x7F0, b"\x00\x01\x80\x00\x7f\xff\x12\x34")])
+def test_frame_bits_match_bit_level_oracle_and_bounds(arb_id, data):
+    n = frame_bits(arb_id, len(data), data)
+    assert n == _bits_by_hand(arb_id, data)
+    assert nominal_bits(len(data)) <= n <= worst_case_bits(len(data))
+    assert nominal_bits(8) == 111 and worst_case_bits(8) == 135 and worst_case_bits(0) == 55  # epos2.md §4
+
+
+def test_segment_arbitration_order_timing_and_load():
+    ex = DeterministicExecutor()
+    a, b, listener = ex.can("can0"), ex.can("can0"), ex.can("can0")
+    got = []
+    listener.on_frame(lambda m: got.append((m.arbitration_id, round(m.timestamp * 1e9))))
+    frames = [can.Message(arbitration_id=i, data=bytes(8), is_extended_id=False) for i in (0x300, 0x100, 0x200)]
+    ex.call_at(1000, lambda: (a.send(frames[0]), b.send(frames[1]), a.send(frames[2])))
+    ex.run(10_000_000)
+    # three frames queued at the same instant contend: lowest identifier first, one after the other
+    assert [g[0] for g in got] == [0x100, 0x200, 0x300]
+    seg = ex.segments["can0"]
+    t = 1000
+    for (arb, t_end), f in zip(got, [frames[1], frames[2], frames[0]]):
+        t += frame_bits(f.arbitration_id, 8, bytes(8)) * 1000  # 1 us per bit at 1 Mbit/s
+        assert t_end == t
+    assert seg.frames == 3 and seg.arbitrations_lost == 2 + 1
+    assert math.isclose(seg.busy_ns, t - 1000)
+    assert 0 < seg.load() < 1
