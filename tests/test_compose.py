@@ -1,0 +1,33 @@
+"""docker-compose.yml runs the launcher's services with the launcher's commands; the image's entrypoint exists."""
+import shlex
+
+import yaml
+
+from rig import launcher
+from tests.conftest import ROOT
+
+
+def test_compose_services_match_the_launcher():
+    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+    services = compose["services"]
+    assert "zenoh" in services and services["zenoh"]["image"].startswith("eclipse/zenoh")
+    rig_services = set(launcher.SERVICES) - {"router"}
+    assert set(services) - {"zenoh"} == rig_services
+    for name in rig_services:
+        cmd = services[name]["command"]
+        argv = shlex.split(cmd) if isinstance(cmd, str) else list(cmd)
+        want = launcher.service_argv(name, "scenarios/wrist_point_to_point.toml", "zero_force", "logs/compose.mcap",
+                                     zenoh="tcp/zenoh:7447", can_channel="canbus:29536",
+                                     listen="0.0.0.0:29536" if name == "canbus" else None,
+                                     program=())  # the image's ENTRYPOINT is `rig`
+        assert argv == want, name
+
+
+def test_dockerfile_entrypoint_exists():
+    text = (ROOT / "Dockerfile").read_text()
+    assert 'ENTRYPOINT ["rig"]' in text
+    import tomllib
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts["rig"] == "rig.cli:main"
+    from rig.cli import main
+    assert callable(main)

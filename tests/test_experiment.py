@@ -1,0 +1,61 @@
+"""Deterministic executor end to end: byte-identical payloads for the same seed, the thesis's claim, CLI errors."""
+import subprocess
+import sys
+
+from rig.experiment import run_deterministic, score
+from rig.mcaplog import read_log
+from rig.scenario import load
+from tests.conftest import ROOT, SCENARIO
+
+
+def _payloads(path):
+    messages, truncated = read_log(path)
+    assert not truncated
+    return [(m.topic, m.publish_time, m.data) for m in messages]
+
+
+def test_same_scenario_and_seed_give_identical_payloads(tmp_path):
+    scn = load(SCENARIO)
+    scn.duration = 2.5
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    run_deterministic(scn, "zero_force", a)
+    run_deterministic(scn, "zero_force", b)
+    pa, pb = _payloads(a), _payloads(b)
+    assert len(pa) > 10_000
+    assert pa == pb
+    scn.seed = 2
+    c = tmp_path / "c.mcap"
+    run_deterministic(scn, "zero_force", c)
+    assert _payloads(c) != pa  # the seed reaches the sensor noise
+
+
+def test_zero_force_regulation_needs_less_rms_torque_than_impedance(tmp_path):
+    scn = load(SCENARIO)
+    m = {}
+    for law in ("impedance", "zero_force"):
+        log = tmp_path / f"{law}.mcap"
+        run_deterministic(scn, law, log)
+        m[law] = score(log, scn, law)
+    assert m["zero_force"].rms_torque < m["impedance"].rms_torque     # thesis Figs. 6.13-6.14
+    for law in m:
+        assert m[law].final_error < 0.01                               # both reach the target
+        assert m[law].peak_torque < 1.0
+
+
+def test_cli_reports_bad_scenario_in_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('duration = 5\n[human]\nprofile = "circle"\n')
+    for path in (bad, tmp_path / "missing.toml"):
+        r = subprocess.run([sys.executable, "-m", "rig", "run", str(path)], capture_output=True, text=True, cwd=ROOT)
+        assert r.returncode == 2
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error:") and "Traceback" not in r.stderr
+    assert "circle" in subprocess.run([sys.executable, "-m", "rig", "run", str(bad)], capture_output=True, text=True,
+                                      cwd=ROOT).stderr
+
+
+def test_cli_help_lists_commands():
+    r = subprocess.run([sys.executable, "-m", "rig", "--help"], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0
+    for cmd in ("run", "demo", "service", "report", "log", "bench"):
+        assert cmd in r.stdout

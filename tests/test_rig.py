@@ -1,0 +1,84 @@
+"""The rig executor: real processes, zenoh on loopback, the virtual CAN across processes. Every process started
+here is stopped by PID (RigProcesses.stop), also when the test fails."""
+import os
+import signal
+import threading
+import time
+
+import canopen
+import pytest
+
+from rig import epos2 as E
+from rig import msgs, topics
+from rig.launcher import RigProcesses
+from rig.mcaplog import read_log
+from rig.scenario import load
+from rig.transport import ZenohTransport
+
+
+def _wait(pred, timeout, what):
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def test_outside_canopen_master_and_zenoh_subscriber_join_a_running_rig(rig_scenario, tmp_path):
+    scn = load(rig_scenario)
+    with RigProcesses(scn, "impedance", tmp_path / "rig.mcap") as rig:
+        sub = ZenohTransport(scn.zenoh_endpoint)
+        states = []
+        sub.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint="wrist"), lambda k, p: states.append(p))
+        try:
+            _wait(lambda: len(states) > 50, 30, "joint states over zenoh")
+            js = msgs.JointState.decode(states[-1])
+            assert js.name == "wrist" and E.sw_state(js.statusword) == E.SW_OPERATION_ENABLED
+            network = canopen.Network()
+            network.connect(interface="rigcan", channel=scn.bus.channel)
+            try:
+                node = network.add_node(1, str(E.EDS_PATH))
+                seen = {"sync": 0, "tpdo1": 0}
+                network.subscribe(0x80, lambda *a: seen.__setitem__("sync", seen["sync"] + 1))
+                network.subscribe(0x181, lambda *a: seen.__setitem__("tpdo1", seen["tpdo1"] + 1))
+                assert node.sdo[0x1000].raw == E.DEVICE_TYPE
+                assert node.sdo[0x1018][1].raw == E.VENDOR_ID
+                assert node.sdo[0x1018][2].raw == E.PRODUCT_CODE
+                assert node.sdo[0x1008].raw == "EPOS2 70/10"   # segmented upload
+                time.sleep(0.5)
+                assert seen["sync"] > 100 and seen["tpdo1"] > 100
+            finally:
+                network.disconnect()
+        finally:
+            sub.close()
+        assert all(rig.alive().values())
+
+
+def test_recorder_killed_with_sigkill_loses_at_most_the_last_flush(rig_scenario, tmp_path):
+    scn = load(rig_scenario)
+    log = tmp_path / "killed.mcap"
+    with RigProcesses(scn, "impedance", log, services=("router", "canbus", "recorder", "sim")) as rig:
+        sub = ZenohTransport(scn.zenoh_endpoint)
+        truth = []
+        sub.subscribe(topics.key(scn.rig_id, topics.TRUTH, joint="wrist"),
+                      lambda k, p: truth.append((time.time_ns(), p)))
+        try:
+            _wait(lambda: len(truth) > 1500, 30, "truth messages")
+            rec = rig.procs["recorder"]
+            t_kill = time.time_ns()
+            os.kill(rec.pid, signal.SIGKILL)
+            rec.wait(5)
+        finally:
+            sub.close()
+    messages, truncated = read_log(log)
+    assert truncated
+    got = [m.data for m in messages if m.topic.endswith("truth/wrist")]
+    sent = [p for _, p in truth]
+    index = {p: i for i, p in enumerate(sent)}
+    first = next(i for i, p in enumerate(got) if p in index)  # the recorder started before this subscriber
+    got = got[first:]
+    start = index[got[0]]
+    assert sent[start:start + len(got)] == got  # every recorded message, unchanged and in order
+    lost_window_ns = int((scn.flush_interval + 0.15) * 1e9)  # one flush interval plus delivery slack
+    must_have = [p for t, p in truth[start:] if t < t_kill - lost_window_ns]
+    assert len(got) >= len(must_have) > 500
