@@ -1,0 +1,90 @@
+"""Benchmarks (`rig bench`): numbers, measured in this run, as ratios where they compare.
+
+1. Deterministic executor speed as a multiple of real time (point-to-point scenario, zero-force law).
+2. Rig executor at a 1 ms and a 2 ms control period: achieved control rate (commands the driver applied per
+   second, against the SYNC rate), sensor-to-command latency p50/p99 (driver publishes the sensor set of a
+   cycle -> driver receives the command answering it), SYNC period p50/p99, missed cycles, CAN bus load,
+   and the peak RSS (VmHWM) of every process.
+"""
+from __future__ import annotations
+
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+from rig import topics
+from rig.cli import DEFAULT_SCENARIO
+from rig.mcaplog import read_log
+
+
+def _vmhwm_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1])
+    return -1
+
+
+def deterministic_speed(seconds: float) -> float:
+    from rig.experiment import run_deterministic
+    from rig.scenario import load
+    scn = load(DEFAULT_SCENARIO)
+    scn.duration = seconds
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        run_deterministic(scn, "zero_force", Path(d) / "b.mcap")
+        wall = time.perf_counter() - t
+    return (seconds + 1.0) / wall
+
+
+def rig_run(period_s: float, seconds: float) -> dict:
+    from rig.launcher import RigProcesses
+    from rig.scenario import load
+    from rig.transport import ZenohTransport
+    scn = load(DEFAULT_SCENARIO)
+    scn.period = scn.driver.period_s = period_s
+    with tempfile.TemporaryDirectory() as d:
+        text = DEFAULT_SCENARIO.read_text().replace("period = 0.001", f"period = {period_s}")
+        path = Path(d) / "bench.toml"
+        path.write_text(text)
+        scn.path = path
+        log = Path(d) / "bench.mcap"
+        with RigProcesses(scn, "zero_force", log) as rig:
+            watch = ZenohTransport(scn.zenoh_endpoint)
+            seen = []
+            watch.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint="wrist"), lambda k, p: seen.append(1))
+            deadline = time.monotonic() + 30
+            while not seen and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(seconds)
+            watch.close()
+            rss = {name: _vmhwm_kib(p.pid) / 1024 for name, p in rig.procs.items()}
+        messages, _ = read_log(log)
+    k_status = topics.key(scn.rig_id, topics.DRIVER_STATUS)
+    k_cmd = topics.key(scn.rig_id, topics.COMMAND, joint="wrist")
+    k_can = topics.key(scn.rig_id, topics.CAN_STATS)
+    status = [m.decode() for m in messages if m.topic == k_status][-1]
+    cmds = [m.log_time for m in messages if m.topic == k_cmd]
+    can = [m.decode() for m in messages if m.topic == k_can]
+    span = (cmds[-1] - cmds[0]) / 1e9 if len(cmds) > 1 else float("nan")
+    return {"period_ms": period_s * 1e3, "command_rate_hz": (len(cmds) - 1) / span if span else 0.0,
+            "sync_rate_hz": 1e6 / status.period_p50_us if status.period_p50_us else 0.0,
+            "latency_p50_ms": status.latency_p50_us / 1e3, "latency_p99_ms": status.latency_p99_us / 1e3,
+            "period_p50_ms": status.period_p50_us / 1e3, "period_p99_ms": status.period_p99_us / 1e3,
+            "missed": status.missed_cycles, "cycles": status.cycles, "stale": status.stale_commands,
+            "bus_load": can[-1].load if can else float("nan"), "rss_mib": rss}
+
+
+def main(quick: bool = False) -> int:
+    print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
+    speed = deterministic_speed(2.0 if quick else 6.0)
+    print(f"deterministic executor: {speed:.2f} x real time (point-to-point, zero-force, 1 kHz control, 1 kHz physics)")
+    for period in (0.001, 0.002):
+        r = rig_run(period, 4.0 if quick else 10.0)
+        print(f"rig executor, {r['period_ms']:.0f} ms period: commands applied {r['command_rate_hz']:.0f} Hz = "
+              f"{r['command_rate_hz'] * r['period_ms'] / 1e3:.2f} of the SYNC rate; "
+              f"sensor-to-command latency p50 {r['latency_p50_ms']:.2f} ms, p99 {r['latency_p99_ms']:.2f} ms; "
+              f"SYNC period p50 {r['period_p50_ms']:.3f} ms, p99 {r['period_p99_ms']:.3f} ms; "
+              f"missed cycles {r['missed']}/{r['cycles']}; stale commands {r['stale']}; CAN load {r['bus_load']:.2f}")
+        print("  peak RSS MiB: " + ", ".join(f"{n} {v:.0f}" for n, v in r["rss_mib"].items()))
+    return 0
