@@ -75,7 +75,6 @@ class DriverConfig:
 RPDO1 = [(0x6040, 0, 16), (0x2062, 0, 32), (0x2030, 0, 16)]
 TPDO1 = [(0x6041, 0, 16), (0x6064, 0, 32), (0x6078, 0, 16)]
 TPDO2 = [(0x606C, 0, 32), (0x6061, 0, 8)]
-_TP1 = struct.Struct("<HiH")
 _TP1S = struct.Struct("<Hih")
 _TP2 = struct.Struct("<ib")
 _RP1 = struct.Struct("<Hih")
@@ -116,7 +115,6 @@ class Driver(Component):
         self._periods: list[float] = []
         self._last_sync_send = None
         self._seq = None
-        self._events_sent = {}
         self.error: Exception | None = None
 
     # -- set-up ---------------------------------------------------------------------------------
@@ -267,9 +265,8 @@ class Driver(Component):
         self.ctx.publish(self.k_state, js)
         self.ctx.publish(self.k_wrench, wr)
         self._published[self._sync_ns] = self.ctx.now_ns()
-        if len(self._published) > 64:
-            for k in sorted(self._published)[:-32]:
-                del self._published[k]
+        if len(self._published) > 64:  # stamps arrive in order: drop the oldest (dicts keep insertion order)
+            del self._published[next(iter(self._published))]
 
     # -- commands and limits -----------------------------------------------------------------------
     def _reject(self, counter: str, text: str):

@@ -22,14 +22,15 @@ def _scenario(path):
 
 
 def cmd_run(args) -> int:
+    from control.laws import LAWS
     from rig.experiment import Metrics, log_path_for, plot, run_deterministic, score
     scn = _scenario(args.scenario)
     laws = args.law or scn.laws
     out = Path(args.out)
     logs = {}
     for law in laws:
-        if law not in scn.laws and law not in __import__("control.laws", fromlist=["LAWS"]).LAWS:
-            raise RigError(f"unknown law {law!r}")
+        if law not in LAWS:
+            raise RigError(f"unknown law {law!r} (known: {', '.join(LAWS)})")
         log = log_path_for(scn, law, args.executor, out)
         t = time.perf_counter()
         if args.executor == "deterministic":

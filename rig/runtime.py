@@ -278,7 +278,6 @@ class RealtimeRunner(Context):
         self._can_ports: dict = {}
         self.components: list[Component] = []
         self._stop = threading.Event()
-        self.late_ns: list[int] = []
 
     def now_ns(self) -> int:
         return self.clock.now_ns()
@@ -326,7 +325,6 @@ class RealtimeRunner(Context):
             while heap and heap[0][0] <= now:
                 t, _, timer, fn, args = heapq.heappop(heap)
                 if not timer.cancelled:
-                    self.late_ns.append(now - t) if len(self.late_ns) < 1_000_000 else None
                     fn(*args)
                 now = self.clock.now_ns()
             deadline = heap[0][0] if heap else now + 50_000_000
