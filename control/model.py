@@ -1,0 +1,122 @@
+"""The controller's robot model, built with Pinocchio from the plant's MJCF file (the same file MuJoCo simulates).
+
+As in Pinocchio itself, a constant `pin.Model` is kept apart from a mutable `pin.Data` workspace, and the
+quantities the thesis's laws need are plain functions over (model, data): M(q), C(q, q')v, G(q), the
+end-effector Jacobian, and the Slotine-Li regressor Y(q, q', q_r', q_r'') of Property 3, (2.5)/(2.19).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from sim.arms import mjcf_path
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """Constant part: the Pinocchio model, the end-effector frame and the rows of the task space."""
+    pin_model: pin.Model
+    ee_frame: int
+    task_rows: tuple[int, ...]   # rows of the LOCAL_WORLD_ALIGNED 6xN Jacobian that span the task space
+    name: str
+
+    @property
+    def nv(self) -> int:
+        return self.pin_model.nv
+
+    def data(self) -> pin.Data:
+        return self.pin_model.createData()
+
+    @property
+    def n_params(self) -> int:
+        """Length of the regressor's parameter vector: 10 inertial parameters per body plus armature per joint."""
+        return 10 * (self.pin_model.njoints - 1) + self.nv
+
+
+EE_SITE = {"wrist": "ft_sensor"}
+
+
+def load(name: str, path: Path | None = None, gravity=(0.0, 0.0, -9.81)) -> RobotModel:
+    """The Pinocchio model of a plant from its MJCF; Pinocchio ignores <option gravity> (control.md §2.1), so
+    gravity is set here. Planar plants use the x-y rows of the Jacobian, the others all six."""
+    m = pin.buildModelFromMJCF(str(path or mjcf_path(name)))
+    m.gravity = pin.Motion(np.array(gravity, float), np.zeros(3))
+    site = EE_SITE.get(name, "ee")
+    ee = m.getFrameId(site)
+    if ee >= m.nframes:
+        raise ValueError(f"{name}: the MJCF has no site {site!r} for the end-effector frame")
+    rows = (0, 1) if name.startswith("planar2") else (5,) if name == "wrist" else tuple(range(6))
+    return RobotModel(m, ee, rows, name)
+
+
+def mass_matrix(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
+    """M(q) of (2.4), rotor armature included; crba fills the upper triangle only."""
+    M = pin.crba(rm.pin_model, d, np.asarray(q, float))
+    return np.triu(M) + np.triu(M, 1).T
+
+
+def bias(rm: RobotModel, d: pin.Data, q, v) -> np.ndarray:
+    """C(q, q')q' + G(q)."""
+    return pin.nonLinearEffects(rm.pin_model, d, np.asarray(q, float), np.asarray(v, float))
+
+
+def coriolis(rm: RobotModel, d: pin.Data, q, v) -> np.ndarray:
+    """C(q, q') in the Christoffel form (so M' - 2C is skew-symmetric, Property 2)."""
+    return pin.computeCoriolisMatrix(rm.pin_model, d, np.asarray(q, float), np.asarray(v, float)).copy()
+
+
+def gravity(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
+    """G(q)."""
+    return pin.computeGeneralizedGravity(rm.pin_model, d, np.asarray(q, float)).copy()
+
+
+def jacobian(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
+    """J(q) of (2.2): end-effector Jacobian in the world-aligned frame, task rows only."""
+    return jacobian_full(rm, d, q)[list(rm.task_rows)]
+
+
+def jacobian_full(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
+    J = pin.computeFrameJacobian(rm.pin_model, d, np.asarray(q, float), rm.ee_frame, pin.LOCAL_WORLD_ALIGNED)
+    return np.array(J).reshape(6, rm.nv)  # a 1-DOF model comes back as a vector
+
+
+def ee_position(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
+    """phi(q) of (2.1): the end-effector position (task rows of the translation for planar plants)."""
+    pin.framesForwardKinematics(rm.pin_model, d, np.asarray(q, float))
+    p = d.oMf[rm.ee_frame].translation
+    return p[list(rm.task_rows)].copy() if max(rm.task_rows) < 3 else p.copy()
+
+
+def jacobian_dot_times_v(rm: RobotModel, d: pin.Data, q, v) -> np.ndarray:
+    """J'(q, q') q' (task rows), for x'' = J q'' + J' q' of (2.3)."""
+    q, v = np.asarray(q, float), np.asarray(v, float)
+    pin.forwardKinematics(rm.pin_model, d, q, v, np.zeros_like(v))
+    a = pin.getFrameClassicalAcceleration(rm.pin_model, d, rm.ee_frame, pin.LOCAL_WORLD_ALIGNED)
+    return np.concatenate([a.linear, a.angular])[list(rm.task_rows)]
+
+
+def true_parameters(rm: RobotModel) -> np.ndarray:
+    """theta of (2.5): per body [m, m c, I about the joint origin] (Pinocchio's order) and then the armature."""
+    m = rm.pin_model
+    inertial = [m.inertias[j].toDynamicParameters() for j in range(1, m.njoints)]
+    return np.concatenate(inertial + [np.asarray(m.armature, float)])
+
+
+def slotine_li_regressor(rm: RobotModel, d: pin.Data, q, v, v_r, a_r) -> np.ndarray:
+    """Y with Y theta = M(q) q_r'' + C(q, q') q_r' + G(q) (Property 3 in the form (2.19) uses).
+
+    Pinocchio's regressor gives Y(q, v, a) theta = M a + C(q, v) v + G. The Christoffel C satisfies
+    C(q, v) w = C(q, w) v, so C(q, q') q_r' = [h(q, q'+q_r') - h(q, q'-q_r')] / 4 with h(q, v) = C(q, v) v;
+    hence Y = Y(q, 0, q_r'') + [Y(q, q'+q_r', 0) - Y(q, q'-q_r', 0)] / 4 (gravity cancels in the difference).
+    The last nv columns carry the armature: diag(q_r'').
+    """
+    m = rm.pin_model
+    q, v, v_r, a_r = (np.asarray(x, float) for x in (q, v, v_r, a_r))
+    z = np.zeros(m.nv)
+    y_ma = pin.computeJointTorqueRegressor(m, d, q, z, a_r).copy()
+    y_p = pin.computeJointTorqueRegressor(m, d, q, v + v_r, z).copy()
+    y_m = pin.computeJointTorqueRegressor(m, d, q, v - v_r, z)
+    return np.hstack([y_ma + (y_p - y_m) / 4.0, np.diag(a_r)])

@@ -1,0 +1,86 @@
+"""The plants: Pinocchio (controller side) and MuJoCo (simulator) agree on M, C q', G and J at random states,
+the PUMA560 matches Corke's published gravity load, the regressor reproduces the dynamics, and the shipped
+MJCF files are what sim/arms.py generates."""
+import mujoco
+import numpy as np
+import pytest
+
+from control import model as cm
+from sim import arms
+
+PLANTS = sorted(arms.plants())
+
+
+def _rel(a, b):
+    return float(np.abs(a - b).max() / max(1.0, float(np.abs(b).max())))
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_pinocchio_agrees_with_mujoco(name):
+    mm = mujoco.MjModel.from_xml_path(str(arms.mjcf_path(name)))
+    md = mujoco.MjData(mm)
+    rm = cm.load(name)
+    d = rm.data()
+    site = mm.site(cm.EE_SITE.get(name, "ee")).id
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        q, v = rng.uniform(-np.pi, np.pi, mm.nq), rng.uniform(-3, 3, mm.nv)
+        md.qpos[:], md.qvel[:] = q, v
+        mujoco.mj_forward(mm, md)
+        m_mj = np.zeros((mm.nv, mm.nv))
+        mujoco.mj_fullM(mm, md, m_mj)
+        assert _rel(cm.mass_matrix(rm, d, q), m_mj) < 1e-9
+        md.qvel[:] = 0
+        mujoco.mj_forward(mm, md)
+        g_mj = md.qfrc_bias.copy()
+        assert _rel(cm.gravity(rm, d, q), g_mj) < 1e-9
+        md.qvel[:] = v
+        mujoco.mj_forward(mm, md)
+        cv_mj = md.qfrc_bias - g_mj
+        assert _rel(cm.coriolis(rm, d, q, v) @ v, cv_mj) < 1e-9
+        jp, jr = np.zeros((3, mm.nv)), np.zeros((3, mm.nv))
+        mujoco.mj_jacSite(mm, md, jp, jr, site)
+        assert _rel(cm.jacobian_full(rm, d, q), np.vstack([jp, jr])) < 1e-9
+
+
+def test_puma560_gravity_load_matches_corke():
+    """RTB's gravload(qn) = [0, 31.6399, 6.0351, 0, 0.0283, 0] (control.md §3.2)."""
+    rm = cm.load("puma560")
+    g = cm.gravity(rm, rm.data(), [0, np.pi / 4, np.pi, 0, np.pi / 4, 0])
+    np.testing.assert_allclose(g, [0, 31.6399, 6.0351, 0, 0.0283, 0], atol=1e-4)
+
+
+@pytest.mark.parametrize("name", ["planar2_ch2", "puma560"])
+def test_slotine_li_regressor_reproduces_dynamics(name):
+    rm = cm.load(name)
+    d = rm.data()
+    theta = cm.true_parameters(rm)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q, v, v_r, a_r = (rng.uniform(-2, 2, rm.nv) for _ in range(4))
+        ref = cm.mass_matrix(rm, d, q) @ a_r + cm.coriolis(rm, d, q, v) @ v_r + cm.gravity(rm, d, q)
+        assert _rel(cm.slotine_li_regressor(rm, d, q, v, v_r, a_r) @ theta, ref) < 1e-9
+
+
+def test_planar_arm_mass_matrix_is_the_thesis_formula():
+    """(2.63): M11 = m1 lc1^2 + m2 (l1^2 + lc2^2 + 2 l1 lc2 c2) + i1 + i2, M12 = m2 (lc2^2 + l1 lc2 c2) + i2,
+    M22 = m2 lc2^2 + i2, and G = 0 in the horizontal plane."""
+    p = arms.PLANAR_ARMS["planar2_ch2"]
+    rm = cm.load("planar2_ch2")
+    q = np.array([0.3, 1.1])
+    c2 = np.cos(q[1])
+    m11 = p.m * p.l_c ** 2 + p.m * (p.l ** 2 + p.l_c ** 2 + 2 * p.l * p.l_c * c2) + 2 * p.i
+    m12 = p.m * (p.l_c ** 2 + p.l * p.l_c * c2) + p.i
+    m22 = p.m * p.l_c ** 2 + p.i
+    np.testing.assert_allclose(cm.mass_matrix(rm, rm.data(), q), [[m11, m12], [m12, m22]], rtol=1e-12)
+    np.testing.assert_allclose(cm.gravity(rm, rm.data(), q), 0, atol=1e-12)
+
+
+def test_shipped_models_match_generator():
+    for name, text in arms.plants().items():
+        assert arms.mjcf_path(name).read_text() == text, f"sim/models/{name}.xml is stale: run python -m sim.arms"
+
+
+def test_unknown_plant_is_a_clear_error():
+    with pytest.raises(FileNotFoundError, match="known plants"):
+        arms.mjcf_path("puma600")
