@@ -103,14 +103,87 @@ def smooth_sign(v: float, eps: float) -> float:
     return math.tanh(v / eps)
 
 
+class ConstantIntention:
+    """x_h_hat' = -gamma f of (6.8): the point-to-point estimate (Assumption 5), explicit Euler."""
+
+    def __init__(self, gamma: float, x_start: float):
+        self.gamma, self.x_h_hat = gamma, x_start
+
+    def value(self, t: float, r: np.ndarray) -> float:
+        return self.x_h_hat
+
+    def update(self, t: float, r: np.ndarray, f: float, gain: float, dt: float) -> None:
+        self.x_h_hat += -gain * f * dt
+
+
+class PeriodicIntention:
+    """x_h_hat(t) = x_h_hat(t - T) - gamma f(t) of (6.14) with a known period T (Assumption 6).
+
+    Choice: (6.14) sets x_h_hat(t) = 0 for t < 0, which would pull the arm to the origin of the task frame in
+    the first period; we start from the first measured position instead (the origin moved to x(0))."""
+
+    def __init__(self, gamma: float, x_start: float, period: float, dt: float):
+        if period <= 0:
+            raise ValueError(f"periodic learning (6.14) needs a period T > 0, got {period}")
+        self.gamma, self.period, self.dt = gamma, period, dt
+        self.table = np.full(max(1, int(round(period / dt))), x_start)
+        self.t0 = None
+
+    def _slot(self, t: float) -> int:
+        if self.t0 is None:
+            self.t0 = t
+        return int(round((t - self.t0) / self.dt)) % len(self.table)
+
+    def value(self, t: float, r: np.ndarray) -> float:
+        return float(self.table[self._slot(t)])
+
+    def update(self, t: float, r: np.ndarray, f: float, gain: float, dt: float) -> None:
+        # gain is gamma, or 0 inside the dead-band of Remark 26
+        self.table[self._slot(t)] -= gain * f
+
+
+class RBFIntention:
+    """x_h_hat = sum_i w_i s_i(r) - sgn(f) eps, w_i' = -alpha s_i f, s_i(r) = exp(-||r - mu_i||^2 / eta_i^2) with
+    r = [f, x, x'] ((5.3), (5.8)-(5.9); with eps > 0 the NN law (6.24) of the non-periodic case).
+
+    Choice: the thesis starts from w_i(0) unspecified; we set w_i(0) so that x_h_hat = x at the first sample
+    (the robot's rest position is where it starts, as with the adaptive laws)."""
+
+    def __init__(self, gamma: float, x_start: float, nodes: int = 10, center: float = 0.0, width: float = 20.0,
+                 eps: float = 0.0, sign_eps: float = 0.05):
+        if nodes < 1 or width <= 0:
+            raise ValueError(f"RBF needs nodes >= 1 and a positive width (got {nodes}, {width})")
+        self.gamma, self.eps, self.sign_eps = gamma, eps, sign_eps
+        self.mu = np.full((nodes, 3), center)
+        self.width = width
+        self.w = None
+        self.x_start = x_start
+        self._f = 0.0
+
+    def s(self, r: np.ndarray) -> np.ndarray:
+        return np.exp(-((r[None, :] - self.mu) ** 2).sum(axis=1) / self.width ** 2)
+
+    def value(self, t: float, r: np.ndarray) -> float:
+        s = self.s(r)
+        if self.w is None:
+            self.w = np.full(len(s), self.x_start / s.sum())
+        return float(self.w @ s) - smooth_sign(r[0], self.sign_eps) * self.eps
+
+    def update(self, t: float, r: np.ndarray, f: float, gain: float, dt: float) -> None:
+        self.w += -gain * self.s(r) * f * dt
+
+
+INTENTIONS = ("constant", "periodic", "rbf")
+
+
 @dataclass
 class ZeroForceAdaptive:
-    """Adaptive zero-force regulation for point-to-point movement (6.4)-(6.8), Theorem 7.
-
-    Rest position (6.4): x_0 = f' + x_h_hat - C_h_hat x' + x_delta, x_delta (6.5) = b1 sgn(x f) x + b2 sgn(x' f) x',
-    updating law (6.8): x_h_hat' = -g f, C_h_hat' = -g x' f, b1' = -g sgn(x f) x f, b2' = -g sgn(x' f) x' f,
-    on the position-based inner loop (6.28)-(6.30): x_d = x_0 - f'. Defaults: gamma = 0.06 (ch. 6.5, first case),
-    M_x = 0.01, C_x = 0.8, G_x = 0 as the baseline.
+    """Zero-force regulation (ch. 6): rest position (6.4) x_0 = f' + x_h_hat - C_h_hat x' + x_delta with
+    x_delta = b1 sgn(x f) x + b2 sgn(x' f) x' (6.5) and C_h_hat' = -g x' f, b1' = -g sgn(x f) x f,
+    b2' = -g sgn(x' f) x' f (6.8), on the position-based inner loop (6.28)-(6.30): x_d = x_0 - f'.
+    The intention estimate x_h_hat is one of: "constant" x_h_hat' = -g f (6.8), point-to-point, Theorem 7;
+    "periodic" x_h_hat(t) = x_h_hat(t - T) - g f (6.14), Theorem 8; "rbf" the NN law (6.24), Theorem 9.
+    Defaults: gamma = 0.06 (ch. 6.5, first case), M_x = 0.01, C_x = 0.8, G_x = 0 as the baseline.
 
     Choice (documented, `cancel_impedance`): with the f' term of (6.4) the impedance filter cancels exactly and
     x_d = x_h_hat - C_h_hat x' + x_delta, i.e. the wrist moves only as fast as gamma integrates f: with gamma = 0.06
@@ -118,7 +191,8 @@ class ZeroForceAdaptive:
     baseline (|f| = C_x x' = 0.4 N m), while Figs. 6.13-6.14 show a similar joint angle and a *smaller* torque than
     the baseline. We therefore default to the implementation of Fig. 6.1 as the experiment describes it (the adapted
     x_h_hat - C_h_hat x' + x_delta is the rest position fed to the impedance model, x_d = x_0 - f'), which keeps the
-    thesis's claim at the thesis's gamma; `cancel_impedance=True` gives (6.4) to the letter.
+    thesis's claim at the thesis's gamma; `cancel_impedance=True` gives (6.4) to the letter (the simulation study
+    of §6.4, where K_h = 50 N/m makes the literal law fast enough, uses it).
     Initial x_h_hat = the first measured x (the thesis: "rest position is 0" with the wrist at 0).
     """
     gamma: float = 0.06
@@ -130,21 +204,40 @@ class ZeroForceAdaptive:
     projection: bool = True
     velocity_filter_hz: float = 5.0
     cancel_impedance: bool = False
+    intention: str = "constant"
+    period: float = 4.0          # s, T of (6.14)
+    nodes: int = 10              # RBF (6.22)
+    rbf_center: float = 0.0
+    rbf_width: float = 20.0
+    rbf_eps: float = 0.001       # epsilon of (6.24)
     name: str = "zero_force"
 
     def __post_init__(self):
         if self.gamma <= 0:
             raise ValueError(f"gamma must be positive (6.8), got {self.gamma}")
+        if self.intention not in INTENTIONS:
+            raise ValueError(f"intention must be one of {', '.join(INTENTIONS)}, got {self.intention!r}")
         self.filter = ImpedanceFilter(self.M_x, self.C_x, self.G_x)
         self.reset()
 
     def reset(self):
         self.filter.reset()
-        self.x_h_hat = None
+        self.estimator = None
         self.C_h_hat = 0.0
         self.b1_hat = 0.0
         self.b2_hat = 0.0
         self.x_dot_f = 0.0
+
+    def _make_estimator(self, x: float, dt: float):
+        if self.intention == "periodic":
+            return PeriodicIntention(self.gamma, x, self.period, dt)
+        if self.intention == "rbf":
+            return RBFIntention(self.gamma, x, self.nodes, self.rbf_center, self.rbf_width, self.rbf_eps, self.sign_eps)
+        return ConstantIntention(self.gamma, x)
+
+    @property
+    def x_h_hat(self):
+        return None if self.estimator is None else self.estimator.value(self._t, self._r)
 
     def step(self, obs: Observation, dt: float) -> Output:
         # x' enters x_0 directly; the drive's quadcount velocity is coarse and one cycle late, so the regressor
@@ -154,18 +247,20 @@ class ZeroForceAdaptive:
         else:
             self.x_dot_f = obs.x_dot
         x, xd, f, g = obs.x, self.x_dot_f, obs.f, self.gamma
-        if self.x_h_hat is None:
-            self.x_h_hat = x
+        if self.estimator is None:
+            self.estimator = self._make_estimator(x, dt)
+        self._t, self._r = obs.t, np.array([f, x, xd])
+        x_h_hat = self.estimator.value(obs.t, self._r)
         s1 = smooth_sign(x * f, self.sign_eps)
         s2 = smooth_sign(xd * f, self.sign_eps)
         f_prime = self.filter.step(f, dt)
         x_delta = self.b1_hat * s1 * x + self.b2_hat * s2 * xd                       # (6.5)
-        x_0 = self.x_h_hat - self.C_h_hat * xd + x_delta + (f_prime if self.cancel_impedance else 0.0)  # (6.4)
+        x_0 = x_h_hat - self.C_h_hat * xd + x_delta + (f_prime if self.cancel_impedance else 0.0)  # (6.4)
         x_d = x_0 - f_prime                                                           # (6.29)
         if abs(f) < self.adapt_deadband:  # Remark 26: adaptation off once the force is small
             g = 0.0
         # (6.8), explicit Euler at the control period
-        self.x_h_hat += -g * f * dt
+        self.estimator.update(obs.t, self._r, f, g, dt)
         self.C_h_hat += -g * xd * f * dt
         self.b1_hat += -g * s1 * x * f * dt
         self.b2_hat += -g * s2 * xd * f * dt
@@ -174,11 +269,49 @@ class ZeroForceAdaptive:
             self.b1_hat = max(self.b1_hat, 0.0)
             self.b2_hat = max(self.b2_hat, 0.0)
         return Output(x_d=x_d, x_0=x_0, impedance_error=x_d - x,
-                      params={"x_h_hat": self.x_h_hat, "C_h_hat": self.C_h_hat, "b1_hat": self.b1_hat,
+                      params={"x_h_hat": x_h_hat, "C_h_hat": self.C_h_hat, "b1_hat": self.b1_hat,
                               "b2_hat": self.b2_hat, "f_prime": f_prime})
 
 
-LAWS = {"impedance": ImpedanceZeroStiffness, "zero_force": ZeroForceAdaptive}
+@dataclass
+class IntentionImpedance:
+    """Motion-intention estimation (ch. 5) on position-based impedance control: the RBF estimate (5.3)-(5.9)
+    x_h_hat = sum w_i s_i(r), w_i' = -alpha s_i f, r = [f, x, x'], is the rest position x_0 of the target
+    impedance model (4.1), and x_d = x_0 - f' (6.1)-(6.2) goes to the drive's position loop (Fig. 5.3 with the
+    drive's own inner loop, as on Nancy). Defaults (§5.5): M_x = 0.01, C_x = 0.8, G_x = 0, p = 10, mu_i = 0,
+    eta_i = 1, alpha = 0.01. Remark 26's dead-band switches the adaptation off for |f| < adapt_deadband."""
+    alpha: float = 0.01
+    M_x: float = 0.01
+    C_x: float = 0.8
+    G_x: float = 0.0
+    nodes: int = 10
+    rbf_center: float = 0.0
+    rbf_width: float = 1.0
+    adapt_deadband: float = 0.0
+    name: str = "intention"
+
+    def __post_init__(self):
+        if self.alpha <= 0:
+            raise ValueError(f"alpha must be positive (5.8), got {self.alpha}")
+        self.filter = ImpedanceFilter(self.M_x, self.C_x, self.G_x)
+        self.reset()
+
+    def reset(self):
+        self.filter.reset()
+        self.estimator = None
+
+    def step(self, obs: Observation, dt: float) -> Output:
+        r = np.array([obs.f, obs.x, obs.x_dot])
+        if self.estimator is None:
+            self.estimator = RBFIntention(self.alpha, obs.x, self.nodes, self.rbf_center, self.rbf_width)
+        x_0 = self.estimator.value(obs.t, r)
+        f_prime = self.filter.step(obs.f, dt)
+        x_d = x_0 - f_prime
+        self.estimator.update(obs.t, r, obs.f, 0.0 if abs(obs.f) < self.adapt_deadband else self.alpha, dt)
+        return Output(x_d=x_d, x_0=x_0, impedance_error=x_d - obs.x, params={"x_h_hat": x_0, "f_prime": f_prime})
+
+
+LAWS = {"impedance": ImpedanceZeroStiffness, "zero_force": ZeroForceAdaptive, "intention": IntentionImpedance}
 
 
 def make_law(name: str, **params):

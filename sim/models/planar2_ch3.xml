@@ -16,8 +16,8 @@
     </body>
   </worldbody>
   <actuator>
-    <motor name="tau1" joint="q1"/>
-    <motor name="tau2" joint="q2"/>
+    <general name="tau1" joint="q1" biastype="affine" biasprm="0 0 0"/>
+    <general name="tau2" joint="q2" biastype="affine" biasprm="0 0 0"/>
   </actuator>
   <sensor>
     <force name="ft_force" site="ee"/>

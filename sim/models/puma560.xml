@@ -33,12 +33,12 @@
     </body>
   </worldbody>
   <actuator>
-    <motor name="tau1" joint="q1"/>
-    <motor name="tau2" joint="q2"/>
-    <motor name="tau3" joint="q3"/>
-    <motor name="tau4" joint="q4"/>
-    <motor name="tau5" joint="q5"/>
-    <motor name="tau6" joint="q6"/>
+    <general name="tau1" joint="q1" biastype="affine" biasprm="0 0 0"/>
+    <general name="tau2" joint="q2" biastype="affine" biasprm="0 0 0"/>
+    <general name="tau3" joint="q3" biastype="affine" biasprm="0 0 0"/>
+    <general name="tau4" joint="q4" biastype="affine" biasprm="0 0 0"/>
+    <general name="tau5" joint="q5" biastype="affine" biasprm="0 0 0"/>
+    <general name="tau6" joint="q6" biastype="affine" biasprm="0 0 0"/>
   </actuator>
   <sensor>
     <force name="ft_force" site="ee"/>

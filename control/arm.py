@@ -1,0 +1,177 @@
+"""Task-space laws for an n-joint arm: the human-robot collaboration studies of ch. 5 and ch. 6.
+
+- `PositionBasedArm`: Fig. 6.1. A one-dimensional outer law per task axis (any law of control.laws, e.g.
+  zero-force regulation (6.4)-(6.24)) turns the measured force into x_d; the inner loop tracks
+  q_d = integral of J^-1 x_d' (§6.3) with the adaptive computed-torque law of Slotine and Li ([28] of the
+  thesis, which §6.4 adopts): tau = Y(q, q', q_r', q_r'') theta_hat - K_D s, s = q' - q_r',
+  q_r' = q_d' - Lambda (q - q_d), theta_hat' = -Gamma Y^T s.
+- `AdaptiveImpedanceArm`: the adaptive impedance control (5.10)-(5.14) in the Cartesian space with the rest
+  position x_0 from the RBF intention estimate (5.3)-(5.9), or fixed (the zero-stiffness baseline).
+
+Sign convention as control.learning: f is the force the robot exerts on the human, e = x - x_0, and the
+robot dynamics (2.6) read M_R x'' + C_R x' + G_R = u - f; the thesis's (5.12)-(5.13) carry the opposite sign
+of e and f, which we convert here.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from control import model as cm
+from control.laws import Observation, RBFIntention
+from control.learning import split_impedance
+
+
+class DerivativeFilter:
+    """x, x', x'' of a sampled signal through a critically damped second-order filter (bandwidth w, rad/s),
+    discretised with semi-implicit Euler; used where a law needs derivatives of a computed trajectory."""
+
+    def __init__(self, w: float = 60.0):
+        self.w = w
+        self.x = None
+
+    def step(self, u: np.ndarray, dt: float):
+        u = np.asarray(u, float)
+        if self.x is None:
+            self.x, self.v = u.copy(), np.zeros_like(u)
+        a = self.w * self.w * (u - self.x) - 2 * self.w * self.v
+        self.v = self.v + dt * a
+        self.x = self.x + dt * self.v
+        return self.x.copy(), self.v.copy(), a
+
+
+class PositionBasedArm:
+    """Fig. 6.1 on an arm: outer 1-D laws per task axis -> x_d -> q_d -> adaptive inner loop (6.28)-(6.30).
+
+    outer: {task axis index: law}; axes without a law hold their initial coordinate. Inner-loop defaults
+    (the thesis gives none): Lambda = 30 1/s, K_D = 5 N m s/rad, Gamma = 1, theta_hat(0) = 0."""
+
+    def __init__(self, rm: cm.RobotModel, outer: dict, lam: float = 30.0, k_d: float = 5.0, gamma: float = 1.0,
+                 name: str | None = None):
+        self.rm, self.d = rm, rm.data()
+        self.outer = outer
+        self.lam, self.k_d, self.gamma = lam, k_d, gamma
+        self.name = name or "position_based_" + "_".join(getattr(law, "name", "law") for law in outer.values())
+        self.theta = np.zeros(rm.n_params)
+        self.log = {}
+
+    @property
+    def velocity_gain(self) -> float:
+        return self.k_d
+
+    def start_trial(self, k, n_steps, dt):
+        self.dt = dt
+        self.q_d = None
+        self.x_hold = None
+        self.qf = DerivativeFilter()
+        for law in self.outer.values():
+            law.reset()
+        self.theta[:] = 0.0
+
+    def end_trial(self):
+        pass
+
+    def step(self, obs):
+        x_d = np.array(obs.x, float)
+        if self.x_hold is None:
+            self.x_hold = x_d.copy()
+            self.q_d = obs.q.copy()
+        x_d[:] = self.x_hold
+        outs = {}
+        for axis, law in self.outer.items():
+            out = law.step(Observation(t=obs.t, x=float(obs.x[axis]), x_dot=float(obs.x_dot[axis]),
+                                       f=float(obs.f[axis])), self.dt)
+            x_d[axis] = out.x_d
+            outs[axis] = out
+        # q_d: one Gauss-Newton step of the inverse kinematics per sample (the integral of J^-1 x_d' of §6.3)
+        J = cm.jacobian(self.rm, self.d, self.q_d)
+        self.q_d = self.q_d + np.linalg.solve(J, x_d - cm.ee_position(self.rm, self.d, self.q_d))
+        q_d, dq_d, ddq_d = self.qf.step(self.q_d, self.dt)
+        e = obs.q - q_d
+        v_r = dq_d - self.lam * e
+        a_r = ddq_d - self.lam * (obs.v - dq_d)
+        s = obs.v - v_r
+        Y = cm.slotine_li_regressor(self.rm, self.d, obs.q, obs.v, v_r, a_r)
+        tau = Y @ self.theta - self.k_d * s
+        self.theta -= self.gamma * (Y.T @ s) * self.dt
+        first = next(iter(outs.values()), None)
+        self.log = {"x_d": x_d.copy(), "e_1": (x_d - obs.x).copy(), "q_err": e,
+                    "theta_norm": float(np.linalg.norm(self.theta)),
+                    **({k: v for k, v in first.params.items()} if first is not None else {})}
+        return tau
+
+
+class AdaptiveImpedanceArm:
+    """Adaptive impedance control (5.13)-(5.14) with the rest position x_0 = x_h_hat of the RBF estimator
+    (5.3)-(5.9) per task axis ("intention"), or x_0 = x(0) fixed ("zero stiffness", the baseline of §5.4).
+
+    z = x' - x_r', x_r' = x_0' - Lambda e - f_l, f_l' + Gamma f_l = K_f f (5.11)-(5.12) with e = x - x_0;
+    u = -K_x z - sum_j k_j phi_j^2 z / (phi_j ||z|| + sigma_j) + f (5.13), tau = J^T u (Remark 28);
+    k_j' = -a_j k_j + b_j phi_j^2 ||z||^2 / (phi_j ||z|| + sigma_j) (5.14) with
+    phi_1 = ||J^-T|| ||J^-1|| (||x_r''|| + ||J^-1|| ||J'|| ||x_r'||), phi_2 = ||J^-T|| ||J^-1|| ||q'|| ||x_r'||,
+    phi_3 = ||J^-T||. Defaults §5.4: M_x = 0.1 I, C_x = 10 I, G_x = 0, K_x = I, a_j = sigma_j = 1/(t + 10)^2,
+    b_j = 2, k(0) = 0; alpha = 0.06, p = 10, mu_i = 0, eta_i = 20."""
+
+    def __init__(self, rm: cm.RobotModel, intention: bool, m_x=0.1, c_x=10.0, g_x=0.0, k_x=1.0, b=2.0,
+                 alpha=0.06, nodes=10, rbf_center=0.0, rbf_width=20.0):
+        self.rm, self.d = rm, rm.data()
+        self.intention = intention
+        self.name = "intention_impedance" if intention else "zero_stiffness"
+        self.lam, self.gam = split_impedance(m_x, c_x, g_x)
+        self.k_f = 1.0 / m_x
+        self.k_x, self.b = k_x, b
+        self.alpha, self.nodes, self.rbf_center, self.rbf_width = alpha, nodes, rbf_center, rbf_width
+        self.log = {}
+
+    def start_trial(self, k, n_steps, dt):
+        self.dt = dt
+        self.k_hat = np.zeros(3)
+        self.f_l = None
+        self.x_start = None
+        self.est = None
+        self.x0f = DerivativeFilter()
+        self.J_prev = None
+
+    def end_trial(self):
+        pass
+
+    def step(self, obs):
+        x, xd, f = np.asarray(obs.x, float), np.asarray(obs.x_dot, float), np.asarray(obs.f, float)
+        n = len(x)
+        if self.x_start is None:
+            self.x_start = x.copy()
+            self.f_l = np.zeros(n)
+            self.est = [RBFIntention(self.alpha, x[a], self.nodes, self.rbf_center, self.rbf_width) for a in range(n)]
+        if self.intention:
+            r = [np.array([f[a], x[a], xd[a]]) for a in range(n)]
+            x_h = np.array([self.est[a].value(obs.t, r[a]) for a in range(n)])
+            for a in range(n):
+                self.est[a].update(obs.t, r[a], f[a], self.alpha, self.dt)
+        else:
+            x_h = self.x_start
+        x0, dx0, ddx0 = self.x0f.step(x_h, self.dt)
+        e, de = x - x0, xd - dx0
+        dfl = self.k_f * f - self.gam * self.f_l
+        v_r = dx0 - self.lam * e - self.f_l
+        a_r = ddx0 - self.lam * de - dfl
+        z = xd - v_r
+        J = cm.jacobian(self.rm, self.d, obs.q)
+        J_dot = np.zeros_like(J) if self.J_prev is None else (J - self.J_prev) / self.dt
+        self.J_prev = J
+        Ji = np.linalg.inv(J)
+        nJi, nJit = np.linalg.norm(Ji, 2), np.linalg.norm(Ji.T, 2)
+        phi = np.array([nJit * nJi * (np.linalg.norm(a_r) + nJi * np.linalg.norm(J_dot, 2) * np.linalg.norm(v_r)),
+                        nJit * nJi * np.linalg.norm(obs.v) * np.linalg.norm(v_r), nJit])
+        a_j = sigma = 1.0 / (obs.t + 10.0) ** 2
+        nz = float(np.linalg.norm(z))
+        robust = sum(self.k_hat[j] * phi[j] ** 2 / (phi[j] * nz + sigma) for j in range(3)) * z
+        u = -self.k_x * z - robust + f
+        self.k_hat += self.dt * (-a_j * self.k_hat + self.b * phi ** 2 * nz ** 2 / (phi * nz + sigma))
+        self.f_l = self.f_l + self.dt * dfl
+        self.log = {"x_0": x0.copy(), "z": z.copy(), "k_hat": self.k_hat.copy()}
+        return J.T @ u
+
+    @property
+    def velocity_gain(self) -> float:
+        return 0.0

@@ -1,0 +1,116 @@
+"""Impedance learning (thesis ch. 4) in the two-loop framework of Fig. 4.1, in joint space as the PUMA560
+study of §4.3 runs it (one impedance model per joint).
+
+Outer loop: the target impedance (4.1) M_x (q_0'' - q_d'') + C_x (q_0' - q_d') + G_x (q_0 - q_d) = f gives the
+virtual desired trajectory q_d from the task trajectory q_0 and the measured force f; C_x^k(t), G_x^k(t) are
+learned across iterations by gradient following with the betterment estimate of the gradient (4.25):
+    C_x^k = C_x^{k-1} - alpha beta_C e_x' (o' - o_d'),   G_x^k = G_x^{k-1} - alpha beta_G e_x (o' - o_d'),
+with e_x = q_0 - q and o = C(t) [x, x', integral f]^T (4.21), o_d = C(t) [x_0, x_0', integral f_d]^T.
+Choice: from (4.18)-(4.22) as printed, o' - o_d' = -c_1 e_x' - c_2 e_x'' + c_3 (f - f_d) (position enters o with a
+plus sign); the text's cost ||50 e_x - integral e_f|| flips the sign of the tracking term. We follow the
+derivation and report the cost Upsilon = |o - o_d| = |-c_1 e_x - c_2 e_x' + c_3 integral (f - f_d)| per sample.
+M_x is fixed to the apparent inertia: diag M(q(0)) (§4.3 "equal to the apparent inertia").
+
+Inner loop (4.26)-(4.28): tau = K_P Sin(e) + K_D e' - K_s_hat sgn(y) + f with e = q_d - q, y = -e' - mu Sin(e)
+(4.8), k_hat' = S_1^-1 [y_i sgn(y_i)] (4.28). Choices: mu = 1 (the thesis requires only mu > 0); sgn is the
+smooth tanh(y / 0.01) (Remark 16), since the discontinuous law chatters at 1 kHz; k_hat carries over from
+trial to trial; C_x, G_x are projected to >= 0 (a negative damping or stiffness is not an impedance).
+Defaults §4.3: K_P = diag[1000, 100, 100, 10, 10, 10], K_D = diag[50, 10, 10, 1, 1, 1],
+S_1 = diag[0.2, 0.02, 0.04, 0.2, 0.2, 0.2], C_x^0 = G_x^0 = 10, alpha beta_C = alpha beta_G = 20, t_f = 5 s.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from control import model as cm
+
+
+def sat_sin(e: np.ndarray) -> np.ndarray:
+    """Sin(e) of (4.7): sin(e) for |e| < pi/2, saturated at +-1 beyond."""
+    return np.sin(np.clip(e, -math.pi / 2, math.pi / 2))
+
+
+def puma_task_trajectory(n: int, dt: float, t_f: float = 5.0, nv: int = 6):
+    """q_0 of §4.3 for every joint: 12 s^5 - 30 s^4 + 20 s^3, s = t / t_f (from 0 to 2 rad in t_f)."""
+    t = np.arange(n) * dt
+    s = np.clip(t / t_f, 0, 1)
+    q = 12 * s ** 5 - 30 * s ** 4 + 20 * s ** 3
+    dq = (60 * s ** 4 - 120 * s ** 3 + 60 * s ** 2) / t_f
+    ddq = (240 * s ** 3 - 360 * s ** 2 + 120 * s) / t_f ** 2
+    return (np.repeat(q[:, None], nv, 1), np.repeat(dq[:, None], nv, 1), np.repeat(ddq[:, None], nv, 1))
+
+
+class ImpedanceLearning:
+    """Law 5: impedance learning (4.25) with the adaptive PD-like inner loop (4.26)-(4.28), Fig. 4.1."""
+    name = "impedance_learning"
+
+    def __init__(self, rm: cm.RobotModel, q0, dq0, ddq0, cost=(50.0, 0.0, 1.0), f_d: float = 0.0,
+                 k_p=(1000, 100, 100, 10, 10, 10), k_d=(50, 10, 10, 1, 1, 1), s_1=(0.2, 0.02, 0.04, 0.2, 0.2, 0.2),
+                 c_init: float = 10.0, g_init: float = 10.0, ab_c: float = 20.0, ab_g: float = 20.0, mu: float = 1.0,
+                 sign_eps: float = 0.01, q_start=None):
+        self.rm = rm
+        self.q0, self.dq0, self.ddq0 = q0, dq0, ddq0
+        self.c = np.asarray(cost, float)
+        if self.c.shape != (3,):
+            raise ValueError(f"cost C(t) must have three weights [position, velocity, force integral], got {cost}")
+        self.f_d = f_d
+        self.k_p, self.k_d = np.asarray(k_p, float), np.asarray(k_d, float)
+        self.s_inv = 1.0 / np.asarray(s_1, float)
+        self.c_init, self.g_init, self.ab_c, self.ab_g = c_init, g_init, ab_c, ab_g
+        self.mu, self.sign_eps = mu, sign_eps
+        d = rm.data()
+        q_start = np.zeros(rm.nv) if q_start is None else np.asarray(q_start, float)
+        self.m_x = np.diag(cm.mass_matrix(rm, d, q_start)).copy()
+        self.C = self.G = None
+        self.log = {}
+
+    @property
+    def velocity_gain(self):
+        return self.k_d
+
+    def start_trial(self, k, n_steps, dt):
+        nv = self.rm.nv
+        if n_steps > len(self.q0):
+            raise ValueError(f"{self.name}: {n_steps} samples but the task trajectory has {len(self.q0)}")
+        if self.C is None:
+            self.C = np.full((n_steps, nv), self.c_init)
+            self.G = np.full((n_steps, nv), self.g_init)
+            self.k_hat = np.zeros(nv)   # the inner loop's adaptive gains carry over from trial to trial
+        self.dt = dt
+        self.q_d = self.q0[0].copy()
+        self.dq_d = self.dq0[0].copy()
+        self.f_int = np.zeros(nv)
+        self.cost = np.zeros(n_steps)
+
+    def end_trial(self):
+        pass
+
+    def step(self, obs):
+        i, dt = obs.i, self.dt
+        q0, dq0, ddq0 = self.q0[i], self.dq0[i], self.ddq0[i]
+        f = obs.f
+        # learning (4.25) at this sample, from this trial's measured errors (the gradient of the current trial)
+        e_x, de_x = q0 - obs.q, dq0 - obs.v
+        do = -self.c[0] * de_x + self.c[2] * (f - self.f_d)
+        self.f_int += (f - self.f_d) * dt
+        self.cost[i] = float(np.linalg.norm(-self.c[0] * e_x - self.c[1] * de_x + self.c[2] * self.f_int))
+        C, G = self.C[i], self.G[i]
+        # outer loop: integrate the impedance model (4.1) for q_d with this trial's C_x^k(t), G_x^k(t)
+        dd_qd = ddq0 + (C * (dq0 - self.dq_d) + G * (q0 - self.q_d) - f) / self.m_x
+        self.dq_d = self.dq_d + dt * dd_qd
+        self.q_d = self.q_d + dt * self.dq_d
+        # inner loop (4.26)-(4.28)
+        e, de = self.q_d - obs.q, self.dq_d - obs.v
+        y = -de - self.mu * sat_sin(e)
+        sg = np.tanh(y / self.sign_eps) if self.sign_eps > 0 else np.sign(y)
+        tau = self.k_p * sat_sin(e) + self.k_d * de - self.k_hat * sg + f
+        self.k_hat += dt * self.s_inv * (y * sg)
+        # the table update for the next iteration
+        C -= self.ab_c * de_x * do
+        G -= self.ab_g * e_x * do
+        np.maximum(C, 0.0, out=C)
+        np.maximum(G, 0.0, out=G)
+        self.log = {"C_x": C.copy(), "G_x": G.copy(), "cost": self.cost[i], "q_d": self.q_d.copy()}
+        return tau
