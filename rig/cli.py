@@ -157,6 +157,21 @@ def cmd_bench(args) -> int:
     return bench_main(quick=args.quick)
 
 
+def cmd_studies(args) -> int:
+    from rig import studies
+    names = [n for n in (args.only or "").split(",") if n]
+    try:
+        claims = studies.run(names, Path(args.out))
+    except ValueError as exc:
+        raise RigError(str(exc)) from None
+    print(studies.HEADER)
+    for c in claims:
+        print(c.row())
+    held = sum(c.holds for c in claims)
+    print(f"{held} of {len(claims)} claims hold; figures and table.md in {args.out}")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rig", description="Nancy wrist HIL rig (Li, NUS 2013): emulated EPOS2 70/10 "
                                 "and ATI Mini40 on CAN, CANopen driver, thesis controllers, zenoh, MCAP.")
@@ -197,6 +212,10 @@ def parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eds", help="write the EDS of the emulated EPOS2 70/10")
     e.add_argument("--out")
     e.set_defaults(fn=cmd_eds)
+    st = sub.add_parser("studies", help="the thesis's simulation studies (ch. 2-6): figures and a claims table")
+    st.add_argument("--only", help="comma-separated subset of ch2,ch3,ch4,ch5,ch6")
+    st.add_argument("--out", default="figures")
+    st.set_defaults(fn=cmd_studies)
     b = sub.add_parser("bench", help="benchmarks: executor speed, control rate, latency, memory")
     b.add_argument("--quick", action="store_true")
     b.set_defaults(fn=cmd_bench)

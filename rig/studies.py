@@ -1,0 +1,313 @@
+"""The thesis's simulation studies, chapter by chapter, on the fast path (sim.fast): each returns the claims
+it checks (the thesis's claim, the measured value, whether it holds) and, given a directory, writes a figure
+set laid out like the chapter's figures. `rig studies` runs them and prints the table.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from control import model as cm
+from control import learning as L
+from sim import fast
+
+
+@dataclass
+class Claim:
+    chapter: str
+    law: str
+    case: str
+    claim: str
+    measured: str
+    holds: bool
+
+    def row(self) -> str:
+        return f"| {self.chapter} | {self.law} | {self.case} | {self.claim} | {self.measured} | {'yes' if self.holds else 'NO'} |"
+
+
+HEADER = "| ch. | law | case | thesis's claim | measured | holds |\n|---|---|---|---|---|---|"
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, out: Path | None, name: str):
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+    _plt().close(fig)
+
+
+def _cartesian_reference(sim: fast.ArmSim, rm, dx: float, n: int):
+    """q_0 for a minimum-jerk Cartesian move of dx metres along X in 1 s from the arm's start (§2.4.1, (3.30))."""
+    sim.reset()
+    sim.prepare()
+    x0, _ = sim.ee()
+
+    def x_of_t(t):
+        p, dp, ddp = fast.min_jerk(t, 1.0)
+        return x0 + np.array([dx * p, 0.0]), np.array([dx * dp, 0.0]), np.array([dx * ddp, 0.0])
+    return L.Reference(*fast.joint_reference(rm, x_of_t, sim.q_init, n, sim.dt))
+
+
+def _w_peaks(trials, ref, md, cd, gd):
+    return [float(np.abs(L.impedance_error(t, ref, md, cd, gd)).max()) for t in trials]
+
+
+def _plot_learning(trials, ref, md, cd, gd, ks, title, out, name):
+    plt = _plt()
+    fig, ax = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for t in trials:
+        if t.k in ks:
+            w = L.impedance_error(t, ref, md, cd, gd)
+            ax[0].plot(t.t, np.linalg.norm(w, axis=1), label=f"k={t.k}")
+            ax[1].plot(t.t, np.linalg.norm(t.q - ref.q[:len(t.t)], axis=1), label=f"k={t.k}")
+            ax[2].plot(t.t, t.tau[:, 0], lw=0.7, label=f"k={t.k}")
+    ax[0].set_ylabel("||w|| (N m)")
+    ax[1].set_ylabel("||q - q_0|| (rad)")
+    ax[2].set_ylabel("tau_1 (N m)")
+    ax[2].set_xlabel("time (s)")
+    ax[0].legend()
+    ax[0].set_title(title)
+    _save(fig, out, name)
+
+
+# Ch. 2 ------------------------------------------------------------------------------------------------------
+CH2_DX = -0.1  # m. (2.64) starts at x = 1 m, outside a 0.4 m arm; we keep its profile and t_f = 1 s and move
+#                0.1 m from the arm's start (0.273, 0.273) along -X (+X leaves the workspace after 0.02 m).
+CH2_LEARNING = dict(k_fb=1.0, s_inv=0.01)  # the sampled law diverges with (2.67); see control/learning.py
+CH2_SIGN_EPS = 0.01  # smooth sgn (Remark 16): b_f sgn(z_bar) alone makes |w| chatter at 0.4 N m at 1 kHz
+
+
+def _ch2_law(rm, ref):
+    law = L.LearningImpedanceRegressor(rm, ref, **CH2_LEARNING)
+    law.sign_eps = CH2_SIGN_EPS
+    return law
+
+
+def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
+    """Law 1 (regressor) on the planar arm of §2.4.1, free motion and constant contact force 0.1 with noise 0.01."""
+    sim, rm = fast.ArmSim("planar2_ch2"), cm.load("planar2_ch2")
+    ref = _cartesian_reference(sim, rm, CH2_DX, 1000)
+    md, cd, gd = 0.1, 8.0, 0.1
+    claims = []
+    free = fast.run_trials(sim, _ch2_law(rm, ref), fast.FreeMotion(2), 1.0, trials)
+    wp = _w_peaks(free, ref, md, cd, gd)
+    ratio = wp[-1] / wp[0]
+    claims.append(Claim("2", "learning_regressor (2.18)-(2.26)", "free motion",
+                        f"w shrinks with k, <= 10 % of its k=1 peak by k={trials}",
+                        f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})", ratio <= 0.1))
+    _plot_learning(free, ref, md, cd, gd, {1, 20, 60, trials}, "Ch. 2, first case (cf. Figs. 2.2-2.5)", out, "ch2_free.png")
+    contact = fast.run_trials(sim, _ch2_law(rm, ref), fast.ConstantForce(0.1, 2),
+                              1.0, 20, noise=0.01)
+    e_free = float(np.abs(free[-1].q - ref.q).max())
+    e_contact = float(np.abs(contact[-1].q - ref.q).max())
+    claims.append(Claim("2", "learning_regressor", "contact 0.1 + noise 0.01",
+                        "the arm drifts away from q_0 (compliance): tracking error larger than free motion",
+                        f"max |q - q_0| {e_contact:.4f} rad vs {e_free:.5f} rad free", e_contact > 2 * e_free))
+    _plot_learning(contact, ref, md, cd, gd, {1, 10, 20}, "Ch. 2, second case (cf. Figs. 2.6-2.8)", out, "ch2_contact.png")
+    return claims
+
+
+# Ch. 3 ------------------------------------------------------------------------------------------------------
+def ch3(out: Path | None = None, trials: int = 30) -> list[Claim]:
+    """Law 4 (RBF NN) against law 2 on the planar arm of §3.3; (3.30) reference, (3.31) impedance."""
+    sim, rm = fast.ArmSim("planar2_ch3"), cm.load("planar2_ch3")
+    ref = _cartesian_reference(sim, rm, 0.1, 1000)
+    md, cd, gd = 0.1, 8.0, 8.0
+    claims = []
+    for case, env, noise in (("free motion", fast.FreeMotion(2), 0.0), ("contact 0.02 + noise 0.01", fast.ConstantForce(0.02, 2), 0.01)):
+        nn = fast.run_trials(sim, L.NNLearningImpedance(rm, ref), env, 1.0, trials, noise=noise)
+        wp = _w_peaks(nn, ref, md, cd, gd)
+        claims.append(Claim("3", "nn_learning (3.7)-(3.10)", case, f"w shrinks by k={trials}",
+                            f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {wp[-1] / wp[0]:.2f})", wp[-1] < wp[0]))
+        bound = L.LearningImpedanceBound(rm, ref, m_d=md, c_d=cd, g_d=gd, k_fb=1.0, s0=0.04)
+        try:
+            bd = fast.run_trials(sim, bound, env, 1.0, trials, noise=noise)
+            tv_b = fast.total_variation(bd[-1].tau)
+        except FloatingPointError:
+            bd, tv_b = None, math.inf
+        tv_n = fast.total_variation(nn[-1].tau)
+        claims.append(Claim("3", "nn_learning vs learning_bound (2.45)", case,
+                            "law 4's torque chatters less than law 2's (total variation of tau at the last k)",
+                            f"TV {tv_n:.4g} vs {tv_b:.4g} N m", tv_n < tv_b and wp[-1] < wp[0] and math.isfinite(tv_b)))
+        _plot_learning(nn, ref, md, cd, gd, {1, 10, trials}, f"Ch. 3, NN law, {case} (cf. Figs. 3.1-3.10)", out,
+                       f"ch3_{'free' if noise == 0 else 'contact'}.png")
+    return claims
+
+
+# Ch. 4 ------------------------------------------------------------------------------------------------------
+def ch4(out: Path | None = None, trials: int = 8) -> list[Claim]:
+    from control.impedance_learning import ImpedanceLearning, puma_task_trajectory
+    sim, rm = fast.ArmSim("puma560"), cm.load("puma560")
+    n = 5000
+    q0, dq0, ddq0 = puma_task_trajectory(n, sim.dt)
+    claims = []
+    plt = _plt()
+    for c1, tag in ((50.0, "C = [50, 0, 1]"), (3.0, "C = [3, 0, 1]")):
+        law = ImpedanceLearning(rm, q0, dq0, ddq0, cost=(c1, 0.0, 1.0))
+        tr = fast.run_trials(sim, law, fast.MassDamperSpring(6), 5.0, trials)
+        contact = slice(0, 1000)
+        cost = [float(t.logs["cost"].mean()) for t in tr]
+        g1 = [float(t.logs["G_x"][contact, 0].mean()) for t in tr]
+        c1s = [float(t.logs["C_x"][contact, 0].mean()) for t in tr]
+        err = [float(np.abs(t.q[contact, 0] - q0[contact, 0]).max()) for t in tr]
+        force = [float(np.abs(t.f[contact, 0]).max()) for t in tr]
+        claims.append(Claim("4", "impedance_learning (4.25)-(4.28)", tag, "the cost decreases over iterations",
+                            f"mean cost {cost[0]:.3f} -> {cost[-1]:.3f}", cost[-1] < cost[0]))
+        if c1 == 50.0:
+            ok = g1[-1] > g1[0] and c1s[-1] > c1s[0] and err[-1] < err[0]
+            claims.append(Claim("4", "impedance_learning", tag, "stiffness and damping rise in contact, tracking error falls",
+                                f"G_x {g1[0]:.2f} -> {g1[-1]:.2f}, C_x {c1s[0]:.2f} -> {c1s[-1]:.2f}, |e_1| {err[0]:.4f} -> {err[-1]:.4f} rad", ok))
+        else:
+            ok = g1[-1] < g1[0] and c1s[-1] < c1s[0] and force[-1] < force[0]
+            claims.append(Claim("4", "impedance_learning", tag, "stiffness and damping fall in contact, force falls",
+                                f"G_x {g1[0]:.2f} -> {g1[-1]:.2f}, C_x {c1s[0]:.2f} -> {c1s[-1]:.2f}, |f_1| {force[0]:.4f} -> {force[-1]:.4f} N m", ok))
+        fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+        ax[0, 0].plot(range(1, len(cost) + 1), cost, "o-")
+        ax[0, 0].set_xlabel("iteration k")
+        ax[0, 0].set_ylabel("mean cost")
+        for t in tr:
+            if t.k in (1, len(tr) // 2, len(tr)):
+                ax[0, 1].plot(t.t, t.q[:, 0] - q0[:, 0], label=f"k={t.k}")
+                ax[1, 0].plot(t.t, t.f[:, 0], label=f"k={t.k}")
+                ax[1, 1].plot(t.t, t.logs["G_x"][:, 0], label=f"G_x k={t.k}")
+                ax[1, 1].plot(t.t, t.logs["C_x"][:, 0], "--", label=f"C_x k={t.k}")
+        ax[0, 1].set_ylabel("joint 1 tracking error (rad)")
+        ax[1, 0].set_ylabel("joint 1 force (N m)")
+        ax[1, 1].set_ylabel("joint 1 impedance")
+        for a in (ax[0, 1], ax[1, 0], ax[1, 1]):
+            a.set_xlabel("time (s)")
+            a.legend(fontsize=7)
+        fig.suptitle(f"Ch. 4, {tag} (cf. Figs. 4.2-4.7)")
+        _save(fig, out, f"ch4_c{int(c1)}.png")
+    return claims
+
+
+# Ch. 5 ------------------------------------------------------------------------------------------------------
+def ch5(out: Path | None = None, duration: float = 30.0) -> list[Claim]:
+    from control.arm import AdaptiveImpedanceArm
+    runs = {}
+    for intention in (False, True):
+        sim, rm = fast.ArmSim("planar2_ch5"), cm.load("planar2_ch5")
+        env = fast.HumanLimb(fast.circle_intention, 0.5, 11.0, 0.1, 0.1, (0, 1))
+        runs[intention] = fast.run_trials(sim, AdaptiveImpedanceArm(rm, intention), env, duration, 1)[0]
+    f = {k: fast.rms(np.linalg.norm(t.f, axis=1)) for k, t in runs.items()}
+    xh = np.array([fast.circle_intention(t) for t in runs[True].t])
+    err = {k: fast.rms(np.linalg.norm(t.x - xh, axis=1)) for k, t in runs.items()}
+    claims = [Claim("5", "intention (5.3)-(5.9) + adaptive impedance (5.13)-(5.14)", "circle r = 0.1 m",
+                    "interaction force about 1/10 of zero-stiffness impedance control's",
+                    f"RMS |f| {f[True]:.4f} vs {f[False]:.4f} N (ratio {f[True] / f[False]:.3f})", f[True] / f[False] < 0.25),
+              Claim("5", "intention", "circle r = 0.1 m", "the arm tracks the intended circle",
+                    f"RMS |x - x_h| {err[True] * 1000:.2f} mm vs {err[False] * 1000:.2f} mm baseline", err[True] < 0.5 * err[False])]
+    plt = _plt()
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4.5))
+    ax[0].plot(xh[:, 0], xh[:, 1], "k--", label="intention x_h")
+    for k, t in runs.items():
+        lab = "with intention estimation" if k else "zero-stiffness impedance"
+        ax[0].plot(t.x[:, 0], t.x[:, 1], label=lab)
+        ax[1].plot(t.t, t.x[:, 0], label=lab)
+        ax[2].plot(t.t, np.linalg.norm(t.f, axis=1), label=lab)
+    ax[1].plot(runs[True].t, xh[:, 0], "k--", label="x_h")
+    ax[0].set_xlabel("X (m)")
+    ax[0].set_ylabel("Y (m)")
+    ax[1].set_xlabel("time (s)")
+    ax[1].set_ylabel("X (m)")
+    ax[2].set_xlabel("time (s)")
+    ax[2].set_ylabel("|f| (N)")
+    for a in ax:
+        a.legend(fontsize=7)
+    fig.suptitle("Ch. 5 (cf. Figs. 5.4-5.15)")
+    _save(fig, out, "ch5.png")
+    return claims
+
+
+# Ch. 6 ------------------------------------------------------------------------------------------------------
+def _ch6_run(intention: str, x_h, duration: float):
+    from control.arm import PositionBasedArm
+    from control.laws import ZeroForceAdaptive
+    sim, rm = fast.ArmSim("planar2_ch6"), cm.load("planar2_ch6")
+    env = fast.HumanLimb(x_h, 1.0, 50.0, 0.4, 0.1, (0,))
+    # §6.4: gamma = 0.01, the literal (6.4) (K_h = 50 makes it fast enough), no velocity filter in simulation
+    zf = ZeroForceAdaptive(gamma=0.01, velocity_filter_hz=0.0, cancel_impedance=True, intention=intention,
+                           M_x=0.1, C_x=10.0, period=4.0)
+    return fast.run_trials(sim, PositionBasedArm(rm, {0: zf}), env, duration, 1)[0]
+
+
+def _window_rms(t, a, b):
+    sl = slice(int(a / 1e-3), int(b / 1e-3))
+    return fast.rms(t.f[sl, 0])
+
+
+def ch6(out: Path | None = None) -> list[Claim]:
+    def periodic(t):
+        return np.array([0.2 + 0.1 * math.sin(math.pi * t / 2), 0.0])
+    p2p = _ch6_run("constant", lambda t: np.array([0.25, 0.0]), 10.0)
+    per_68 = _ch6_run("constant", periodic, 20.0)
+    per_614 = _ch6_run("periodic", periodic, 20.0)
+    nn = _ch6_run("rbf", periodic, 4.0)
+    first, last = _window_rms(p2p, 0, 1), _window_rms(p2p, 9, 10)
+    periods = [_window_rms(per_614, 4 * j, 4 * j + 4) for j in range(5)]
+    res68 = _window_rms(per_68, 16, 20)
+    nn_rms, c68_first = _window_rms(nn, 0, 4), _window_rms(per_68, 0, 4)
+    claims = [
+        Claim("6", "zero_force (6.4)-(6.8)", "point-to-point x_h = 0.25", "the force goes to zero",
+              f"RMS f {first:.3f} N (0-1 s) -> {last:.4f} N (9-10 s)", last < 0.05 * first),
+        Claim("6", "zero_force (6.8)", "periodic x_h = 0.2 + 0.1 sin(pi t / 2)", "a residual force remains",
+              f"RMS f {res68:.3f} N in the fifth period", res68 > 0.5 * c68_first),
+        Claim("6", "zero_force periodic (6.14)", "periodic", "the force falls period after period",
+              "RMS f per period " + ", ".join(f"{p:.3f}" for p in periods) + " N",
+              all(b < a for a, b in zip(periods, periods[1:])) and periods[-1] < 0.2 * periods[0]),
+        Claim("6", "zero_force NN (6.24)", "one period (non-periodic)", "follows x_h with small force",
+              f"RMS f {nn_rms:.3f} N vs {c68_first:.3f} N with (6.8)", nn_rms < 0.5 * c68_first),
+    ]
+    plt = _plt()
+    fig, ax = plt.subplots(4, 2, figsize=(12, 11))
+    for row, (tr, lab, xh) in enumerate(((p2p, "point-to-point, (6.8)", lambda t: 0.25 + 0 * t),
+                                         (per_68, "periodic, (6.8)", lambda t: 0.2 + 0.1 * np.sin(np.pi * t / 2)),
+                                         (per_614, "periodic, (6.14)", lambda t: 0.2 + 0.1 * np.sin(np.pi * t / 2)),
+                                         (nn, "non-periodic, NN (6.24)", lambda t: 0.2 + 0.1 * np.sin(np.pi * t / 2)))):
+        ax[row, 0].plot(tr.t, xh(tr.t), "k--", label="x_h (human)")
+        ax[row, 0].plot(tr.t, tr.logs["x_d"][:, 0], label="x_d (robot desired)")
+        ax[row, 0].plot(tr.t, tr.x[:, 0], label="x (actual)")
+        ax[row, 0].set_ylabel("X (m)")
+        ax[row, 0].set_title(lab, fontsize=9)
+        ax[row, 0].legend(fontsize=7)
+        ax[row, 1].plot(tr.t, tr.f[:, 0])
+        ax[row, 1].set_ylabel("f (N)")
+    ax[-1, 0].set_xlabel("time (s)")
+    ax[-1, 1].set_xlabel("time (s)")
+    fig.suptitle("Ch. 6 zero-force regulation (cf. Figs. 6.2-6.12)")
+    _save(fig, out, "ch6.png")
+    return claims
+
+
+STUDIES = {"ch2": ch2, "ch3": ch3, "ch4": ch4, "ch5": ch5, "ch6": ch6}
+
+
+def run(names, out: Path | None) -> list[Claim]:
+    """Run the named studies (all when empty), write the figures and table.md under `out`, return the claims."""
+    names = list(names) or list(STUDIES)
+    bad = [n for n in names if n not in STUDIES]
+    if bad:
+        raise ValueError(f"unknown study {', '.join(bad)} (known: {', '.join(STUDIES)})")
+    claims = []
+    for name in names:
+        t = time.perf_counter()
+        print(f"  {name} ...", end="", file=sys.stderr, flush=True)
+        claims += STUDIES[name](out / name if out is not None else None)
+        print(f" {time.perf_counter() - t:.1f} s", file=sys.stderr)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "table.md").write_text(HEADER + "\n" + "\n".join(c.row() for c in claims) + "\n")
+    return claims

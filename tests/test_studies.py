@@ -1,0 +1,66 @@
+"""Reproduction of the thesis's simulation studies (rig/studies.py) on the fast path: every claim the
+study checks, with the thesis's numbers and the measured ones. Claims the rig does not reproduce yet are
+strict xfails that state the measured value, so they turn into failures the day they start to hold."""
+import pytest
+
+from rig import studies
+
+
+@pytest.fixture(scope="module")
+def claims(tmp_path_factory):
+    out = tmp_path_factory.mktemp("studies")
+    result = studies.run([], out)
+    return {(c.chapter, c.case, c.claim): c for c in result}, out
+
+
+def _find(claims, chapter, text):
+    found = [c for key, c in claims[0].items() if key[0] == chapter and text in key[2] + " " + key[1]]
+    assert found, f"no ch. {chapter} claim matching {text!r}"
+    return found
+
+
+@pytest.mark.parametrize("chapter, text", [
+    ("2", "drifts away"),
+    ("4", "cost decreases"),
+    ("4", "stiffness and damping rise"),
+    ("5", "1/10"),
+    ("5", "tracks the intended circle"),
+    ("6", "force goes to zero"),
+    ("6", "residual force"),
+    ("6", "period after period"),
+    ("6", "small force"),
+])
+def test_claim_holds(claims, chapter, text):
+    for c in _find(claims, chapter, text):
+        assert c.holds, f"ch. {c.chapter} {c.law} [{c.case}]: {c.claim}: measured {c.measured}"
+
+
+@pytest.mark.xfail(strict=True, reason="sampled at 1 kHz the learning laws of ch. 2-3 do not converge with the "
+                   "thesis's rates (measured: NN w peak 0.09 -> 1.7e3 N m by k = 30; regressor law w ratio ~0.6 at k = 80)")
+@pytest.mark.parametrize("chapter, text", [("2", "10 %"), ("3", "w shrinks"), ("3", "chatters less")])
+def test_claim_not_reproduced_yet(claims, chapter, text):
+    for c in _find(claims, chapter, text):
+        assert c.holds, f"{c.claim}: measured {c.measured}"
+
+
+@pytest.mark.xfail(strict=True, reason="with C(t) = [3, 0, 1] the stiffness falls but the damping and the force "
+                   "rise over the iterations (measured C_x 10.1 -> 10.8, |f_1| 0.26 -> 0.31 N m)")
+def test_ch4_compliant_case(claims):
+    for c in _find(claims, "4", "fall in contact"):
+        assert c.holds, f"{c.claim}: measured {c.measured}"
+
+
+def test_figures_and_table_written(claims):
+    out = claims[1]
+    for chapter, files in {"ch2": ["ch2_free.png", "ch2_contact.png"], "ch3": ["ch3_free.png", "ch3_contact.png"],
+                           "ch4": ["ch4_c50.png", "ch4_c3.png"], "ch5": ["ch5.png"], "ch6": ["ch6.png"]}.items():
+        for f in files:
+            p = out / chapter / f
+            assert p.exists() and p.stat().st_size > 10_000, p
+    table = (out / "table.md").read_text()
+    assert table.count("\n| ") == len(claims[0]) and "zero_force periodic (6.14)" in table
+
+
+def test_unknown_study_is_a_clear_error():
+    with pytest.raises(ValueError, match="known: ch2"):
+        studies.run(["ch9"], None)
