@@ -1,5 +1,7 @@
 """Benchmarks (`rig bench`): numbers, measured in this run, as ratios where they compare.
 
+0. Fast path (sim.fast) speed at 1 kHz in multiples of real time for the 2-DOF arm and the PUMA560, against
+   the plant alone in the same loop.
 1. Deterministic executor speed as a multiple of real time (point-to-point scenario, zero-force law).
 2. Rig executor at a 1 ms and a 2 ms control period: achieved control rate (commands the driver applied per
    second, against the SYNC rate), sensor-to-command latency p50/p99 (driver publishes the sensor set of a
@@ -12,6 +14,8 @@ import platform
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from rig import topics
 from rig.cli import DEFAULT_SCENARIO
@@ -75,10 +79,56 @@ def rig_run(period_s: float, seconds: float) -> dict:
             "bus_load": can[-1].load if can else float("nan"), "rss_mib": rss}
 
 
+class _ZeroTorque:
+    """Plant-only baseline for the fast-path ratio: no law work at all."""
+    name = "zero_torque"
+
+    def __init__(self, nv):
+        self.nv = nv
+
+    def start_trial(self, k, n, dt):
+        pass
+
+    def end_trial(self):
+        pass
+
+    def step(self, obs):
+        return np.zeros(self.nv)
+
+
+def fast_path_speed(seconds: float) -> list[tuple[str, float, float]]:
+    """Fast path at 1 kHz (sim.fast): simulated seconds per wall second for the 2-DOF arm with zero-force
+    regulation (ch. 6) and the PUMA560 with impedance learning (ch. 4), and the plant alone in the same loop."""
+    from control import model as cm
+    from control.arm import PositionBasedArm
+    from control.impedance_learning import ImpedanceLearning, puma_task_trajectory
+    from control.laws import ZeroForceAdaptive
+    from sim import fast
+    out = []
+    for plant, make_law, env in (
+            ("planar2_ch6", lambda rm: PositionBasedArm(rm, {0: ZeroForceAdaptive(gamma=0.01, velocity_filter_hz=0.0,
+                                                                                  cancel_impedance=True)}),
+             fast.HumanLimb(lambda t: np.array([0.25, 0.0]), 1.0, 50.0, 0.4, 0.1, (0,))),
+            ("puma560", lambda rm: ImpedanceLearning(rm, *puma_task_trajectory(int(seconds * 1000), 1e-3)),
+             fast.MassDamperSpring(6))):
+        rates = []
+        for law_of in (make_law, lambda rm: _ZeroTorque(rm.nv)):
+            sim, rm = fast.ArmSim(plant), cm.load(plant)
+            law = law_of(rm)
+            t = time.perf_counter()
+            fast.run_trials(sim, law, env, seconds, 1)
+            rates.append(seconds / (time.perf_counter() - t))
+        out.append((plant, rates[0], rates[1]))
+    return out
+
+
 def main(quick: bool = False) -> int:
     print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
     speed = deterministic_speed(2.0 if quick else 6.0)
     print(f"deterministic executor: {speed:.2f} x real time (point-to-point, zero-force, 1 kHz control, 1 kHz physics)")
+    for plant, with_law, plant_only in fast_path_speed(2.0 if quick else 5.0):
+        print(f"fast path {plant} at 1 kHz: {with_law:.1f} x real time with the law, {plant_only:.1f} x with the plant "
+              f"alone in the same loop (law and logging cost {plant_only / with_law:.2f} x)")
     for period in (0.001, 0.002):
         r = rig_run(period, 4.0 if quick else 10.0)
         print(f"rig executor, {r['period_ms']:.0f} ms period: commands applied {r['command_rate_hz']:.0f} Hz = "

@@ -98,6 +98,13 @@ class ImpedanceZeroStiffness:
         return Output(x_d=x_d, x_0=self.rest_position, impedance_error=x_d - obs.x, params={"f_prime": f_prime})
 
 
+def low_pass(y: float, u: float, hz: float, dt: float) -> float:
+    """One step of a first-order low-pass at `hz` (pass-through for hz <= 0)."""
+    if hz <= 0:
+        return u
+    return y + (1 - math.exp(-2 * math.pi * hz * dt)) * (u - y)
+
+
 def smooth_sign(v: float, eps: float) -> float:
     """The smooth threshold function that Remark 29 asks for in place of sgn: tanh(v / eps)."""
     return math.tanh(v / eps)
@@ -242,10 +249,7 @@ class ZeroForceAdaptive:
     def step(self, obs: Observation, dt: float) -> Output:
         # x' enters x_0 directly; the drive's quadcount velocity is coarse and one cycle late, so the regressor
         # uses it low-passed (without the filter the velocity feed-through destabilises the inner loop)
-        if self.velocity_filter_hz > 0:
-            self.x_dot_f += (1 - math.exp(-2 * math.pi * self.velocity_filter_hz * dt)) * (obs.x_dot - self.x_dot_f)
-        else:
-            self.x_dot_f = obs.x_dot
+        self.x_dot_f = low_pass(self.x_dot_f, obs.x_dot, self.velocity_filter_hz, dt)
         x, xd, f, g = obs.x, self.x_dot_f, obs.f, self.gamma
         if self.estimator is None:
             self.estimator = self._make_estimator(x, dt)
@@ -288,6 +292,7 @@ class IntentionImpedance:
     rbf_center: float = 0.0
     rbf_width: float = 1.0
     adapt_deadband: float = 0.0
+    velocity_filter_hz: float = 5.0   # as ZeroForceAdaptive: x' enters r, the drive's quadcount velocity is coarse
     name: str = "intention"
 
     def __post_init__(self):
@@ -299,9 +304,11 @@ class IntentionImpedance:
     def reset(self):
         self.filter.reset()
         self.estimator = None
+        self.x_dot_f = 0.0
 
     def step(self, obs: Observation, dt: float) -> Output:
-        r = np.array([obs.f, obs.x, obs.x_dot])
+        self.x_dot_f = low_pass(self.x_dot_f, obs.x_dot, self.velocity_filter_hz, dt)
+        r = np.array([obs.f, obs.x, self.x_dot_f])
         if self.estimator is None:
             self.estimator = RBFIntention(self.alpha, obs.x, self.nodes, self.rbf_center, self.rbf_width)
         x_0 = self.estimator.value(obs.t, r)

@@ -1,0 +1,79 @@
+"""The fast-path trial runner: resetting vs alignment condition (Remark 11, (2.40)), the stop rule, bad input,
+and the human-limb environment's force seen by the handle's F/T sensor."""
+import mujoco
+import numpy as np
+import pytest
+
+from sim import fast
+
+
+class Push:
+    """A constant joint torque: the arm drifts, so the end of one trial differs from the start."""
+    name = "push"
+    velocity_gain = 0.0
+
+    def __init__(self, tau):
+        self.tau = np.asarray(tau, float)
+        self.starts = []
+
+    def start_trial(self, k, n, dt):
+        self.first = True
+
+    def step(self, obs):
+        if self.first:
+            self.starts.append(obs.q.copy())
+            self.first = False
+        return self.tau
+
+    def end_trial(self):
+        pass
+
+
+def test_reset_condition_starts_every_trial_at_q0():
+    sim = fast.ArmSim("planar2_ch2")
+    law = Push([0.01, 0.0])
+    trials = fast.run_trials(sim, law, fast.FreeMotion(2), 0.2, 3, condition="reset")
+    for q in law.starts:
+        np.testing.assert_allclose(q, sim.q_init)
+    assert np.abs(trials[-1].q[-1] - sim.q_init).max() > 1e-3
+
+
+def test_alignment_condition_starts_where_the_last_trial_stopped():
+    sim = fast.ArmSim("planar2_ch2")
+    law = Push([0.01, 0.0])
+    trials = fast.run_trials(sim, law, fast.FreeMotion(2), 0.2, 3, condition="align")
+    for k in (1, 2):
+        end_prev = trials[k - 1].q[-1] + trials[k - 1].v[-1] * sim.dt  # the state after the last step
+        np.testing.assert_allclose(law.starts[k], end_prev, atol=1e-5)
+        np.testing.assert_allclose(trials[k].v[0], trials[k - 1].v[-1] + trials[k - 1].a[-1] * sim.dt, atol=1e-9)
+
+
+def test_stop_rule_ends_the_run_early():
+    sim = fast.ArmSim("planar2_ch2")
+    trials = fast.run_trials(sim, Push([0.0, 0.0]), fast.FreeMotion(2), 0.05, 10, stop=lambda t: t.k == 2)
+    assert [t.k for t in trials] == [1, 2]
+
+
+@pytest.mark.parametrize("kwargs, match", [({"condition": "rewind"}, "reset' or 'align"),
+                                           ({"trials": 0}, "trials >= 1")])
+def test_bad_runner_input(kwargs, match):
+    sim = fast.ArmSim("planar2_ch2")
+    args = dict(duration=0.1, trials=1) | kwargs
+    with pytest.raises(ValueError, match=match):
+        fast.run_trials(sim, Push([0, 0]), fast.FreeMotion(2), **args)
+
+
+def test_human_force_reaches_the_handle_sensor():
+    """The limb's force enters through xfrc_applied at the handle, so the F/T sensor there measures it."""
+    sim = fast.ArmSim("planar2_ch6")
+    limb = fast.HumanLimb(lambda t: np.array([0.25, 0.0]), 1.0, 50.0, 0.0, 0.0, (0,))
+    sim.prepare()
+    x, xd = sim.ee()
+    f = limb.force(0.0, sim.q, sim.v, sim.qacc, x, xd)
+    np.testing.assert_allclose(f, [50 * (0.2 - 0.25), 0.0], atol=1e-9)
+    sim.step(np.zeros(2), f_env=-f)
+    adr = sim.model.sensor("ft_force").adr[0]
+    # the sensor reads, in the site frame, what link 2 exerts on the massless handle: it balances the push -f
+    mujoco.mj_forward(sim.model, sim.data)
+    world = sim.data.site_xmat[sim.model.site("ee").id].reshape(3, 3) @ sim.data.sensordata[adr:adr + 3]
+    np.testing.assert_allclose(world[:2], f, atol=1e-9)
