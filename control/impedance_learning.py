@@ -8,7 +8,8 @@ learned across iterations by gradient following with the betterment estimate of 
 with e_x = q_0 - q and o = C(t) [x, x', integral f]^T (4.21), o_d = C(t) [x_0, x_0', integral f_d]^T.
 Choice: from (4.18)-(4.22) as printed, o' - o_d' = -c_1 e_x' - c_2 e_x'' + c_3 (f - f_d) (position enters o with a
 plus sign); the text's cost ||50 e_x - integral e_f|| flips the sign of the tracking term. We follow the
-derivation and report the cost Upsilon = |o - o_d| = |-c_1 e_x - c_2 e_x' + c_3 integral (f - f_d)| per sample.
+derivation (`tracking_sign = -1`; +1 gives the text's sign: measured, case 1 then lowers G_x 9.5 -> 6.9 and
+its cost grows to 3.8e4, so the derivation's sign is the default) and report the cost Upsilon = |o - o_d| = |-c_1 e_x - c_2 e_x' + c_3 integral (f - f_d)| per sample.
 M_x is fixed to the apparent inertia: diag M(q(0)) (§4.3 "equal to the apparent inertia").
 
 Inner loop (4.26)-(4.28): tau = K_P Sin(e) + K_D e' - K_s_hat sgn(y) + f with e = q_d - q, y = -e' - mu Sin(e)
@@ -60,6 +61,7 @@ class ImpedanceLearning:
         self.s_inv = 1.0 / np.asarray(s_1, float)
         self.c_init, self.g_init, self.ab_c, self.ab_g = c_init, g_init, ab_c, ab_g
         self.mu, self.sign_eps = mu, sign_eps
+        self.tracking_sign = -1.0
         d = rm.data()
         q_start = np.zeros(rm.nv) if q_start is None else np.asarray(q_start, float)
         self.m_x = np.diag(cm.mass_matrix(rm, d, q_start)).copy()
@@ -93,7 +95,7 @@ class ImpedanceLearning:
         f = obs.f
         # learning (4.25) at this sample, from this trial's measured errors (the gradient of the current trial)
         e_x, de_x = q0 - obs.q, dq0 - obs.v
-        do = -self.c[0] * de_x + self.c[2] * (f - self.f_d)
+        do = self.tracking_sign * self.c[0] * de_x + self.c[2] * (f - self.f_d)
         self.f_int += (f - self.f_d) * dt
         self.cost[i] = float(np.linalg.norm(-self.c[0] * e_x - self.c[1] * de_x + self.c[2] * self.f_int))
         C, G = self.C[i], self.G[i]
