@@ -242,10 +242,6 @@ class ZeroForceAdaptive:
             return RBFIntention(self.gamma, x, self.nodes, self.rbf_center, self.rbf_width, self.rbf_eps, self.sign_eps)
         return ConstantIntention(self.gamma, x)
 
-    @property
-    def x_h_hat(self):
-        return None if self.estimator is None else self.estimator.value(self._t, self._r)
-
     def step(self, obs: Observation, dt: float) -> Output:
         # x' enters x_0 directly; the drive's quadcount velocity is coarse and one cycle late, so the regressor
         # uses it low-passed (without the filter the velocity feed-through destabilises the inner loop)
@@ -253,8 +249,8 @@ class ZeroForceAdaptive:
         x, xd, f, g = obs.x, self.x_dot_f, obs.f, self.gamma
         if self.estimator is None:
             self.estimator = self._make_estimator(x, dt)
-        self._t, self._r = obs.t, np.array([f, x, xd])
-        x_h_hat = self.estimator.value(obs.t, self._r)
+        r = np.array([f, x, xd])
+        x_h_hat = self.estimator.value(obs.t, r)
         s1 = smooth_sign(x * f, self.sign_eps)
         s2 = smooth_sign(xd * f, self.sign_eps)
         f_prime = self.filter.step(f, dt)
@@ -264,7 +260,7 @@ class ZeroForceAdaptive:
         if abs(f) < self.adapt_deadband:  # Remark 26: adaptation off once the force is small
             g = 0.0
         # (6.8), explicit Euler at the control period
-        self.estimator.update(obs.t, self._r, f, g, dt)
+        self.estimator.update(obs.t, r, f, g, dt)
         self.C_h_hat += -g * xd * f * dt
         self.b1_hat += -g * s1 * x * f * dt
         self.b2_hat += -g * s2 * xd * f * dt

@@ -16,6 +16,13 @@ import numpy as np
 MODELS_DIR = Path(__file__).parent / "models"
 
 
+# the handle's six-axis F/T sensor (control.md §1.7), one block for every arm
+FT_SENSOR = """  <sensor>
+    <force name="ft_force" site="ee"/>
+    <torque name="ft_torque" site="ee"/>
+  </sensor>"""
+
+
 @dataclass(frozen=True)
 class PlanarArm:
     """2-DOF revolute arm in the X-Y plane (Fig. 2.1): m, l, i (about z through the CoM), l_c per link."""
@@ -64,10 +71,7 @@ def planar_mjcf(name: str, p: PlanarArm) -> str:
     <general name="tau1" joint="q1" biastype="affine" biasprm="0 0 0"/>
     <general name="tau2" joint="q2" biastype="affine" biasprm="0 0 0"/>
   </actuator>
-  <sensor>
-    <force name="ft_force" site="ee"/>
-    <torque name="ft_torque" site="ee"/>
-  </sensor>
+{FT_SENSOR}
 </mujoco>
 """
 
@@ -147,10 +151,7 @@ def puma560_mjcf() -> str:
   <actuator>
 {motors}
   </actuator>
-  <sensor>
-    <force name="ft_force" site="ee"/>
-    <torque name="ft_torque" site="ee"/>
-  </sensor>
+{FT_SENSOR}
 </mujoco>
 """
 
