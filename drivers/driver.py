@@ -41,6 +41,9 @@ class AxisConfig:
     position_max: float = 1.6         # rad
     max_position_step: float = 0.005  # rad per control period
     max_following_error: int = 20000  # qc, 0x6065
+    current_gains: tuple[int, int] | None = None          # 0x60F6:1-2 in firmware units (None: keep the drive's)
+    velocity_gains: tuple[int, int] | None = None         # 0x60F9:1-2
+    position_gains: tuple[int, int, int] | None = None    # 0x60FB:1-3
     expected_vendor: int = E.VENDOR_ID
     expected_product: int = E.PRODUCT_CODE
 
@@ -161,6 +164,9 @@ class Driver(Component):
         yield from m.download(0x6410, 1, int(a.continuous_current * 1000))
         yield from m.download(0x6410, 2, int(a.max_current * 1000))
         yield from m.download(0x6065, 0, a.max_following_error)
+        for index, gains in ((0x60F6, a.current_gains), (0x60F9, a.velocity_gains), (0x60FB, a.position_gains)):
+            for sub, value in enumerate(gains or (), start=1):
+                yield from m.download(index, sub, int(value))
         mode = E.MODE_POSITION if a.mode == "position" else E.MODE_CURRENT
         yield from m.download(0x6060, 0, mode)
         yield from m.download(0x1017, 0, self.cfg.heartbeat_ms)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from control.laws import LAWS, make_law
 from drivers.driver import AxisConfig, DriverConfig
+from rig import epos2 as E
 from services.human import Intention
 from sim.params import WristParams, with_overrides
 
@@ -62,7 +63,10 @@ def _take(table: dict, cls, where: str, path: Path):
 def axis_from_plant(p: WristParams, overrides: dict) -> AxisConfig:
     """The driver's device constants come from the same plant values the simulation uses (one definition)."""
     base = dict(gear_ratio=p.gear.ratio, gear_efficiency=p.gear.efficiency, torque_constant=p.motor.torque_constant,
-                counts_per_turn=p.encoder.counts_per_turn, continuous_current=p.motor.nominal_current)
+                counts_per_turn=p.encoder.counts_per_turn, continuous_current=p.motor.nominal_current,
+                current_gains=E.current_gains(p.motor.inductance, p.motor.resistance, p.current_loop.bandwidth_hz),
+                position_gains=E.position_gains(p.position_loop.kp, p.position_loop.ki, p.position_loop.kd,
+                                                p.quadcounts_per_rad, p.torque_per_amp))
     base.update(overrides)
     return AxisConfig(**base)
 

@@ -50,6 +50,7 @@ class Link:
     grip_radius: float = 0.08            # m from the axis where the hand pushes
     viscous_friction: float = 0.05       # N m s/rad at the joint (gear losses) [assumed]
     coulomb_friction: float = 0.08       # N m at the joint (gear breakaway) [assumed]
+    stop_angle: float = 2.0              # rad: mechanical end stops at +-stop_angle (homing target) [assumed]
 
 
 @dataclass(frozen=True)

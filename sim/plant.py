@@ -20,12 +20,14 @@ def wrist_mjcf(p: WristParams) -> str:
     plate_i = lk.plate_inertia_z
     return f"""
 <mujoco model="nancy_wrist">
+  <compiler angle="radian"/>
   <option timestep="{p.physics_dt}" integrator="implicitfast" gravity="0 0 -9.81"/>
   <worldbody>
     <body name="forearm">
       <body name="flange">
         <joint name="wrist" type="hinge" axis="0 0 1" armature="{p.armature:.9g}"
-               damping="{lk.viscous_friction}" frictionloss="{lk.coulomb_friction}"/>
+               damping="{lk.viscous_friction}" frictionloss="{lk.coulomb_friction}"
+               limited="true" range="{-lk.stop_angle} {lk.stop_angle}"/>
         <inertial pos="0 0 0.005" mass="{lk.flange_mass + lk.sensor_mass}"
                   diaginertia="{lk.flange_inertia_z} {lk.flange_inertia_z} {lk.flange_inertia_z}"/>
         <body name="plate" pos="0 0 0.02">

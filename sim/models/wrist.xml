@@ -1,11 +1,13 @@
 
 <mujoco model="nancy_wrist">
+  <compiler angle="radian"/>
   <option timestep="0.001" integrator="implicitfast" gravity="0 0 -9.81"/>
   <worldbody>
     <body name="forearm">
       <body name="flange">
         <joint name="wrist" type="hinge" axis="0 0 1" armature="0.04127535"
-               damping="0.05" frictionloss="0.08"/>
+               damping="0.05" frictionloss="0.08"
+               limited="true" range="-2.0 2.0"/>
         <inertial pos="0 0 0.005" mass="0.2"
                   diaginertia="2e-05 2e-05 2e-05"/>
         <body name="plate" pos="0 0 0.02">
