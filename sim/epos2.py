@@ -437,7 +437,10 @@ class Epos2Emulator:
         if not hasattr(self, "_live_map"):
             self._live_map = self._live()
         fn = self._live_map.get(index)
-        return fn(subindex) if fn else None
+        value = fn(subindex) if fn else None
+        if value is None and od.default is None and subindex not in self.local.data_store.get(index, {}):
+            return "" if od.data_type == E.VSTRING else 0  # no EDS default: the firmware's power-on value is 0
+        return value
 
     def _on_write(self, index, subindex, od, data):
         value = od.decode_raw(data)
@@ -884,10 +887,14 @@ class Epos2Emulator:
                 turn = self._qc_per_turn
                 ref = (self._raw_qc // turn + (1 if h["dir"] < 0 else 0)) * turn
                 self._set_home(int(ref))
-        elif h["phase"] == "offset":  # move to the home position and stop there
-            if self.demand.to_position(h["target"], self._qc_s2(0x6099, 1), acc, acc, dt):
+        elif h["phase"] == "offset":  # move to the home position and settle there (position window 0x6067/8)
+            done = self.demand.to_position(h["target"], self._qc_s2(0x6099, 1), acc, acc, dt)
+            window = self._value(0x6067)
+            self._window_bit(done and (window == 0xFFFFFFFF or abs(h["target"] - self.position_qc) <= window),
+                             self._value(0x6068) if window != 0xFFFFFFFF else 0)
+            if self.status_bits & E.SW_TARGET_REACHED:
                 self._homing = None
-                self.status_bits |= E.SW_SETPOINT_ACK | E.SW_TARGET_REACHED | E.SW_HOMED
+                self.status_bits |= E.SW_SETPOINT_ACK | E.SW_HOMED
 
     # interpolated position mode: PVT records (0x20C1), cubic Hermite segments
     def _ipm_push(self, record: int) -> None:
@@ -918,10 +925,12 @@ class Epos2Emulator:
             return
         seg = self._ipm_seg
         if seg is None or seg["t"] >= seg["T"]:
-            if seg is not None and seg["T"] == 0.0:
+            if seg is not None and seg["T"] == 0.0:  # end of motion (a record with time 0): settle in the window
                 self.demand.v = self.demand.a = 0.0
-                self.status_bits |= E.SW_TARGET_REACHED
-                return  # end of motion: a record with time 0
+                window = self._value(0x6067)
+                self._window_bit(window == 0xFFFFFFFF or abs(seg["p1"] - self.position_qc) <= window,
+                                 self._value(0x6068) if window != 0xFFFFFFFF else 0)
+                return
             if not self._ipm:
                 if seg is None:
                     return  # enabled, nothing buffered yet
