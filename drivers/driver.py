@@ -1,86 +1,86 @@
-"""The driver: the only component that talks CAN. CANopen master of the EPOS2, ATI driver, SYNC producer,
-safety limits and watchdogs. Publishes joint state and wrench in SI units; applies joint commands.
+"""The driver: the only component that talks CAN. CANopen master of one or more EPOS2 nodes, ATI driver, SYNC
+producer, safety limits and watchdogs. Publishes joint states and the wrench in SI units; applies joint commands.
 
 Per control period k (all on the same bus, in this order):
-  SYNC -> the EPOS2 applies the RxPDO received during cycle k-1 and samples its TxPDOs; READ_SG to the ATI;
-  TxPDO1 (statusword, position, current), TxPDO2 (velocity, mode), the two READ_SG replies -> JointState and
-  Wrench stamped with the SYNC time; the controller's command for cycle k -> validated, limited -> RxPDO1
-  (controlword, position setting 0x2062, current setting 0x2030), applied at SYNC k+1.
+  SYNC -> every EPOS2 applies the RxPDOs received during cycle k-1 and samples its TxPDOs; READ_SG to the ATI;
+  per node TxPDO1 (statusword, position, current) and TxPDO2 (velocity, mode), the two READ_SG replies ->
+  one JointState per joint and the Wrench, stamped with the SYNC time; the controller's commands for cycle k ->
+  validated, limited -> RxPDO1 (controlword + the mode's set-point, drivers.epos2.CYCLIC_MODES), applied at SYNC k+1.
+
+The cycle's worst-case bus time is computed at construction and a cycle that does not fit is refused
+(BusLoadError). Faults: a drive in Fault, a lost node (heartbeat or TxPDO silence) or a node that reboots puts
+every axis in the safe state (quick stop, then disable); with `recover`, the driver then fault-resets,
+re-boots the node when its boot-up frame comes, re-enables and waits for the controller to re-arm.
 
 The same code runs against a real bus: the CAN channel is configuration (rigcan, socketcan, pcan, ...).
 """
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from drivers.ati import AtiBoard
-from drivers.canopen_master import CanopenMaster
-from drivers.sequence import DeviceError, Sequence, Sleep, Wait
+from drivers.epos2 import CMD_POSITION, CMD_TORQUE, CMD_VELOCITY, Axis, AxisConfig, cycle_bus_time
+from drivers.sequence import Sequence, Wait
 from rig import epos2 as E
 from rig import msgs, topics
+
+__all__ = ["AxisConfig", "BusLoadError", "Driver", "DriverConfig", "check_bus_load"]
 from rig.runtime import Component
 
 
 @dataclass
-class AxisConfig:
-    """One EPOS2 axis: the device constants the driver needs to convert to SI, and its limits."""
-    joint: str = "wrist"
-    node_id: int = 1
-    mode: str = "position"            # "position" (EPOS2 mode -1, 0x2062) or "current" (mode -3, 0x2030)
-    gear_ratio: float = 111.0
-    gear_efficiency: float = 0.75
-    torque_constant: float = 0.0259   # N m/A
-    counts_per_turn: int = 512        # encoder counts (x4 = quadcounts) per motor turn
-    max_current: float = 5.0          # A: commands beyond are clamped (0x6410:2 is set to this too)
-    continuous_current: float = 3.44  # A: 0x6410:1
-    position_min: float = -1.6        # rad
-    position_max: float = 1.6         # rad
-    max_position_step: float = 0.005  # rad per control period
-    max_following_error: int = 20000  # qc, 0x6065
-    current_gains: tuple[int, int] | None = None          # 0x60F6:1-2 in firmware units (None: keep the drive's)
-    velocity_gains: tuple[int, int] | None = None         # 0x60F9:1-2
-    position_gains: tuple[int, int, int] | None = None    # 0x60FB:1-3
-    expected_vendor: int = E.VENDOR_ID
-    expected_product: int = E.PRODUCT_CODE
-
-    @property
-    def qc_per_rad(self) -> float:
-        return 4 * self.counts_per_turn * self.gear_ratio / (2 * math.pi)
-
-    @property
-    def torque_per_amp(self) -> float:
-        return self.torque_constant * self.gear_ratio * self.gear_efficiency
-
-
-@dataclass
 class DriverConfig:
-    axis: AxisConfig = field(default_factory=AxisConfig)
+    axes: list[AxisConfig] = field(default_factory=lambda: [AxisConfig()])
     channel: str = "can0"
     period_s: float = 0.001
-    sensor: str = "wrist_ft"
+    bitrate: int = 1_000_000
+    max_bus_load: float = 0.9         # refuse a cycle whose worst-case bus time exceeds this share of the period
+    sensor: str | None = "wrist_ft"   # None: no ATI board on this bus
     ati_base_id: int = 0x7F
     heartbeat_ms: int = 50
     heartbeat_timeout_factor: float = 3.0
+    pdo_timeout_s: float = 0.1        # an axis whose TxPDO1 stays away this long (over >= 3 SYNCs) is lost
     command_timeout_s: float = 0.25   # once armed: no valid command for this long -> quick stop (this VM class
                                       # stalls processes for up to ~0.25 s: ../shared/reference/control.md §1.8)
     max_command_age_s: float = 0.02   # a command answering older state is stale and rejected
     arming_timeout_s: float = 10.0    # enabled but never commanded for this long -> disable
+    recover: bool = True              # after a drive fault or a lost node: fault reset / re-boot, re-enable, ready
+    recovery_delay_s: float = 0.3
     bias_samples: int = 200
     boot_timeout_s: float = 2.0
     status_period_s: float = 0.5
     eds: str | None = None
 
+    @property
+    def axis(self) -> AxisConfig:
+        """The first axis (the wrist rig has one)."""
+        return self.axes[0]
 
-RPDO1 = [(0x6040, 0, 16), (0x2062, 0, 32), (0x2030, 0, 16)]
-TPDO1 = [(0x6041, 0, 16), (0x6064, 0, 32), (0x6078, 0, 16)]
-TPDO2 = [(0x606C, 0, 32), (0x6061, 0, 8)]
-_TP1S = struct.Struct("<Hih")
-_TP2 = struct.Struct("<ib")
-_RP1 = struct.Struct("<Hih")
+    @axis.setter
+    def axis(self, value: AxisConfig) -> None:
+        self.axes[0:1] = [value]
+
+
+class BusLoadError(ValueError):
+    """The chosen control cycle does not fit the CAN bus."""
+
+
+def check_bus_load(cfg: DriverConfig) -> float:
+    """Worst-case bus load of one cycle; raises BusLoadError with the numbers when it exceeds cfg.max_bus_load."""
+    t_bus = cycle_bus_time(cfg.axes, cfg.sensor is not None, cfg.bitrate, cfg.heartbeat_ms, cfg.period_s)
+    load = t_bus / cfg.period_s
+    if load > cfg.max_bus_load:
+        n = len(cfg.axes)
+        raise BusLoadError(
+            f"driver: a {cfg.period_s * 1e3:.3f} ms cycle with {n} EPOS2 node{'s' * (n > 1)}"
+            f"{' and the ATI board' if cfg.sensor else ''} needs {t_bus * 1e6:.0f} us of bus time at "
+            f"{cfg.bitrate / 1e3:.0f} kbit/s (worst-case stuffing): {load:.0%} of the cycle, above the "
+            f"{cfg.max_bus_load:.0%} limit. Choose period >= {t_bus / cfg.max_bus_load * 1e3:.3f} ms, fewer nodes or a faster bus.")
+    return load
+
 
 FLAG_STALE_SENSOR = 1
 FLAG_SAFE_STATE = 2
@@ -91,15 +91,16 @@ class Driver(Component):
 
     def __init__(self, config: DriverConfig = DriverConfig()):
         self.cfg = config
+        joints = [a.joint for a in config.axes]
+        nodes = [a.node_id for a in config.axes]
+        if len(set(joints)) != len(joints) or len(set(nodes)) != len(nodes):
+            raise ValueError(f"driver: joints {joints} and node ids {nodes} must be unique")
+        if any(a.mode == "interpolated_position" for a in config.axes) and \
+                abs(config.period_s * 1e3 - round(config.period_s * 1e3)) > 1e-9:
+            raise ValueError("driver: the interpolated position mode needs a period of whole milliseconds")
+        self.bus_load = check_bus_load(config)
         self.state = "booting"
-        self.cw = E.CW_DISABLE_VOLTAGE
-        self.target_qc = 0
-        self.current_ma = 0
-        self.statusword = 0
-        self.position_qc = None
-        self.velocity_rpm = 0
-        self.current_actual_ma = 0
-        self.mode_display = 0
+        self.axes: list[Axis] = []
         self.cycle = 0
         self.missed_cycles = 0
         self.rejected = 0
@@ -107,169 +108,204 @@ class Driver(Component):
         self.stale = 0
         self.armed = False
         self.last_command_ns = None
-        self.last_heartbeat_ns = None
-        self._have = set()
+        self.safe_reason = ""
+        self.recoveries = 0
+        self._sg = False
         self._gauges = None
         self._bias_acc = []
-        self._rpdo_sent = False
         self._sync_ns = 0
         self._published = {}  # stamp -> time published
         self._latencies: list[float] = []
         self._periods: list[float] = []
         self._last_sync_send = None
         self._seq = None
+        self._cycling = False
         self.error: Exception | None = None
+
+    # single-axis conveniences (the wrist rig)
+    @property
+    def statusword(self) -> int:
+        return self.axes[0].statusword
+
+    @property
+    def target_qc(self) -> int:
+        return self.axes[0].target_qc
 
     # -- set-up ---------------------------------------------------------------------------------
     def setup(self, ctx):
         self.ctx = ctx
-        a = self.cfg.axis
         self.port = ctx.can(self.cfg.channel)
-        self.od = E.load_od(a.node_id, self.cfg.eds) if self.cfg.eds else E.load_od(a.node_id)
-        self.master = CanopenMaster(self.port, a.node_id, self.od, now_ns=ctx.now_ns)
-        self.ati = AtiBoard(self.port, self.cfg.ati_base_id, now_ns=ctx.now_ns)
+        for a in self.cfg.axes:
+            od = E.load_od(a.node_id, self.cfg.eds) if self.cfg.eds else E.load_od(a.node_id)
+            axis = Axis(a, self.port, od, ctx.now_ns)
+            self.axes.append(axis)
+            ctx.subscribe(ctx.key(topics.COMMAND, joint=a.joint), lambda key, cmd, ax=axis: self.on_command(ax, cmd))
+        self._by_cob = {}
+        for ax in self.axes:
+            self._by_cob[ax.cob_tp1] = self._by_cob[ax.cob_tp2] = ax
+        self.master = self.axes[0].master
+        self.ati = AtiBoard(self.port, self.cfg.ati_base_id, now_ns=ctx.now_ns) if self.cfg.sensor else None
         self.port.on_frame(self.on_frame)
-        self.k_state = ctx.key(topics.JOINT_STATE, joint=a.joint)
-        self.k_wrench = ctx.key(topics.WRENCH, sensor=self.cfg.sensor)
+        self.k_state = {ax.cfg.joint: ctx.key(topics.JOINT_STATE, joint=ax.cfg.joint) for ax in self.axes}
+        self.k_wrench = ctx.key(topics.WRENCH, sensor=self.cfg.sensor) if self.cfg.sensor else None
         self.k_status = ctx.key(topics.DRIVER_STATUS)
-        ctx.subscribe(ctx.key(topics.COMMAND, joint=a.joint), self.on_command)
-        self._seq = Sequence(ctx, self._boot(), on_done=lambda _: None, on_error=self._fatal)
+        self._run(self._boot())
         ctx.call_every(int(self.cfg.status_period_s * 1e9), self._publish_status)
+
+    def _run(self, gen):
+        self._seq = Sequence(self.ctx, gen, on_done=lambda _: None, on_error=self._fatal)
 
     def _fatal(self, err: Exception):
         self.error = err
         self.state = "failed"
         self.ctx.event(2, "device_error", str(err))
         self._safe_state("device error")
+        self.state = "failed"
 
     def _boot(self):
-        a, m = self.cfg.axis, self.master
-        m.nmt(E.NMT_RESET_NODE)
-        yield from m.wait_bootup(self.cfg.boot_timeout_s)
+        for ax in self.axes:
+            ax.master.nmt(E.NMT_RESET_NODE)
+            ax.booted = False
         self.state = "configuring"
-        device_type = yield from m.upload(0x1000)
-        vendor = yield from m.upload(0x1018, 1)
-        product = yield from m.upload(0x1018, 2)
-        revision = yield from m.upload(0x1018, 3)
-        if vendor != a.expected_vendor or product != a.expected_product:
-            raise DeviceError(f"node {a.node_id} is vendor 0x{vendor:08X} product 0x{product:08X}, "
-                              f"configured for vendor 0x{a.expected_vendor:08X} product 0x{a.expected_product:08X}")
-        self.ctx.event(0, "identified", f"EPOS2 node {a.node_id}: device type 0x{device_type:08X}, "
-                                        f"product 0x{product:08X}, revision 0x{revision:08X}")
-        yield from self._map_pdo(0x1400, 0x1600, 0x200, RPDO1, trans=1)
-        yield from self._map_pdo(0x1800, 0x1A00, 0x180, TPDO1, trans=1)
-        yield from self._map_pdo(0x1801, 0x1A01, 0x280, TPDO2, trans=1)
-        for idx in (0x1802, 0x1803):  # other TxPDOs off
-            yield from m.download(idx, 1, 0x80000000 | (0x180 + 0x100 * (idx - 0x1800) + a.node_id))
-        yield from m.download(0x6410, 1, int(a.continuous_current * 1000))
-        yield from m.download(0x6410, 2, int(a.max_current * 1000))
-        yield from m.download(0x6065, 0, a.max_following_error)
-        for index, gains in ((0x60F6, a.current_gains), (0x60F9, a.velocity_gains), (0x60FB, a.position_gains)):
-            for sub, value in enumerate(gains or (), start=1):
-                yield from m.download(index, sub, int(value))
-        mode = E.MODE_POSITION if a.mode == "position" else E.MODE_CURRENT
-        yield from m.download(0x6060, 0, mode)
-        yield from m.download(0x1017, 0, self.cfg.heartbeat_ms)
-        yield from self.ati.read_calibration()
-        self.ctx.event(0, "identified", f"ATI board serial {self.ati.serial!r} firmware {'.'.join(map(str, self.ati.firmware))}")
-        m.nmt(E.NMT_START)
+        for ax in self.axes:
+            yield from self._configure(ax)
+        if self.ati is not None:
+            yield from self.ati.read_calibration()
+            self.ctx.event(0, "identified", f"ATI board serial {self.ati.serial!r} firmware {'.'.join(map(str, self.ati.firmware))}")
+        for ax in self.axes:
+            ax.master.nmt(E.NMT_START)
         self.state = "enabling"
-        self.last_heartbeat_ns = self.ctx.now_ns()
         self.ctx.call_every(int(self.cfg.period_s * 1e9), self._cycle_start)
-        yield Wait(lambda msg: self.position_qc is not None, 0.5, f"node {a.node_id}: no TxPDO after NMT start")
-        if E.sw_state(self.statusword) == E.SW_FAULT:
-            self.cw = E.CW_FAULT_RESET
-            yield Sleep(3 * self.cfg.period_s)
-        for cw, want in ((E.CW_SHUTDOWN, E.SW_READY_TO_SWITCH_ON), (E.CW_SWITCH_ON, E.SW_SWITCHED_ON),
-                         (E.CW_ENABLE_OPERATION, E.SW_OPERATION_ENABLED)):
-            self.target_qc = self.position_qc
-            self.cw = cw
-            yield Wait(lambda msg, w=want: E.sw_state(self.statusword) == w, 0.5,
-                       f"node {a.node_id}: statusword 0x{self.statusword:04X} did not reach 0x{want:04X} after controlword 0x{cw:04X}")
-        self.state = "biasing"
-        yield Wait(lambda msg: len(self._bias_acc) >= self.cfg.bias_samples, 5.0, "ATI: no gauge data for the bias")
-        self.ati.bias = np.mean(self._bias_acc, axis=0)
-        self._bias_acc = []
-        self.state = "ready"
-        self.ready_ns = self.ctx.now_ns()
-        self.ctx.event(0, "ready", f"drive enabled in {a.mode} mode, F/T bias taken from {self.cfg.bias_samples} samples")
+        self._cycling = True
+        yield from self._enable_all()
+        if self.ati is not None:
+            self.state = "biasing"
+            yield Wait(lambda msg: len(self._bias_acc) >= self.cfg.bias_samples, 5.0, "ATI: no gauge data for the bias")
+            self.ati.bias = np.mean(self._bias_acc, axis=0)
+            self._bias_acc = []
+        self._ready("drive" + "s" * (len(self.axes) > 1) + " enabled in " + ", ".join(f"{a.joint}: {a.mode}" for a in self.cfg.axes)
+                    + (f"; F/T bias taken from {self.cfg.bias_samples} samples" if self.ati else ""))
 
-    def _map_pdo(self, comm, mapping, cob_base, entries, trans):
-        m, node = self.master, self.cfg.axis.node_id
-        cob = cob_base + node
-        yield from m.download(comm, 1, 0x80000000 | cob)
-        yield from m.download(mapping, 0, 0)
-        for i, (idx, sub, bits) in enumerate(entries, start=1):
-            yield from m.download(mapping, i, E.pdo_entry(idx, sub, bits))
-        yield from m.download(mapping, 0, len(entries))
-        yield from m.download(comm, 2, trans)
-        yield from m.download(comm, 1, cob)
+    def _configure(self, ax: Axis):
+        device_type, product, revision = yield from ax.boot(self.cfg.heartbeat_ms, self.cfg.boot_timeout_s)
+        ax.lost = False
+        ax.last_heartbeat_ns = self.ctx.now_ns()
+        self.ctx.event(0, "identified", f"EPOS2 node {ax.cfg.node_id} ({ax.cfg.joint}): device type 0x{device_type:08X}, "
+                                        f"product 0x{product:08X}, revision 0x{revision:08X}")
+
+    def _enable_all(self):
+        for ax in self.axes:
+            yield Wait(lambda msg, ax=ax: ax.position_qc is not None, 0.5, f"node {ax.cfg.node_id}: no TxPDO after NMT start")
+        for ax in self.axes:
+            yield from ax.enable_steps()
+        for ax in self.axes:
+            if ax.cfg.homing_method is not None and not ax.statusword & E.SW_HOMED:
+                self.state = "homing"
+                yield from ax.home()
+
+    def _ready(self, text: str):
+        self.state = "ready"
+        self.armed = False
+        self.ready_ns = self.ctx.now_ns()
+        self.ctx.event(0, "ready", text)
 
     # -- cyclic ---------------------------------------------------------------------------------
     def _cycle_start(self):
         now = self.ctx.now_ns()
         if self._last_sync_send is not None:
             self._periods.append((now - self._last_sync_send) / 1e3)
-            if "done" not in self._have and self.state == "running":
+            if not self._complete() and self.state == "running":
                 self.missed_cycles += 1
+        for ax in self.axes:
+            if "tp1" in ax.have:
+                ax.silent_cycles = 0
+                ax.last_tpdo_ns = now
+            else:
+                ax.silent_cycles += 1
         self._last_sync_send = now
         self._watchdogs(now)
-        if not self._rpdo_sent:
-            self._send_rpdo()
-        self._rpdo_sent = False
+        for ax in self.axes:
+            if not ax.have or "sent" not in ax.have:
+                self._send_rpdo(ax)
+            ax.have = set()
+        self._sg = False
         self.cycle += 1
         self._sync_ns = now
-        self._have = set()
         self.master.send(E.COB_SYNC)
-        self.ati.poll()
+        if self.ati is not None:
+            self.ati.poll()
 
-    def _send_rpdo(self):
-        self.master.send(E.COB_RPDO1 + self.cfg.axis.node_id, _RP1.pack(self.cw, int(self.target_qc), int(self.current_ma)))
-        self._rpdo_sent = True
+    def _complete(self) -> bool:
+        return all({"tp1", "tp2"} <= ax.have for ax in self.axes) and (self._sg or self.ati is None)
+
+    def _send_rpdo(self, ax: Axis):
+        for msg in ax.rpdo_frames():
+            msg.timestamp = self.ctx.now_ns() / 1e9
+            self.port.send(msg)
+        ax.have.add("sent")
 
     def on_frame(self, msg):
-        node = self.cfg.axis.node_id
         cob = msg.arbitration_id
-        if cob == E.COB_TPDO1 + node and len(msg.data) == 8:
-            self.statusword, self.position_qc, self.current_actual_ma = _TP1S.unpack(bytes(msg.data))
-            self._have.add("tp1")
-        elif cob == E.COB_TPDO2 + node and len(msg.data) == 5:
-            self.velocity_rpm, self.mode_display = _TP2.unpack(bytes(msg.data))
-            self._have.add("tp2")
-        elif cob == E.COB_HEARTBEAT + node:
-            self.last_heartbeat_ns = self.ctx.now_ns()
-        elif cob == E.COB_EMCY + node and len(msg.data) == 8:
-            code = msg.data[0] | msg.data[1] << 8
-            name = E.EMCY.get(code, ("unknown",))[0]
-            self.ctx.event(2, "emcy", f"EPOS2 node {node} EMCY 0x{code:04X} ({name}), error register 0x{msg.data[2]:02X}")
-        else:
+        ax = self._by_cob.get(cob)
+        if ax is not None and ax.on_tpdo(msg):
+            if cob == ax.cob_tp1 and ax.in_fault and self.state in ("ready", "running"):
+                self._drive_fault(ax)
+        elif E.COB_HEARTBEAT < cob <= E.COB_HEARTBEAT + 127 and len(msg.data) == 1 and not msg.is_remote_frame:
+            self._on_heartbeat(cob - E.COB_HEARTBEAT, msg.data[0])
+        elif E.COB_EMCY < cob <= E.COB_EMCY + 127 and len(msg.data) == 8:
+            self._on_emcy(cob - E.COB_EMCY, msg)
+        elif self.ati is not None:
             gauges = self.ati.on_frame(msg)
             if gauges is not None:
                 self._gauges = gauges
-                self._have.add("sg")
+                self._sg = True
                 if self.state == "biasing":
                     self._bias_acc.append(gauges)
-        if self._have == {"tp1", "tp2", "sg"}:
-            self._have.add("done")
+        if self._cycling and self._complete() and "published" not in self.axes[0].have:
+            self.axes[0].have.add("published")
             self._publish_sensors()
         if not self._seq.done:
             self._seq.on_frame(msg)
 
+    def _axis_of(self, node: int) -> Axis | None:
+        return next((ax for ax in self.axes if ax.cfg.node_id == node), None)
+
+    def _on_heartbeat(self, node: int, state: int):
+        ax = self._axis_of(node)
+        if ax is None:
+            return
+        ax.last_heartbeat_ns = self.ctx.now_ns()
+        if state == E.NMT_STATE_BOOTUP:
+            ax.booted = True
+            if self.state not in ("booting", "configuring", "failed"):  # a node came back after a reset or power loss
+                ax.lost = ax.rebooted = True
+                self.ctx.event(2, "node_rebooted", f"EPOS2 node {node} ({ax.cfg.joint}) sent a boot-up frame while {self.state}")
+                self._safe_state(f"node {node} rebooted")
+                self._schedule_recovery()
+
+    def _on_emcy(self, node: int, msg):
+        ax = self._axis_of(node)
+        code = msg.data[0] | msg.data[1] << 8
+        name = E.emcy_name(code)
+        if ax is not None:
+            ax.last_emcy = (code, name)
+        self.ctx.event(2 if code else 0, "emcy", f"EPOS2 node {node} EMCY 0x{code:04X} ({name}), error register 0x{msg.data[2]:02X}")
+
     def _publish_sensors(self):
-        a = self.cfg.axis
         if self.state not in ("ready", "running", "safe"):
             return
         flags = FLAG_SAFE_STATE if self.state == "safe" else 0
-        js = msgs.JointState(stamp_ns=self._sync_ns, name=a.joint, position=self.position_qc / a.qc_per_rad,
-                             velocity=self.velocity_rpm * 2 * math.pi / 60.0 / a.gear_ratio,
-                             effort=self.current_actual_ma / 1000.0 * a.torque_per_amp,
-                             current=self.current_actual_ma / 1000.0, statusword=self.statusword,
-                             mode=self.mode_display, flags=flags)
-        w = self.ati.wrench(self._gauges)
-        wr = msgs.Wrench(stamp_ns=self._sync_ns, frame_id=self.cfg.sensor, force_x=w[0], force_y=w[1], force_z=w[2],
-                         torque_x=w[3], torque_y=w[4], torque_z=w[5], status=self.ati.last_status, flags=flags)
-        self.ctx.publish(self.k_state, js)
-        self.ctx.publish(self.k_wrench, wr)
+        for ax in self.axes:
+            a = ax.cfg
+            self.ctx.publish(self.k_state[a.joint], msgs.JointState(
+                stamp_ns=self._sync_ns, name=a.joint, position=ax.position_qc / a.qc_per_rad,
+                velocity=ax.velocity_rpm / a.rpm_per_rad_s, effort=ax.current_ma / 1000.0 * a.torque_per_amp,
+                current=ax.current_ma / 1000.0, statusword=ax.statusword, mode=ax.mode_display, flags=flags))
+        if self.ati is not None:
+            w = self.ati.wrench(self._gauges)
+            self.ctx.publish(self.k_wrench, msgs.Wrench(
+                stamp_ns=self._sync_ns, frame_id=self.cfg.sensor, force_x=w[0], force_y=w[1], force_z=w[2],
+                torque_x=w[3], torque_y=w[4], torque_z=w[5], status=self.ati.last_status, flags=flags))
         self._published[self._sync_ns] = self.ctx.now_ns()
         if len(self._published) > 64:  # stamps arrive in order: drop the oldest (dicts keep insertion order)
             del self._published[next(iter(self._published))]
@@ -281,17 +317,16 @@ class Driver(Component):
         if n <= 5 or n % 100 == 0:
             self.ctx.event(1, f"command_{counter}", f"{text} (total {n})")
 
-    def on_command(self, key, cmd):
-        a = self.cfg.axis
+    def on_command(self, ax: Axis, cmd):
         now = self.ctx.now_ns()
         if self.state not in ("ready", "running"):
             self._reject("rejected", f"command ignored in driver state {self.state}")
             return
-        want_mode = 1 if a.mode == "position" else 2
-        if cmd.mode != want_mode:
-            self._reject("rejected", f"command mode {cmd.mode} but the axis runs mode {want_mode}")
+        if cmd.mode != ax.command_mode:
+            self._reject("rejected", f"{ax.cfg.joint}: command mode {cmd.mode} but the axis runs {ax.cfg.mode} "
+                                     f"(command mode {ax.command_mode})")
             return
-        value = cmd.position if want_mode == 1 else cmd.effort
+        value = {CMD_POSITION: cmd.position, CMD_TORQUE: cmd.effort, CMD_VELOCITY: cmd.velocity}[cmd.mode]
         if not math.isfinite(value):
             self._reject("rejected", f"non-finite command value {value!r}")
             return
@@ -299,35 +334,33 @@ class Driver(Component):
             self._reject("stale", f"stale command: answers state of {(now - cmd.source_stamp_ns) / 1e6:.1f} ms ago")
             return
         published = self._published.get(cmd.source_stamp_ns)
-        if published is not None:
+        if published is not None and ax is self.axes[0]:
             self._latencies.append((now - published) / 1e3)
-        if want_mode == 1:
-            last = self.target_qc / a.qc_per_rad
-            q = min(max(value, a.position_min), a.position_max)
-            q = min(max(q, last - a.max_position_step), last + a.max_position_step)
-            if q != value:
-                self._reject("limited", f"position command {value:.4f} rad limited to {q:.4f} rad")
-            self.target_qc = int(round(q * a.qc_per_rad))
-        else:
-            amps = value / a.torque_per_amp
-            clamped = min(max(amps, -a.max_current), a.max_current)
-            if clamped != amps:
-                self._reject("limited", f"torque command {value:.3f} N m needs {amps:.2f} A, limited to {clamped:.2f} A")
-            self.current_ma = int(round(clamped * 1000))
+        note = ax.apply_command(value, self.cfg.period_s)
+        if note:
+            self._reject("limited", note)
         self.armed = True
         self.state = "running"
         self.last_command_ns = now
-        self._send_rpdo()
+        self._send_rpdo(ax)
 
     # -- watchdogs and safe state ------------------------------------------------------------------
     def _watchdogs(self, now):
         c = self.cfg
-        if self.state in ("ready", "running", "enabling", "biasing") and self.last_heartbeat_ns is not None:
-            if now - self.last_heartbeat_ns > c.heartbeat_ms * c.heartbeat_timeout_factor * 1e6:
-                self.ctx.event(2, "heartbeat_lost", f"no heartbeat from node {c.axis.node_id} for "
-                                                    f"{(now - self.last_heartbeat_ns) / 1e6:.0f} ms")
-                self._safe_state("heartbeat lost")
-                return
+        if self.state in ("ready", "running", "enabling", "biasing", "homing"):
+            for ax in self.axes:
+                silent_hb = ax.last_heartbeat_ns is not None and \
+                    now - ax.last_heartbeat_ns > c.heartbeat_ms * c.heartbeat_timeout_factor * 1e6
+                silent_pdo = ax.silent_cycles >= 3 and ax.last_tpdo_ns is not None and \
+                    now - ax.last_tpdo_ns > c.pdo_timeout_s * 1e9
+                if silent_hb or silent_pdo:
+                    why = (f"no heartbeat for {(now - ax.last_heartbeat_ns) / 1e6:.0f} ms" if silent_hb
+                           else f"no TxPDO for {ax.silent_cycles} cycles")
+                    self.ctx.event(2, "node_lost", f"EPOS2 node {ax.cfg.node_id} ({ax.cfg.joint}): {why}")
+                    ax.lost = True
+                    self._safe_state(f"node {ax.cfg.node_id} lost")
+                    self._schedule_recovery()
+                    return
         if self.state == "running" and now - self.last_command_ns > c.command_timeout_s * 1e9:
             self.ctx.event(2, "command_timeout", f"no valid command for {(now - self.last_command_ns) / 1e6:.0f} ms")
             self._safe_state("command timeout")
@@ -335,20 +368,56 @@ class Driver(Component):
             self.ctx.event(1, "arming_timeout", f"no command within {c.arming_timeout_s:.1f} s of enabling")
             self._safe_state("never armed")
 
+    def _drive_fault(self, ax: Axis):
+        code = f"EMCY 0x{ax.last_emcy[0]:04X} ({ax.last_emcy[1]})" if ax.last_emcy else "no EMCY seen"
+        self.ctx.event(2, "drive_fault", f"EPOS2 node {ax.cfg.node_id} ({ax.cfg.joint}) in fault: statusword "
+                                         f"0x{ax.statusword:04X}, {code}")
+        self._safe_state(f"node {ax.cfg.node_id} fault")
+        self._schedule_recovery()
+
     def _safe_state(self, reason: str):
-        """Quick stop now, disable the power stage once the quick-stop ramp is done (or 0.2 s later)."""
-        if self.state == "safe":
+        """Every axis: quick stop now, disable the power stage once the quick-stop ramp is done (0.2 s later)."""
+        if self.state in ("safe", "recovering", "failed"):
             return
         self.state = "safe"
         self.safe_reason = reason
-        self.cw = E.CW_QUICK_STOP
-        self.current_ma = 0
-        self._send_rpdo()
+        self.safe_ns = self.ctx.now_ns()
+        for ax in self.axes:
+            ax.cw = E.CW_QUICK_STOP
+            ax.hold()
+            if not ax.lost:
+                self._send_rpdo(ax)
 
         def disable():
-            self.cw = E.CW_DISABLE_VOLTAGE
-            self._send_rpdo()
+            if self.state != "safe":
+                return
+            for ax in self.axes:
+                ax.cw = E.CW_DISABLE_VOLTAGE
+                if not ax.lost:
+                    self._send_rpdo(ax)
         self.ctx.call_at(self.ctx.now_ns() + 200_000_000, disable)
+
+    def _schedule_recovery(self):
+        if self.cfg.recover and self.state == "safe":
+            self.ctx.call_at(self.ctx.now_ns() + int(max(self.cfg.recovery_delay_s, 0.25) * 1e9),
+                             lambda: self._run(self._recover()))
+
+    def _recover(self):
+        """Re-boot lost nodes (on their boot-up frame), fault-reset and re-enable every axis, then ready."""
+        self.state = "recovering"
+        for ax in self.axes:
+            if ax.lost:  # wait until it is heard again: a boot-up frame, a heartbeat or a TxPDO
+                t_lost = self.ctx.now_ns()
+                yield Wait(lambda msg, ax=ax: ax.rebooted or (ax.last_heartbeat_ns or 0) > t_lost or "tp1" in ax.have,
+                           3600.0, f"node {ax.cfg.node_id} did not come back")
+            if ax.rebooted:
+                yield from self._configure(ax)
+                ax.position_qc = None
+                ax.master.nmt(E.NMT_START)
+            ax.lost = ax.rebooted = False
+        yield from self._enable_all()
+        self.recoveries += 1
+        self._ready(f"recovered from: {self.safe_reason}")
 
     def _publish_status(self):
         lat = np.array(self._latencies) if self._latencies else np.zeros(1)

@@ -169,9 +169,9 @@ Wrench = MsgType("Wrench", [
 ], "Wrench the tool side applies to the F/T sensor, in the sensor frame (ATI convention), N and N m, bias removed")
 
 JointCommand = MsgType("JointCommand", [
-    ("mode", "uint8"), ("position", "float64"), ("effort", "float64"), ("source_stamp_ns", "int64"),
-    ("name", "string"),
-], "Joint command: mode 1 = position [rad], mode 2 = torque [N m]; source_stamp_ns = stamp of the state it answers")
+    ("mode", "uint8"), ("position", "float64"), ("effort", "float64"), ("velocity", "float64"),
+    ("source_stamp_ns", "int64"), ("name", "string"),
+], "Joint command: mode 1 = position [rad], mode 2 = torque [N m], mode 3 = velocity [rad/s]; source_stamp_ns = stamp of the state it answers")
 
 ControllerState = MsgType("ControllerState", [
     ("x", "float64"), ("x_dot", "float64"), ("x_d", "float64"), ("x_0", "float64"), ("f", "float64"),

@@ -52,6 +52,7 @@ class Bench:
         assert self.wait(lambda: self.epos.nmt_state == E.NMT_STATE_PREOP, 1.0), "no boot-up"
         p = self.world.params  # the regulator tuning the driver writes for this motor (rig.scenario.axis_from_plant)
         gains = {0x60F6: E.current_gains(p.motor.inductance, p.motor.resistance, p.current_loop.bandwidth_hz),
+                 0x60F9: (1000, 1000),  # velocity PI: the EDS's I = 100 leaves a 1 s integral time on this axis
                  0x60FB: E.position_gains(p.position_loop.kp, p.position_loop.ki, p.position_loop.kd,
                                           p.quadcounts_per_rad, p.torque_per_amp)}
         for index, values in gains.items():
@@ -331,15 +332,15 @@ def test_current_velocity_and_position_modes_move_the_plant(bench):
     b.node.sdo[0x2030].raw = 0
     b.cw(0)
     b.enable(E.MODE_VELOCITY)
-    b.node.sdo[0x206B].raw = 2000  # rpm at the motor
+    b.node.sdo[0x206B].raw = -2000  # rpm at the motor, back toward 0 (the end stops are at +-2 rad)
     b.wait(lambda: False, 0.4)
     with b.bus.lock:
         q1, t1 = b.world.plant.q, b.now()
     b.wait(lambda: False, 0.1)
     with b.bus.lock:
         q_dot = (b.world.plant.q - q1) / ((b.now() - t1) / 1e9)
-    assert abs(b.node.sdo[0x2028].raw - 2000) < 150
-    assert abs(q_dot - 2000 * 2 * math.pi / 60 / b.world.params.gear.ratio) < 0.02
+    assert abs(b.node.sdo[0x2028].raw + 2000) < 150
+    assert abs(q_dot + 2000 * 2 * math.pi / 60 / b.world.params.gear.ratio) < 0.02
     b.node.sdo[0x206B].raw = 0
     assert b.wait(lambda: abs(b.world.plant.q_dot) < 1e-3, 0.5)
     b.cw(0)

@@ -1,0 +1,322 @@
+"""One EPOS2 node as the driver sees it: its configuration, the boot sequence, the cyclic PDO set, unit conversion.
+
+The boot sequence (`Axis.boot`) is a step-wise generator for `drivers.sequence.Sequence`: wait for the
+boot-up frame, identify (0x1000, 0x1018), map the PDOs, write limits, regulator gains, heartbeat and the
+mode of operation, optionally home. `Axis.enable_steps` is the CiA 402 path to Operation enabled with a fault
+reset first when the drive is in Fault. Set-points travel in RxPDO1 (controlword + the mode's set-point
+object; 0x20C1 records of the interpolated position mode in RxPDO2); TxPDO1 carries statusword, position
+and current, TxPDO2 velocity and the mode display. All SYNC-synchronous (transmission type 1).
+"""
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+import can
+
+from drivers.canopen_master import CanopenMaster
+from drivers.sequence import DeviceError, Wait
+from rig import epos2 as E
+from rig import vcan
+
+CMD_POSITION, CMD_TORQUE, CMD_VELOCITY = 1, 2, 3  # msgs.JointCommand.mode
+
+# driver mode -> (EPOS2 mode of operation, set-point object, its bits, the JointCommand mode it takes)
+CYCLIC_MODES = {
+    "position": (E.MODE_POSITION, 0x2062, 32, CMD_POSITION),
+    "current": (E.MODE_CURRENT, 0x2030, 16, CMD_TORQUE),
+    "velocity": (E.MODE_VELOCITY, 0x206B, 32, CMD_VELOCITY),
+    "profile_position": (E.MODE_PROFILE_POSITION, 0x607A, 32, CMD_POSITION),
+    "profile_velocity": (E.MODE_PROFILE_VELOCITY, 0x60FF, 32, CMD_VELOCITY),
+    "interpolated_position": (E.MODE_INTERPOLATED, 0x20C1, 64, CMD_POSITION),
+}
+TPDO1 = [(0x6041, 0, 16), (0x6064, 0, 32), (0x6078, 0, 16)]
+TPDO2 = [(0x606C, 0, 32), (0x6061, 0, 8)]
+_TP1 = struct.Struct("<Hih")
+_TP2 = struct.Struct("<ib")
+_SETPOINT_FMT = {16: "<h", 32: "<i", 64: "<Q"}
+CW_PPM = E.CW_ENABLE_OPERATION | 0x20  # enable operation + change set immediately
+CW_NEW_SETPOINT = 0x10                # PPM new set-point / HMM start / IPM enable
+
+
+@dataclass
+class AxisConfig:
+    """One EPOS2 axis: the device constants the driver needs to convert to SI, its limits and its tuning."""
+    joint: str = "wrist"
+    node_id: int = 1
+    mode: str = "position"            # a key of CYCLIC_MODES
+    gear_ratio: float = 111.0
+    gear_efficiency: float = 0.75
+    torque_constant: float = 0.0259   # N m/A
+    counts_per_turn: int = 512        # encoder counts (x4 = quadcounts) per motor turn
+    max_current: float = 5.0          # A: commands beyond are clamped (0x6410:2 is set to this too)
+    continuous_current: float = 3.44  # A: 0x6410:1
+    position_min: float = -1.6        # rad
+    position_max: float = 1.6         # rad
+    max_position_step: float = 0.005  # rad per control period
+    max_velocity: float = 2.0         # rad/s at the joint: velocity commands beyond are clamped
+    max_following_error: int = 20000  # qc, 0x6065
+    current_gains: tuple[int, int] | None = None          # 0x60F6:1-2 in firmware units (None: keep the drive's)
+    velocity_gains: tuple[int, int] | None = None         # 0x60F9:1-2
+    position_gains: tuple[int, int, int] | None = None    # 0x60FB:1-3
+    profile_velocity: int = 5000      # rpm, 0x6081 (profile position mode)
+    profile_acceleration: int = 50000  # rpm/s, 0x6083/0x6084 (profile modes)
+    homing_method: int | None = None  # 0x6098: home at boot with this method (None: no homing)
+    homing_current_ma: int = 1500     # 0x2080
+    home_offset_qc: int = 0           # 0x607C
+    expected_vendor: int = E.VENDOR_ID
+    expected_product: int = E.PRODUCT_CODE
+
+    def __post_init__(self):
+        if self.mode not in CYCLIC_MODES:
+            raise ValueError(f"axis {self.joint!r}: mode {self.mode!r} is not one of {', '.join(CYCLIC_MODES)}")
+        if not 1 <= self.node_id <= 127:
+            raise ValueError(f"axis {self.joint!r}: CANopen node id {self.node_id} is outside 1..127")
+
+    @property
+    def qc_per_rad(self) -> float:
+        return 4 * self.counts_per_turn * self.gear_ratio / (2 * math.pi)
+
+    @property
+    def torque_per_amp(self) -> float:
+        return self.torque_constant * self.gear_ratio * self.gear_efficiency
+
+    @property
+    def rpm_per_rad_s(self) -> float:
+        return self.gear_ratio * 60.0 / (2 * math.pi)
+
+    @property
+    def rpdo_maps(self) -> list[list[tuple[int, int, int]]]:
+        """RxPDO1 (and RxPDO2 when the set-point does not fit beside the controlword)."""
+        _, obj, bits, _ = CYCLIC_MODES[self.mode]
+        if bits <= 48:
+            return [[(0x6040, 0, 16), (obj, 0, bits)]]
+        return [[(0x6040, 0, 16)], [(obj, 0, bits)]]
+
+
+def cycle_frames(axes: list[AxisConfig], ati: bool) -> list[int]:
+    """Payload lengths of the frames of one control cycle: SYNC, per axis RxPDOs and TxPDO1/2, the READ_SG exchange."""
+    frames = [0]
+    for a in axes:
+        frames += [sum(b for _, _, b in m) // 8 for m in a.rpdo_maps]
+        frames += [sum(b for _, _, b in TPDO1) // 8, sum(b for _, _, b in TPDO2) // 8]
+    if ati:
+        frames += [0, 8, 6]  # READ_SG request, the two reply frames (ati.md §1A)
+    return frames
+
+
+def cycle_bus_time(axes: list[AxisConfig], ati: bool, bitrate: int, heartbeat_ms: int, period_s: float) -> float:
+    """Worst-case (full bit stuffing) bus time of one cycle in s, heartbeats amortised over the cycle."""
+    bits = sum(vcan.worst_case_bits(n) for n in cycle_frames(axes, ati))
+    if heartbeat_ms:
+        bits += len(axes) * vcan.worst_case_bits(1) * period_s / (heartbeat_ms / 1e3)
+    return bits / bitrate
+
+
+class Axis:
+    """The driver's view of one node: last TxPDO values, the set-point it sends, its boot and enable sequences."""
+
+    def __init__(self, cfg: AxisConfig, port, od, now_ns, sdo_timeout_s: float = 0.1):
+        self.cfg = cfg
+        self.port = port
+        self.now_ns = now_ns
+        self.master = CanopenMaster(port, cfg.node_id, od, sdo_timeout_s=sdo_timeout_s, now_ns=now_ns)
+        self.epos_mode, self.setpoint_obj, self.setpoint_bits, self.command_mode = CYCLIC_MODES[cfg.mode]
+        self.cw = E.CW_DISABLE_VOLTAGE
+        self.setpoint = 0             # raw, in the set-point object's unit
+        self.target_qc = 0            # last position target (position modes)
+        self.statusword = 0
+        self.position_qc = None
+        self.velocity_rpm = 0
+        self.current_ma = 0
+        self.mode_display = 0
+        self.booted = False           # a boot-up frame was seen since the last reset
+        self.lost = False             # silent: no heartbeat / TxPDO
+        self.rebooted = False         # sent a boot-up frame: needs its configuration again
+        self.last_heartbeat_ns = None
+        self.last_tpdo_ns = None
+        self.last_emcy = None         # (code, name)
+        self.silent_cycles = 0
+        self._ppm_edge = False
+        self._ppm_bit = False
+        self.have = set()
+        self.cob_tp1 = E.COB_TPDO1 + cfg.node_id
+        self.cob_tp2 = E.COB_TPDO2 + cfg.node_id
+
+    @property
+    def state(self) -> int:
+        return E.sw_state(self.statusword)
+
+    @property
+    def in_fault(self) -> bool:
+        return self.state in (E.SW_FAULT, E.SW_FAULT_REACTION_ENABLED, E.SW_FAULT_REACTION_DISABLED)
+
+    # -- boot -------------------------------------------------------------------------------------
+    def boot(self, heartbeat_ms: int, boot_timeout_s: float):
+        """Identify and configure the node (pre-operational); raises DeviceError on a mismatch or silence."""
+        a, m = self.cfg, self.master
+        if not self.booted:
+            yield from m.wait_bootup(boot_timeout_s)
+            self.booted = True
+        device_type = yield from m.upload(0x1000)
+        vendor = yield from m.upload(0x1018, 1)
+        product = yield from m.upload(0x1018, 2)
+        revision = yield from m.upload(0x1018, 3)
+        if vendor != a.expected_vendor or product != a.expected_product:
+            raise DeviceError(f"node {a.node_id} is vendor 0x{vendor:08X} product 0x{product:08X}, "
+                              f"configured for vendor 0x{a.expected_vendor:08X} product 0x{a.expected_product:08X}")
+        if device_type & 0xFFFF != 0x0192:
+            raise DeviceError(f"node {a.node_id}: device type 0x{device_type:08X} is not a CiA 402 drive")
+        cobs = (0x200, 0x300)
+        maps = a.rpdo_maps
+        for n in range(4):
+            if n < len(maps):
+                yield from self._map_pdo(0x1400 + n, 0x1600 + n, cobs[n] + a.node_id, maps[n])
+            else:
+                yield from m.download(0x1400 + n, 1, 0x80000000 | (0x200 + 0x100 * n + a.node_id))
+        yield from self._map_pdo(0x1800, 0x1A00, self.cob_tp1, TPDO1)
+        yield from self._map_pdo(0x1801, 0x1A01, self.cob_tp2, TPDO2)
+        for idx in (0x1802, 0x1803):  # other TxPDOs off
+            yield from m.download(idx, 1, 0xC0000000 | (0x180 + 0x100 * (idx - 0x1800) + a.node_id))
+        yield from m.download(0x6410, 1, int(a.continuous_current * 1000))
+        yield from m.download(0x6410, 2, int(a.max_current * 1000))
+        yield from m.download(0x6065, 0, a.max_following_error)
+        for index, gains in ((0x60F6, a.current_gains), (0x60F9, a.velocity_gains), (0x60FB, a.position_gains)):
+            for sub, value in enumerate(gains or (), start=1):
+                yield from m.download(index, sub, int(value))
+        if a.mode in ("profile_position", "profile_velocity"):
+            yield from m.download(0x6081, 0, a.profile_velocity)
+            yield from m.download(0x6083, 0, a.profile_acceleration)
+            yield from m.download(0x6084, 0, a.profile_acceleration)
+        if a.mode == "interpolated_position":
+            yield from m.download(0x60C4, 6, 0)
+            yield from m.download(0x60C4, 6, 1)
+        yield from m.download(0x6060, 0, E.MODE_HOMING if a.homing_method is not None else self.epos_mode)
+        if a.homing_method is not None:
+            yield from m.download(0x6098, 0, a.homing_method)
+            yield from m.download(0x2080, 0, a.homing_current_ma)
+            yield from m.download(0x607C, 0, a.home_offset_qc)
+        yield from m.download(0x1017, 0, heartbeat_ms)
+        return device_type, product, revision
+
+    def _map_pdo(self, comm, mapping, cob, entries):
+        m = self.master
+        yield from m.download(comm, 1, 0x80000000 | cob)
+        yield from m.download(mapping, 0, 0)
+        for i, (idx, sub, bits) in enumerate(entries, start=1):
+            yield from m.download(mapping, i, E.pdo_entry(idx, sub, bits))
+        yield from m.download(mapping, 0, len(entries))
+        yield from m.download(comm, 2, 1)
+        yield from m.download(comm, 1, cob | (0x40000000 if comm >= 0x1800 else 0))
+
+    # -- cyclic -----------------------------------------------------------------------------------
+    def on_tpdo(self, msg) -> bool:
+        """Take TxPDO1/2 of this node; True when the frame was one of them."""
+        cob = msg.arbitration_id
+        if cob == self.cob_tp1 and len(msg.data) == _TP1.size:
+            self.statusword, self.position_qc, self.current_ma = _TP1.unpack(bytes(msg.data))
+            self.have.add("tp1")
+            return True
+        if cob == self.cob_tp2 and len(msg.data) == _TP2.size:
+            self.velocity_rpm, self.mode_display = _TP2.unpack(bytes(msg.data))
+            self.have.add("tp2")
+            return True
+        return False
+
+    def hold(self) -> None:
+        """Set-point = where the axis is, at rest (on enabling and in the safe state)."""
+        self.target_qc = self.position_qc or 0
+        if self.command_mode == CMD_POSITION:
+            self.setpoint = self.target_qc if self.setpoint_bits != 64 else self._pvt(self.target_qc, 0, 0)
+        else:
+            self.setpoint = 0
+
+    def _pvt(self, qc: int, rpm: int, ms: int) -> int:
+        """An interpolated position record 0x20C1: position I32, velocity I24 (rpm), time U8 (ms)."""
+        return (qc & 0xFFFFFFFF) | ((rpm & 0xFFFFFF) << 32) | ((ms & 0xFF) << 56)
+
+    def rpdo_frames(self) -> list[can.Message]:
+        cw = self.cw
+        if self.cfg.mode == "profile_position" and cw == E.CW_ENABLE_OPERATION:
+            # a new set-point is a rising edge of bit 4: at most every second cycle, a pending one waits
+            edge = self._ppm_edge and not self._ppm_bit
+            cw = CW_PPM | (CW_NEW_SETPOINT if edge else 0)
+            self._ppm_bit = edge
+            self._ppm_edge = self._ppm_edge and not edge
+        elif self.cfg.mode == "interpolated_position" and cw == E.CW_ENABLE_OPERATION:
+            cw |= CW_NEW_SETPOINT
+        sp = struct.pack(_SETPOINT_FMT[self.setpoint_bits], self.setpoint & (2 ** 64 - 1) if self.setpoint_bits == 64
+                         else self.setpoint)
+        node = self.cfg.node_id
+        if self.setpoint_bits <= 48:
+            return [can.Message(arbitration_id=E.COB_RPDO1 + node, data=struct.pack("<H", cw) + sp, is_extended_id=False)]
+        frames = [can.Message(arbitration_id=E.COB_RPDO1 + node, data=struct.pack("<H", cw), is_extended_id=False)]
+        if self.cw == E.CW_ENABLE_OPERATION and self._ipm_new:
+            frames.append(can.Message(arbitration_id=E.COB_RPDO2 + node, data=sp, is_extended_id=False))
+            self._ipm_new = False
+        return frames
+
+    _ipm_new = False
+
+    def apply_command(self, value: float, period_s: float) -> str | None:
+        """Convert an SI command to the set-point, within the axis limits; returns a note when it was limited."""
+        a = self.cfg
+        note = None
+        if self.command_mode == CMD_POSITION:
+            last = self.target_qc / a.qc_per_rad
+            q = min(max(value, a.position_min), a.position_max)
+            q = min(max(q, last - a.max_position_step), last + a.max_position_step)
+            if q != value:
+                note = f"position command {value:.4f} rad limited to {q:.4f} rad"
+            qc = int(round(q * a.qc_per_rad))
+            if self.setpoint_bits == 64:
+                rpm = int(round((qc - self.target_qc) / period_s * 60.0 / (4 * a.counts_per_turn)))
+                self.setpoint = self._pvt(qc, rpm, int(round(period_s * 1e3)))
+                self._ipm_new = True
+            else:
+                self.setpoint = qc
+                self._ppm_edge = self._ppm_edge or qc != self.target_qc
+            self.target_qc = qc
+        elif self.command_mode == CMD_TORQUE:
+            amps = value / a.torque_per_amp
+            clamped = min(max(amps, -a.max_current), a.max_current)
+            if clamped != amps:
+                note = f"torque command {value:.3f} N m needs {amps:.2f} A, limited to {clamped:.2f} A"
+            self.setpoint = int(round(clamped * 1000))
+        else:
+            v = min(max(value, -a.max_velocity), a.max_velocity)
+            if v != value:
+                note = f"velocity command {value:.3f} rad/s limited to {v:.3f} rad/s"
+            self.setpoint = int(round(v * a.rpm_per_rad_s))
+        return note
+
+    def enable_steps(self, timeout_s: float = 0.5):
+        """Fault reset if needed, then Shutdown -> Switch on -> Enable operation, waiting for each statusword."""
+        node = self.cfg.node_id
+        if self.in_fault:
+            self.cw = E.CW_DISABLE_VOLTAGE
+            yield Wait(lambda msg: msg.arbitration_id == self.cob_tp1, timeout_s, f"node {node}: no TxPDO")
+            self.cw = E.CW_FAULT_RESET
+            yield Wait(lambda msg: not self.in_fault, timeout_s,
+                       f"node {node}: fault reset did not clear the fault (statusword 0x{self.statusword:04X}, "
+                       f"last EMCY {self.last_emcy})")
+        for cw, want in ((E.CW_SHUTDOWN, E.SW_READY_TO_SWITCH_ON), (E.CW_SWITCH_ON, E.SW_SWITCHED_ON),
+                         (E.CW_ENABLE_OPERATION, E.SW_OPERATION_ENABLED)):
+            self.hold()
+            self.cw = cw
+            yield Wait(lambda msg, w=want: self.state == w, timeout_s,
+                       f"node {node}: statusword 0x{self.statusword:04X} did not reach 0x{want:04X} after controlword 0x{cw:04X}")
+
+    def home(self, timeout_s: float = 30.0):
+        """Run the configured homing method (mode 6, controlword bit 4), then switch to the cyclic mode."""
+        node = self.cfg.node_id
+        self.cw = E.CW_ENABLE_OPERATION | CW_NEW_SETPOINT
+        yield Wait(lambda msg: self.statusword & E.SW_SETPOINT_ACK and self.statusword & E.SW_HOMED
+                   or self.statusword & E.SW_FOLLOWING_ERROR or self.in_fault, timeout_s,
+                   f"node {node}: homing method {self.cfg.homing_method} did not finish within {timeout_s:.0f} s")
+        if not self.statusword & E.SW_HOMED:
+            raise DeviceError(f"node {node}: homing failed (statusword 0x{self.statusword:04X}, last EMCY {self.last_emcy})")
+        self.cw = E.CW_ENABLE_OPERATION
+        yield from self.master.download(0x6060, 0, self.epos_mode)
+        self.hold()
