@@ -3,7 +3,10 @@
 0. Fast path (sim.fast) speed at 1 kHz in multiples of real time for the 2-DOF arm and the PUMA560, against
    the plant alone in the same loop.
 1. Deterministic executor speed as a multiple of real time (point-to-point scenario, zero-force law).
-2. Rig executor at a 1 ms and a 2 ms control period: achieved control rate (commands the driver applied per
+2. SYNC rate limit with 1, 2 and 6 EPOS2 nodes: the computed bus-time limit of the PDO set (worst-case and
+   nominal stuffing) against the highest rate without missed cycles on the modelled bus (deterministic
+   executor) and in the rig executor (one process per component, real time).
+3. Rig executor at a 1 ms and a 2 ms control period: achieved control rate (commands the driver applied per
    second, against the SYNC rate), sensor-to-command latency p50/p99 (driver publishes the sensor set of a
    cycle -> driver receives the command answering it), SYNC period p50/p99, missed cycles, CAN bus load,
    and the peak RSS (VmHWM) of every process.
@@ -122,6 +125,82 @@ def fast_path_speed(seconds: float) -> list[tuple[str, float, float]]:
     return out
 
 
+def _axes(n: int):
+    from rig.scenario import axis_from_plant
+    from sim.params import WristParams
+    return [axis_from_plant(WristParams(), {"joint": f"j{k}", "node_id": k}) for k in range(1, n + 1)]
+
+
+def _no_missed_deterministic(n: int, period_s: float, seconds: float = 0.4) -> bool:
+    from drivers.driver import Driver, DriverConfig
+    from rig.runtime import DeterministicExecutor
+    from sim.drives import AxisBench
+    ex = DeterministicExecutor("bench", seed=1)
+    drv = Driver(DriverConfig(axes=_axes(n), period_s=period_s, sensor=None, max_bus_load=100.0))
+    ex.add(AxisBench(range(1, n + 1)), drv)
+    ex.run(int(1e9 * 0.5))
+    if drv.state != "ready":
+        return False
+    start = drv.missed_cycles
+    ex.run(ex.now_ns() + int(seconds * 1e9))
+    return drv.missed_cycles == start
+
+
+def _no_missed_rig(n: int, period_s: float, seconds: float) -> tuple[bool, int, int]:
+    import re
+    from rig.launcher import RigProcesses
+    from rig.scenario import load
+    blocks = "".join(f"\n[[driver.axes]]\njoint = \"j{k}\"\nnode_id = {k}\n" for k in range(1, n + 1))
+    text = DEFAULT_SCENARIO.read_text().replace("period = 0.001", f"period = {period_s}")
+    text = re.sub(r"\[driver\.axis\][^\[]*", "", text).replace("[driver]\n", "[driver]\nmax_bus_load = 1.0\nsensor = \"\"\n") + blocks
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "bench.toml"
+        path.write_text(text)
+        scn = load(path)
+        log = Path(d) / "bench.mcap"
+        with RigProcesses(scn, "impedance", log, services=("router", "canbus", "recorder", "sim", "driver")):
+            time.sleep(seconds)
+        messages, _ = read_log(log)
+    status = [m.decode() for m in messages if m.topic == topics.key(scn.rig_id, topics.DRIVER_STATUS)]
+    ready = [s for s in status if s.state == "ready"]
+    if len(ready) < 2:
+        return False, 0, 0
+    missed, cycles = ready[-1].missed_cycles - ready[0].missed_cycles, ready[-1].cycles - ready[0].cycles
+    return missed == 0 and cycles > 0, missed, cycles
+
+
+def sync_rate_limits(quick: bool) -> list[dict]:
+    """Per node count: computed limit (worst-case / nominal stuffing), highest SYNC rate without missed cycles on
+    the modelled bus (bisection on the period) and in the rig executor (from a fixed ladder of periods)."""
+    from drivers.epos2 import cycle_bus_time, cycle_frames
+    from rig.vcan import nominal_bits
+    out = []
+    for n in (1, 2, 6):
+        axes = _axes(n)
+        t_worst = cycle_bus_time(axes, False, 1_000_000, 50, 0.001)
+        t_nominal = sum(nominal_bits(k) for k in cycle_frames(axes, False)) / 1e6
+        lo, hi = t_nominal * 0.5, t_worst * 2.0  # bisection: hi has no missed cycles, lo has
+        if not _no_missed_deterministic(n, hi):
+            hi = float("nan")
+        else:
+            for _ in range(7 if quick else 10):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (lo, mid) if _no_missed_deterministic(n, mid) else (mid, hi)
+        ladder = (0.004, 0.002, 0.001) if quick else (0.01, 0.005, 0.003, 0.002, 0.0015, 0.001, 0.00075, 0.0005)
+        rig_best, rig_note = float("nan"), ""
+        for period in ladder:
+            if period < t_worst:  # the driver refuses it (max_bus_load 1.0 here)
+                break
+            ok, missed, cycles = _no_missed_rig(n, period, 2.0 if quick else 4.0)
+            if not ok:
+                rig_note = f"{missed} of {cycles} cycles missed at {1 / period:.0f} Hz"
+                break
+            rig_best = 1 / period
+        out.append({"nodes": n, "limit_worst_hz": 1 / t_worst, "limit_nominal_hz": 1 / t_nominal,
+                    "modelled_bus_hz": 1 / hi, "rig_hz": rig_best, "rig_note": rig_note})
+    return out
+
+
 def main(quick: bool = False) -> int:
     print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
     speed = deterministic_speed(2.0 if quick else 6.0)
@@ -129,6 +208,12 @@ def main(quick: bool = False) -> int:
     for plant, with_law, plant_only in fast_path_speed(2.0 if quick else 5.0):
         print(f"fast path {plant} at 1 kHz: {with_law:.1f} x real time with the law, {plant_only:.1f} x with the plant "
               f"alone in the same loop (law and logging cost {plant_only / with_law:.2f} x)")
+    for r in sync_rate_limits(quick):
+        print(f"SYNC rate with {r['nodes']} EPOS2 node(s) (RxPDO cw+set-point, TxPDO1 8 B, TxPDO2 5 B, 1 Mbit/s): "
+              f"bus-time limit {r['limit_worst_hz']:.0f} Hz worst-case stuffing / {r['limit_nominal_hz']:.0f} Hz nominal; "
+              f"modelled bus without missed cycles up to {r['modelled_bus_hz']:.0f} Hz "
+              f"({r['modelled_bus_hz'] / r['limit_nominal_hz']:.2f} of nominal); rig executor up to {r['rig_hz']:.0f} Hz "
+              f"({r['rig_hz'] / r['limit_worst_hz']:.2f} of worst-case){'; ' + r['rig_note'] if r['rig_note'] else ''}")
     for period in (0.001, 0.002):
         r = rig_run(period, 4.0 if quick else 10.0)
         print(f"rig executor, {r['period_ms']:.0f} ms period: commands applied {r['command_rate_hz']:.0f} Hz = "

@@ -52,7 +52,7 @@ class DriverConfig:
     bias_samples: int = 200
     boot_timeout_s: float = 2.0
     status_period_s: float = 0.5
-    eds: str | None = None
+    eds: str | None = None            # EDS/DCF for every node without its own AxisConfig.eds
 
     @property
     def axis(self) -> AxisConfig:
@@ -120,6 +120,7 @@ class Driver(Component):
         self._last_sync_send = None
         self._seq = None
         self._cycling = False
+        self._recovery_pending = False
         self.error: Exception | None = None
 
     # single-axis conveniences (the wrist rig)
@@ -136,7 +137,8 @@ class Driver(Component):
         self.ctx = ctx
         self.port = ctx.can(self.cfg.channel)
         for a in self.cfg.axes:
-            od = E.load_od(a.node_id, self.cfg.eds) if self.cfg.eds else E.load_od(a.node_id)
+            eds = a.eds or self.cfg.eds
+            od = E.load_od(a.node_id, eds) if eds else E.load_od(a.node_id)
             axis = Axis(a, self.port, od, ctx.now_ns)
             self.axes.append(axis)
             ctx.subscribe(ctx.key(topics.COMMAND, joint=a.joint), lambda key, cmd, ax=axis: self.on_command(ax, cmd))
@@ -214,7 +216,7 @@ class Driver(Component):
         now = self.ctx.now_ns()
         if self._last_sync_send is not None:
             self._periods.append((now - self._last_sync_send) / 1e3)
-            if not self._complete() and self.state == "running":
+            if not self._complete() and self.state in ("ready", "running"):
                 self.missed_cycles += 1
         for ax in self.axes:
             if "tp1" in ax.have:
@@ -398,7 +400,8 @@ class Driver(Component):
         self.ctx.call_at(self.ctx.now_ns() + 200_000_000, disable)
 
     def _schedule_recovery(self):
-        if self.cfg.recover and self.state == "safe":
+        if self.cfg.recover and self.state == "safe" and not self._recovery_pending:
+            self._recovery_pending = True
             self.ctx.call_at(self.ctx.now_ns() + int(max(self.cfg.recovery_delay_s, 0.25) * 1e9),
                              lambda: self._run(self._recover()))
 
@@ -415,8 +418,10 @@ class Driver(Component):
                 ax.position_qc = None
                 ax.master.nmt(E.NMT_START)
             ax.lost = ax.rebooted = False
+            ax.last_heartbeat_ns = ax.last_tpdo_ns = self.ctx.now_ns()  # supervision starts afresh
         yield from self._enable_all()
         self.recoveries += 1
+        self._recovery_pending = False
         self._ready(f"recovered from: {self.safe_reason}")
 
     def _publish_status(self):

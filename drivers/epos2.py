@@ -64,9 +64,12 @@ class AxisConfig:
     profile_acceleration: int = 50000  # rpm/s, 0x6083/0x6084 (profile modes)
     homing_method: int | None = None  # 0x6098: home at boot with this method (None: no homing)
     homing_current_ma: int = 1500     # 0x2080
-    home_offset_qc: int = 0           # 0x607C
+    homing_speeds: tuple[int, int] = (3000, 300)  # rpm, 0x6099:1 switch search, :2 zero search
+    homing_acceleration: int = 20000  # rpm/s, 0x609A
+    home_offset_qc: int = 0           # 0x607C: signed move from the reference found (stop, index) to home
     expected_vendor: int = E.VENDOR_ID
     expected_product: int = E.PRODUCT_CODE
+    eds: str | None = None            # this node's EDS/DCF (None: DriverConfig.eds, else the project's 70/10 EDS)
 
     def __post_init__(self):
         if self.mode not in CYCLIC_MODES:
@@ -197,6 +200,9 @@ class Axis:
             yield from m.download(0x6098, 0, a.homing_method)
             yield from m.download(0x2080, 0, a.homing_current_ma)
             yield from m.download(0x607C, 0, a.home_offset_qc)
+            yield from m.download(0x6099, 1, a.homing_speeds[0])
+            yield from m.download(0x6099, 2, a.homing_speeds[1])
+            yield from m.download(0x609A, 0, a.homing_acceleration)
         yield from m.download(0x1017, 0, heartbeat_ms)
         return device_type, product, revision
 

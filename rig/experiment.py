@@ -20,6 +20,9 @@ SERVICES = ("sim", "driver", "controller", "human", "recorder")
 def build(scn: Scenario, name: str, law: str, log_path: Path | None = None):
     """One component of the rig, the same object for both executors."""
     if name == "sim":
+        if len(scn.driver.axes) > 1:  # several nodes: a bench of independent axes (no hand, no F/T board)
+            from sim.drives import AxisBench
+            return AxisBench([a.node_id for a in scn.driver.axes], scn.plant, channel=scn.driver.channel)
         from sim.world import SimWorld
         return SimWorld(scn.plant, node_id=scn.driver.axis.node_id, channel=scn.driver.channel,
                         joint=scn.driver.axis.joint, ati_base_id=scn.driver.ati_base_id)

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from control.laws import LAWS, make_law
-from drivers.driver import AxisConfig, DriverConfig
+from drivers.driver import AxisConfig, DriverConfig, check_bus_load
 from rig import epos2 as E
 from services.human import Intention
 from sim.params import WristParams, with_overrides
@@ -114,14 +114,24 @@ def load(path: Path | str) -> Scenario:
         except (ValueError, TypeError) as exc:
             raise ScenarioError(f"{path}: [controller.params.{law}] {exc}") from None
     drv = dict(raw.get("driver", {}))
-    axis_tab = drv.pop("axis", {})
-    try:
-        axis = axis_from_plant(plant, axis_tab)
-    except TypeError as exc:
-        raise ScenarioError(f"{path}: [driver.axis] {exc}") from None
-    drv_cfg = _take({**drv, "period_s": period}, DriverConfig, "driver", path)
-    drv_cfg.axis = axis
+    if "axis" in drv and "axes" in drv:
+        raise ScenarioError(f"{path}: give either [driver.axis] (one node) or [[driver.axes]] (several), not both")
+    axis_tabs = drv.pop("axes", None) or [drv.pop("axis", {})]
+    axes = []
+    for i, tab in enumerate(axis_tabs):
+        where = "[driver.axis]" if len(axis_tabs) == 1 else f"[[driver.axes]] #{i + 1}"
+        try:
+            axes.append(axis_from_plant(plant, tab))
+        except (TypeError, ValueError) as exc:
+            raise ScenarioError(f"{path}: {where} {exc}") from None
+    drv_cfg = _take({**drv, "period_s": period, "axes": axes}, DriverConfig, "driver", path)
+    drv_cfg.sensor = drv_cfg.sensor or None  # sensor = "": no F/T board on the bus
     bus = _take(raw.get("bus", {}), BusConfig, "bus", path)
+    drv_cfg.bitrate = bus.bitrate
+    try:
+        check_bus_load(drv_cfg)
+    except ValueError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
     rec = raw.get("recorder", {})
     return Scenario(name=str(raw.get("name", path.stem)), path=path, duration=duration, seed=seed,
                     rig_id=str(raw.get("rig_id", "wrist")), laws=laws, law_params=law_params, plant=plant,

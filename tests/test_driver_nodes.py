@@ -1,0 +1,191 @@
+"""The driver with several EPOS2 nodes on one bus, every cyclic mode, and the fault injections of the emulator:
+the safe state is reached within a bounded number of cycles and the driver recovers."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from drivers.driver import BusLoadError, Driver, DriverConfig
+from drivers.epos2 import CMD_POSITION, CMD_TORQUE, CMD_VELOCITY, CYCLIC_MODES, AxisConfig
+from drivers.sequence import DeviceError
+from rig import epos2 as E
+from rig import msgs, topics
+from rig.runtime import Component, DeterministicExecutor
+from rig.scenario import axis_from_plant
+from sim.drives import AxisBench
+from sim.params import WristParams
+
+P = WristParams()
+
+
+def axis(node, mode="position", **kw):
+    return axis_from_plant(P, {"joint": f"j{node}", "node_id": node, "mode": mode, **kw})
+
+
+class Commander(Component):
+    """A controller stand-in: answers every joint state with a command from `law(joint, t, state)`."""
+    name = "commander"
+
+    def __init__(self, joints, law, start_s=0.0):
+        self.joints = joints
+        self.law = law
+        self.start_ns = int(start_s * 1e9)
+        self.states = {j: [] for j in joints}
+        self.events = []
+
+    def setup(self, ctx):
+        self.ctx = ctx
+        for j in self.joints:
+            ctx.subscribe(ctx.key(topics.JOINT_STATE, joint=j), lambda k, m, j=j: self.on_state(j, m))
+        ctx.subscribe(ctx.key(topics.EVENTS, source="driver"), lambda k, m: self.events.append((ctx.now_ns(), m)))
+
+    def on_state(self, joint, m):
+        self.states[joint].append((self.ctx.now_ns(), m))
+        if self.ctx.now_ns() < self.start_ns:
+            return
+        cmd = self.law(joint, self.ctx.now_ns() / 1e9, m)
+        if cmd is not None:
+            mode, value = cmd
+            field = {CMD_POSITION: "position", CMD_TORQUE: "effort", CMD_VELOCITY: "velocity"}[mode]
+            self.ctx.publish(self.ctx.key(topics.COMMAND, joint=joint),
+                             msgs.JointCommand(mode=mode, source_stamp_ns=m.stamp_ns, name=joint, **{field: value}))
+
+    def codes(self):
+        return [e.code for _, e in self.events]
+
+
+def run(axes, law, seconds, period=0.001, hook=None, bench_kw=None, **cfg):
+    ex = DeterministicExecutor("rig", seed=2)
+    bench = AxisBench([a.node_id for a in axes], P, **(bench_kw or {}))
+    drv = Driver(DriverConfig(axes=axes, period_s=period, sensor=None, **cfg))
+    cmd = Commander([a.joint for a in axes], law, start_s=0.0)
+    ex.add(bench, drv, cmd)
+    if hook:
+        hook(ex, bench, drv, cmd)
+    ex.run(int(seconds * 1e9))
+    if drv.error is not None:
+        raise drv.error
+    return ex, bench, drv, cmd
+
+
+def sine(amplitude=0.2, freq=0.5, t0=0.5):
+    return lambda joint, t, m: (CMD_POSITION, amplitude * math.sin(2 * math.pi * freq * max(t - t0, 0.0)))
+
+
+def test_six_nodes_refuse_a_cycle_that_does_not_fit_the_bus():
+    axes = [axis(n) for n in range(1, 7)]
+    with pytest.raises(BusLoadError, match=r"1\.000 ms cycle with 6 EPOS2 nodes needs 2\d{3} us .* period >= 2\.\d+ ms"):
+        Driver(DriverConfig(axes=axes, period_s=0.001, sensor=None))
+    assert Driver(DriverConfig(axes=axes, period_s=0.003, sensor=None)).bus_load < 0.9
+
+
+def test_six_nodes_at_one_sync_track_their_commands():
+    axes = [axis(n) for n in range(1, 7)]
+    ex, bench, drv, cmd = run(axes, sine(), 3.0, period=0.003)
+    assert drv.state == "running" and drv.missed_cycles == 0
+    stamps = [[m.stamp_ns for _, m in cmd.states[a.joint]] for a in axes]
+    assert all(s == stamps[0] for s in stamps) and len(stamps[0]) > 700  # one SYNC stamp for all six joints
+    for a in axes:
+        t_last, last = cmd.states[a.joint][-1]
+        q_want = 0.2 * math.sin(2 * math.pi * 0.5 * (last.stamp_ns / 1e9 - 0.5))
+        assert abs(last.position - q_want) < 0.01
+        assert abs(bench.plants[a.node_id].q - last.position) < 0.01
+    load = ex.segments["can0"].load()
+    assert 0.4 < load < drv.bus_load  # measured on the modelled bus, below the worst-case figure
+
+
+@pytest.mark.parametrize("mode", ["current", "velocity", "profile_position", "profile_velocity", "interpolated_position"])
+def test_every_cyclic_mode_moves_the_axis_as_commanded(mode):
+    kind = CYCLIC_MODES[mode][3]
+    laws = {CMD_TORQUE: lambda j, t, m: (CMD_TORQUE, 0.3 if t < 1.0 else -0.3),
+            CMD_VELOCITY: lambda j, t, m: (CMD_VELOCITY, 0.5),
+            CMD_POSITION: sine(0.3, 0.5, 0.5)}
+    ex, bench, drv, cmd = run([axis(1, mode, velocity_gains=(1000, 1000))], laws[kind], 2.0)
+    assert drv.state == "running" and bench.drives[1].mode == E.MODES[mode]
+    states = [m for _, m in cmd.states["j1"]]
+    if kind == CMD_TORQUE:
+        v = [m.velocity for m in states]
+        assert max(v) > 0.5 and v[-1] < max(v) - 0.5  # accelerated by +0.3 N m, then braked by -0.3 N m
+    elif kind == CMD_VELOCITY:
+        assert abs(sum(m.velocity for m in states[-200:]) / 200 - 0.5) < 0.02
+    else:
+        last = states[-1]
+        want = 0.3 * math.sin(2 * math.pi * 0.5 * (last.stamp_ns / 1e9 - 0.5))
+        assert abs(last.position - want) < (0.03 if mode == "profile_position" else 0.01)
+
+
+def _first(cmd, code, after_ns=0):
+    return next(t for t, e in cmd.events if e.code == code and t >= after_ns)
+
+
+def _sw_of(cmd, joint, after_ns):
+    return [(t, E.sw_state(m.statusword)) for t, m in cmd.states[joint] if t >= after_ns]
+
+
+def test_drive_fault_quick_stops_every_axis_within_cycles_then_recovers():
+    t_fault = int(1.0e9)
+
+    def hook(ex, bench, drv, cmd):
+        ex.call_at(t_fault, bench.drives[2].overcurrent)
+    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 2.5, hook=hook)
+    t_detect = _first(cmd, "drive_fault")
+    assert (t_detect - t_fault) / 1e6 <= 3  # the TxPDO after the fault shows it: <= 3 cycles
+    assert "over current" in next(e.text for _, e in cmd.events if e.code == "emcy")
+    sw1 = _sw_of(cmd, "j1", t_detect)
+    t_qs = next(t for t, s in sw1 if s == E.SW_QUICK_STOP_ACTIVE)
+    assert (t_qs - t_detect) / 1e6 <= 3  # the healthy axis is quick-stopped within 3 cycles
+    t_ready = _first(cmd, "ready", t_detect)
+    assert drv.recoveries == 1 and drv.state == "running" and t_ready > t_qs
+    assert bench.drives[2].state == E.SW_OPERATION_ENABLED and bench.drives[1].state == E.SW_OPERATION_ENABLED
+
+
+def test_lost_node_is_detected_others_stop_and_it_is_taken_back():
+    t_lost, t_back = int(1.0e9), int(1.6e9)
+    drive1 = []
+
+    def hook(ex, bench, drv, cmd):
+        ex.call_at(t_lost, bench.drives[2].stop_answering)
+        ex.call_at(t_back, lambda: bench.drives[2].stop_answering(False))
+        ex.call_every(1_000_000, lambda: drive1.append((ex.now_ns(), bench.drives[1].state)))
+    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 3.0, hook=hook)
+    t_detect = _first(cmd, "node_lost")
+    assert (t_detect - t_lost) / 1e6 <= 105  # pdo_timeout_s = 0.1 s plus one cycle
+    t_qs = next(t for t, s in drive1 if t >= t_detect and s == E.SW_QUICK_STOP_ACTIVE)
+    assert (t_qs - t_detect) / 1e6 <= 3  # the drive that still answers is quick-stopped within 3 cycles
+    assert _first(cmd, "ready", t_back) > t_back and drv.state == "running" and drv.recoveries == 1
+
+
+def test_rebooted_node_is_configured_again():
+    t_reset = int(1.0e9)
+
+    def hook(ex, bench, drv, cmd):
+        ex.call_at(t_reset, bench.drives[2].power_on)
+    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 3.0, hook=hook)
+    assert _first(cmd, "node_rebooted") - t_reset < 0.3e9
+    assert drv.state == "running" and drv.recoveries == 1
+    d2 = bench.drives[2]
+    assert d2._value(0x1A00, 0) == 3 and d2._value(0x1800, 2) == 1  # its PDO configuration was written again
+    assert d2._value(0x60FB, 1) == axis(2).position_gains[0]
+    assert cmd.states["j2"][-1][0] > ex.now_ns() - 5e6
+
+
+def test_lone_node_in_can_passive_fault_is_reset_at_start():
+    ex, bench, drv, cmd = run([axis(1)], sine(), 1.0, bench_kw={"can_passive_boot": True})
+    assert drv.state == "running" and bench.drives[1].error_history[-1] == 0x8120
+    assert "CAN passive mode" in next(e.text for _, e in cmd.events if e.code == "emcy")
+
+
+def test_identity_mismatch_refuses_to_start_with_a_clear_error():
+    with pytest.raises(DeviceError, match="node 1 is vendor 0x000000FB product 0x63200000, configured for .* product 0x63220000"):
+        run([axis(1, expected_product=0x63220000)], sine(), 1.0)
+
+
+def test_homing_at_boot_then_cyclic_position():
+    ex, bench, drv, cmd = run([axis(1, homing_method=E.HOMING_CURRENT_NEG, home_offset_qc=20000, homing_current_ma=1500)],
+                              lambda j, t, m: (CMD_POSITION, m.position), 8.0, boot_timeout_s=2.0)
+    d = bench.drives[1]
+    assert drv.state == "running" and d.statusword & E.SW_HOMED and d.mode == E.MODE_POSITION
+    # home = 20000 qc from the negative end stop, position 0 there (0x2081 = 0)
+    assert abs(bench.plants[1].q - (-P.link.stop_angle + 20000 / P.quadcounts_per_rad)) < 0.01
+    assert abs(cmd.states["j1"][-1][1].position) < 0.005
