@@ -147,25 +147,42 @@ def _no_missed_deterministic(n: int, period_s: float, seconds: float = 0.4) -> b
 
 
 def _no_missed_rig(n: int, period_s: float, seconds: float) -> tuple[bool, int, int]:
+    """Rig executor (router, canbus, sim, driver as processes): `seconds` of cycles from 1 s after the
+    driver's first `ready` status; (no cycle missed, missed, cycles)."""
     import re
+    import threading
     from rig.launcher import RigProcesses
     from rig.scenario import load
+    from rig.transport import ZenohTransport
     blocks = "".join(f"\n[[driver.axes]]\njoint = \"j{k}\"\nnode_id = {k}\n" for k in range(1, n + 1))
     text = DEFAULT_SCENARIO.read_text().replace("period = 0.001", f"period = {period_s}")
     text = re.sub(r"\[driver\.axis\][^\[]*", "", text).replace("[driver]\n", "[driver]\nmax_bus_load = 1.0\nsensor = \"\"\n") + blocks
+    status: list = []
+    ready = threading.Event()
+
+    def on_status(key, payload):
+        s = topics.DRIVER_STATUS.msgtype.decode(payload)
+        if s.state == "ready":
+            status.append(s)
+            ready.set()
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "bench.toml"
         path.write_text(text)
         scn = load(path)
-        log = Path(d) / "bench.mcap"
-        with RigProcesses(scn, "impedance", log, services=("router", "canbus", "recorder", "sim", "driver")):
-            time.sleep(seconds)
-        messages, _ = read_log(log)
-    status = [m.decode() for m in messages if m.topic == topics.key(scn.rig_id, topics.DRIVER_STATUS)]
-    ready = [s for s in status if s.state == "ready"]
-    if len(ready) < 2:
-        return False, 0, 0
-    missed, cycles = ready[-1].missed_cycles - ready[0].missed_cycles, ready[-1].cycles - ready[0].cycles
+        with RigProcesses(scn, "impedance", Path(d) / "bench.mcap", services=("router", "canbus", "sim", "driver")) as rig:
+            watcher = ZenohTransport(scn.zenoh_endpoint)
+            try:
+                watcher.subscribe(topics.key(scn.rig_id, topics.DRIVER_STATUS), on_status)
+                if not ready.wait(20.0):
+                    raise RuntimeError(f"{n} node(s) at {period_s * 1e3:g} ms: the driver did not get ready: "
+                                       + " | ".join(rig.outputs["driver"][-3:]))
+                time.sleep(1.0)  # start-up: the first second after `ready` is not steady state
+                k0 = len(status)
+                time.sleep(seconds)
+                first, last = status[k0 - 1], status[-1]
+            finally:
+                watcher.close()
+    missed, cycles = last.missed_cycles - first.missed_cycles, last.cycles - first.cycles
     return missed == 0 and cycles > 0, missed, cycles
 
 
@@ -186,7 +203,7 @@ def sync_rate_limits(quick: bool) -> list[dict]:
             for _ in range(7 if quick else 10):
                 mid = 0.5 * (lo + hi)
                 lo, hi = (lo, mid) if _no_missed_deterministic(n, mid) else (mid, hi)
-        ladder = (0.004, 0.002, 0.001) if quick else (0.01, 0.005, 0.003, 0.002, 0.0015, 0.001, 0.00075, 0.0005)
+        ladder = (0.01, 0.005, 0.002) if quick else (0.02, 0.01, 0.005, 0.003, 0.002, 0.0015, 0.001)
         rig_best, rig_note = float("nan"), ""
         for period in ladder:
             if period < t_worst:  # the driver refuses it (max_bus_load 1.0 here)

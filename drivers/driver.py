@@ -51,6 +51,7 @@ class DriverConfig:
     recovery_delay_s: float = 0.3
     bias_samples: int = 200
     boot_timeout_s: float = 2.0
+    sdo_timeout_s: float = 0.5        # per SDO exchange; > the ~0.25 s process stalls of this VM class (canopen: 0.3 s)
     status_period_s: float = 0.5
     eds: str | None = None            # EDS/DCF for every node without its own AxisConfig.eds
 
@@ -139,7 +140,7 @@ class Driver(Component):
         for a in self.cfg.axes:
             eds = a.eds or self.cfg.eds
             od = E.load_od(a.node_id, eds) if eds else E.load_od(a.node_id)
-            axis = Axis(a, self.port, od, ctx.now_ns)
+            axis = Axis(a, self.port, od, ctx.now_ns, self.cfg.sdo_timeout_s)
             self.axes.append(axis)
             ctx.subscribe(ctx.key(topics.COMMAND, joint=a.joint), lambda key, cmd, ax=axis: self.on_command(ax, cmd))
         self._by_cob = {}
@@ -155,6 +156,8 @@ class Driver(Component):
         ctx.call_every(int(self.cfg.status_period_s * 1e9), self._publish_status)
 
     def _run(self, gen):
+        if self._seq is not None:
+            self._seq.cancel()
         self._seq = Sequence(self.ctx, gen, on_done=lambda _: None, on_error=self._fatal)
 
     def _fatal(self, err: Exception):
@@ -384,6 +387,7 @@ class Driver(Component):
         self.state = "safe"
         self.safe_reason = reason
         self.safe_ns = self.ctx.now_ns()
+        self._seq.cancel()  # a boot or enabling in progress must not go on commanding the drives
         for ax in self.axes:
             ax.cw = E.CW_QUICK_STOP
             ax.hold()
@@ -414,6 +418,7 @@ class Driver(Component):
                 yield Wait(lambda msg, ax=ax: ax.rebooted or (ax.last_heartbeat_ns or 0) > t_lost or "tp1" in ax.have,
                            3600.0, f"node {ax.cfg.node_id} did not come back")
             if ax.rebooted:
+                ax.master.nmt(E.NMT_PREOP)  # PDO mapping needs pre-operational; a rebooted node is there already
                 yield from self._configure(ax)
                 ax.position_qc = None
                 ax.master.nmt(E.NMT_START)

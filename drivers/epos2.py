@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import can
 
 from drivers.canopen_master import CanopenMaster
-from drivers.sequence import DeviceError, Wait
+from drivers.sequence import DeviceError, Timeout, Wait
 from rig import epos2 as E
 from rig import vcan
 
@@ -162,7 +162,14 @@ class Axis:
         if not self.booted:
             yield from m.wait_bootup(boot_timeout_s)
             self.booted = True
-        device_type = yield from m.upload(0x1000)
+        try:
+            device_type = yield from m.upload(0x1000)
+        except Timeout:
+            # The node's power-on boot-up crossed our NMT reset on the bus: it took the reset after we heard
+            # it boot, so our request reached it while it was booting again. Reset it once more, wait, ask.
+            m.nmt(E.NMT_RESET_NODE)
+            yield from m.wait_bootup(boot_timeout_s)
+            device_type = yield from m.upload(0x1000)
         vendor = yield from m.upload(0x1018, 1)
         product = yield from m.upload(0x1018, 2)
         revision = yield from m.upload(0x1018, 3)

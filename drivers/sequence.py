@@ -14,9 +14,13 @@ class DeviceError(RuntimeError):
     """A device did not answer, answered wrong, or does not match its configuration (one-line message)."""
 
 
+class Timeout(DeviceError):
+    """What a `Wait` waited for did not come in time."""
+
+
 @dataclass
 class Wait:
-    """Resume with the first frame for which `match(frame)` is true, or raise DeviceError(text) after timeout_s."""
+    """Resume with the first frame for which `match(frame)` is true, or raise Timeout(text) after timeout_s."""
     match: Callable
     timeout_s: float
     text: str
@@ -41,6 +45,7 @@ class Sequence:
         self.done = False
         self.error: Exception | None = None
         self.result = None
+        self._running = False
         self._resume(None)
 
     def _resume(self, value=None, exc: Exception | None = None):
@@ -48,6 +53,7 @@ class Sequence:
             self._timer.cancel()
             self._timer = None
         self.waiting = None
+        self._running = True
         try:
             step = self.gen.throw(exc) if exc else self.gen.send(value)
         except StopIteration as stop:
@@ -63,10 +69,15 @@ class Sequence:
                 self.on_error(err)
                 return
             raise
+        finally:
+            self._running = False
+        if self.done:  # cancelled from inside its own step
+            self.gen.close()
+            return
         if isinstance(step, Wait):
             self.waiting = step
             self._timer = self.ctx.call_at(self.ctx.now_ns() + int(step.timeout_s * 1e9),
-                                           lambda: self._resume(exc=DeviceError(step.text)))
+                                           lambda: self._resume(exc=Timeout(step.text)))
         elif isinstance(step, Sleep):
             self._timer = self.ctx.call_at(self.ctx.now_ns() + int(step.seconds * 1e9), lambda: self._resume(None))
         else:
@@ -75,3 +86,14 @@ class Sequence:
     def on_frame(self, msg) -> None:
         if self.waiting is not None and self.waiting.match(msg):
             self._resume(msg)
+
+    def cancel(self) -> None:
+        """Stop it where it waits: no resume, no timeout, no on_done/on_error."""
+        if self._timer:
+            self._timer.cancel()
+            self._timer = None
+        self.waiting = None
+        if not self.done:
+            self.done = True
+            if not self._running:
+                self.gen.close()

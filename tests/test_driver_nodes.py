@@ -189,3 +189,29 @@ def test_homing_at_boot_then_cyclic_position():
     # home = 20000 qc from the negative end stop, position 0 there (0x2081 = 0)
     assert abs(bench.plants[1].q - (-P.link.stop_angle + 20000 / P.quadcounts_per_rad)) < 0.01
     assert abs(cmd.states["j1"][-1][1].position) < 0.005
+
+
+class LateDriver(Component):
+    """Adds the driver to the executor at `t_s`, as a driver process started after the drives were powered."""
+    name = "late"
+
+    def __init__(self, ex, drv, t_s):
+        self.ex, self.drv, self.t_ns = ex, drv, int(t_s * 1e9)
+
+    def setup(self, ctx):
+        ctx.call_at(self.t_ns, lambda: self.ex.add(self.drv))
+
+
+def test_a_power_on_boot_up_crossing_the_reset_node_is_survived():
+    """The driver starts 30 us before the node's power-on boot-up: the node takes the reset just after booting,
+    the driver hears that boot-up and asks for 0x1000 while the node boots again. The SDO times out; the driver
+    resets the node once more, waits for its boot-up and goes on."""
+    ex = DeterministicExecutor("rig", seed=2)
+    bench = AxisBench([1], P)
+    drv = Driver(DriverConfig(axes=[axis(1)], period_s=0.001, sensor=None))
+    cmd = Commander(["j1"], sine())
+    ex.add(bench, cmd, LateDriver(ex, drv, E.BOOT_TIME_S - 30e-6))
+    ex.run(int(2.0e9))
+    assert drv.error is None and drv.state == "running" and drv.recoveries == 0
+    # one SDO timeout (0.5 s) plus one more boot (0.262 s) later than a clean start
+    assert E.BOOT_TIME_S + drv.cfg.sdo_timeout_s + E.BOOT_TIME_S < drv.ready_ns / 1e9 < 1.5
