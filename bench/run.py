@@ -138,7 +138,8 @@ def _no_missed_deterministic(n: int, period_s: float, seconds: float = 0.4) -> b
     ex = DeterministicExecutor("bench", seed=1)
     drv = Driver(DriverConfig(axes=_axes(n), period_s=period_s, sensor=None, max_bus_load=100.0))
     ex.add(AxisBench(range(1, n + 1)), drv)
-    ex.run(int(1e9 * 0.5))
+    while drv.state != "ready" and ex.now_ns() < 5e9:  # booting and enabling take longer at long periods
+        ex.run(ex.now_ns() + 50_000_000)
     if drv.state != "ready":
         return False
     start = drv.missed_cycles
@@ -188,7 +189,8 @@ def _no_missed_rig(n: int, period_s: float, seconds: float) -> tuple[bool, int, 
 
 def sync_rate_limits(quick: bool) -> list[dict]:
     """Per node count: computed limit (worst-case / nominal stuffing), highest SYNC rate without missed cycles on
-    the modelled bus (bisection on the period) and in the rig executor (from a fixed ladder of periods)."""
+    the modelled bus (bisection on the period) and in the rig executor (a rising ladder of rates, up to the
+    first with more than 5 % of its cycles missed; every rung's count is kept)."""
     from drivers.epos2 import cycle_bus_time, cycle_frames
     from rig.vcan import nominal_bits
     out = []
@@ -204,17 +206,18 @@ def sync_rate_limits(quick: bool) -> list[dict]:
                 mid = 0.5 * (lo + hi)
                 lo, hi = (lo, mid) if _no_missed_deterministic(n, mid) else (mid, hi)
         ladder = (0.01, 0.005, 0.002) if quick else (0.02, 0.01, 0.005, 0.003, 0.002, 0.0015, 0.001)
-        rig_best, rig_note = float("nan"), ""
+        rig_best, rungs = float("nan"), []
         for period in ladder:
             if period < t_worst:  # the driver refuses it (max_bus_load 1.0 here)
                 break
             ok, missed, cycles = _no_missed_rig(n, period, 2.0 if quick else 4.0)
-            if not ok:
-                rig_note = f"{missed} of {cycles} cycles missed at {1 / period:.0f} Hz"
+            rungs.append((1 / period, missed, cycles))
+            if ok:
+                rig_best = 1 / period  # the ladder rises: the last rung without a miss
+            if missed > 0.05 * cycles:
                 break
-            rig_best = 1 / period
         out.append({"nodes": n, "limit_worst_hz": 1 / t_worst, "limit_nominal_hz": 1 / t_nominal,
-                    "modelled_bus_hz": 1 / hi, "rig_hz": rig_best, "rig_note": rig_note})
+                    "modelled_bus_hz": 1 / hi, "rig_hz": rig_best, "rig_rungs": rungs})
     return out
 
 
@@ -230,7 +233,8 @@ def main(quick: bool = False) -> int:
               f"bus-time limit {r['limit_worst_hz']:.0f} Hz worst-case stuffing / {r['limit_nominal_hz']:.0f} Hz nominal; "
               f"modelled bus without missed cycles up to {r['modelled_bus_hz']:.0f} Hz "
               f"({r['modelled_bus_hz'] / r['limit_nominal_hz']:.2f} of nominal); rig executor up to {r['rig_hz']:.0f} Hz "
-              f"({r['rig_hz'] / r['limit_worst_hz']:.2f} of worst-case){'; ' + r['rig_note'] if r['rig_note'] else ''}")
+              f"({r['rig_hz'] / r['limit_worst_hz']:.2f} of worst-case); missed/cycles per rung: "
+              + ", ".join(f"{hz:.0f} Hz {m}/{c}" for hz, m, c in r["rig_rungs"]))
     for period in (0.001, 0.002):
         r = rig_run(period, 4.0 if quick else 10.0)
         print(f"rig executor, {r['period_ms']:.0f} ms period: commands applied {r['command_rate_hz']:.0f} Hz = "

@@ -27,6 +27,14 @@ def cmd_run(args) -> int:
     scn = _scenario(args.scenario)
     laws = args.law or scn.laws
     out = Path(args.out)
+    services = None
+    if getattr(args, "hardware", False):
+        from rig.launcher import hardware_services
+        try:
+            services = hardware_services(scn)
+        except ValueError as exc:
+            raise RigError(str(exc)) from None
+        args.executor = "rig"
     logs = {}
     for law in laws:
         if law not in LAWS:
@@ -36,8 +44,8 @@ def cmd_run(args) -> int:
         if args.executor == "deterministic":
             run_deterministic(scn, law, log, progress=not args.quiet)
         else:
-            from rig.launcher import run_rig
-            run_rig(scn, law, log, progress=not args.quiet)
+            from rig.launcher import SERVICES, run_rig
+            run_rig(scn, law, log, progress=not args.quiet, services=services or SERVICES)
         logs[law] = log
         print(f"  {law}: {log} ({time.perf_counter() - t:.1f} s wall)", file=sys.stderr)
     metrics = [score(log, scn, law) for law, log in logs.items()]
@@ -85,15 +93,11 @@ def cmd_service(args) -> int:
             time.sleep(0.1)
         session.close()
         return 0
-    import can
     from rig.runtime import RealtimeRunner
     from rig.transport import ZenohTransport
     transport = ZenohTransport(scn.zenoh_endpoint, service=args.name, rig_id=scn.rig_id)
 
-    def can_factory(_channel):
-        return can.Bus(interface=scn.bus.interface, channel=scn.bus.channel, bitrate=scn.bus.bitrate)
-
-    runner = RealtimeRunner(scn.rig_id, transport, seed=scn.seed, can_factory=can_factory)
+    runner = RealtimeRunner(scn.rig_id, transport, seed=scn.seed, can_factory=lambda _channel: scn.bus.open())
     if args.name == "canbus":
         from rig.vcan import CanHub
         comp = CanHub(listen=args.listen or scn.bus.channel, bitrate=scn.bus.bitrate)
@@ -180,6 +184,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("scenario")
     r.add_argument("--executor", choices=("deterministic", "rig"), default="deterministic")
     r.add_argument("--law", action="append", help="law to run (repeatable; default: the scenario's laws)")
+    r.add_argument("--hardware", action="store_true",
+                   help="real drive and sensor on the scenario's [bus]: router, recorder, controller, driver only")
     r.add_argument("--out", default=str(LOGS))
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.add_argument("--no-plot", action="store_true")

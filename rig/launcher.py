@@ -92,11 +92,22 @@ class RigProcesses:
                     p.wait(5)
 
 
-def run_rig(scn: Scenario, law: str, log: Path, progress: bool = True) -> dict:
+HARDWARE_SERVICES = ("router", "recorder", "controller", "driver")
+
+
+def hardware_services(scn: Scenario) -> tuple[str, ...]:
+    """The processes for a real bus: no CAN hub, no simulated world, no human emulator (the human is real)."""
+    if scn.bus.interface == "rigcan":
+        raise ValueError(f"{scn.path}: a run on hardware needs a real CAN interface in [bus] (socketcan, pcan, "
+                         f"kvaser, ...), not the rig's virtual 'rigcan'")
+    return HARDWARE_SERVICES
+
+
+def run_rig(scn: Scenario, law: str, log: Path, progress: bool = True, services=SERVICES) -> dict:
     """Bring the rig up, run the experiment for scn.duration from the first joint state, bring it down."""
     from rig.transport import ZenohTransport
     first_state = threading.Event()
-    with RigProcesses(scn, law, log) as rig:
+    with RigProcesses(scn, law, log, services=services) as rig:
         watcher = ZenohTransport(scn.zenoh_endpoint)
         try:
             watcher.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axis.joint),

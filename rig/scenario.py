@@ -25,6 +25,15 @@ class BusConfig:
     channel: str = "127.0.0.1:29536"  # rigcan: hub host:port; socketcan: vcan0 / can0
     bitrate: int = 1_000_000
 
+    def open(self):
+        """The python-can bus this configuration names (every process opens its CAN port this way)."""
+        import can
+        try:
+            return can.Bus(interface=self.interface, channel=self.channel, bitrate=self.bitrate)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            raise ScenarioError(f"[bus] cannot open {self.interface} channel {self.channel!r} at "
+                                f"{self.bitrate} bit/s: {exc}") from None
+
 
 @dataclass
 class Scenario:

@@ -58,3 +58,23 @@ class ZenohTransport:
         for p in self._pubs.values():
             p.undeclare()
         self.session.close()
+
+
+class LocalTransport:
+    """The same interface within one process (several components in one `RealtimeRunner`): a put reaches every
+    subscriber whose pattern matches, on the putting thread."""
+
+    def __init__(self):
+        self._subs: list = []
+
+    def put(self, key: str, payload: bytes, msgtype) -> None:
+        from rig.runtime import key_matches
+        for pattern, callback in list(self._subs):
+            if key_matches(pattern, key):
+                callback(key, payload)
+
+    def subscribe(self, pattern: str, callback) -> None:
+        self._subs.append((pattern, callback))
+
+    def close(self) -> None:
+        self._subs.clear()

@@ -215,3 +215,37 @@ def test_a_power_on_boot_up_crossing_the_reset_node_is_survived():
     assert drv.error is None and drv.state == "running" and drv.recoveries == 0
     # one SDO timeout (0.5 s) plus one more boot (0.262 s) later than a clean start
     assert E.BOOT_TIME_S + drv.cfg.sdo_timeout_s + E.BOOT_TIME_S < drv.ready_ns / 1e9 < 1.5
+
+
+def _scenario_with_axes(tmp_path, n, period):
+    from rig.cli import DEFAULT_SCENARIO
+    text = DEFAULT_SCENARIO.read_text().replace("period = 0.001", f"period = {period}")
+    head, _, tail = text.partition("[driver.axis]")
+    tail = tail[tail.index("\n["):]  # drop the single-axis table
+    blocks = "".join(f'\n[[driver.axes]]\njoint = "j{k}"\nnode_id = {k}\nmode = "current"\n' for k in range(1, n + 1))
+    path = tmp_path / "axes.toml"
+    path.write_text(head.replace("[driver]\n", '[driver]\nsensor = ""\n') + tail + blocks)
+    return path
+
+
+def test_a_scenario_whose_cycle_does_not_fit_the_bus_is_refused_in_one_line(tmp_path):
+    from rig.scenario import ScenarioError, load
+    with pytest.raises(ScenarioError, match=r"axes\.toml: driver: a 1\.000 ms cycle with 6 EPOS2 nodes needs 2\d{3} us .* period >= 2\.\d+ ms"):
+        load(_scenario_with_axes(tmp_path, 6, 0.001))
+    scn = load(_scenario_with_axes(tmp_path, 6, 0.003))
+    assert [a.node_id for a in scn.driver.axes] == [1, 2, 3, 4, 5, 6]
+    assert {a.mode for a in scn.driver.axes} == {"current"} and scn.driver.sensor is None
+
+
+def test_empty_gains_keep_the_drives_own():
+    seen = []
+
+    def spy(ex, bench, drv, cmd):
+        d = bench.drives[1]
+        orig = d.local.sdo.on_request
+        d.local.sdo.on_request = lambda cob, data, ts: (seen.append(data[0] >> 5 == 1 and int.from_bytes(data[1:3], "little")), orig(cob, data, ts))
+    run([axis(1, current_gains=[], velocity_gains=[], position_gains=[])], sine(), 0.5, hook=spy)
+    assert seen and not {0x60F6, 0x60F9, 0x60FB} & set(seen)
+    seen.clear()
+    run([axis(1)], sine(), 0.5, hook=spy)
+    assert {0x60F6, 0x60FB} <= set(seen)

@@ -1,0 +1,50 @@
+"""Real-bus readiness: the CAN interface is configuration. The driver and the emulated drives run unchanged on
+python-can's own `virtual` backend (not the rig's segment) in the wall-clock runner, and a run on hardware
+refuses the virtual rig bus in one line."""
+from __future__ import annotations
+
+import time
+import uuid
+
+from drivers.driver import Driver, DriverConfig
+from rig.cli import DEFAULT_SCENARIO, main
+from rig.launcher import HARDWARE_SERVICES, hardware_services
+from rig.runtime import RealtimeRunner
+from rig.scenario import BusConfig, load
+from rig.transport import LocalTransport
+from sim.drives import AxisBench
+from tests.test_driver_nodes import P, Commander, axis, sine
+
+
+def test_a_hardware_run_refuses_the_virtual_rig_bus(capsys, tmp_path):
+    assert main(["run", str(DEFAULT_SCENARIO), "--hardware", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "needs a real CAN interface in [bus]" in err and "\n" not in err
+    real = tmp_path / "real.toml"
+    real.write_text(DEFAULT_SCENARIO.read_text().replace('interface = "rigcan"', 'interface = "socketcan"')
+                    .replace('channel = "127.0.0.1:29536"', 'channel = "can0"'))
+    scn = load(real)
+    assert (scn.bus.interface, scn.bus.channel) == ("socketcan", "can0")
+    assert hardware_services(scn) == HARDWARE_SERVICES and "sim" not in HARDWARE_SERVICES
+
+
+def test_driver_and_two_drives_on_python_cans_virtual_backend():
+    bus = BusConfig(interface="virtual", channel=f"test-{uuid.uuid4().hex[:8]}")
+    runner = RealtimeRunner("rig", LocalTransport(), seed=3, can_factory=lambda _channel: bus.open())
+    axes = [axis(1), axis(2)]
+    drv = Driver(DriverConfig(axes=axes, period_s=0.002, sensor=None))
+    bench = AxisBench([1, 2], P)
+    cmd = Commander(["j1", "j2"], sine(amplitude=0.1, freq=1.0, t0=0.0))
+    runner.add(bench, drv, cmd)
+    try:
+        deadline = time.monotonic() + 15.0
+        while drv.state not in ("running", "failed") and time.monotonic() < deadline:
+            runner.run(until_ns=runner.now_ns() + 100_000_000)
+        runner.run(until_ns=runner.now_ns() + 1_000_000_000)  # 1 s of commanded motion
+    finally:
+        runner.finish()
+    assert drv.error is None and drv.state == "running", drv.state
+    for joint in ("j1", "j2"):
+        peak = max(abs(m.position) for _, m in cmd.states[joint][-400:])
+        assert 0.05 < peak < 0.12, (joint, peak)  # it followed the 0.1 rad sine as commanded
+    assert drv.cycle > 400
