@@ -6,6 +6,9 @@ x-rig: &rig
   image: nancy-rig:latest
   volumes:
     - ./logs:/app/logs
+  environment:
+    - RIG_RT_PRIORITY=${RIG_RT_PRIORITY:-}   # e.g. RIG_RT_PRIORITY=10 docker compose up: SCHED_FIFO processes
+  cap_add: [SYS_NICE]
   depends_on: [zenoh, canbus]
 
 services:

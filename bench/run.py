@@ -5,7 +5,8 @@
 1. Deterministic executor speed as a multiple of real time (point-to-point scenario, zero-force law).
 2. SYNC rate limit with 1, 2 and 6 EPOS2 nodes: the computed bus-time limit of the PDO set (worst-case and
    nominal stuffing) against the highest rate without missed cycles on the modelled bus (deterministic
-   executor) and in the rig executor (one process per component, real time).
+   executor) and in the rig executor (one process per component, real time), at normal priority and at
+   SCHED_FIFO priority 10 ($RIG_RT_PRIORITY) where the user may.
 3. Rig executor at a 1 ms and a 2 ms control period: achieved control rate (commands the driver applied per
    second, against the SYNC rate), sensor-to-command latency p50/p99 (driver publishes the sensor set of a
    cycle -> driver receives the command answering it), SYNC period p50/p99, missed cycles, CAN bus load,
@@ -147,7 +148,7 @@ def _no_missed_deterministic(n: int, period_s: float, seconds: float = 0.4) -> b
     return drv.missed_cycles == start
 
 
-def _no_missed_rig(n: int, period_s: float, seconds: float) -> tuple[bool, int, int]:
+def _no_missed_rig(n: int, period_s: float, seconds: float, env=None) -> tuple[bool, int, int]:
     """Rig executor (router, canbus, sim, driver as processes): `seconds` of cycles from 1 s after the
     driver's first `ready` status; (no cycle missed, missed, cycles)."""
     import re
@@ -170,7 +171,8 @@ def _no_missed_rig(n: int, period_s: float, seconds: float) -> tuple[bool, int, 
         path = Path(d) / "bench.toml"
         path.write_text(text)
         scn = load(path)
-        with RigProcesses(scn, "impedance", Path(d) / "bench.mcap", services=("router", "canbus", "sim", "driver")) as rig:
+        with RigProcesses(scn, "impedance", Path(d) / "bench.mcap", services=("router", "canbus", "sim", "driver"),
+                          env=env) as rig:
             watcher = ZenohTransport(scn.zenoh_endpoint)
             try:
                 watcher.subscribe(topics.key(scn.rig_id, topics.DRIVER_STATUS), on_status)
@@ -187,7 +189,7 @@ def _no_missed_rig(n: int, period_s: float, seconds: float) -> tuple[bool, int, 
     return missed == 0 and cycles > 0, missed, cycles
 
 
-def sync_rate_limits(quick: bool) -> list[dict]:
+def sync_rate_limits(quick: bool, env=None) -> list[dict]:
     """Per node count: computed limit (worst-case / nominal stuffing), highest SYNC rate without missed cycles on
     the modelled bus (bisection on the period) and in the rig executor (a rising ladder of rates, up to the
     first with more than 5 % of its cycles missed; every rung's count is kept)."""
@@ -210,7 +212,7 @@ def sync_rate_limits(quick: bool) -> list[dict]:
         for period in ladder:
             if period < t_worst:  # the driver refuses it (max_bus_load 1.0 here)
                 break
-            ok, missed, cycles = _no_missed_rig(n, period, 2.0 if quick else 4.0)
+            ok, missed, cycles = _no_missed_rig(n, period, 2.0 if quick else 4.0, env)
             rungs.append((1 / period, missed, cycles))
             if ok:
                 rig_best = 1 / period  # the ladder rises: the last rung without a miss
@@ -228,13 +230,27 @@ def main(quick: bool = False) -> int:
     for plant, with_law, plant_only in fast_path_speed(2.0 if quick else 5.0):
         print(f"fast path {plant} at 1 kHz: {with_law:.1f} x real time with the law, {plant_only:.1f} x with the plant "
               f"alone in the same loop (law and logging cost {plant_only / with_law:.2f} x)")
-    for r in sync_rate_limits(quick):
+    import os
+    from rig.launcher import RT_PRIORITY_ENV
+    try:  # may this user run SCHED_FIFO? try it on this process and go back
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        fifo = True
+    except PermissionError:
+        fifo = False
+    normal = sync_rate_limits(quick)
+    rt = sync_rate_limits(quick, {RT_PRIORITY_ENV: "10"}) if fifo else None
+    for i, r in enumerate(normal):
         print(f"SYNC rate with {r['nodes']} EPOS2 node(s) (RxPDO cw+set-point, TxPDO1 8 B, TxPDO2 5 B, 1 Mbit/s): "
               f"bus-time limit {r['limit_worst_hz']:.0f} Hz worst-case stuffing / {r['limit_nominal_hz']:.0f} Hz nominal; "
               f"modelled bus without missed cycles up to {r['modelled_bus_hz']:.0f} Hz "
-              f"({r['modelled_bus_hz'] / r['limit_nominal_hz']:.2f} of nominal); rig executor up to {r['rig_hz']:.0f} Hz "
-              f"({r['rig_hz'] / r['limit_worst_hz']:.2f} of worst-case); missed/cycles per rung: "
-              + ", ".join(f"{hz:.0f} Hz {m}/{c}" for hz, m, c in r["rig_rungs"]))
+              f"({r['modelled_bus_hz'] / r['limit_nominal_hz']:.2f} of nominal)")
+        for label, row in (("normal priority", r), ("SCHED_FIFO 10", rt[i] if rt else None)):
+            if row is None:
+                print(f"  rig executor, {label}: not measured (needs root or CAP_SYS_NICE)")
+                continue
+            print(f"  rig executor, {label}: up to {row['rig_hz']:.0f} Hz ({row['rig_hz'] / r['limit_worst_hz']:.2f} of the "
+                  f"worst-case limit); missed/cycles per rung: " + ", ".join(f"{hz:.0f} Hz {m}/{c}" for hz, m, c in row["rig_rungs"]))
     for period in (0.001, 0.002):
         r = rig_run(period, 4.0 if quick else 10.0)
         print(f"rig executor, {r['period_ms']:.0f} ms period: commands applied {r['command_rate_hz']:.0f} Hz = "

@@ -35,6 +35,10 @@ def cmd_run(args) -> int:
         except ValueError as exc:
             raise RigError(str(exc)) from None
         args.executor = "rig"
+    if args.rt_priority is not None:
+        import os
+        from rig.launcher import RT_PRIORITY_ENV
+        os.environ[RT_PRIORITY_ENV] = str(args.rt_priority)  # the services started from here inherit it
     logs = {}
     for law in laws:
         if law not in LAWS:
@@ -81,6 +85,13 @@ def cmd_service(args) -> int:
     if args.can_channel:
         scn.bus.channel = args.can_channel
     stop = {"flag": False}
+    from rig.launcher import apply_rt_priority
+    try:
+        note = apply_rt_priority()
+    except ValueError as exc:
+        raise RigError(str(exc)) from None
+    if note:
+        print(f"{args.name}: {note}", file=sys.stderr, flush=True)
     if args.name == "router":
         import zenoh
         from rig.transport import config
@@ -184,6 +195,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("scenario")
     r.add_argument("--executor", choices=("deterministic", "rig"), default="deterministic")
     r.add_argument("--law", action="append", help="law to run (repeatable; default: the scenario's laws)")
+    r.add_argument("--rt-priority", type=int, metavar="N",
+                   help="run every rig process at SCHED_FIFO priority N (1-99; needs root or CAP_SYS_NICE)")
     r.add_argument("--hardware", action="store_true",
                    help="real drive and sensor on the scenario's [bus]: router, recorder, controller, driver only")
     r.add_argument("--out", default=str(LOGS))

@@ -19,6 +19,26 @@ from rig.scenario import Scenario
 # start order: transport first, then the recorder so it sees everything, the world, the services, the driver last
 SERVICES = ("router", "canbus", "recorder", "sim", "controller", "human", "driver")
 READY_TIMEOUT_S = 30.0
+RT_PRIORITY_ENV = "RIG_RT_PRIORITY"
+
+
+def apply_rt_priority(env=os.environ) -> str:
+    """SCHED_FIFO at the priority in $RIG_RT_PRIORITY for this process and the threads it starts afterwards
+    (call first). On 2 shared cores it cuts the rig's missed cycles 4-30 x (`./run bench`). Returns a note."""
+    value = env.get(RT_PRIORITY_ENV, "").strip()
+    if not value:
+        return ""
+    try:
+        prio = int(value)
+        if not 1 <= prio <= 99:
+            raise ValueError
+    except ValueError:
+        raise ValueError(f"{RT_PRIORITY_ENV}={value!r}: a SCHED_FIFO priority is an integer 1..99") from None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except PermissionError:
+        return f"SCHED_FIFO priority {prio} refused (needs root or CAP_SYS_NICE): running at normal priority"
+    return f"running at SCHED_FIFO priority {prio}"
 
 
 def service_argv(name: str, scenario: str, law: str, log: str, zenoh: str | None = None,

@@ -249,3 +249,36 @@ def test_empty_gains_keep_the_drives_own():
     seen.clear()
     run([axis(1)], sine(), 0.5, hook=spy)
     assert {0x60F6, 0x60FB} <= set(seen)
+
+
+# fault injection on node 2 of two -> (the driver's event, cycles from the injection to detection at most)
+FAULTS = {
+    "overcurrent": (lambda d: d.overcurrent(), "drive_fault", 3),
+    "encoder_failure": (lambda d: d.encoder_failure(), "drive_fault", 3),
+    "bus_off_50ms": (lambda d: d.bus_off(recover_after_s=0.05), "drive_fault", 53),  # seen when it is back
+    "bus_off": (lambda d: d.bus_off(), "node_lost", 105),
+    "txpdos_dropped": (lambda d: d.drop_frames(lambda cob: cob & 0x7F == 2 and cob & 0xF80 in (0x180, 0x280)),
+                       "node_lost", 105),
+    "frames_delayed_0.2s": (lambda d: d.delay_frames(0.2), "node_lost", 105),
+    "stops_answering": (lambda d: d.stop_answering(), "node_lost", 105),
+}
+
+
+@pytest.mark.parametrize("fault", FAULTS)
+def test_every_fault_injection_reaches_the_safe_state_within_bounded_cycles(fault):
+    inject, event, max_cycles = FAULTS[fault]
+    t_fault = int(1.0e9)
+    drive1 = []
+
+    def hook(ex, bench, drv, cmd):
+        ex.call_at(t_fault, inject, bench.drives[2])
+        ex.call_every(1_000_000, lambda: drive1.append((ex.now_ns(), bench.drives[1].state)))
+    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 1.6, hook=hook, recover=False)
+    t_detect = _first(cmd, event, t_fault)
+    assert (t_detect - t_fault) / 1e6 <= max_cycles
+    assert drv.state == "safe"
+    t_stop = next(t for t, s in drive1 if t >= t_detect and s in (E.SW_QUICK_STOP_ACTIVE, E.SW_SWITCH_ON_DISABLED))
+    assert (t_stop - t_detect) / 1e6 <= 3  # the healthy axis stops within 3 cycles of detection
+    assert bench.drives[1].state == E.SW_SWITCH_ON_DISABLED  # and its power stage is off 0.2 s later
+    d2 = bench.drives[2]
+    assert d2.state in (E.SW_FAULT, E.SW_SWITCH_ON_DISABLED, E.SW_QUICK_STOP_ACTIVE) or d2.muted or d2._tx_delay_s

@@ -3,12 +3,17 @@ python-can's own `virtual` backend (not the rig's segment) in the wall-clock run
 refuses the virtual rig bus in one line."""
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 import uuid
 
+import pytest
+
 from drivers.driver import Driver, DriverConfig
 from rig.cli import DEFAULT_SCENARIO, main
-from rig.launcher import HARDWARE_SERVICES, hardware_services
+from rig.launcher import HARDWARE_SERVICES, RT_PRIORITY_ENV, apply_rt_priority, hardware_services
 from rig.runtime import RealtimeRunner
 from rig.scenario import BusConfig, load
 from rig.transport import LocalTransport
@@ -48,3 +53,15 @@ def test_driver_and_two_drives_on_python_cans_virtual_backend():
         peak = max(abs(m.position) for _, m in cmd.states[joint][-400:])
         assert 0.05 < peak < 0.12, (joint, peak)  # it followed the 0.1 rad sine as commanded
     assert drv.cycle > 400
+
+
+def test_rt_priority_setting():
+    assert apply_rt_priority({}) == ""
+    with pytest.raises(ValueError, match=r"RIG_RT_PRIORITY='high': a SCHED_FIFO priority is an integer 1\.\.99"):
+        apply_rt_priority({RT_PRIORITY_ENV: "high"})
+    out = subprocess.run([sys.executable, "-c", "import os; from rig.launcher import apply_rt_priority as a; "
+                          "n = a(); print(n); print(os.sched_getscheduler(0) == os.SCHED_FIFO)"],
+                         env={**os.environ, RT_PRIORITY_ENV: "5"}, capture_output=True, text=True, check=True)
+    note, is_fifo = out.stdout.split("\n")[:2]
+    assert (note, is_fifo) in (("running at SCHED_FIFO priority 5", "True"),
+                               ("SCHED_FIFO priority 5 refused (needs root or CAP_SYS_NICE): running at normal priority", "False"))
