@@ -1,10 +1,12 @@
-"""Host side of the ATI F/T CAN OEM board: read the calibration at start, poll gauges, convert to SI, bias.
+"""Host side of the ATI F/T sensor on CAN: the F/T CAN OEM board (NETCANOEM) and the Net F/T box (ati.md §1A/§1B).
 
-Conversion as the open-source drivers do it (ati.md §1A, TRI): wrench = M (sg - bias) / counts_per_unit.
+Both present the same surface to the driver: `start()` (a generator: identify, read or take the calibration),
+`poll()` (one request per cycle), `on_frame(msg)` -> a raw reading when the reply is complete, `wrench(raw)`
+-> the wrench in SI (N, N m), `bias` handling and `status`.
+NETCANOEM conversion as the open-source drivers do it (TRI): wrench = M (sg - bias) / counts_per_unit, with the
+unit codes of READ_UNITCODE converted to SI.
 """
 from __future__ import annotations
-
-import struct
 
 import can
 import numpy as np
@@ -13,43 +15,69 @@ from drivers.sequence import DeviceError, Wait
 from rig import ati as A
 
 
-class AtiBoard:
-    """One board at `base_id` on a CAN port. Generators are used with `yield from` inside a Sequence."""
-
-    def __init__(self, port, base_id: int = A.DEFAULT_BASE_ID, timeout_s: float = 0.1, now_ns=None):
+class _Host:
+    def __init__(self, port, timeout_s: float, now_ns):
         self.port = port
-        self.base_id = base_id
         self.timeout_s = timeout_s
         self._now_ns = now_ns or (lambda: 0)
-        self.matrix = None
-        self.cpu = None
-        self.serial = ""
-        self.firmware = (0, 0, 0)
         self.bias = np.zeros(6)
-        self._sg_a = None
         self.last_status = 0
+        self.rated = None
 
-    def request(self, opcode: int, data: bytes = b"") -> None:
-        self.port.send(can.Message(arbitration_id=A.can_id(self.base_id, opcode), data=data, is_extended_id=False,
-                                   timestamp=self._now_ns() / 1e9))
+    def _send(self, cob: int, data: bytes) -> None:
+        self.port.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False, timestamp=self._now_ns() / 1e9))
 
-    def _reply(self, opcode: int, what: str):
-        cob = A.can_id(self.base_id, opcode)
+    def _wait(self, cob: int, what: str):
         msg = yield Wait(lambda m: m.arbitration_id == cob and not m.is_remote_frame and len(m.data) > 0, self.timeout_s,
-                         f"no reply from the ATI F/T board (base id 0x{self.base_id:02X}) to {what} within {self.timeout_s * 1e3:.0f} ms (is it on this bus at this base id and bit rate?)")
+                         f"no reply from the {self.product} (base 0x{self.base:02X}) to {what} within "
+                         f"{self.timeout_s * 1e3:.0f} ms (is it on this bus at this base id and bit rate?)")
         return bytes(msg.data)
 
-    def read_calibration(self):
-        """READ_SERIALNR, READ_FIRMWARE, READ_COUNTSPERU and the six rows of READ_MATRIX."""
+
+class AtiBoard(_Host):
+    """One F/T CAN OEM board at `base_id`. Generators are used with `yield from` inside a Sequence."""
+    product = "ATI F/T CAN OEM board"
+
+    def __init__(self, port, base_id: int = A.DEFAULT_BASE_ID, calibration_index: int = 0, timeout_s: float = 0.1,
+                 now_ns=None):
+        super().__init__(port, timeout_s, now_ns)
+        self.base = self.base_id = base_id
+        self.calibration_index = calibration_index
+        self.matrix = None
+        self.cpu = None
+        self.units = ("", "")
+        self.serial = ""
+        self.firmware = (0, 0, 0)
+        self._sg_a = None
+
+    def request(self, opcode: int, data: bytes = b"") -> None:
+        self._send(A.can_id(self.base_id, opcode), data)
+
+    def _reply(self, opcode: int, what: str):
+        return (yield from self._wait(A.can_id(self.base_id, opcode), what))
+
+    def start(self):
+        """SET_CALIB, READ_SERIALNR, READ_FIRMWARE, READ_UNITCODE, READ_COUNTSPERU and the six READ_MATRIX rows."""
+        self.request(A.SET_CALIB, bytes([self.calibration_index]))
+        echo = (yield from self._reply(A.SET_CALIB, "SET_CALIB"))[0]
+        if echo != self.calibration_index:
+            raise DeviceError(f"ATI board activated calibration {echo}, asked for {self.calibration_index}")
         self.request(A.READ_SERIALNR)
         self.serial = (yield from self._reply(A.READ_SERIALNR, "READ_SERIALNR")).decode("ascii", "replace").strip()
         self.request(A.READ_FIRMWARE)
         self.firmware = A.FIRMWARE.unpack((yield from self._reply(A.READ_FIRMWARE, "READ_FIRMWARE"))[:4])
+        self.request(A.READ_UNITCODE)
+        fu, tu = (yield from self._reply(A.READ_UNITCODE, "READ_UNITCODE"))[:2]
+        if fu not in A.FORCE_UNITS or tu not in A.TORQUE_UNITS:
+            raise DeviceError(f"ATI calibration {self.calibration_index} has unit codes ({fu}, {tu}), not a known "
+                              f"force/torque unit: bad active calibration")
+        self.units = (A.FORCE_UNITS[fu][0], A.TORQUE_UNITS[tu][0])
         self.request(A.READ_COUNTSPERU)
         cpf, cpt = A.COUNTS.unpack((yield from self._reply(A.READ_COUNTSPERU, "READ_COUNTSPERU"))[:8])
         if cpf == 0 or cpt == 0:
             raise DeviceError(f"ATI board reports zero counts per unit ({cpf}, {cpt}): bad active calibration")
-        self.cpu = np.array([cpf] * 3 + [cpt] * 3, dtype=float)
+        # counts per SI unit: counts/unit divided by SI per unit
+        self.cpu = np.array([cpf / A.FORCE_UNITS[fu][1]] * 3 + [cpt / A.TORQUE_UNITS[tu][1]] * 3)
         rows = []
         for row in range(6):
             self.request(A.READ_MATRIX, bytes([row]))
@@ -61,7 +89,11 @@ class AtiBoard:
         if not np.isfinite(self.matrix).all() or abs(np.linalg.det(self.matrix)) < 1e-30:
             raise DeviceError("ATI calibration matrix read over CAN is singular or not finite")
 
-    # cyclic polling ------------------------------------------------------------------------------
+    def describe(self) -> str:
+        return (f"ATI board serial {self.serial!r} firmware {'.'.join(map(str, self.firmware))}, calibration "
+                f"{self.calibration_index} in {self.units[0]}/{self.units[1]}")
+
+    # cyclic ------------------------------------------------------------------------------------------------
     def poll(self) -> None:
         self._sg_a = None
         self.request(A.READ_SG)
@@ -79,5 +111,84 @@ class AtiBoard:
             return np.array([g0, g1, g2, g3, g4, g5], dtype=float)
         return None
 
-    def wrench(self, gauges: np.ndarray) -> np.ndarray:
-        return (self.matrix @ (gauges - self.bias)) / self.cpu
+    def saturated(self, raw: np.ndarray) -> bool:
+        return bool(self.last_status & (A.ST_ADC_TOO_HIGH | A.ST_ADC_TOO_LOW)) or bool(
+            (raw >= 32767).any() or (raw <= -32768).any())
+
+    def wrench(self, raw: np.ndarray) -> np.ndarray:
+        return (self.matrix @ (raw - self.bias)) / self.cpu
+
+    def set_bias(self, raw_mean: np.ndarray) -> None:
+        """Host-side bias (the board has none): the mean raw gauges of the unloaded sensor."""
+        self.bias = np.asarray(raw_mean, dtype=float)
+
+
+class NetFtBox(_Host):
+    """The Net F/T box's CAN interface at `base`: calibrated counts (long or short), bias on the device.
+
+    Counts per unit are not readable over CAN (they are set on the box's web page): they are configuration.
+    """
+    product = "ATI Net F/T box"
+
+    def __init__(self, port, base: int = A.DEFAULT_NETFT_BASE, counts_per_force: int = 1_000_000,
+                 counts_per_torque: int = 1_000_000, short: bool = False, rated=None, timeout_s: float = 0.1,
+                 now_ns=None):
+        super().__init__(port, timeout_s, now_ns)
+        self.base = base
+        self.short = short
+        self.cpu = np.array([counts_per_force] * 3 + [counts_per_torque] * 3, dtype=float)
+        if short:
+            if rated is None:
+                raise ValueError("Net F/T short data needs the calibration's rated range for its 16-bit scaling")
+            sf, st = A.netft_scale16(rated, counts_per_force, counts_per_torque)
+            self.cpu = self.cpu / np.array([sf] * 3 + [st] * 3)
+        self.serial, self.firmware = "", (0, 0, 0)
+        self.sample = 0
+        self._parts: dict[int, bytes] = {}
+
+    def start(self):
+        """The box has no identification over CAN: one reading proves it is there."""
+        self.poll()
+        frames = A.NETFT_SHORT_FRAMES if self.short else A.NETFT_LONG_FRAMES
+        for k in frames:
+            yield from self._wait(self.base + k, "a data request")
+
+    def describe(self) -> str:
+        return f"ATI Net F/T box at 0x{self.base:03X} ({'short' if self.short else 'long'} data)"
+
+    def poll(self) -> None:
+        self._parts = {}
+        self._send(self.base, bytes([A.NETFT_SHORT if self.short else A.NETFT_LONG]))
+
+    def device_bias(self) -> None:
+        self._send(self.base, bytes([A.NETFT_BIAS]))
+
+    def on_frame(self, msg) -> np.ndarray | None:
+        k = msg.arbitration_id - self.base
+        frames = A.NETFT_SHORT_FRAMES if self.short else A.NETFT_LONG_FRAMES
+        if k not in frames or len(msg.data) != 8:
+            return None
+        self._parts[k] = bytes(msg.data)
+        if len(self._parts) < len(frames):
+            return None
+        p = self._parts
+        self._parts = {}
+        if self.short:
+            fx, tx, fy, ty = A.NETFT_SHORT_4.unpack(p[5])
+            fz, tz, status, sample = A.NETFT_SHORT_4.unpack(p[6])
+            status &= 0xFFFF
+        else:
+            (fx, tx), (fy, ty), (fz, tz), (status, sample) = (A.NETFT_LONG_PAIR.unpack(p[i]) for i in (1, 2, 3, 4))
+        self.last_status, self.sample = status, sample
+        return np.array([fx, fy, fz, tx, ty, tz], dtype=float)
+
+    def saturated(self, raw: np.ndarray) -> bool:
+        return bool(self.last_status & (A.ST_ADC_TOO_HIGH | A.ST_ADC_TOO_LOW)) or (
+            self.short and bool((np.abs(raw) >= 32767).any()))
+
+    def wrench(self, raw: np.ndarray) -> np.ndarray:
+        return (raw - self.bias) / self.cpu
+
+    def set_bias(self, raw_mean: np.ndarray) -> None:
+        """Host-side bias on top of the box's own (the driver uses device_bias() where it can)."""
+        self.bias = np.asarray(raw_mean, dtype=float)

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.ati import AtiBoard
+from drivers.ati import AtiBoard, NetFtBox
+from drivers.ft import FtChain, FtConfig
 from drivers.epos2 import CMD_POSITION, CMD_TORQUE, CMD_VELOCITY, Axis, AxisConfig, cycle_bus_time
 from drivers.sequence import Sequence, Wait
 from rig import epos2 as E
@@ -39,7 +40,6 @@ class DriverConfig:
     bitrate: int = 1_000_000
     max_bus_load: float = 0.9         # refuse a cycle whose worst-case bus time exceeds this share of the period
     sensor: str | None = "wrist_ft"   # None: no ATI board on this bus
-    ati_base_id: int = 0x7F
     heartbeat_ms: int = 50
     heartbeat_timeout_factor: float = 3.0
     pdo_timeout_s: float = 0.1        # an axis whose TxPDO1 stays away this long (over >= 3 SYNCs) is lost
@@ -49,11 +49,11 @@ class DriverConfig:
     arming_timeout_s: float = 10.0    # enabled but never commanded for this long -> disable
     recover: bool = True              # after a drive fault or a lost node: fault reset / re-boot, re-enable, ready
     recovery_delay_s: float = 0.3
-    bias_samples: int = 200
     boot_timeout_s: float = 2.0
     sdo_timeout_s: float = 0.5        # per SDO exchange; > the ~0.25 s process stalls of this VM class (canopen: 0.3 s)
     status_period_s: float = 0.5
     eds: str | None = None            # EDS/DCF for every node without its own AxisConfig.eds
+    ft: FtConfig = field(default_factory=FtConfig)  # the F/T sensor on this bus (when `sensor` is set)
 
     @property
     def axis(self) -> AxisConfig:
@@ -83,8 +83,9 @@ def check_bus_load(cfg: DriverConfig) -> float:
     return load
 
 
-FLAG_STALE_SENSOR = 1
-FLAG_SAFE_STATE = 2
+FT_EVENTS = ((msgs.FLAG_FT_SATURATED, "ft_saturated", "a gauge is at the end of its ADC range: the wrench is not the load"),
+             (msgs.FLAG_FT_OVERLOAD, "ft_overload", "load beyond the calibration's rated range"),
+             (msgs.FLAG_FT_STATUS_ERROR, "ft_status", "the F/T board reports an error"))
 
 
 class Driver(Component):
@@ -114,6 +115,9 @@ class Driver(Component):
         self._sg = False
         self._gauges = None
         self._bias_acc = []
+        self._bias_want = 0           # readings still wanted for a bias in progress
+        self._ft_flags = 0
+        self.ft_replies_lost = 0
         self._sync_ns = 0
         self._published = {}  # stamp -> time published
         self._latencies: list[float] = []
@@ -147,13 +151,23 @@ class Driver(Component):
         for ax in self.axes:
             self._by_cob[ax.cob_tp1] = self._by_cob[ax.cob_tp2] = ax
         self.master = self.axes[0].master
-        self.ati = AtiBoard(self.port, self.cfg.ati_base_id, now_ns=ctx.now_ns) if self.cfg.sensor else None
+        self.ati = self._ft_host(ctx) if self.cfg.sensor else None
+        self.ft_chain = FtChain(self.cfg.ft, 1.0 / self.cfg.period_s) if self.cfg.sensor else None
         self.port.on_frame(self.on_frame)
         self.k_state = {ax.cfg.joint: ctx.key(topics.JOINT_STATE, joint=ax.cfg.joint) for ax in self.axes}
         self.k_wrench = ctx.key(topics.WRENCH, sensor=self.cfg.sensor) if self.cfg.sensor else None
         self.k_status = ctx.key(topics.DRIVER_STATUS)
+        if self.cfg.sensor:
+            ctx.subscribe(ctx.key(topics.FT_BIAS, sensor=self.cfg.sensor), self.on_bias_request)
         self._run(self._boot())
         ctx.call_every(int(self.cfg.status_period_s * 1e9), self._publish_status)
+
+    def _ft_host(self, ctx):
+        ft = self.cfg.ft
+        if ft.protocol == "netft":
+            return NetFtBox(self.port, ft.base_id, ft.counts_per_force, ft.counts_per_torque, short=ft.netft_short,
+                            rated=tuple(ft.rated), timeout_s=ft.reply_timeout_s, now_ns=ctx.now_ns)
+        return AtiBoard(self.port, ft.base_id, ft.calibration_index, timeout_s=ft.reply_timeout_s, now_ns=ctx.now_ns)
 
     def _run(self, gen):
         if self._seq is not None:
@@ -175,21 +189,42 @@ class Driver(Component):
         for ax in self.axes:
             yield from self._configure(ax)
         if self.ati is not None:
-            yield from self.ati.read_calibration()
-            self.ctx.event(0, "identified", f"ATI board serial {self.ati.serial!r} firmware {'.'.join(map(str, self.ati.firmware))}")
+            yield from self.ati.start()
+            self.ctx.event(0, "identified", self.ati.describe())
         for ax in self.axes:
             ax.master.nmt(E.NMT_START)
         self.state = "enabling"
         self.ctx.call_every(int(self.cfg.period_s * 1e9), self._cycle_start)
         self._cycling = True
         yield from self._enable_all()
-        if self.ati is not None:
+        biased = self.ati is not None and self.cfg.ft.bias_at_start and self.ft_chain.bias_angle is None
+        if biased:
             self.state = "biasing"
-            yield Wait(lambda msg: len(self._bias_acc) >= self.cfg.bias_samples, 5.0, "ATI: no gauge data for the bias")
-            self.ati.bias = np.mean(self._bias_acc, axis=0)
-            self._bias_acc = []
+            self._start_bias(self.cfg.ft.bias_samples)
+            yield Wait(lambda msg: self._bias_want == 0, 5.0, "ATI: no gauge data for the bias")
         self._ready("drive" + "s" * (len(self.axes) > 1) + " enabled in " + ", ".join(f"{a.joint}: {a.mode}" for a in self.cfg.axes)
-                    + (f"; F/T bias taken from {self.cfg.bias_samples} samples" if self.ati else ""))
+                    + (f"; F/T bias taken from {self.cfg.ft.bias_samples} readings" if biased else ""))
+
+    # -- F/T bias ----------------------------------------------------------------------------------
+    def on_bias_request(self, key, req):
+        if self.ati is None or self._bias_want:
+            return
+        if self.state not in ("ready", "running", "safe"):
+            self.ctx.event(1, "ft_bias_refused", f"F/T bias requested in driver state {self.state}: not taken")
+            return
+        self._start_bias(req.samples or self.cfg.ft.bias_samples)
+
+    def _start_bias(self, n: int):
+        self._bias_acc = []
+        self._bias_want = n
+
+    def _bias_reading(self, raw):
+        self._bias_acc.append(raw)
+        if len(self._bias_acc) >= self._bias_want:
+            self.ati.set_bias(np.mean(self._bias_acc, axis=0))
+            self.ft_chain.bias_angle = self.axes[0].position_qc / self.axes[0].cfg.qc_per_rad
+            n, self._bias_acc, self._bias_want = len(self._bias_acc), [], 0
+            self.ctx.event(0, "ft_biased", f"F/T bias taken from {n} readings at joint angle {self.ft_chain.bias_angle:+.4f} rad")
 
     def _configure(self, ax: Axis):
         device_type, product, revision = yield from ax.boot(self.cfg.heartbeat_ms, self.cfg.boot_timeout_s)
@@ -221,6 +256,8 @@ class Driver(Component):
             self._periods.append((now - self._last_sync_send) / 1e3)
             if not self._complete() and self.state in ("ready", "running"):
                 self.missed_cycles += 1
+                if self.ati is not None and not self._sg:
+                    self._ft_reply_lost()
         for ax in self.axes:
             if "tp1" in ax.have:
                 ax.silent_cycles = 0
@@ -260,12 +297,12 @@ class Driver(Component):
         elif E.COB_EMCY < cob <= E.COB_EMCY + 127 and len(msg.data) == 8:
             self._on_emcy(cob - E.COB_EMCY, msg)
         elif self.ati is not None:
-            gauges = self.ati.on_frame(msg)
-            if gauges is not None:
-                self._gauges = gauges
+            raw = self.ati.on_frame(msg)
+            if raw is not None:
+                self._gauges = raw
                 self._sg = True
-                if self.state == "biasing":
-                    self._bias_acc.append(gauges)
+                if self._bias_want:
+                    self._bias_reading(raw)
         if self._cycling and self._complete() and "published" not in self.axes[0].have:
             self.axes[0].have.add("published")
             self._publish_sensors()
@@ -296,10 +333,10 @@ class Driver(Component):
             ax.last_emcy = (code, name)
         self.ctx.event(2 if code else 0, "emcy", f"EPOS2 node {node} EMCY 0x{code:04X} ({name}), error register 0x{msg.data[2]:02X}")
 
-    def _publish_sensors(self):
+    def _publish_sensors(self, stale_wrench: bool = False):
         if self.state not in ("ready", "running", "safe"):
             return
-        flags = FLAG_SAFE_STATE if self.state == "safe" else 0
+        flags = msgs.FLAG_SAFE_STATE if self.state == "safe" else 0
         for ax in self.axes:
             a = ax.cfg
             self.ctx.publish(self.k_state[a.joint], msgs.JointState(
@@ -307,13 +344,36 @@ class Driver(Component):
                 velocity=ax.velocity_rpm / a.rpm_per_rad_s, effort=ax.current_ma / 1000.0 * a.torque_per_amp,
                 current=ax.current_ma / 1000.0, statusword=ax.statusword, mode=ax.mode_display, flags=flags))
         if self.ati is not None:
-            w = self.ati.wrench(self._gauges)
-            self.ctx.publish(self.k_wrench, msgs.Wrench(
-                stamp_ns=self._sync_ns, frame_id=self.cfg.sensor, force_x=w[0], force_y=w[1], force_z=w[2],
-                torque_x=w[3], torque_y=w[4], torque_z=w[5], status=self.ati.last_status, flags=flags))
+            self._publish_wrench(flags, stale_wrench)
         self._published[self._sync_ns] = self.ctx.now_ns()
         if len(self._published) > 64:  # stamps arrive in order: drop the oldest (dicts keep insertion order)
             del self._published[next(iter(self._published))]
+
+    def _publish_wrench(self, flags: int, stale: bool = False):
+        raw = self._gauges
+        w_sensor = self.ati.wrench(raw)
+        ft_flags = self.ft_chain.flags(w_sensor, self.ati.saturated(raw), self.ati.last_status)
+        w = self.ft_chain(w_sensor, self.axes[0].position_qc / self.axes[0].cfg.qc_per_rad)
+        for bit, code, text in FT_EVENTS:
+            if ft_flags & bit and not self._ft_flags & bit:
+                status = ", ".join(A.status_names(self.ati.last_status)) or "none"
+                self.ctx.event(2, code, f"{text}: wrench {np.array2string(w_sensor, precision=3)}, status 0x{self.ati.last_status:04X} ({status})")
+        self._ft_flags = ft_flags
+        self.ctx.publish(self.k_wrench, msgs.Wrench(
+            stamp_ns=self._sync_ns, frame_id=self.cfg.ft.control_frame or self.cfg.sensor,
+            force_x=w[0], force_y=w[1], force_z=w[2], torque_x=w[3], torque_y=w[4], torque_z=w[5],
+            status=self.ati.last_status, flags=flags | ft_flags | (msgs.FLAG_STALE_SENSOR if stale else 0)))
+
+    def _ft_reply_lost(self):
+        """The F/T reply of the cycle that just ended did not come: count, tell, publish the last reading flagged."""
+        self.ft_replies_lost += 1
+        n = self.ft_replies_lost
+        if n <= 5 or n % 100 == 0:
+            self.ctx.event(1, "ft_reply_lost", f"no F/T reading in cycle {self.cycle} (total {n})")
+        if self._gauges is not None and all({"tp1", "tp2"} <= ax.have for ax in self.axes) \
+                and "published" not in self.axes[0].have:
+            self.axes[0].have.add("published")
+            self._publish_sensors(stale_wrench=True)
 
     # -- commands and limits -----------------------------------------------------------------------
     def _reject(self, counter: str, text: str):

@@ -25,7 +25,8 @@ def build(scn: Scenario, name: str, law: str, log_path: Path | None = None):
             return AxisBench([a.node_id for a in scn.driver.axes], scn.plant, channel=scn.driver.channel)
         from sim.world import SimWorld
         return SimWorld(scn.plant, node_id=scn.driver.axis.node_id, channel=scn.driver.channel,
-                        joint=scn.driver.axis.joint, ati_base_id=scn.driver.ati_base_id)
+                        joint=scn.driver.axis.joint, ft=scn.driver.ft,
+                        bus_bitrate=scn.bus.bitrate)
     if name == "driver":
         from drivers.driver import Driver
         return Driver(scn.driver)

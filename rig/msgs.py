@@ -162,11 +162,19 @@ JointState = MsgType("JointState", [
     ("statusword", "uint16"), ("mode", "int8"), ("flags", "uint32"), ("name", "string"),
 ], "Measured joint state in SI (rad, rad/s, N m at the joint from the motor current, A), stamped at the SYNC that sampled it")
 
+# flags of JointState and Wrench
+FLAG_STALE_SENSOR = 1      # this cycle's reading did not come: the last one, repeated
+FLAG_SAFE_STATE = 2        # the driver is in its safe state
+FLAG_FT_SATURATED = 4      # a gauge at the end of its ADC range: the wrench is not the load
+FLAG_FT_OVERLOAD = 8       # beyond the calibration's rated range
+FLAG_FT_STATUS_ERROR = 16  # the F/T board's status word reports an error (see the events)
+FLAG_FT_UNBIASED = 32      # no bias taken yet
+
 Wrench = MsgType("Wrench", [
     ("force_x", "float64"), ("force_y", "float64"), ("force_z", "float64"),
     ("torque_x", "float64"), ("torque_y", "float64"), ("torque_z", "float64"),
     ("status", "uint16"), ("flags", "uint32"), ("frame_id", "string"),
-], "Wrench the tool side applies to the F/T sensor, in the sensor frame (ATI convention), N and N m, bias removed")
+], "Wrench the tool side applies to the F/T sensor (ATI convention), N and N m, bias and tool weight removed, in frame_id (the sensor's or the control frame); flags: FLAG_*")
 
 JointCommand = MsgType("JointCommand", [
     ("mode", "uint8"), ("position", "float64"), ("effort", "float64"), ("velocity", "float64"),
@@ -187,6 +195,9 @@ Truth = MsgType("Truth", [
     ("q", "float64"), ("q_dot", "float64"), ("tau_motor", "float64"), ("tau_human", "float64"),
     ("f", "float64"), ("q_h", "float64"), ("sensor_torque_z", "float64"), ("motor_current", "float64"),
 ], "Ground truth from the plant: joint angle/rate, motor torque at the joint, torque the human applies to the plate, thesis f = -tau_human, intention, true sensor Tz")
+
+BiasRequest = MsgType("BiasRequest", [("samples", "uint32")],
+                      "Take the F/T bias now from this many readings (0: the driver's configured number); the sensor must be unloaded")
 
 Event = MsgType("Event", [
     ("level", "uint8"), ("source", "string"), ("code", "string"), ("text", "string"),

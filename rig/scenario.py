@@ -10,6 +10,7 @@ from pathlib import Path
 
 from control.laws import LAWS, make_law
 from drivers.driver import AxisConfig, DriverConfig, check_bus_load
+from drivers.ft import FtConfig
 from rig import epos2 as E
 from services.human import Intention
 from sim.params import WristParams, with_overrides
@@ -133,7 +134,8 @@ def load(path: Path | str) -> Scenario:
             axes.append(axis_from_plant(plant, tab))
         except (TypeError, ValueError) as exc:
             raise ScenarioError(f"{path}: {where} {exc}") from None
-    drv_cfg = _take({**drv, "period_s": period, "axes": axes}, DriverConfig, "driver", path)
+    ft = _take(drv.pop("ft", {}), FtConfig, "driver.ft", path)
+    drv_cfg = _take({**drv, "period_s": period, "axes": axes, "ft": ft}, DriverConfig, "driver", path)
     drv_cfg.sensor = drv_cfg.sensor or None  # sensor = "": no F/T board on the bus
     bus = _take(raw.get("bus", {}), BusConfig, "bus", path)
     drv_cfg.bitrate = bus.bitrate

@@ -16,6 +16,7 @@ class Topic:
 
 JOINT_STATE = Topic("joint/{joint}/state", msgs.JointState)
 WRENCH = Topic("wrench/{sensor}", msgs.Wrench)
+FT_BIAS = Topic("wrench/{sensor}/bias", msgs.BiasRequest)
 COMMAND = Topic("command/{joint}", msgs.JointCommand)
 CONTROLLER_STATE = Topic("controller/state", msgs.ControllerState)
 HUMAN_INTENT = Topic("human/intent", msgs.HumanIntent)
@@ -25,7 +26,7 @@ DRIVER_STATUS = Topic("driver/status", msgs.DriverStatus)
 CAN_STATS = Topic("can/stats", msgs.CanStats)
 CLOCK = Topic("clock", msgs.Clock)
 
-ALL = (JOINT_STATE, WRENCH, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, TRUTH, EVENTS, DRIVER_STATUS, CAN_STATS, CLOCK)
+ALL = (JOINT_STATE, WRENCH, FT_BIAS, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, TRUTH, EVENTS, DRIVER_STATUS, CAN_STATS, CLOCK)
 
 
 def key(rig_id: str, topic: Topic, **names: str) -> str:

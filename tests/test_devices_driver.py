@@ -98,7 +98,7 @@ def test_gauge_to_wrench_round_trip_within_noise():
     port = ex.can("can0", node="host")
     host = AtiBoard(port, now_ns=ex.now_ns)
     from drivers.sequence import Sequence
-    seq = Sequence(ex, host.read_calibration())
+    seq = Sequence(ex, host.start())
     got = []
     port.on_frame(lambda m: (seq.on_frame(m), got.append(host.on_frame(m))))
     ex.run(50_000_000)
@@ -112,13 +112,13 @@ def test_gauge_to_wrench_round_trip_within_noise():
     applied_now = [np.zeros(6)]
     board.wrench_source = lambda: applied_now[0]
     ex.run(ex.now_ns() + 200_000_000)
-    host.bias = np.mean([g for g in got if g is not None], axis=0)
+    host.set_bias(np.mean([g for g in got if g is not None], axis=0))
     applied_now[0] = applied
     got.clear()
     ex.run(ex.now_ns() + 250_000_000)
-    w = np.array([host.wrench(g) for g in got if g is not None])
+    w = np.array([host.wrench(g) for g in got if g is not None])[5:]  # after the internal filter's step response
     assert len(w) > 150
-    std = np.array(board.cal.noise_std)
+    std = board.cal.noise
     err = w.mean(axis=0) - applied
     assert np.all(np.abs(err) < 4 * std / math.sqrt(len(w)) + 2 * std / math.sqrt(200))  # bias error included
     assert np.all(w.std(axis=0) < 1.5 * std) and np.all(w.std(axis=0) > 0.6 * std)
