@@ -146,13 +146,13 @@ def test_a_new_request_cuts_off_a_reply_in_progress():
     r = oem()
     t0 = r.ex.now_ns()
     r.client.send((BASE << 4) | 0x2, [0])
-    r.ex.run(t0 + 200_000)  # the first matrix frame is on the bus, two to come
+    r.ex.run(t0 + 200_000)
     r.client.send((BASE << 4) | 0x5)
     r.ex.run(t0 + 5_000_000)
     ids = [m.arbitration_id for t, m in r.client.frames if t >= t0]
-    # the request reaches the board when the bus is free again (~0.31 ms): frame 2 is already queued in its
-    # CAN controller and goes out, frame 3 (due at 0.41 ms) does not; then the serial number
-    assert ids == [0x7F2, 0x7F3, 0x7F5]
+    # the request reaches the board at ~0.25 ms: frame 1 went to its CAN controller at 0.205 ms (request end
+    # + 150 us) and is sent; frames 2 and 3, due 130 us apart after it, are not; then the serial number
+    assert ids == [0x7F2, 0x7F5]
     assert r.board.replies_cut == 1
 
 
