@@ -7,7 +7,9 @@
    nominal stuffing) against the highest rate without missed cycles on the modelled bus (deterministic
    executor) and in the rig executor (one process per component, real time), at normal priority and at
    SCHED_FIFO priority 10 ($RIG_RT_PRIORITY) where the user may.
-3. Rig executor at a 1 ms and a 2 ms control period: achieved control rate (commands the driver applied per
+3. ATI wrench rate on the virtual bus at 1 Mbit/s (back-to-back polling, and the shortest driver cycle without
+   a lost reply) against the READ_SG bus-time limit.
+4. Rig executor at a 1 ms and a 2 ms control period: achieved control rate (commands the driver applied per
    second, against the SYNC rate), sensor-to-command latency p50/p99 (driver publishes the sensor set of a
    cycle -> driver receives the command answering it), SYNC period p50/p99, missed cycles, CAN bus load,
    and the peak RSS (VmHWM) of every process.
@@ -198,8 +200,8 @@ def sync_rate_limits(quick: bool, env=None) -> list[dict]:
     out = []
     for n in (1, 2, 6):
         axes = _axes(n)
-        t_worst = cycle_bus_time(axes, False, 1_000_000, 50, 0.001)
-        t_nominal = sum(nominal_bits(k) for k in cycle_frames(axes, False)) / 1e6
+        t_worst = cycle_bus_time(axes, (), 1_000_000, 50, 0.001)
+        t_nominal = sum(nominal_bits(k) for k in cycle_frames(axes)) / 1e6
         lo, hi = t_nominal * 0.5, t_worst * 2.0  # bisection: hi has no missed cycles, lo has
         if not _no_missed_deterministic(n, hi):
             hi = float("nan")
@@ -223,6 +225,61 @@ def sync_rate_limits(quick: bool, env=None) -> list[dict]:
     return out
 
 
+def ft_rates(seconds: float = 1.0) -> dict:
+    """Highest wrench rate of the emulated Mini40 and the driver's ATI host on the virtual bus at 1 Mbit/s:
+    back-to-back polling (the next READ_SG as soon as a reply is complete) with the driver's AtiBoard, and the
+    shortest driver cycle (one EPOS2 axis + the sensor) without a lost reply; against the READ_SG bus-time
+    limit (request + two replies, worst-case and nominal stuffing)."""
+    from drivers.ati import AtiBoard
+    from drivers.driver import Driver, DriverConfig
+    from drivers.sequence import Sequence
+    from rig import ati as A
+    from rig.runtime import DeterministicExecutor
+    from rig.vcan import nominal_bits, worst_case_bits
+    from sim.ati import AtiNetCanOem
+    from sim.world import SimWorld
+    ex = DeterministicExecutor("bench", seed=1)
+    board = AtiNetCanOem()
+    board.attach(ex, ex.can("can0", node="ati"), lambda: np.zeros(6))
+    port = ex.can("can0", node="host")
+    host = AtiBoard(port, now_ns=ex.now_ns)
+    seq = Sequence(ex, host.start())
+    count = [0]
+
+    def on_frame(m):
+        if not seq.done:
+            seq.on_frame(m)
+        elif host.on_frame(m) is not None:
+            count[0] += 1
+            host.poll()
+    port.on_frame(on_frame)
+    ex.run(100_000_000)
+    t0, n0 = ex.now_ns(), count[0]
+    host.poll()
+    ex.run(t0 + int(seconds * 1e9))
+    back_to_back = (count[0] - n0) / seconds
+
+    def lost(period):
+        exd = DeterministicExecutor("bench", seed=1)
+        drv = Driver(DriverConfig(axes=_axes(1), period_s=period, sensor="ft", max_bus_load=100.0))
+        exd.add(SimWorld(ft=drv.cfg.ft), drv)
+        while drv.state != "ready" and exd.now_ns() < 5e9:
+            exd.run(exd.now_ns() + 50_000_000)
+        if drv.state != "ready":
+            return True
+        start = drv.ft_replies_lost
+        exd.run(exd.now_ns() + int(0.3e9))
+        return drv.ft_replies_lost > start
+    lo, hi = 100e-6, 2e-3
+    for _ in range(9):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if not lost(mid) else (mid, hi)
+    worst = sum(worst_case_bits(k) for k in A.READ_SG_EXCHANGE) / 1e6
+    nominal = sum(nominal_bits(k) for k in A.READ_SG_EXCHANGE) / 1e6
+    return {"back_to_back_hz": back_to_back, "driver_hz": 1 / hi, "limit_worst_hz": 1 / worst,
+            "limit_nominal_hz": 1 / nominal, "turnaround_us": board.turnaround_ns / 1e3}
+
+
 def main(quick: bool = False) -> int:
     print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
     speed = deterministic_speed(2.0 if quick else 6.0)
@@ -230,6 +287,11 @@ def main(quick: bool = False) -> int:
     for plant, with_law, plant_only in fast_path_speed(2.0 if quick else 5.0):
         print(f"fast path {plant} at 1 kHz: {with_law:.1f} x real time with the law, {plant_only:.1f} x with the plant "
               f"alone in the same loop (law and logging cost {plant_only / with_law:.2f} x)")
+    r = ft_rates(0.5 if quick else 2.0)
+    print(f"ATI Mini40 (NETCANOEM READ_SG, 1 Mbit/s): bus-time limit {r['limit_worst_hz']:.0f} Hz worst-case stuffing / "
+          f"{r['limit_nominal_hz']:.0f} Hz nominal (no device turnaround); back-to-back polling with the driver's host "
+          f"{r['back_to_back_hz']:.0f} Hz ({r['back_to_back_hz'] / r['limit_nominal_hz']:.2f} of nominal, {r['turnaround_us']:.0f} us "
+          f"board turnaround assumed); driver with one EPOS2 axis, no lost reply up to {r['driver_hz']:.0f} Hz")
     import os
     from rig.launcher import RT_PRIORITY_ENV
     try:  # may this user run SCHED_FIFO? try it on this process and go back

@@ -25,6 +25,7 @@ from drivers.ati import AtiBoard, NetFtBox
 from drivers.ft import FtChain, FtConfig
 from drivers.epos2 import CMD_POSITION, CMD_TORQUE, CMD_VELOCITY, Axis, AxisConfig, cycle_bus_time
 from drivers.sequence import Sequence, Wait
+from rig import ati as A
 from rig import epos2 as E
 from rig import msgs, topics
 
@@ -71,7 +72,7 @@ class BusLoadError(ValueError):
 
 def check_bus_load(cfg: DriverConfig) -> float:
     """Worst-case bus load of one cycle; raises BusLoadError with the numbers when it exceeds cfg.max_bus_load."""
-    t_bus = cycle_bus_time(cfg.axes, cfg.sensor is not None, cfg.bitrate, cfg.heartbeat_ms, cfg.period_s)
+    t_bus = cycle_bus_time(cfg.axes, cfg.ft.exchange if cfg.sensor else (), cfg.bitrate, cfg.heartbeat_ms, cfg.period_s)
     load = t_bus / cfg.period_s
     if load > cfg.max_bus_load:
         n = len(cfg.axes)

@@ -98,20 +98,19 @@ class AxisConfig:
         return [[(0x6040, 0, 16)], [(obj, 0, bits)]]
 
 
-def cycle_frames(axes: list[AxisConfig], ati: bool) -> list[int]:
-    """Payload lengths of the frames of one control cycle: SYNC, per axis RxPDOs and TxPDO1/2, the READ_SG exchange."""
+def cycle_frames(axes: list[AxisConfig], ft_exchange: tuple[int, ...] = ()) -> list[int]:
+    """Payload lengths of the frames of one control cycle: SYNC, per axis RxPDOs and TxPDO1/2, the F/T poll."""
     frames = [0]
     for a in axes:
         frames += [sum(b for _, _, b in m) // 8 for m in a.rpdo_maps]
         frames += [sum(b for _, _, b in TPDO1) // 8, sum(b for _, _, b in TPDO2) // 8]
-    if ati:
-        frames += [0, 8, 6]  # READ_SG request, the two reply frames (ati.md §1A)
-    return frames
+    return frames + list(ft_exchange)
 
 
-def cycle_bus_time(axes: list[AxisConfig], ati: bool, bitrate: int, heartbeat_ms: int, period_s: float) -> float:
+def cycle_bus_time(axes: list[AxisConfig], ft_exchange: tuple[int, ...], bitrate: int, heartbeat_ms: int,
+                   period_s: float) -> float:
     """Worst-case (full bit stuffing) bus time of one cycle in s, heartbeats amortised over the cycle."""
-    bits = sum(vcan.worst_case_bits(n) for n in cycle_frames(axes, ati))
+    bits = sum(vcan.worst_case_bits(n) for n in cycle_frames(axes, ft_exchange))
     if heartbeat_ms:
         bits += len(axes) * vcan.worst_case_bits(1) * period_s / (heartbeat_ms / 1e3)
     return bits / bitrate

@@ -161,6 +161,13 @@ class FtConfig:
             make_filter(spec, 1000.0)  # reject a bad filter at load time
 
     @property
+    def exchange(self) -> tuple[int, ...]:
+        """Payload lengths of the frames of one poll (for the cycle's bus time)."""
+        if self.protocol == "netft":
+            return A.NETFT_SHORT_EXCHANGE if self.netft_short else A.NETFT_LONG_EXCHANGE
+        return A.READ_SG_EXCHANGE
+
+    @property
     def rated(self) -> np.ndarray:
         return np.array(A.MINI40[self.calibration].rated)
 

@@ -79,6 +79,9 @@ FIRMWARE = struct.Struct(">BBH")
 DIAG = struct.Struct(">H")
 
 
+READ_SG_EXCHANGE = (0, 8, 6)  # payload lengths of one poll: request, the two reply frames
+
+
 def can_id(base_id: int, opcode: int) -> int:
     if not 0 <= base_id <= 0x7F:
         raise ValueError(f"ATI base id must be 7 bits (0..0x7F), got {base_id:#x}")
@@ -96,6 +99,8 @@ NETFT_LONG_FRAMES = (1, 2, 3, 4)    # base + k: (Fx, Tx), (Fy, Ty), (Fz, Tz), (s
 NETFT_SHORT_FRAMES = (5, 6)         # base + 5: Fx, Tx, Fy, Ty; base + 6: Fz, Tz, status, sample (int16)
 NETFT_LONG_PAIR = struct.Struct("<ii")
 NETFT_SHORT_4 = struct.Struct("<hhhh")
+NETFT_LONG_EXCHANGE = (1, 8, 8, 8, 8)
+NETFT_SHORT_EXCHANGE = (1, 8, 8)
 DEFAULT_NETFT_BASE = 0x7F0          # replies up to 0x7F6: clear of the CANopen ids of nodes 1-127
 
 

@@ -326,9 +326,15 @@ def _rad(b, qc):
 def test_current_velocity_and_position_modes_move_the_plant(bench):
     b = bench
     b.enable(E.MODE_CURRENT)
+    with b.bus.lock:
+        q0 = b.world.plant.q
     b.node.sdo[0x2030].raw = 300
     b.wait(lambda: False, 0.1)
-    assert b.world.plant.q_dot > 0.05 and abs(b.node.sdo[0x6078].raw - 300) < 30
+    # displacement, not speed: simulated time runs on while this thread is descheduled (paced to the wall
+    # clock), so the wrist may already rest on its end stop; the current loop holds 300 mA either way
+    with b.bus.lock:
+        assert b.world.plant.q - q0 > 0.01
+    assert abs(b.node.sdo[0x6078].raw - 300) < 30
     b.node.sdo[0x2030].raw = 0
     b.cw(0)
     b.enable(E.MODE_VELOCITY)
