@@ -150,6 +150,9 @@ class Transducer:
             self.state[gauge] += counts
 
 
+SUPPLY_LIMITS_V = (4.5, 5.5)  # status SUPPLY_TOO_LOW / _HIGH outside [assumed: a 5 V board, +-10 %]
+
+
 class _Board:
     """What both CAN front-ends share: the transducer, the wrench source, the CAN port, replies that a new
     request cuts off, dropped replies and the bus-error condition."""
@@ -168,6 +171,7 @@ class _Board:
         self._pending: list = []
         self._drop = 0            # replies still to drop (-1: all)
         self.silent_until_ns = 0
+        self.supply_V = 5.0
 
     def attach(self, ctx, port, wrench_source) -> None:
         """`wrench_source()` returns the true wrench (tool on sensor, sensor frame) at the time of the call."""
@@ -189,6 +193,9 @@ class _Board:
         lo, hi = self.transducer.p.temp_limits_C
         self.status = (self.status & ~(A.ST_ADC_TOO_HIGH | A.ST_ADC_TOO_LOW | A.ST_TEMP_TOO_HIGH | A.ST_TEMP_TOO_LOW)) | adc
         self.status |= (A.ST_TEMP_TOO_HIGH if t > hi else 0) | (A.ST_TEMP_TOO_LOW if t < lo else 0)
+        v_lo, v_hi = SUPPLY_LIMITS_V
+        self.status = (self.status & ~(A.ST_SUPPLY_TOO_HIGH | A.ST_SUPPLY_TOO_LOW)) | (
+            A.ST_SUPPLY_TOO_HIGH if self.supply_V > v_hi else 0) | (A.ST_SUPPLY_TOO_LOW if self.supply_V < v_lo else 0)
         return sg, self.full_status()
 
     def full_status(self) -> int:
@@ -229,6 +236,13 @@ class _Board:
         """Answer none of the next `count` requests (None: none at all until drop_replies(0))."""
         self._drop = -1 if count is None else count
 
+    def watchdog_reset(self) -> None:
+        """The board's processor is reset by its watchdog: silent for the reset time, then status bit 0 set
+        until a RESET command clears it."""
+        self._cut_reply()
+        self.silent_until_ns = self.ctx.now_ns() + getattr(self, "reset_time_ns", 10_000_000)
+        self.status |= A.ST_WATCHDOG_RESET
+
     def can_bus_error(self, on: bool = True) -> None:
         """Status bit 14 (CAN bus error) and 15, as after error frames on the bus."""
         self.status = self.status | A.ST_CAN_BUS_ERROR if on else self.status & ~A.ST_CAN_BUS_ERROR
@@ -240,7 +254,7 @@ class AtiNetCanOem(_Board):
     def __init__(self, calibrations=(Calibration(),), base_id: int = A.DEFAULT_BASE_ID, serial: str = "FT40002",
                  firmware=(3, 8, 2), bitrate: int = 1_000_000, bus_bitrate: int | None = None,
                  transducer: TransducerParams = TransducerParams(), turnaround_s: float = 150e-6,
-                 frame_gap_s: float = 130e-6, reset_time_s: float = 0.010, supply_V: float = 5.0):
+                 frame_gap_s: float = 130e-6, reset_time_s: float = 0.010):
         if isinstance(calibrations, Calibration):
             calibrations = (calibrations,)
         calibrations = list(calibrations)
@@ -258,7 +272,6 @@ class AtiNetCanOem(_Board):
         self.serial = serial.ljust(8)[:8]
         self.firmware = tuple(firmware)
         self.reset_time_ns = int(reset_time_s * 1e9)
-        self.supply_V = supply_V
         self.pending_base_id = base_id
         self.pending_bitrate = bitrate
 

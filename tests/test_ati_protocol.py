@@ -50,6 +50,17 @@ class Rig:
         return [(t - t0, m.arbitration_id, bytes(m.data)) for t, m in self.client.frames[n0:]]
 
 
+def read_gauges(r, n=1):
+    """Mean of n READ_SG replies, gauges in order sg0..sg5 (the reply interleaves 0, 2, 4 / 1, 3, 5)."""
+    acc = []
+    for _ in range(n):
+        d = r.ask((BASE << 4) | 0x0, wait_s=0.001)
+        _, g0, g2, g4 = struct.unpack(">Hhhh", d[0][2])
+        g1, g3, g5 = struct.unpack(">hhh", d[1][2])
+        acc.append([g0, g1, g2, g3, g4, g5])
+    return np.mean(acc, axis=0)
+
+
 def oem(base=BASE, **kw):
     return Rig(AtiNetCanOem(**kw))
 
@@ -198,19 +209,11 @@ def test_gauges_follow_the_load_through_the_inverse_matrix():
     r = oem()
     M = np.array([[v for _, _, d in r.ask((BASE << 4) | 0x2, [row]) for v in struct.unpack(">ff", d)] for row in range(6)])
 
-    def mean_gauges(n=200):
-        acc = []
-        for _ in range(n):
-            d = r.ask((BASE << 4) | 0x0, wait_s=0.001)
-            _, g0, g2, g4 = struct.unpack(">Hhhh", d[0][2])
-            g1, g3, g5 = struct.unpack(">hhh", d[1][2])
-            acc.append([g0, g1, g2, g3, g4, g5])
-        return np.mean(acc, axis=0)
-    zero = mean_gauges()
+    zero = read_gauges(r, 200)
     load = np.array([10.0, -5.0, 30.0, 0.5, -0.3, 0.8])
     r.load = load
     r.ex.run(r.ex.now_ns() + 10_000_000)
-    w = M @ (mean_gauges() - zero) / 1e6
+    w = M @ (read_gauges(r, 200) - zero) / 1e6
     noise = np.array(r.board.cal.noise) * math.sqrt(2 / 200)
     assert np.all(np.abs(w - load) < 5 * noise + 1e-3 * np.abs(load))
 
@@ -247,3 +250,44 @@ def test_netft_new_request_terminates_the_transmission():
     r.ex.run(t0 + 5_000_000)
     ids = [m.arbitration_id - NETFT_BASE for t, m in r.client.frames if t >= t0]
     assert ids[:2] == [1, 2] and ids[-2:] == [5, 6] and 4 not in ids
+
+
+def _status(r):
+    return struct.unpack(">H", r.ask((BASE << 4) | 0x0)[0][2][:2])[0]
+
+
+def test_temperature_supply_and_watchdog_status_bits():
+    r = oem()
+    thermistor = lambda: struct.unpack(">H", r.ask((BASE << 4) | 0x9, [2])[0][2])[0]  # noqa: E731
+    cold = thermistor()
+    r.board.transducer.extra_temp_K = 40.0  # 65 degC and more: above the 60 degC limit
+    assert _status(r) == (1 << 11) | (1 << 15) and thermistor() < cold  # NTC: hotter, lower voltage
+    r.board.transducer.extra_temp_K = -30.0
+    assert _status(r) == (1 << 12) | (1 << 15)
+    r.board.transducer.extra_temp_K = 0.0
+    r.board.supply_V = 4.2
+    assert _status(r) == (1 << 5) | (1 << 15)
+    assert struct.unpack(">H", r.ask((BASE << 4) | 0x9, [3])[0][2])[0] == round(2.1 / 3.3 * 4095)
+    r.board.supply_V = 5.0
+    r.board.watchdog_reset()
+    assert r.ask((BASE << 4) | 0x5, wait_s=0.002) == []
+    r.ex.run(r.ex.now_ns() + 10_000_000)
+    assert _status(r) == 1 | (1 << 15)
+    r.ask((BASE << 4) | 0xC)
+    r.ex.run(r.ex.now_ns() + 10_000_000)
+    assert _status(r) == 0
+
+
+def test_offsets_drift_and_follow_the_temperature():
+    r = oem()
+
+    g0 = read_gauges(r, 100)
+    r.ex.run(r.ex.now_ns() + 120_000_000_000)  # two minutes later, unloaded, same temperature aside warm-up
+    g1 = read_gauges(r, 100)
+    warm = r.board.transducer.temp_coeff * (r.board.transducer.temperature_C(r.ex.now_ns()) - 25.0)
+    walk = g1 - g0 - warm
+    # the random walk of 0.5 counts/sqrt(s) over 120 s: ~5.5 counts per gauge; the noise of the means ~0.3
+    assert 1.0 < np.sqrt(np.mean(walk ** 2)) < 20.0
+    r.board.transducer.extra_temp_K = 10.0
+    g2 = read_gauges(r, 100)
+    np.testing.assert_allclose(g2 - g1, r.board.transducer.temp_coeff * 10.0, atol=1.5)
