@@ -109,6 +109,18 @@ class _IterativeImpedanceLaw:
         self.k = 0
         self._pending = None
         self.sign_eps = 0.0
+        self.m_min: float | None = None
+        self.mu = 0.5
+
+    def rate_scale(self, loop_gain: float) -> float:
+        """Scale for the learning rates where the sampled loop needs it. One sample after the torque, z_bar moves
+        by dt (M + dt K)^-1 dtau, and a pointwise update dtau = -g z_bar (g: the update's loop gain, e.g.
+        S^-1 ||Y||^2) contracts z_bar only while g dt / (m_min + dt K) < 2 (m_min: the smallest eigenvalue of
+        M). With m_min set, the rates are scaled down to mu times that bound, sample by sample; with None the
+        thesis's rates are used as they are (the continuous-time law, which sampled at 1 kHz diverges)."""
+        if self.m_min is None or loop_gain <= 0:
+            return 1.0
+        return min(1.0, self.mu * 2.0 * (self.m_min + self.dt * self.k_fb) / (self.dt * loop_gain))
 
     def sgn(self, z: np.ndarray) -> np.ndarray:
         """sgn of (2.24), (2.47), (2.54), (3.9); with sign_eps > 0 the smooth threshold tanh(z / eps) that
@@ -148,9 +160,10 @@ class LearningImpedanceRegressor(_IterativeImpedanceLaw):
     Defaults K = 50 I, as (2.67); the thesis gives no S for this law, so S^-1 = 20 I as S_0^-1 of (2.67)."""
     name = "learning_regressor"
 
-    def __init__(self, rm, ref, m_d=0.1, c_d=8.0, g_d=0.1, k_fb=50.0, s_inv=20.0, b_f=0.01):
+    def __init__(self, rm, ref, m_d=0.1, c_d=8.0, g_d=0.1, k_fb=50.0, s_inv=20.0, b_f=0.01, m_min=None, mu=0.5):
         super().__init__(rm, ref, m_d, c_d, g_d, k_fb)
         self.s_inv, self.b_f = s_inv, b_f
+        self.m_min, self.mu = m_min, mu
         self.theta = None
 
     def _allocate(self, n_steps):
@@ -163,8 +176,10 @@ class LearningImpedanceRegressor(_IterativeImpedanceLaw):
         theta = self.theta[obs.i]
         tau = Y @ theta - self.k_fb * z - self.b_f * self.sgn(z) + obs.f
 
+        gain = self.s_inv * self.rate_scale(self.s_inv * np.linalg.norm(Y, 2) ** 2)
+
         def update(z_next, theta=theta, Y=Y):
-            theta -= self.s_inv * (Y.T @ z_next)
+            theta -= gain * (Y.T @ z_next)
         self.learn_next(z, update)
         self.log = {"z_bar": z}
         return tau
@@ -177,11 +192,12 @@ class LearningImpedanceBound(_IterativeImpedanceLaw):
     Defaults (2.66)-(2.67): M_d = 0.1 I, C_d = 8 I, G_d = 0.1 I, K = 50 I, S_0 = 0.05 I, theta^0 = 0."""
     name = "learning_bound"
 
-    def __init__(self, rm, ref, m_d=0.1, c_d=8.0, g_d=0.1, k_fb=50.0, s0=0.05):
+    def __init__(self, rm, ref, m_d=0.1, c_d=8.0, g_d=0.1, k_fb=50.0, s0=0.05, m_min=None, mu=0.5):
         super().__init__(rm, ref, m_d, c_d, g_d, k_fb)
         if s0 <= 0:
             raise ValueError(f"S_0 must be positive definite, got {s0}")
         self.s_inv = 1.0 / s0
+        self.m_min, self.mu = m_min, mu
         self.theta = None
 
     def _allocate(self, n_steps):
@@ -194,9 +210,10 @@ class LearningImpedanceBound(_IterativeImpedanceLaw):
         Y0 = np.column_stack([np.linalg.norm(a_r) * sg, np.linalg.norm(obs.v) * np.linalg.norm(v_r) * sg, sg])
         theta = self.theta[obs.i]
         tau = -Y0 @ theta - self.k_fb * z + obs.f
+        gain = self.s_inv * self.rate_scale(self.s_inv * np.linalg.norm(Y0, 2) ** 2)
 
         def update(z_next, theta=theta, Y0=Y0):
-            theta += self.s_inv * (Y0.T @ z_next)
+            theta += gain * (Y0.T @ z_next)
         self.learn_next(z, update)
         self.log = {"z_bar": z, "theta_hat": self.theta[obs.i].copy()}
         return tau
@@ -235,6 +252,14 @@ def known_bounds(rm: cm.RobotModel, samples: int = 2000, seed: int = 0) -> tuple
     return k_m, k_c, k_g
 
 
+def min_inertia(rm: cm.RobotModel, samples: int = 500, seed: int = 0) -> float:
+    """The smallest eigenvalue of M(q) over the workspace, by sampling: the m_min of the sampled learning bound."""
+    rng = np.random.default_rng(seed)
+    d = rm.data()
+    return min(float(np.linalg.eigvalsh(cm.mass_matrix(rm, d, rng.uniform(-math.pi, math.pi, rm.nv))).min())
+               for _ in range(samples))
+
+
 class _Gaussians:
     """Gaussian RBF nodes exp(-||u - mu_l||^2 / sigma^2) of (3.2)."""
 
@@ -261,8 +286,9 @@ class NNLearningImpedance(_IterativeImpedanceLaw):
     name = "nn_learning"
 
     def __init__(self, rm, ref, m_d=0.1, c_d=8.0, g_d=8.0, k_fb=1.0, nodes=10, center=0.1, variance=1.0,
-                 s_m=0.33, s_c=0.25, s_g=0.33, s_b=0.67):
+                 s_m=0.33, s_c=0.25, s_g=0.33, s_b=0.67, m_min=None, mu=0.5):
         super().__init__(rm, ref, m_d, c_d, g_d, k_fb)
+        self.m_min, self.mu = m_min, mu
         n = rm.nv
         self.xi_m = _Gaussians(nodes, n, center, variance)
         self.xi_c = _Gaussians(nodes, 2 * n, center, variance)
@@ -286,12 +312,17 @@ class NNLearningImpedance(_IterativeImpedanceLaw):
         L = np.column_stack([sg, sg * np.linalg.norm(a_r), sg * np.linalg.norm(v_r)])
         m_hat, c_hat, g_hat = tm @ xm, tc @ xc, tg @ xm
         tau = m_hat @ a_r + c_hat @ v_r + g_hat - self.k_fb * z - L @ tb + obs.f
+        # the update's loop gain: dtau = -(s_M |xi_M|^2 |q_r''|^2 + s_C |xi_C|^2 |q_r'|^2 + s_G |xi_G|^2 + s_B |L|^2) z_bar
+        xm2, xc2 = float(xm @ xm), float(xc @ xc)
+        r = self.rate_scale(self.s_m * xm2 * float(a_r @ a_r) + self.s_c * xc2 * float(v_r @ v_r)
+                            + self.s_g * xm2 + self.s_b * np.linalg.norm(L, 2) ** 2)
+        s_m, s_c, s_g, s_b = (r * x for x in (self.s_m, self.s_c, self.s_g, self.s_b))
 
         def update(zn, tm=tm, tc=tc, tg=tg, tb=tb, a_r=a_r, v_r=v_r, xm=xm, xc=xc, L=L):
-            tm -= self.s_m * np.einsum("i,j,l->ijl", zn, a_r, xm)
-            tc -= self.s_c * np.einsum("i,j,l->ijl", zn, v_r, xc)
-            tg -= self.s_g * np.outer(zn, xm)
-            tb += self.s_b * (L.T @ zn)
+            tm -= s_m * np.einsum("i,j,l->ijl", zn, a_r, xm)
+            tc -= s_c * np.einsum("i,j,l->ijl", zn, v_r, xc)
+            tg -= s_g * np.outer(zn, xm)
+            tb += s_b * (L.T @ zn)
         self.learn_next(z, update)
         self.log = {"z_bar": z, "norm_M": np.linalg.norm(tm), "norm_C": np.linalg.norm(tc),
                     "norm_G": np.linalg.norm(tg), "norm_B": np.linalg.norm(tb)}

@@ -85,12 +85,15 @@ def _plot_learning(trials, ref, md, cd, gd, ks, title, out, name):
 # Ch. 2 ------------------------------------------------------------------------------------------------------
 CH2_DX = -0.1  # m. (2.64) starts at x = 1 m, outside a 0.4 m arm; we keep its profile and t_f = 1 s and move
 #                0.1 m from the arm's start (0.273, 0.273) along -X (+X leaves the workspace after 0.02 m).
-CH2_LEARNING = dict(k_fb=1.0, s_inv=0.01)  # the sampled law diverges with (2.67); see control/learning.py
+# S^-1 = 20 as S_0^-1 of (2.67), capped sample by sample at half the sampled-data bound (control/learning.py
+# rate_scale); K = 5: with (2.67)'s K = 50 the first trial's |w| is already at the
+# start transient's floor, with K = 1 the capped law still diverges (measured; see the issue notes)
+CH2_LEARNING = dict(k_fb=5.0, s_inv=20.0, mu=0.5)
 CH2_SIGN_EPS = 0.01  # smooth sgn (Remark 16): b_f sgn(z_bar) alone makes |w| chatter at 0.4 N m at 1 kHz
 
 
 def _ch2_law(rm, ref):
-    law = L.LearningImpedanceRegressor(rm, ref, **CH2_LEARNING)
+    law = L.LearningImpedanceRegressor(rm, ref, m_min=L.min_inertia(rm), **CH2_LEARNING)
     law.sign_eps = CH2_SIGN_EPS
     return law
 

@@ -77,3 +77,37 @@ def test_human_force_reaches_the_handle_sensor():
     mujoco.mj_forward(sim.model, sim.data)
     world = sim.data.site_xmat[sim.model.site("ee").id].reshape(3, 3) @ sim.data.sensordata[adr:adr + 3]
     np.testing.assert_allclose(world[:2], f, atol=1e-9)
+
+
+def test_rest_trajectory_is_sampled_on_the_plant_grid():
+    from rig import studies
+    from control import model as cm
+    sim, rm = fast.ArmSim("planar2_ch2"), cm.load("planar2_ch2")
+    ref = studies._cartesian_reference(sim, rm, studies.CH2_DX, 300)
+    dt = sim.dt
+    np.testing.assert_allclose(np.diff(ref.q, axis=0), dt * ref.dq[1:], atol=1e-15)  # q_{i+1} = q_i + dt q'_{i+1}
+    np.testing.assert_allclose(np.diff(ref.dq, axis=0), dt * ref.ddq[:-1], atol=1e-12)
+    # an arm driven by the inverse dynamics of that grid follows it: e, e' stay at round-off
+    d = rm.data()
+    sim.reset()
+    for i in range(299):
+        sim.prepare()
+        tau = cm.mass_matrix(rm, d, sim.q) @ ref.ddq[i] + cm.coriolis(rm, d, sim.q, sim.v) @ sim.v + cm.gravity(rm, d, sim.q)
+        sim.step(tau)
+    assert np.abs(sim.q - ref.q[299]).max() < 1e-6 and np.abs(sim.v - ref.dq[299]).max() < 1e-4
+
+
+def test_capped_learning_rate_keeps_the_sampled_law_finite():
+    """Law 1 with S^-1 = 20 (S_0^-1 of (2.67)) and K = 5: as printed it diverges at 1 kHz; capped at half the
+    sampled-data bound it learns."""
+    from rig import studies
+    from control import learning as L, model as cm
+    sim, rm = fast.ArmSim("planar2_ch2"), cm.load("planar2_ch2")
+    ref = studies._cartesian_reference(sim, rm, studies.CH2_DX, 400)
+    capped = L.LearningImpedanceRegressor(rm, ref, k_fb=5.0, s_inv=20.0, m_min=L.min_inertia(rm), mu=0.5)
+    tr = fast.run_trials(sim, capped, fast.FreeMotion(2), 0.4, 6)
+    z = [np.sqrt(np.mean(np.array(t.logs["z_bar"]) ** 2)) for t in tr]
+    assert z[-1] < 0.5 * z[0]
+    raw = L.LearningImpedanceRegressor(rm, ref, k_fb=5.0, s_inv=20.0)
+    tr = fast.run_trials(sim, raw, fast.FreeMotion(2), 0.4, 6)
+    assert np.sqrt(np.mean(np.array(tr[-1].logs["z_bar"]) ** 2)) > 1e3 * z[0]  # as printed: it diverges

@@ -36,7 +36,7 @@ def test_claim_holds(claims, chapter, text):
 
 
 @pytest.mark.xfail(strict=True, reason="sampled at 1 kHz the learning laws of ch. 2-3 do not converge with the "
-                   "thesis's rates (measured: NN w peak 0.09 -> 1.7e3 N m by k = 30; regressor law (K = 1, S^-1 = 0.01) w peak ratio 0.90 at k = 80)")
+                   "thesis's rates (measured: NN w peak 0.09 -> 1.7e3 N m by k = 30; regressor law, rates capped at half the sampled-data bound, w peak ratio 0.14 at k = 80)")
 @pytest.mark.parametrize("chapter, text", [("2", "10 %"), ("3", "w shrinks"), ("3", "chatters less")])
 def test_claim_not_reproduced_yet(claims, chapter, text):
     for c in _find(claims, chapter, text):
