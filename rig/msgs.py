@@ -196,6 +196,11 @@ Truth = MsgType("Truth", [
     ("f", "float64"), ("q_h", "float64"), ("sensor_torque_z", "float64"), ("motor_current", "float64"),
 ], "Ground truth from the plant: joint angle/rate, motor torque at the joint, torque the human applies to the plate, thesis f = -tau_human, intention, true sensor Tz")
 
+TrialSample = MsgType("TrialSample", [
+    ("trial", "uint32"), ("t", "float64"), ("q", "float64[]"), ("v", "float64[]"), ("x", "float64[]"),
+    ("tau", "float64[]"), ("f", "float64[]"), ("f_meas", "float64[]"), ("law", "string"),
+], "One control sample of a fast-path trial (rig/studies.py): iteration k, s into the trial, joint angles [rad] and rates, task position [m], torque [N m], interaction force true and measured; stamp = (k - 1) T + t")
+
 BiasRequest = MsgType("BiasRequest", [("samples", "uint32")],
                       "Take the F/T bias now from this many readings (0: the driver's configured number); the sensor must be unloaded")
 

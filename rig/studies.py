@@ -48,6 +48,14 @@ def _save(fig, out: Path | None, name: str):
     _plt().close(fig)
 
 
+def _trials(out: Path | None, case: str, sim, law, env, duration: float, trials: int, **kw) -> list:
+    """fast.run_trials, and the trials logged to out/<case>-<law>.mcap (one TrialSample per control sample)."""
+    tr = fast.run_trials(sim, law, env, duration, trials, **kw)
+    if out is not None:
+        fast.write_trials(out / f"{fast.slug(case)}-{law.name}.mcap", out.name, case, law.name, tr)
+    return tr
+
+
 def _cartesian_reference(sim: fast.ArmSim, rm, dx: float, n: int):
     """q_0 for a minimum-jerk Cartesian move of dx metres along X in 1 s from the arm's start (§2.4.1, (3.30))."""
     sim.reset()
@@ -104,15 +112,14 @@ def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
     ref = _cartesian_reference(sim, rm, CH2_DX, 1000)
     md, cd, gd = 0.1, 8.0, 0.1
     claims = []
-    free = fast.run_trials(sim, _ch2_law(rm, ref), fast.FreeMotion(2), 1.0, trials)
+    free = _trials(out, "free motion", sim, _ch2_law(rm, ref), fast.FreeMotion(2), 1.0, trials)
     wp = _w_peaks(free, ref, md, cd, gd)
     ratio = wp[-1] / wp[0]
     claims.append(Claim("2", "learning_regressor (2.18)-(2.26)", "free motion",
                         f"w shrinks with k, <= 10 % of its k=1 peak by k={trials}",
                         f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})", ratio <= 0.1))
     _plot_learning(free, ref, md, cd, gd, {1, 20, 60, trials}, "Ch. 2, first case (cf. Figs. 2.2-2.5)", out, "ch2_free.png")
-    contact = fast.run_trials(sim, _ch2_law(rm, ref), fast.ConstantForce(0.1, 2),
-                              1.0, 20, noise=0.01)
+    contact = _trials(out, "contact", sim, _ch2_law(rm, ref), fast.ConstantForce(0.1, 2), 1.0, 20, noise=0.01)
     e_free = float(np.abs(free[-1].q - ref.q).max())
     e_contact = float(np.abs(contact[-1].q - ref.q).max())
     claims.append(Claim("2", "learning_regressor", "contact 0.1 + noise 0.01",
@@ -130,13 +137,13 @@ def ch3(out: Path | None = None, trials: int = 30) -> list[Claim]:
     md, cd, gd = 0.1, 8.0, 8.0
     claims = []
     for case, env, noise in (("free motion", fast.FreeMotion(2), 0.0), ("contact 0.02 + noise 0.01", fast.ConstantForce(0.02, 2), 0.01)):
-        nn = fast.run_trials(sim, L.NNLearningImpedance(rm, ref), env, 1.0, trials, noise=noise)
+        nn = _trials(out, case, sim, L.NNLearningImpedance(rm, ref), env, 1.0, trials, noise=noise)
         wp = _w_peaks(nn, ref, md, cd, gd)
         claims.append(Claim("3", "nn_learning (3.7)-(3.10)", case, f"w shrinks by k={trials}",
                             f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {wp[-1] / wp[0]:.2f})", wp[-1] < wp[0]))
         bound = L.LearningImpedanceBound(rm, ref, m_d=md, c_d=cd, g_d=gd, k_fb=1.0, s0=0.04)
         try:
-            bd = fast.run_trials(sim, bound, env, 1.0, trials, noise=noise)
+            bd = _trials(out, case, sim, bound, env, 1.0, trials, noise=noise)
             tv_b = fast.total_variation(bd[-1].tau)
         except FloatingPointError:
             bd, tv_b = None, math.inf
@@ -159,7 +166,7 @@ def ch4(out: Path | None = None, trials: int = 8) -> list[Claim]:
     plt = _plt()
     for c1, tag in ((50.0, "C = [50, 0, 1]"), (3.0, "C = [3, 0, 1]")):
         law = ImpedanceLearning(rm, q0, dq0, ddq0, cost=(c1, 0.0, 1.0))
-        tr = fast.run_trials(sim, law, fast.MassDamperSpring(6), 5.0, trials)
+        tr = _trials(out, tag, sim, law, fast.MassDamperSpring(6), 5.0, trials)
         contact = slice(0, 1000)
         cost = [float(t.logs["cost"].mean()) for t in tr]
         g1 = [float(t.logs["G_x"][contact, 0].mean()) for t in tr]
@@ -204,7 +211,8 @@ def ch5(out: Path | None = None, duration: float = 30.0) -> list[Claim]:
     for intention in (False, True):
         sim, rm = fast.ArmSim("planar2_ch5"), cm.load("planar2_ch5")
         env = fast.HumanLimb(fast.circle_intention, 0.5, 11.0, 0.1, 0.1, (0, 1))
-        runs[intention] = fast.run_trials(sim, AdaptiveImpedanceArm(rm, intention), env, duration, 1)[0]
+        runs[intention] = _trials(out, "circle, intention" if intention else "circle, zero stiffness", sim,
+                                  AdaptiveImpedanceArm(rm, intention), env, duration, 1)[0]
     f = {k: fast.rms(np.linalg.norm(t.f, axis=1)) for k, t in runs.items()}
     xh = np.array([fast.circle_intention(t) for t in runs[True].t])
     err = {k: fast.rms(np.linalg.norm(t.x - xh, axis=1)) for k, t in runs.items()}
@@ -236,7 +244,7 @@ def ch5(out: Path | None = None, duration: float = 30.0) -> list[Claim]:
 
 
 # Ch. 6 ------------------------------------------------------------------------------------------------------
-def _ch6_run(intention: str, x_h, duration: float):
+def _ch6_run(out, case: str, intention: str, x_h, duration: float):
     from control.arm import PositionBasedArm
     from control.laws import ZeroForceAdaptive
     sim, rm = fast.ArmSim("planar2_ch6"), cm.load("planar2_ch6")
@@ -244,7 +252,7 @@ def _ch6_run(intention: str, x_h, duration: float):
     # §6.4: gamma = 0.01, the literal (6.4) (K_h = 50 makes it fast enough), no velocity filter in simulation
     zf = ZeroForceAdaptive(gamma=0.01, velocity_filter_hz=0.0, cancel_impedance=True, intention=intention,
                            M_x=0.1, C_x=10.0, period=4.0)
-    return fast.run_trials(sim, PositionBasedArm(rm, {0: zf}), env, duration, 1)[0]
+    return _trials(out, case, sim, PositionBasedArm(rm, {0: zf}), env, duration, 1)[0]
 
 
 def _window_rms(t, a, b):
@@ -255,10 +263,10 @@ def _window_rms(t, a, b):
 def ch6(out: Path | None = None) -> list[Claim]:
     def periodic(t):
         return np.array([0.2 + 0.1 * math.sin(math.pi * t / 2), 0.0])
-    p2p = _ch6_run("constant", lambda t: np.array([0.25, 0.0]), 10.0)
-    per_68 = _ch6_run("constant", periodic, 20.0)
-    per_614 = _ch6_run("periodic", periodic, 20.0)
-    nn = _ch6_run("rbf", periodic, 4.0)
+    p2p = _ch6_run(out, "point-to-point (6.8)", "constant", lambda t: np.array([0.25, 0.0]), 10.0)
+    per_68 = _ch6_run(out, "periodic (6.8)", "constant", periodic, 20.0)
+    per_614 = _ch6_run(out, "periodic (6.14)", "periodic", periodic, 20.0)
+    nn = _ch6_run(out, "one period NN (6.24)", "rbf", periodic, 4.0)
     first, last = _window_rms(p2p, 0, 1), _window_rms(p2p, 9, 10)
     periods = [_window_rms(per_614, 4 * j, 4 * j + 4) for j in range(5)]
     res68 = _window_rms(per_68, 16, 20)

@@ -25,8 +25,9 @@ EVENTS = Topic("events/{source}", msgs.Event)
 DRIVER_STATUS = Topic("driver/status", msgs.DriverStatus)
 CAN_STATS = Topic("can/stats", msgs.CanStats)
 CLOCK = Topic("clock", msgs.Clock)
+STUDY = Topic("study/{study}/{case}", msgs.TrialSample)
 
-ALL = (JOINT_STATE, WRENCH, FT_BIAS, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, TRUTH, EVENTS, DRIVER_STATUS, CAN_STATS, CLOCK)
+ALL = (JOINT_STATE, WRENCH, FT_BIAS, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, TRUTH, EVENTS, DRIVER_STATUS, CAN_STATS, CLOCK, STUDY)
 
 
 def key(rig_id: str, topic: Topic, **names: str) -> str:

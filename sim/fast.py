@@ -232,6 +232,38 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
     return out
 
 
+def slug(text: str) -> str:
+    """A name for files and key expressions: runs of anything but letters, digits, '.', '-' become one '_'."""
+    import re
+    return re.sub(r"[^A-Za-z0-9.-]+", "_", text).strip("_")
+
+
+def write_trials(path, study: str, case: str, law_name: str, trials: list[Trial]) -> int:
+    """The trials of one run as an MCAP log (one TrialSample per control sample on nancy/studies/study/<study>/
+    <case>, on one time line: trial k starts at (k - 1) T); returns the number of messages."""
+    from rig import msgs, topics
+    from rig.mcaplog import LogWriter
+    if not trials:
+        return 0
+    key = topics.key("studies", topics.STUDY, study=study, case=slug(case))
+    n = len(trials[0].t)
+    dt = float(trials[0].t[1] - trials[0].t[0]) if n > 1 else 1e-3
+    writer = LogWriter(path, metadata={"study": study, "case": case, "law": law_name, "trials": len(trials)})
+    enc = msgs.TrialSample.encode
+    try:
+        for tr in trials:
+            base = (tr.k - 1) * n
+            for i in range(len(tr.t)):
+                stamp = int(round((base + i) * dt * 1e9))
+                writer.write(key, enc(msgs.TrialSample(
+                    stamp_ns=stamp, trial=tr.k, t=float(tr.t[i]), q=tr.q[i].tolist(), v=tr.v[i].tolist(),
+                    x=tr.x[i].tolist(), tau=tr.tau[i].tolist(), f=tr.f[i].tolist(), f_meas=tr.f_meas[i].tolist(),
+                    law=law_name)), stamp)
+    finally:
+        writer.close()
+    return writer.messages
+
+
 def total_variation(x: np.ndarray) -> float:
     """Sum of |x[i+1] - x[i]| over time and components: the chattering measure of ch. 3."""
     return float(np.abs(np.diff(x, axis=0)).sum())

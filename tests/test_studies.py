@@ -57,6 +57,14 @@ def test_figures_and_table_written(claims):
         for f in files:
             p = out / chapter / f
             assert p.exists() and p.stat().st_size > 10_000, p
+    from rig.mcaplog import read_log
+    logs = {chapter: sorted((out / chapter).glob("*.mcap")) for chapter in ("ch2", "ch3", "ch4", "ch5", "ch6")}
+    assert all(logs.values()), logs
+    messages, truncated = read_log(out / "ch2" / "contact-learning_regressor.mcap")
+    assert not truncated and len(messages) == 20 * 1000  # 20 trials of 1 s at 1 kHz
+    last = messages[-1].decode()
+    assert messages[-1].topic == "nancy/studies/study/ch2/contact" and last.trial == 20 and len(last.q) == 2
+    assert messages[-1].publish_time == round((19 * 1000 + 999) * 1e6)
     table = (out / "table.md").read_text()
     assert table.count("\n| ") == len(claims[0]) and "zero_force periodic (6.14)" in table
 
