@@ -243,6 +243,14 @@ class _Board:
         self.silent_until_ns = self.ctx.now_ns() + getattr(self, "reset_time_ns", 10_000_000)
         self.status |= A.ST_WATCHDOG_RESET
 
+    def hardware_fault(self, bit: int, on: bool = True) -> None:
+        """A board condition with no physics behind it here: EEPROM failure, artificial ground out of range,
+        invalid configuration (rig.ati ST_* bits); it stays until cleared with on=False or a power cycle."""
+        allowed = A.ST_EEPROM_FAILURE | A.ST_GND_OUT_OF_RANGE | A.ST_INVALID_CONFIGURATION
+        if bit & ~allowed or not bit:
+            raise ValueError(f"hardware_fault takes EEPROM, ground or configuration bits, got 0x{bit:04X}")
+        self.status = self.status | bit if on else self.status & ~bit
+
     def can_bus_error(self, on: bool = True) -> None:
         """Status bit 14 (CAN bus error) and 15, as after error frames on the bus."""
         self.status = self.status | A.ST_CAN_BUS_ERROR if on else self.status & ~A.ST_CAN_BUS_ERROR

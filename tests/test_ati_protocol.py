@@ -291,3 +291,14 @@ def test_offsets_drift_and_follow_the_temperature():
     r.board.transducer.extra_temp_K = 10.0
     g2 = read_gauges(r, 100)
     np.testing.assert_allclose(g2 - g1, r.board.transducer.temp_coeff * 10.0, atol=1.5)
+
+
+def test_hardware_fault_bits():
+    r = oem()
+    for bit in (3, 7, 8):
+        r.board.hardware_fault(1 << bit)
+        assert _status(r) == (1 << bit) | (1 << 15)
+        r.board.hardware_fault(1 << bit, False)
+    assert _status(r) == 0
+    with pytest.raises(ValueError, match="EEPROM, ground or configuration"):
+        r.board.hardware_fault(1 << 14)
