@@ -169,6 +169,7 @@ class Epos2Emulator:
         self.following_error_qc = 0
         self.demand = Profile()       # position demand 0x6062 / velocity demand 0x606B
         self._stop_ramp = None        # deceleration (qc/s^2) while a quick stop / fault reaction / halt ramps down
+        self._ramp_then = None        # the state a shutdown / disable operation ramp (0x605B/0x605C = 1) ends in
         self._ppm_target = None
         self._ppm_next = None
         self._window_since = None
@@ -520,6 +521,7 @@ class Epos2Emulator:
             return
         self.emergency(code)
         self._homing = None
+        self._ramp_then = None
         reaction = self._value(0x605E)
         if self.state in (E.SW_OPERATION_ENABLED, E.SW_QUICK_STOP_ACTIVE) and code not in IMMEDIATE_DISABLE \
                 and reaction in (1, 2):
@@ -577,16 +579,26 @@ class Epos2Emulator:
                 self.state = E.SW_SWITCH_ON_DISABLED
                 self._enable_done_at = None
         elif st == E.SW_OPERATION_ENABLED:
+            if self._ramp_then is not None and (disable_voltage or quick_stop or enable):
+                self._ramp_then = self._stop_ramp = None  # a new command ends the slow-down
+                if enable:
+                    self._hold_here()
             if disable_voltage:
                 self.state = E.SW_SWITCH_ON_DISABLED
             elif quick_stop:
                 self.state = E.SW_QUICK_STOP_ACTIVE
                 self._start_ramp(self._value(0x6085))
-            elif shutdown:
-                self.state = E.SW_READY_TO_SWITCH_ON
-            elif switch_on:
-                self.state = E.SW_SWITCHED_ON
-            else:
+            elif shutdown or switch_on:
+                # 0x605B (shutdown) / 0x605C (disable operation): 0 power stage off at once, 1 slow down with
+                # the profile deceleration 0x6084 first (still operation enabled meanwhile)
+                then = E.SW_READY_TO_SWITCH_ON if shutdown else E.SW_SWITCHED_ON
+                if self._value(0x605B if shutdown else 0x605C) == 1:
+                    if self._ramp_then is None:
+                        self._ramp_then = then
+                        self._start_ramp(self._value(0x6084))
+                else:
+                    self.state = then
+            elif self._ramp_then is None:
                 self._mode_bits(cw, rising)
         elif st == E.SW_QUICK_STOP_ACTIVE:
             if disable_voltage:
@@ -806,6 +818,8 @@ class Epos2Emulator:
         if self.demand.v == 0.0 and self.state == E.SW_FAULT_REACTION_ENABLED:
             self.state = E.SW_FAULT  # fault reaction done: power stage off
             self._stop_ramp = None
+        elif self.demand.v == 0.0 and self._ramp_then is not None:
+            self.state, self._ramp_then, self._stop_ramp = self._ramp_then, None, None
         return demand
 
     def _velocity_window(self, target_qc_s: float) -> None:

@@ -358,6 +358,32 @@ def test_current_velocity_and_position_modes_move_the_plant(bench):
     assert abs(b.node.sdo[0x6064].raw - target) < 50
 
 
+@pytest.mark.parametrize("index, cw, final", [(0x605C, 0x07, E.SW_SWITCHED_ON), (0x605B, 0x06, E.SW_READY_TO_SWITCH_ON)])
+def test_disable_operation_and_shutdown_option_codes(bench, index, cw, final):
+    """0x605C / 0x605B = 1: slow down with the profile deceleration 0x6084, then leave operation enabled;
+    = 0: the power stage goes off at once (epos2.md §1.1: defaults 1 and 0)."""
+    b = bench
+    b.node.sdo[0x6084].raw = 5000  # rpm/s: from -1000 rpm, 0.2 s to rest
+    for code in (1, 0):
+        b.node.sdo[index].raw = code
+        b.enable(E.MODE_VELOCITY)
+        b.node.sdo[0x206B].raw = -1000
+        assert b.wait(lambda: abs(b.epos.velocity_rpm + 1000) < 100, 0.5)
+        with b.bus.lock:
+            t0 = b.now()
+        b.cw(cw)
+        assert b.wait(lambda: b.epos.state == final, 0.6)
+        with b.bus.lock:
+            t_off, v_off = b.now() - t0, b.epos.velocity_rpm
+        if code == 1:
+            assert 0.15e9 < t_off < 0.35e9 and abs(v_off) < 100  # the 0.2 s ramp, at rest when it switched
+        else:
+            assert t_off < 0.05e9
+        b.node.sdo[0x206B].raw = 0
+        b.cw(0)
+        b.wait(lambda: abs(b.world.plant.q_dot) < 1e-3, 1.0)
+
+
 def test_profile_position_reaches_target_with_the_configured_profile(bench):
     b = bench
     b.enable(E.MODE_PROFILE_POSITION)
