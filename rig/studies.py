@@ -93,10 +93,12 @@ def _plot_learning(trials, ref, md, cd, gd, ks, title, out, name):
 # Ch. 2 ------------------------------------------------------------------------------------------------------
 CH2_DX = -0.1  # m. (2.64) starts at x = 1 m, outside a 0.4 m arm; we keep its profile and t_f = 1 s and move
 #                0.1 m from the arm's start (0.273, 0.273) along -X (+X leaves the workspace after 0.02 m).
-# S^-1 = 20 as S_0^-1 of (2.67), capped sample by sample at half the sampled-data bound (control/learning.py
-# rate_scale); K = 5: with (2.67)'s K = 50 the first trial's |w| is already at the
-# start transient's floor, with K = 1 the capped law still diverges (measured; see the issue notes)
-CH2_LEARNING = dict(k_fb=5.0, s_inv=20.0, mu=0.5)
+# The thesis gives no S for law 1: S^-1 = 200, capped sample by sample at half the sampled-data bound
+# (control/learning.py rate_scale), so the rate is high where ||Y|| is small (the start of the move) and
+# bounded where it is large. K = 5: with (2.67)'s K = 50 the first trial's |w| is already near the floor of the
+# start transient (ratio 0.70 at k = 80), with K = 1 the capped law still diverges. Measured at k = 80:
+# S^-1 = 20 -> ratio 0.14, 200 -> 0.075, 2000 -> 0.064.
+CH2_LEARNING = dict(k_fb=5.0, s_inv=200.0, mu=0.5)
 CH2_SIGN_EPS = 0.01  # smooth sgn (Remark 16): b_f sgn(z_bar) alone makes |w| chatter at 0.4 N m at 1 kHz
 
 

@@ -20,6 +20,7 @@ def _find(claims, chapter, text):
 
 
 @pytest.mark.parametrize("chapter, text", [
+    ("2", "10 %"),
     ("2", "drifts away"),
     ("4", "cost decreases"),
     ("4", "stiffness and damping rise"),
@@ -35,9 +36,9 @@ def test_claim_holds(claims, chapter, text):
         assert c.holds, f"ch. {c.chapter} {c.law} [{c.case}]: {c.claim}: measured {c.measured}"
 
 
-@pytest.mark.xfail(strict=True, reason="sampled at 1 kHz the learning laws of ch. 2-3 do not converge with the "
-                   "thesis's rates (measured: NN w peak 0.09 -> 1.7e3 N m by k = 30; regressor law, rates capped at half the sampled-data bound, w peak ratio 0.14 at k = 80)")
-@pytest.mark.parametrize("chapter, text", [("2", "10 %"), ("3", "w shrinks"), ("3", "chatters less")])
+@pytest.mark.xfail(strict=True, reason="sampled at 1 kHz the learning laws of ch. 3 do not converge with the "
+                   "thesis's rates (measured: NN w peak 0.09 -> 1.7e3 N m by k = 30, and law 2 diverges too)")
+@pytest.mark.parametrize("chapter, text", [("3", "w shrinks"), ("3", "chatters less")])
 def test_claim_not_reproduced_yet(claims, chapter, text):
     for c in _find(claims, chapter, text):
         assert c.holds, f"{c.claim}: measured {c.measured}"
