@@ -122,10 +122,17 @@ class _IterativeImpedanceLaw:
             return 1.0
         return min(1.0, self.mu * 2.0 * (self.m_min + self.dt * self.k_fb) / (self.dt * loop_gain))
 
-    def sgn(self, z: np.ndarray) -> np.ndarray:
+    def sgn(self, z: np.ndarray, gain: float = 0.0) -> np.ndarray:
         """sgn of (2.24), (2.47), (2.54), (3.9); with sign_eps > 0 the smooth threshold tanh(z / eps) that
-        Remark 16 allows (a sampled controller chatters on the discontinuity)."""
-        return np.tanh(z / self.sign_eps) if self.sign_eps > 0 else np.sign(z)
+        Remark 16 allows (a sampled controller chatters on the discontinuity). With m_min set, the boundary
+        layer widens with the switching term's `gain` so that its slope gain / eps stays within mu times the
+        sampled-data bound 2 m_min / dt (a growing B_hat would otherwise turn it into chattering)."""
+        if self.sign_eps <= 0:
+            return np.sign(z)
+        eps = self.sign_eps
+        if self.m_min is not None and gain > 0:
+            eps = max(eps, gain * self.dt / (self.mu * 2.0 * self.m_min))
+        return np.tanh(z / eps)
 
     @property
     def velocity_gain(self) -> float:
@@ -206,9 +213,10 @@ class LearningImpedanceBound(_IterativeImpedanceLaw):
 
     def step(self, obs):
         z, v_r, a_r = self.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
-        sg = self.sgn(z)
-        Y0 = np.column_stack([np.linalg.norm(a_r) * sg, np.linalg.norm(obs.v) * np.linalg.norm(v_r) * sg, sg])
         theta = self.theta[obs.i]
+        scale = np.array([np.linalg.norm(a_r), np.linalg.norm(obs.v) * np.linalg.norm(v_r), 1.0])
+        sg = self.sgn(z, float(np.abs(theta) @ scale))
+        Y0 = np.column_stack([scale[0] * sg, scale[1] * sg, sg])
         tau = -Y0 @ theta - self.k_fb * z + obs.f
         gain = self.s_inv * self.rate_scale(self.s_inv * np.linalg.norm(Y0, 2) ** 2)
 
@@ -308,7 +316,7 @@ class NNLearningImpedance(_IterativeImpedanceLaw):
         xm = self.xi_m(obs.q)
         xc = self.xi_c(np.concatenate([obs.q, obs.v]))
         tm, tc, tg, tb = (self.tables[key][obs.i] for key in ("M", "C", "G", "B"))
-        sg = self.sgn(z)
+        sg = self.sgn(z, float(np.abs(tb) @ [1.0, np.linalg.norm(a_r), np.linalg.norm(v_r)]))
         L = np.column_stack([sg, sg * np.linalg.norm(a_r), sg * np.linalg.norm(v_r)])
         m_hat, c_hat, g_hat = tm @ xm, tc @ xc, tg @ xm
         tau = m_hat @ a_r + c_hat @ v_r + g_hat - self.k_fb * z - L @ tb + obs.f

@@ -132,18 +132,29 @@ def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
 
 
 # Ch. 3 ------------------------------------------------------------------------------------------------------
+# The thesis's rates of §3.3, capped sample by sample at half the sampled-data bound, and the same smooth sgn
+# for both laws (Remark 16) whose boundary layer widens with the switching gain (control/learning.py `sgn`):
+# with the rates as printed both laws diverge at 1 kHz (w 0.09 -> 1.7e3 N m by k = 30).
+CH3_MU = 0.5
+CH3_SIGN_EPS = 0.01
+
+
 def ch3(out: Path | None = None, trials: int = 30) -> list[Claim]:
     """Law 4 (RBF NN) against law 2 on the planar arm of §3.3; (3.30) reference, (3.31) impedance."""
     sim, rm = fast.ArmSim("planar2_ch3"), cm.load("planar2_ch3")
     ref = _cartesian_reference(sim, rm, 0.1, 1000)
     md, cd, gd = 0.1, 8.0, 8.0
+    m_min = L.min_inertia(rm)
     claims = []
     for case, env, noise in (("free motion", fast.FreeMotion(2), 0.0), ("contact 0.02 + noise 0.01", fast.ConstantForce(0.02, 2), 0.01)):
-        nn = _trials(out, case, sim, L.NNLearningImpedance(rm, ref), env, 1.0, trials, noise=noise)
+        nn_law = L.NNLearningImpedance(rm, ref, m_min=m_min, mu=CH3_MU)
+        nn_law.sign_eps = CH3_SIGN_EPS
+        nn = _trials(out, case, sim, nn_law, env, 1.0, trials, noise=noise)
         wp = _w_peaks(nn, ref, md, cd, gd)
         claims.append(Claim("3", "nn_learning (3.7)-(3.10)", case, f"w shrinks by k={trials}",
                             f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {wp[-1] / wp[0]:.2f})", wp[-1] < wp[0]))
-        bound = L.LearningImpedanceBound(rm, ref, m_d=md, c_d=cd, g_d=gd, k_fb=1.0, s0=0.04)
+        bound = L.LearningImpedanceBound(rm, ref, m_d=md, c_d=cd, g_d=gd, k_fb=1.0, s0=0.04, m_min=m_min, mu=CH3_MU)
+        bound.sign_eps = CH3_SIGN_EPS
         try:
             bd = _trials(out, case, sim, bound, env, 1.0, trials, noise=noise)
             tv_b = fast.total_variation(bd[-1].tau)

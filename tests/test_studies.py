@@ -22,6 +22,7 @@ def _find(claims, chapter, text):
 @pytest.mark.parametrize("chapter, text", [
     ("2", "10 %"),
     ("2", "drifts away"),
+    ("3", "w shrinks"),
     ("4", "cost decreases"),
     ("4", "stiffness and damping rise"),
     ("5", "1/10"),
@@ -36,9 +37,9 @@ def test_claim_holds(claims, chapter, text):
         assert c.holds, f"ch. {c.chapter} {c.law} [{c.case}]: {c.claim}: measured {c.measured}"
 
 
-@pytest.mark.xfail(strict=True, reason="sampled at 1 kHz the learning laws of ch. 3 do not converge with the "
-                   "thesis's rates (measured: NN w peak 0.09 -> 1.7e3 N m by k = 30, and law 2 diverges too)")
-@pytest.mark.parametrize("chapter, text", [("3", "w shrinks"), ("3", "chatters less")])
+@pytest.mark.xfail(strict=True, reason="with the same smooth sgn for both laws the NN law's torque does not chatter "
+                   "less than law 2's in free motion (measured TV 0.5045 vs 0.5027 N m; in contact 15.76 vs 16.16)")
+@pytest.mark.parametrize("chapter, text", [("3", "chatters less")])
 def test_claim_not_reproduced_yet(claims, chapter, text):
     for c in _find(claims, chapter, text):
         assert c.holds, f"{c.claim}: measured {c.measured}"
