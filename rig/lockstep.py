@@ -21,11 +21,13 @@ import can
 
 
 class ExecutorBus(can.BusABC):
-    def __init__(self, executor, channel: str = "can0", speed: float = 1.0, quantum_s: float = 0.0005, **kwargs):
+    def __init__(self, executor, channel: str = "can0", speed: float = 1.0, quantum_s: float = 0.0005,
+                 max_lag_s: float = 0.02, **kwargs):
         self._ex = executor
         self.lock = threading.RLock()
         self.speed = speed
         self._quantum_ns = int(quantum_s * 1e9)
+        self._max_lag_ns = int(max_lag_s * 1e9)
         self._rx: collections.deque = collections.deque()
         with self.lock:
             self._port = executor.can(channel, node="outside")
@@ -53,8 +55,14 @@ class ExecutorBus(can.BusABC):
     def _step(self, limit_ns: int | None = None) -> bool:
         """Advance one quantum if the pacing allows it; False when the wall clock must catch up first."""
         with self.lock:
+            now = self._ex.now_ns()
             allowed = self._sim0 + int((time.perf_counter() - self._wall0) * self.speed * 1e9)
-            target = self._ex.now_ns() + self._quantum_ns
+            if allowed - now > self._max_lag_ns:
+                # the process was stalled (a loaded machine): simulated time does not catch up in a burst,
+                # which would run hundreds of ms while the master's thread waits for the interpreter
+                self._wall0, self._sim0 = time.perf_counter(), now
+                allowed = now
+            target = now + self._quantum_ns
             if limit_ns is not None:
                 target = min(target, limit_ns)
             if target > allowed:
