@@ -35,7 +35,7 @@ def cmd_run(args) -> int:
         except ValueError as exc:
             raise RigError(str(exc)) from None
         args.executor = "rig"
-    if args.rt_priority is not None:
+    if getattr(args, "rt_priority", None) is not None:
         import os
         from rig.launcher import RT_PRIORITY_ENV
         os.environ[RT_PRIORITY_ENV] = str(args.rt_priority)  # the services started from here inherit it

@@ -59,3 +59,11 @@ def test_cli_help_lists_commands():
     assert r.returncode == 0
     for cmd in ("run", "demo", "service", "report", "log", "bench"):
         assert cmd in r.stdout
+
+
+def test_demo_command_runs_both_laws_and_prints_the_table(tmp_path, capsys):
+    from rig.cli import main
+    assert main(["demo", "--executor", "deterministic", "--quiet", "--no-plot", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "zero-force regulation needs" in out and "less" in out
+    assert len(list(tmp_path.glob("*.mcap"))) == 2
