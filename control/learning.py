@@ -99,7 +99,8 @@ class _IterativeImpedanceLaw:
     """Common part: reference, impedance-error state, feedback K z_bar (2.22), and the learned table."""
     name = "learning"
 
-    def __init__(self, rm: cm.RobotModel, ref: Reference, m_d: float, c_d: float, g_d: float, k_fb: float):
+    def __init__(self, rm: cm.RobotModel, ref: Reference, m_d: float, c_d: float, g_d: float, k_fb: float,
+                 m_min: float | None = None, mu: float = 0.5):
         self.rm, self.ref = rm, ref
         self.d = rm.data()
         self.err = ImpedanceErrorState(m_d, c_d, g_d, rm.nv)
@@ -109,8 +110,7 @@ class _IterativeImpedanceLaw:
         self.k = 0
         self._pending = None
         self.sign_eps = 0.0
-        self.m_min: float | None = None
-        self.mu = 0.5
+        self.m_min, self.mu = m_min, mu  # the sampled-data cap of rate_scale / sgn (None: off)
 
     def rate_scale(self, loop_gain: float) -> float:
         """Scale for the learning rates where the sampled loop needs it. One sample after the torque, z_bar moves
@@ -168,9 +168,8 @@ class LearningImpedanceRegressor(_IterativeImpedanceLaw):
     name = "learning_regressor"
 
     def __init__(self, rm, ref, m_d=0.1, c_d=8.0, g_d=0.1, k_fb=50.0, s_inv=20.0, b_f=0.01, m_min=None, mu=0.5):
-        super().__init__(rm, ref, m_d, c_d, g_d, k_fb)
+        super().__init__(rm, ref, m_d, c_d, g_d, k_fb, m_min, mu)
         self.s_inv, self.b_f = s_inv, b_f
-        self.m_min, self.mu = m_min, mu
         self.theta = None
 
     def _allocate(self, n_steps):
@@ -200,11 +199,10 @@ class LearningImpedanceBound(_IterativeImpedanceLaw):
     name = "learning_bound"
 
     def __init__(self, rm, ref, m_d=0.1, c_d=8.0, g_d=0.1, k_fb=50.0, s0=0.05, m_min=None, mu=0.5):
-        super().__init__(rm, ref, m_d, c_d, g_d, k_fb)
+        super().__init__(rm, ref, m_d, c_d, g_d, k_fb, m_min, mu)
         if s0 <= 0:
             raise ValueError(f"S_0 must be positive definite, got {s0}")
         self.s_inv = 1.0 / s0
-        self.m_min, self.mu = m_min, mu
         self.theta = None
 
     def _allocate(self, n_steps):
@@ -295,8 +293,7 @@ class NNLearningImpedance(_IterativeImpedanceLaw):
 
     def __init__(self, rm, ref, m_d=0.1, c_d=8.0, g_d=8.0, k_fb=1.0, nodes=10, center=0.1, variance=1.0,
                  s_m=0.33, s_c=0.25, s_g=0.33, s_b=0.67, m_min=None, mu=0.5):
-        super().__init__(rm, ref, m_d, c_d, g_d, k_fb)
-        self.m_min, self.mu = m_min, mu
+        super().__init__(rm, ref, m_d, c_d, g_d, k_fb, m_min, mu)
         n = rm.nv
         self.xi_m = _Gaussians(nodes, n, center, variance)
         self.xi_c = _Gaussians(nodes, 2 * n, center, variance)

@@ -22,7 +22,6 @@ class _Host:
         self._now_ns = now_ns or (lambda: 0)
         self.bias = np.zeros(6)
         self.last_status = 0
-        self.rated = None
 
     def _send(self, cob: int, data: bytes) -> None:
         self.port.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False, timestamp=self._now_ns() / 1e9))
@@ -32,6 +31,13 @@ class _Host:
                          f"no reply from the {self.product} (base 0x{self.base:02X}) to {what} within "
                          f"{self.timeout_s * 1e3:.0f} ms (is it on this bus at this base id and bit rate?)")
         return bytes(msg.data)
+
+    def _adc_saturated(self) -> bool:
+        return bool(self.last_status & (A.ST_ADC_TOO_HIGH | A.ST_ADC_TOO_LOW))
+
+    def set_bias(self, raw_mean: np.ndarray) -> None:
+        """Host-side bias: the mean raw reading of the unloaded sensor (the OEM board has none of its own)."""
+        self.bias = np.asarray(raw_mean, dtype=float)
 
 
 class AtiBoard(_Host):
@@ -112,19 +118,15 @@ class AtiBoard(_Host):
         return None
 
     def saturated(self, raw: np.ndarray) -> bool:
-        return bool(self.last_status & (A.ST_ADC_TOO_HIGH | A.ST_ADC_TOO_LOW)) or bool(
-            (raw >= 32767).any() or (raw <= -32768).any())
+        return self._adc_saturated() or bool((raw >= 32767).any() or (raw <= -32768).any())
 
     def wrench(self, raw: np.ndarray) -> np.ndarray:
         return (self.matrix @ (raw - self.bias)) / self.cpu
 
-    def set_bias(self, raw_mean: np.ndarray) -> None:
-        """Host-side bias (the board has none): the mean raw gauges of the unloaded sensor."""
-        self.bias = np.asarray(raw_mean, dtype=float)
-
 
 class NetFtBox(_Host):
-    """The Net F/T box's CAN interface at `base`: calibrated counts (long or short), bias on the device.
+    """The Net F/T box's CAN interface at `base`: calibrated counts (long or short). The driver biases on the
+    host, as for the OEM board (an averaged bias; the box's own one-shot bias command is not used).
 
     Counts per unit are not readable over CAN (they are set on the box's web page): they are configuration.
     """
@@ -142,7 +144,6 @@ class NetFtBox(_Host):
                 raise ValueError("Net F/T short data needs the calibration's rated range for its 16-bit scaling")
             sf, st = A.netft_scale16(rated, counts_per_force, counts_per_torque)
             self.cpu = self.cpu / np.array([sf] * 3 + [st] * 3)
-        self.serial, self.firmware = "", (0, 0, 0)
         self.sample = 0
         self._parts: dict[int, bytes] = {}
 
@@ -159,9 +160,6 @@ class NetFtBox(_Host):
     def poll(self) -> None:
         self._parts = {}
         self._send(self.base, bytes([A.NETFT_SHORT if self.short else A.NETFT_LONG]))
-
-    def device_bias(self) -> None:
-        self._send(self.base, bytes([A.NETFT_BIAS]))
 
     def on_frame(self, msg) -> np.ndarray | None:
         k = msg.arbitration_id - self.base
@@ -183,12 +181,7 @@ class NetFtBox(_Host):
         return np.array([fx, fy, fz, tx, ty, tz], dtype=float)
 
     def saturated(self, raw: np.ndarray) -> bool:
-        return bool(self.last_status & (A.ST_ADC_TOO_HIGH | A.ST_ADC_TOO_LOW)) or (
-            self.short and bool((np.abs(raw) >= 32767).any()))
+        return self._adc_saturated() or (self.short and bool((np.abs(raw) >= 32767).any()))
 
     def wrench(self, raw: np.ndarray) -> np.ndarray:
         return (raw - self.bias) / self.cpu
-
-    def set_bias(self, raw_mean: np.ndarray) -> None:
-        """Host-side bias on top of the box's own (the driver uses device_bias() where it can)."""
-        self.bias = np.asarray(raw_mean, dtype=float)

@@ -223,7 +223,7 @@ class Driver(Component):
         self._bias_acc.append(raw)
         if len(self._bias_acc) >= self._bias_want:
             self.ati.set_bias(np.mean(self._bias_acc, axis=0))
-            self.ft_chain.bias_angle = self.axes[0].position_qc / self.axes[0].cfg.qc_per_rad
+            self.ft_chain.bias_angle = self.axes[0].angle
             n, self._bias_acc, self._bias_want = len(self._bias_acc), [], 0
             self.ctx.event(0, "ft_biased", f"F/T bias taken from {n} readings at joint angle {self.ft_chain.bias_angle:+.4f} rad")
 
@@ -278,8 +278,17 @@ class Driver(Component):
         if self.ati is not None:
             self.ati.poll()
 
+    def _drives_complete(self) -> bool:
+        return all({"tp1", "tp2"} <= ax.have for ax in self.axes)
+
     def _complete(self) -> bool:
-        return all({"tp1", "tp2"} <= ax.have for ax in self.axes) and (self._sg or self.ati is None)
+        return self._drives_complete() and (self._sg or self.ati is None)
+
+    def _publish_once(self, stale_wrench: bool = False):
+        """Publish this cycle's sensor set, at most once per cycle."""
+        if "published" not in self.axes[0].have:
+            self.axes[0].have.add("published")
+            self._publish_sensors(stale_wrench)
 
     def _send_rpdo(self, ax: Axis):
         for msg in ax.rpdo_frames():
@@ -304,9 +313,8 @@ class Driver(Component):
                 self._sg = True
                 if self._bias_want:
                     self._bias_reading(raw)
-        if self._cycling and self._complete() and "published" not in self.axes[0].have:
-            self.axes[0].have.add("published")
-            self._publish_sensors()
+        if self._cycling and self._complete():
+            self._publish_once()
         if not self._seq.done:
             self._seq.on_frame(msg)
 
@@ -341,7 +349,7 @@ class Driver(Component):
         for ax in self.axes:
             a = ax.cfg
             self.ctx.publish(self.k_state[a.joint], msgs.JointState(
-                stamp_ns=self._sync_ns, name=a.joint, position=ax.position_qc / a.qc_per_rad,
+                stamp_ns=self._sync_ns, name=a.joint, position=ax.angle,
                 velocity=ax.velocity_rpm / a.rpm_per_rad_s, effort=ax.current_ma / 1000.0 * a.torque_per_amp,
                 current=ax.current_ma / 1000.0, statusword=ax.statusword, mode=ax.mode_display, flags=flags))
         if self.ati is not None:
@@ -354,7 +362,7 @@ class Driver(Component):
         raw = self._gauges
         w_sensor = self.ati.wrench(raw)
         ft_flags = self.ft_chain.flags(w_sensor, self.ati.saturated(raw), self.ati.last_status)
-        w = self.ft_chain(w_sensor, self.axes[0].position_qc / self.axes[0].cfg.qc_per_rad)
+        w = self.ft_chain(w_sensor, self.axes[0].angle)
         for bit, code, text in FT_EVENTS:
             if ft_flags & bit and not self._ft_flags & bit:
                 status = ", ".join(A.status_names(self.ati.last_status)) or "none"
@@ -371,10 +379,8 @@ class Driver(Component):
         n = self.ft_replies_lost
         if n <= 5 or n % 100 == 0:
             self.ctx.event(1, "ft_reply_lost", f"no F/T reading in cycle {self.cycle} (total {n})")
-        if self._gauges is not None and all({"tp1", "tp2"} <= ax.have for ax in self.axes) \
-                and "published" not in self.axes[0].have:
-            self.axes[0].have.add("published")
-            self._publish_sensors(stale_wrench=True)
+        if self._gauges is not None and self._drives_complete():
+            self._publish_once(stale_wrench=True)
 
     # -- commands and limits -----------------------------------------------------------------------
     def _reject(self, counter: str, text: str):

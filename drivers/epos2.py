@@ -147,6 +147,11 @@ class Axis:
         self.cob_tp2 = E.COB_TPDO2 + cfg.node_id
 
     @property
+    def angle(self) -> float:
+        """Joint angle of the last TxPDO1, rad."""
+        return self.position_qc / self.cfg.qc_per_rad
+
+    @property
     def state(self) -> int:
         return E.sw_state(self.statusword)
 

@@ -181,6 +181,7 @@ class FtChain:
         self.R_mount = rotation_rpy(cfg.mount_rpy)
         self.R_control = rotation_rpy(cfg.control_rpy)
         self.p_control = np.array(cfg.control_xyz, dtype=float)
+        self.rated = cfg.rated
         self.bias_angle: float | None = None   # joint angle the bias was taken at (its tool weight is in it)
 
     def R_world_sensor(self, q: float) -> np.ndarray:
@@ -193,7 +194,7 @@ class FtChain:
         f = 0
         if saturated:
             f |= msgs.FLAG_FT_SATURATED
-        if (np.abs(w_sensor) > self.cfg.rated).any():
+        if (np.abs(w_sensor) > self.rated).any():
             f |= msgs.FLAG_FT_OVERLOAD
         if status & ~(A.ST_ADC_TOO_HIGH | A.ST_ADC_TOO_LOW | A.ST_ANY_ERROR):
             f |= msgs.FLAG_FT_STATUS_ERROR

@@ -91,19 +91,20 @@ class Transducer:
         self.temp_coeff = rng.uniform(-1, 1, size=6) * self.p.temp_coeff_counts_per_K
         self.state = None
 
+    def _gain(self, calibration: Calibration) -> np.ndarray:
+        """Gauges per SI unit under one calibration: its rated range maps to gauge_counts_at_rated."""
+        return self.coupling @ np.diag(self.p.gauge_counts_at_rated / np.array(calibration.range.rated))
+
     def select(self, calibration: Calibration) -> None:
-        """The gauge gains of one calibration: its rated range maps to gauge_counts_at_rated."""
+        """The gauge gains of one calibration."""
         self.cal = calibration
-        rated = np.array(calibration.range.rated)
-        self.gain = self.coupling @ np.diag(self.p.gauge_counts_at_rated / rated)   # gauges per SI unit
+        self.gain = self._gain(calibration)
         self.state = None
 
     def matrix(self, calibration: Calibration | None = None) -> np.ndarray:
         """The calibration matrix M the board stores (float32): counts = M @ (gauges - offsets)."""
         cal = calibration or self.cal
-        rated = np.array(cal.range.rated)
-        g = self.coupling @ np.diag(self.p.gauge_counts_at_rated / rated)
-        return (np.diag(cal.cpu) @ np.linalg.inv(g)).astype(np.float32).astype(np.float64)
+        return (np.diag(cal.cpu) @ np.linalg.inv(self._gain(cal))).astype(np.float32).astype(np.float64)
 
     def temperature_C(self, t_ns: int) -> float:
         age = max(t_ns - self.t_power_ns, 0) / 1e9
@@ -151,6 +152,9 @@ class Transducer:
 
 
 SUPPLY_LIMITS_V = (4.5, 5.5)  # status SUPPLY_TOO_LOW / _HIGH outside [assumed: a 5 V board, +-10 %]
+# status bits the board sets from what it measures at each reading (the others latch until reset)
+MEASURED_BITS = (A.ST_ADC_TOO_HIGH | A.ST_ADC_TOO_LOW | A.ST_TEMP_TOO_HIGH | A.ST_TEMP_TOO_LOW
+                 | A.ST_SUPPLY_TOO_HIGH | A.ST_SUPPLY_TOO_LOW)
 
 
 class _Board:
@@ -190,12 +194,10 @@ class _Board:
         now = self.ctx.now_ns()
         sg, adc = self.transducer.sample(now, self.wrench_source())
         t = self.transducer.temperature_C(now)
-        lo, hi = self.transducer.p.temp_limits_C
-        self.status = (self.status & ~(A.ST_ADC_TOO_HIGH | A.ST_ADC_TOO_LOW | A.ST_TEMP_TOO_HIGH | A.ST_TEMP_TOO_LOW)) | adc
-        self.status |= (A.ST_TEMP_TOO_HIGH if t > hi else 0) | (A.ST_TEMP_TOO_LOW if t < lo else 0)
-        v_lo, v_hi = SUPPLY_LIMITS_V
-        self.status = (self.status & ~(A.ST_SUPPLY_TOO_HIGH | A.ST_SUPPLY_TOO_LOW)) | (
-            A.ST_SUPPLY_TOO_HIGH if self.supply_V > v_hi else 0) | (A.ST_SUPPLY_TOO_LOW if self.supply_V < v_lo else 0)
+        (t_lo, t_hi), (v_lo, v_hi) = self.transducer.p.temp_limits_C, SUPPLY_LIMITS_V
+        measured = adc | (A.ST_TEMP_TOO_HIGH if t > t_hi else 0) | (A.ST_TEMP_TOO_LOW if t < t_lo else 0) \
+            | (A.ST_SUPPLY_TOO_HIGH if self.supply_V > v_hi else 0) | (A.ST_SUPPLY_TOO_LOW if self.supply_V < v_lo else 0)
+        self.status = (self.status & ~MEASURED_BITS) | measured
         return sg, self.full_status()
 
     def full_status(self) -> int:
@@ -372,7 +374,6 @@ class NetFtCan(_Board):
         self.M = self.transducer.matrix(calibration)
         self.bias_counts = np.zeros(6)
         self.scale16 = A.netft_scale16(calibration.range.rated, calibration.counts_per_force, calibration.counts_per_torque)
-        self.threshold_latch = False
 
     def attach(self, ctx, port, wrench_source) -> None:
         super().attach(ctx, port, wrench_source)
@@ -405,5 +406,4 @@ class NetFtCan(_Board):
         elif cmd == A.NETFT_BIAS:
             sg, _ = self.gauges()
             self.bias_counts = self.M @ (sg - self.factory_offsets)
-        elif cmd == A.NETFT_CLEAR_THRESHOLD:
-            self.threshold_latch = False
+        # NETFT_CLEAR_THRESHOLD: thresholds are not modelled, so there is no latch to clear

@@ -278,17 +278,15 @@ def min_jerk(t, t_f: float = 1.0):
     return p, dp, ddp
 
 
-def joint_reference(rm, x_of_t: Callable, q_start: np.ndarray, n: int, dt: float, grid: str = "plant"):
+def joint_reference(rm, x_of_t: Callable, q_start: np.ndarray, n: int, dt: float):
     """q_0 = integral of J^{-1}(q_0) x_0' dt (§2.4.1, Fig. 4.1): the joint-space rest trajectory for a Cartesian
     one, integrated with RK4 along q_0 itself. Returns q_0, q_0', q_0'' sampled at i dt.
 
-    grid "plant" (default): q_0' and q_0'' as the plant's integrator relates its own samples (semi-implicit
-    Euler: q_{i+1} = q_i + dt q'_{i+1}, q''_i = (q'_{i+1} - q'_i) / dt), so an arm that follows q_0 sample by
-    sample has e = e' = e'' = 0 exactly. With the instantaneous q_0'(t_i) ("exact") the sampled e' of a
-    perfect tracker is dt/2 q_0'' (3e-3 rad/s on the ch. 2 move), and C_d e' alone keeps |w| at 0.025 N m:
-    the floor the learning of ch. 2 could not go below."""
-    if grid not in ("plant", "exact"):
-        raise ValueError(f"grid must be 'plant' or 'exact', got {grid!r}")
+    q_0' and q_0'' are taken as the plant's integrator relates its own samples (semi-implicit Euler:
+    q_{i+1} = q_i + dt q'_{i+1}, q''_i = (q'_{i+1} - q'_i) / dt), so an arm that follows q_0 sample by sample has
+    e = e' = e'' = 0 exactly. With the instantaneous q_0'(t_i) the sampled e' of a perfect tracker is
+    dt/2 q_0'' (3e-3 rad/s on the ch. 2 move), and C_d e' alone kept |w| at 0.025 N m: the floor the learning
+    of ch. 2 could not go below."""
     from control import model as cm
     d = rm.data()
 
@@ -305,10 +303,7 @@ def joint_reference(rm, x_of_t: Callable, q_start: np.ndarray, n: int, dt: float
         k3 = qdot(q + dt / 2 * k2, t + dt / 2)
         k4 = qdot(q + dt * k3, t + dt)
         q = q + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    dq = np.array([qdot(qs[i], i * dt) for i in range(n)])
-    if grid == "exact":
-        return qs, dq, np.gradient(dq, dt, axis=0)
-    dq_p = np.vstack([dq[:1], np.diff(qs, axis=0) / dt])
+    dq_p = np.vstack([qdot(qs[0], 0.0)[None, :], np.diff(qs, axis=0) / dt])
     ddq_p = np.vstack([np.diff(dq_p, axis=0) / dt, np.zeros((1, len(q)))])
     return qs, dq_p, ddq_p
 
