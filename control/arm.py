@@ -122,6 +122,8 @@ class AdaptiveImpedanceArm:
         self.k_f = 1.0 / m_x
         self.k_x, self.b = k_x, b
         self.alpha, self.nodes, self.rbf_center, self.rbf_width = alpha, nodes, rbf_center, rbf_width
+        self.dead_zone = 0.0   # m/s: the k_j update (5.14) sees ||z|| less this (0: the thesis's law)
+        self.sigma_min = 0.0   # floor of sigma_j (0: the thesis's 1/(t + 10)^2, which makes the term a sgn(z) in time)
         self.log = {}
 
     def start_trial(self, k, n_steps, dt):
@@ -163,11 +165,15 @@ class AdaptiveImpedanceArm:
         nJi, nJit = np.linalg.norm(Ji, 2), np.linalg.norm(Ji.T, 2)
         phi = np.array([nJit * nJi * (np.linalg.norm(a_r) + nJi * np.linalg.norm(J_dot, 2) * np.linalg.norm(v_r)),
                         nJit * nJi * np.linalg.norm(obs.v) * np.linalg.norm(v_r), nJit])
-        a_j = sigma = 1.0 / (obs.t + 10.0) ** 2
+        a_j = 1.0 / (obs.t + 10.0) ** 2
+        sigma = max(a_j, self.sigma_min)
         nz = float(np.linalg.norm(z))
         robust = sum(self.k_hat[j] * phi[j] ** 2 / (phi[j] * nz + sigma) for j in range(3)) * z
         u = -self.k_x * z - robust + f
-        self.k_hat += self.dt * (-a_j * self.k_hat + self.b * phi ** 2 * nz ** 2 / (phi * nz + sigma))
+        # (5.14); with dead_zone > 0 the dead-zone modification (Ioannou and Sun §8.5): k_j' >= 0 rectifies the
+        # noise in a measured z, so k_j would grow and the robust term chatter (on the rig: |tau| 4e3 N m demanded)
+        nz_l = max(0.0, nz - self.dead_zone)
+        self.k_hat += self.dt * (-a_j * self.k_hat + self.b * phi ** 2 * nz_l ** 2 / (phi * nz_l + sigma))
         self.f_l = self.f_l + self.dt * dfl
         self.log = {"x_0": x0.copy(), "z": z.copy(), "k_hat": self.k_hat.copy()}
         return J.T @ u

@@ -111,6 +111,8 @@ class _IterativeImpedanceLaw:
         self._pending = None
         self.sign_eps = 0.0
         self.m_min, self.mu = m_min, mu  # the sampled-data cap of rate_scale / sgn (None: off)
+        self.dead_zone = 0.0             # rad/s: see learn_next
+        self.q_filter_hz = 0.0           # Hz: see end_trial
 
     def rate_scale(self, loop_gain: float) -> float:
         """Scale for the learning rates where the sampled loop needs it. One sample after the torque, z_bar moves
@@ -140,8 +142,16 @@ class _IterativeImpedanceLaw:
         return self.k_fb
 
     def learn_next(self, z_bar: np.ndarray, update) -> None:
-        """Apply the previous sample's pending table update with this sample's z_bar, then queue `update`."""
+        """Apply the previous sample's pending table update with this sample's z_bar, then queue `update`.
+
+        With dead_zone > 0 the update sees z_bar shrunk by that radius (zero inside it): the dead-zone
+        modification of robust adaptive control (Ioannou and Sun, §8.5). The thesis's laws have none; with
+        measured velocities their pointwise updates integrate the noise in z_bar over the iterations, and
+        B_hat, whose update s_B L^T z_bar >= 0 only grows, then chatters the switching term."""
         if self._pending is not None:
+            if self.dead_zone > 0:
+                norm = float(np.linalg.norm(z_bar))
+                z_bar = z_bar * (max(0.0, 1.0 - self.dead_zone / norm) if norm > 0 else 0.0)
             self._pending(z_bar)
         self._pending = update
 
@@ -156,8 +166,27 @@ class _IterativeImpedanceLaw:
     def _allocate(self, n_steps: int) -> None:
         pass
 
+    def learned(self) -> list[np.ndarray]:
+        """The tables learned along the trial (first axis: the sample index)."""
+        return []
+
     def end_trial(self) -> None:
-        pass
+        """With q_filter_hz > 0 every learned table is low-passed along the trial, forwards and backwards (zero
+        phase), before the next trial uses it: the Q-filter of iterative learning control (Bristow et al.,
+        IEEE CSM 2006), which keeps measurement noise learned at single samples from being replayed as torque.
+        The thesis's laws have none (0 here by default)."""
+        if self.q_filter_hz > 0:
+            for table in self.learned():
+                zero_phase_lowpass(table, self.q_filter_hz, self.dt)
+
+
+def zero_phase_lowpass(x: np.ndarray, hz: float, dt: float) -> None:
+    """First-order low-pass at `hz` along axis 0, forwards then backwards, in place."""
+    a = 1.0 - math.exp(-2.0 * math.pi * hz * dt)
+    for i in range(1, len(x)):
+        x[i] = x[i - 1] + a * (x[i] - x[i - 1])
+    for i in range(len(x) - 2, -1, -1):
+        x[i] = x[i + 1] + a * (x[i] - x[i + 1])
 
 
 class LearningImpedanceRegressor(_IterativeImpedanceLaw):
@@ -175,6 +204,9 @@ class LearningImpedanceRegressor(_IterativeImpedanceLaw):
     def _allocate(self, n_steps):
         if self.theta is None or len(self.theta) < n_steps:
             self.theta = np.zeros((n_steps, self.rm.n_params))
+
+    def learned(self):
+        return [self.theta]
 
     def step(self, obs):
         z, v_r, a_r = self.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
@@ -209,6 +241,9 @@ class LearningImpedanceBound(_IterativeImpedanceLaw):
         if self.theta is None or len(self.theta) < n_steps:
             self.theta = np.zeros((n_steps, 3))
 
+    def learned(self):
+        return [self.theta]
+
     def step(self, obs):
         z, v_r, a_r = self.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
         theta = self.theta[obs.i]
@@ -242,6 +277,37 @@ class HighGainImpedance(_IterativeImpedanceLaw):
         gain = self.k_1 * np.linalg.norm(a_r) + self.k_2 * np.linalg.norm(obs.v) * np.linalg.norm(v_r) + self.k_3
         self.log = {"z_bar": z}
         return -gain * self.sgn(z) - self.k_fb * z + obs.f
+
+
+class PDPosition:
+    """Baseline: PD position control on the rest trajectory with gravity compensation,
+    tau = G(q) + K_P (q_0 - q) + K_D (q_0' - q'), which ignores the interaction force (the stiff position control
+    that ch. 1 sets impedance control against). Defaults K_P = 20 N m/rad, K_D = 1 N m s/rad: critically damped
+    or better on the planar arms, and K_D dt / M_min < 1 so it also runs at 1 kHz with a sample of delay."""
+    name = "pd_position"
+
+    def __init__(self, rm: cm.RobotModel, ref: Reference, k_p: float = 20.0, k_d: float = 1.0):
+        if k_p <= 0 or k_d < 0:
+            raise ValueError(f"PD position control needs K_P > 0 and K_D >= 0 (got {k_p}, {k_d})")
+        self.rm, self.ref, self.d = rm, ref, rm.data()
+        self.k_p, self.k_d = k_p, k_d
+        self.log: dict = {}
+
+    @property
+    def velocity_gain(self) -> float:
+        return self.k_d
+
+    def start_trial(self, k: int, n_steps: int, dt: float) -> None:
+        pass
+
+    def end_trial(self) -> None:
+        pass
+
+    def step(self, obs):
+        q0, dq0, _ = self.ref.at(obs.i)
+        e = q0 - obs.q
+        self.log = {"e": e}
+        return cm.gravity(self.rm, self.d, obs.q) + self.k_p * e + self.k_d * (dq0 - obs.v)
 
 
 def known_bounds(rm: cm.RobotModel, samples: int = 2000, seed: int = 0) -> tuple[float, float, float]:
@@ -307,6 +373,9 @@ class NNLearningImpedance(_IterativeImpedanceLaw):
         if self.tables is None or len(self.tables["M"]) < n_steps:
             self.tables = {"M": np.zeros((n_steps, n, n, p)), "C": np.zeros((n_steps, n, n, p)),
                            "G": np.zeros((n_steps, n, p)), "B": np.zeros((n_steps, 3))}
+
+    def learned(self):
+        return list(self.tables.values())
 
     def step(self, obs):
         z, v_r, a_r = self.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)

@@ -52,6 +52,19 @@ def load(name: str, path: Path | None = None, gravity=(0.0, 0.0, -9.81)) -> Robo
     return RobotModel(m, ee, rows, name)
 
 
+def with_armature(rm: RobotModel, armature) -> RobotModel:
+    """The same plant with rotor inertia G^2 J_m added on every joint (the drives of the rig's arms)."""
+    m = rm.pin_model.copy()
+    m.armature = np.asarray(m.armature, float) + np.broadcast_to(np.asarray(armature, float), (m.nv,))
+    return RobotModel(m, rm.ee_frame, rm.task_rows, rm.name)
+
+
+def ee_rotation(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
+    """Orientation of the end-effector frame (the handle's F/T sensor frame) in the world, 3x3."""
+    pin.framesForwardKinematics(rm.pin_model, d, np.asarray(q, float))
+    return d.oMf[rm.ee_frame].rotation.copy()
+
+
 def mass_matrix(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
     """M(q) of (2.4), rotor armature included; crba fills the upper triangle only."""
     M = pin.crba(rm.pin_model, d, np.asarray(q, float))

@@ -40,18 +40,21 @@ def cmd_run(args) -> int:
         from rig.launcher import RT_PRIORITY_ENV
         os.environ[RT_PRIORITY_ENV] = str(args.rt_priority)  # the services started from here inherit it
     logs = {}
+    known = LAWS if scn.arm is None else scn.arm.arm_case.laws
     for law in laws:
-        if law not in LAWS:
-            raise RigError(f"unknown law {law!r} (known: {', '.join(LAWS)})")
+        if law not in known:
+            raise RigError(f"unknown law {law!r} (known: {', '.join(known)})")
         log = log_path_for(scn, law, args.executor, out)
         t = time.perf_counter()
         if args.executor == "deterministic":
             run_deterministic(scn, law, log, progress=not args.quiet)
         else:
-            from rig.launcher import SERVICES, run_rig
-            run_rig(scn, law, log, progress=not args.quiet, services=services or SERVICES)
+            from rig.launcher import run_rig, services_for
+            run_rig(scn, law, log, progress=not args.quiet, services=services or services_for(scn))
         logs[law] = log
         print(f"  {law}: {log} ({time.perf_counter() - t:.1f} s wall)", file=sys.stderr)
+    if scn.arm is not None:
+        return _arm_results(scn, logs, args, out)
     metrics = [score(log, scn, law) for law, log in logs.items()]
     print(f"\n{scn.name} ({args.executor} executor, {scn.duration:.1f} s, target {scn.human.final_target} rad)")
     print(Metrics.header())
@@ -67,6 +70,22 @@ def cmd_run(args) -> int:
     if not args.no_plot:
         png = plot(logs, scn, out / f"{scn.name}-{args.executor}.png")
         print(f"plot: {png}")
+    return 0
+
+
+def _arm_results(scn, logs: dict, args, out: Path) -> int:
+    from rig import arm_report
+    case = scn.arm.arm_case
+    print(f"\n{scn.name}: arm case {case.name} ({case.description}), {args.executor} executor, "
+          f"{case.trials} trial(s) of {case.trial_s:.1f} s")
+    for law, log in logs.items():
+        rows, truncated = arm_report.score(log, scn)
+        print(f"\n{law}{' (log truncated, recovered)' if truncated else ''}")
+        print(arm_report.TrialMetrics.header(case))
+        for r in rows:
+            print(r.row())
+    if not args.no_plot:
+        print(f"plot: {arm_report.plot(logs, scn, out / f'{scn.name}-{args.executor}.png')}")
     return 0
 
 
@@ -133,6 +152,9 @@ def cmd_service(args) -> int:
 def cmd_report(args) -> int:
     from rig.experiment import Metrics, plot, score
     scn = _scenario(args.scenario)
+    if scn.arm is not None:
+        args.executor, args.no_plot = "log", False
+        return _arm_results(scn, {args.law or "log": Path(args.log)}, args, Path(args.log).parent)
     m = score(Path(args.log), scn, args.law or "?")
     print(Metrics.header())
     print(m.row())

@@ -17,8 +17,17 @@ from rig.scenario import Scenario
 SERVICES = ("sim", "driver", "controller", "human", "recorder")
 
 
+def services(scn: Scenario) -> tuple[str, ...]:
+    """The components of a scenario: an arm case has no human emulator (its limb and intention are the case's
+    environment, inside sim)."""
+    from rig.launcher import services_for
+    return tuple(n for n in SERVICES if n in services_for(scn))
+
+
 def build(scn: Scenario, name: str, law: str, log_path: Path | None = None):
     """One component of the rig, the same object for both executors."""
+    if scn.arm is not None and name in ("sim", "controller"):
+        return _build_arm(scn, name, law)
     if name == "sim":
         if len(scn.driver.axes) > 1:  # several nodes: a bench of independent axes (no hand, no F/T board)
             from sim.drives import AxisBench
@@ -43,6 +52,19 @@ def build(scn: Scenario, name: str, law: str, log_path: Path | None = None):
     raise ValueError(f"unknown service {name!r} (known: {', '.join(SERVICES)})")
 
 
+def _build_arm(scn: Scenario, name: str, law: str):
+    arm, case = scn.arm, scn.arm.arm_case
+    if name == "sim":
+        from sim.arm_world import ArmWorld
+        return ArmWorld(case.plant, case.environment(), arm.node_ids, arm.joints, drive=scn.arm_drive,
+                        channel=scn.driver.channel, ft=scn.driver.ft, bus_bitrate=scn.bus.bitrate,
+                        control_period_s=scn.period)
+    from services.arm_controller import ArmControllerService
+    return ArmControllerService(case, law, arm.joints, sensor=scn.driver.sensor, period_s=scn.period,
+                                trials=case.trials, armature=scn.arm_drive.armature, velocity=arm.velocity,
+                                velocity_bandwidth=arm.velocity_bandwidth)
+
+
 def log_path_for(scn: Scenario, law: str, executor: str, out_dir: Path) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     return out_dir / f"{scn.name}-{law}-{executor}-{stamp}.mcap"
@@ -51,7 +73,8 @@ def log_path_for(scn: Scenario, law: str, executor: str, out_dir: Path) -> Path:
 def run_deterministic(scn: Scenario, law: str, log_path: Path, progress: bool = False, extra=()) -> DeterministicExecutor:
     """All components in one process, simulated time; returns the executor (for its counters)."""
     ex = DeterministicExecutor(scn.rig_id, seed=scn.seed, bitrate=scn.bus.bitrate)
-    comps = [build(scn, n, law, log_path) for n in ("recorder", "sim", "controller", "human", "driver")]
+    comps = [build(scn, n, law, log_path) for n in ("recorder", "sim", "controller", "human", "driver")
+             if n in services(scn)]
     ex.add(*comps, *extra)
     driver = comps[-1]
     t_total = scn.duration + 1.0  # the driver boots in ~0.6 s of simulated time before the human starts

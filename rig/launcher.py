@@ -112,6 +112,11 @@ class RigProcesses:
                     p.wait(5)
 
 
+def services_for(scn: Scenario) -> tuple[str, ...]:
+    """The processes of a scenario on the simulated bus (an arm case has no human emulator process)."""
+    return tuple(n for n in SERVICES if not (scn.arm is not None and n == "human"))
+
+
 HARDWARE_SERVICES = ("router", "recorder", "controller", "driver")
 
 

@@ -201,6 +201,21 @@ TrialSample = MsgType("TrialSample", [
     ("tau", "float64[]"), ("f", "float64[]"), ("f_meas", "float64[]"), ("law", "string"),
 ], "One control sample of a fast-path trial (rig/studies.py): iteration k, s into the trial, joint angles [rad] and rates, task position [m], torque [N m], interaction force true and measured; stamp = (k - 1) T + t")
 
+ArmTruth = MsgType("ArmTruth", [
+    ("t_env", "float64"), ("q", "float64[]"), ("v", "float64[]"), ("x", "float64[]"), ("tau_motor", "float64[]"), ("f", "float64[]"),
+    ("space", "string"),
+], "Ground truth of an arm world (sim/arm_world.py): joint angles [rad] and rates, task position [m], motor torques at the joints [N m], the force the robot exerts on the environment (thesis sign; per joint for space = joint, per task axis for space = task), s into the environment's trial")
+
+ArmControllerState = MsgType("ArmControllerState", [
+    ("trial", "uint32"), ("t", "float64"), ("q", "float64[]"), ("v", "float64[]"), ("x", "float64[]"),
+    ("f", "float64[]"), ("tau", "float64[]"), ("law", "string"), ("param_names", "string[]"), ("params", "float64[]"),
+], "Arm controller internals at one control sample: iteration k, s into the trial, the measured q, q' (as the law saw them), task position, measured interaction force (thesis sign, the law's space), commanded joint torques, the law's logged signals flattened")
+
+TrialStart = MsgType("TrialStart", [
+    ("start_stamp_ns", "int64"), ("duration", "float64"), ("trial", "uint32"), ("trials", "uint32"),
+    ("condition", "string"),
+], "An iteration of an arm experiment begins: trial k of `trials`, its first sample measured at start_stamp_ns, T [s], resetting/alignment condition")
+
 BiasRequest = MsgType("BiasRequest", [("samples", "uint32")],
                       "Take the F/T bias now from this many readings (0: the driver's configured number); the sensor must be unloaded")
 
@@ -223,5 +238,6 @@ CanStats = MsgType("CanStats", [
 Clock = MsgType("Clock", [], "Time of the clock that drives the rig (simulated or wall)")
 
 ALL = {t.short_name: t for t in (JointState, Wrench, JointCommand, ControllerState, HumanIntent, Truth, Event,
-                                 DriverStatus, CanStats, Clock)}
+                                 DriverStatus, CanStats, Clock, TrialSample, BiasRequest, ArmTruth, ArmControllerState,
+                                 TrialStart)}
 BY_NAME = {t.name: t for t in ALL.values()}

@@ -13,7 +13,7 @@ from drivers.driver import AxisConfig, DriverConfig, check_bus_load
 from drivers.ft import FtConfig
 from rig import epos2 as E
 from services.human import Intention
-from sim.params import WristParams, with_overrides
+from sim.params import ARM_DRIVE, WristParams, with_overrides
 
 
 class ScenarioError(ValueError):
@@ -37,6 +37,34 @@ class BusConfig:
 
 
 @dataclass
+class ArmConfig:
+    """The [arm] table: one of the thesis's arm cases (rig/arm_cases.py) on the rig, one EPOS2 per joint in
+    current mode and the ATI sensor at the handle (sim/arm_world.py, services/arm_controller.py)."""
+    case: str
+    trials: int | None = None            # None: the case's
+    trial_s: float | None = None         # T, s (None: the case's)
+    joints: list = field(default_factory=lambda: ["q1", "q2"])
+    node_ids: list = field(default_factory=lambda: [1, 2])
+    velocity: str = "observer"           # "observer" (model-based, from the encoder angles) or "filter"
+    velocity_bandwidth: float = 30.0     # observer: rad/s; filter: low-pass cut-off in Hz (0: the drives' own)
+    max_current: float = 10.0            # A per drive (EPOS2 70/10: 10 A continuous)
+    position_limit: float = 3.0          # rad, |q| beyond: the drive's software limit 0x607D faults it
+    drive: dict = field(default_factory=dict)  # overrides of sim.params.ARM_DRIVE, e.g. {gear = {ratio = 33.0}}
+
+    def __post_init__(self):
+        from rig import arm_cases
+        import dataclasses
+        base = arm_cases.get(self.case)
+        if self.trials is not None and self.trials < 1:
+            raise ValueError(f"trials must be >= 1, got {self.trials}")
+        if self.trial_s is not None and self.trial_s <= 0:
+            raise ValueError(f"trial_s must be positive, got {self.trial_s}")
+        if len(self.joints) != len(self.node_ids) or len(set(self.node_ids)) != len(self.node_ids):
+            raise ValueError(f"joints {self.joints} and node_ids {self.node_ids} must pair one distinct node per joint")
+        self.arm_case = dataclasses.replace(base, trials=self.trials or base.trials, trial_s=self.trial_s or base.trial_s)
+
+
+@dataclass
 class Scenario:
     name: str
     path: Path
@@ -54,6 +82,8 @@ class Scenario:
     zenoh_endpoint: str
     description: str = ""
     raw: dict = field(default_factory=dict)
+    arm: ArmConfig | None = None
+    arm_drive: WristParams | None = None   # the arm joints' motor, gear, encoder (sim.params.ARM_DRIVE + overrides)
 
     def make_law(self, name: str):
         return make_law(name, **self.law_params.get(name, {}))
@@ -90,12 +120,20 @@ def load(path: Path | str) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
     top_known = {"name", "description", "duration", "seed", "rig_id", "control", "plant", "human", "controller",
-                 "driver", "bus", "recorder", "zenoh"}
+                 "driver", "bus", "recorder", "zenoh", "arm"}
     bad = set(raw) - top_known
     if bad:
         raise ScenarioError(f"{path}: unknown top-level key(s) {', '.join(sorted(bad))}")
+    arm = _take(raw["arm"], ArmConfig, "arm", path) if "arm" in raw else None
+    arm_drive = None
+    if arm is not None:
+        try:
+            arm_drive = with_overrides(ARM_DRIVE, arm.drive)
+        except (KeyError, TypeError) as exc:
+            raise ScenarioError(f"{path}: [arm.drive] {exc.args[0] if exc.args else exc}") from None
     try:
-        duration = float(raw.get("duration", 10.0))
+        default_duration = 10.0 if arm is None else arm.arm_case.trials * arm.arm_case.trial_s + 0.1
+        duration = float(raw.get("duration", default_duration))
         seed = int(raw.get("seed", 0))
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"{path}: duration/seed must be numbers ({exc})") from None
@@ -105,7 +143,7 @@ def load(path: Path | str) -> Scenario:
         plant = with_overrides(WristParams(), raw.get("plant", {}))
     except (KeyError, TypeError) as exc:
         raise ScenarioError(f"{path}: [plant] {exc.args[0] if exc.args else exc}") from None
-    period = float(raw.get("control", {}).get("period", 0.001))
+    period = float(raw.get("control", {}).get("period", 0.001 if arm is None else 0.00125))
     if not 0.0001 <= period <= 0.1:
         raise ScenarioError(f"{path}: [control] period {period} s is outside 0.1 ms .. 100 ms")
     human_tab = dict(raw.get("human", {}))
@@ -113,11 +151,16 @@ def load(path: Path | str) -> Scenario:
     human_tab.setdefault("damping", plant.limb.damping)
     human = _take(human_tab, Intention, "human", path)
     ctl = raw.get("controller", {})
-    laws = list(ctl.get("laws", ["impedance", "zero_force"]))
+    known_laws = LAWS if arm is None else arm.arm_case.laws
+    laws = list(ctl.get("laws", ["impedance", "zero_force"] if arm is None else arm.arm_case.laws[:1]))
     for law in laws:
-        if law not in LAWS:
-            raise ScenarioError(f"{path}: [controller] unknown law {law!r} (known: {', '.join(LAWS)})")
+        if law not in known_laws:
+            where = "" if arm is None else f" for arm case {arm.case}"
+            raise ScenarioError(f"{path}: [controller] unknown law {law!r}{where} (known: {', '.join(known_laws)})")
     law_params = {k: v for k, v in ctl.get("params", {}).items()}
+    if arm is not None and law_params:
+        raise ScenarioError(f"{path}: [controller.params] do not apply to an arm case: its laws take the chapter's "
+                            f"parameters (rig/arm_cases.py)")
     for law, params in law_params.items():
         try:
             make_law(law, **params)
@@ -126,12 +169,22 @@ def load(path: Path | str) -> Scenario:
     drv = dict(raw.get("driver", {}))
     if "axis" in drv and "axes" in drv:
         raise ScenarioError(f"{path}: give either [driver.axis] (one node) or [[driver.axes]] (several), not both")
-    axis_tabs = drv.pop("axes", None) or [drv.pop("axis", {})]
+    if arm is not None:
+        if "axes" in drv:
+            raise ScenarioError(f"{path}: [arm] makes one axis per joint; give common settings in [driver.axis], "
+                                f"not [[driver.axes]]")
+        common = drv.pop("axis", {})
+        axis_tabs = [dict(joint=j, node_id=n, mode="current", max_current=arm.max_current,
+                          position_min=-arm.position_limit, position_max=arm.position_limit, **common)
+                     for j, n in zip(arm.joints, arm.node_ids)]
+        drv.setdefault("sensor", "arm_ft")
+    else:
+        axis_tabs = drv.pop("axes", None) or [drv.pop("axis", {})]
     axes = []
     for i, tab in enumerate(axis_tabs):
         where = "[driver.axis]" if len(axis_tabs) == 1 else f"[[driver.axes]] #{i + 1}"
         try:
-            axes.append(axis_from_plant(plant, tab))
+            axes.append(axis_from_plant(plant if arm is None else arm_drive, tab))
         except (TypeError, ValueError) as exc:
             raise ScenarioError(f"{path}: {where} {exc}") from None
     ft = _take(drv.pop("ft", {}), FtConfig, "driver.ft", path)
@@ -149,4 +202,4 @@ def load(path: Path | str) -> Scenario:
                     human=human, driver=drv_cfg, bus=bus, period=period,
                     flush_interval=float(rec.get("flush_interval", 0.25)),
                     zenoh_endpoint=str(raw.get("zenoh", {}).get("endpoint", "tcp/127.0.0.1:7447")),
-                    description=str(raw.get("description", "")), raw=raw)
+                    description=str(raw.get("description", "")), raw=raw, arm=arm, arm_drive=arm_drive)

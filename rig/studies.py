@@ -14,6 +14,7 @@ import numpy as np
 
 from control import model as cm
 from control import learning as L
+from rig import arm_cases as cases
 from sim import fast
 
 
@@ -56,18 +57,6 @@ def _trials(out: Path | None, case: str, sim, law, env, duration: float, trials:
     return tr
 
 
-def _cartesian_reference(sim: fast.ArmSim, rm, dx: float, n: int):
-    """q_0 for a minimum-jerk Cartesian move of dx metres along X in 1 s from the arm's start (§2.4.1, (3.30))."""
-    sim.reset()
-    sim.prepare()
-    x0, _ = sim.ee()
-
-    def x_of_t(t):
-        p, dp, ddp = fast.min_jerk(t, 1.0)
-        return x0 + np.array([dx * p, 0.0]), np.array([dx * dp, 0.0]), np.array([dx * ddp, 0.0])
-    return L.Reference(*fast.joint_reference(rm, x_of_t, sim.q_init, n, sim.dt))
-
-
 def _w_peaks(trials, ref, md, cd, gd):
     return [float(np.abs(L.impedance_error(t, ref, md, cd, gd)).max()) for t in trials]
 
@@ -91,37 +80,35 @@ def _plot_learning(trials, ref, md, cd, gd, ks, title, out, name):
 
 
 # Ch. 2 ------------------------------------------------------------------------------------------------------
-CH2_DX = -0.1  # m. (2.64) starts at x = 1 m, outside a 0.4 m arm; we keep its profile and t_f = 1 s and move
-#                0.1 m from the arm's start (0.273, 0.273) along -X (+X leaves the workspace after 0.02 m).
-# The thesis gives no S for law 1: S^-1 = 200, capped sample by sample at half the sampled-data bound
+# The cases, their laws and parameters are defined once in rig/arm_cases.py (the rig runs the same ones).
+# Law 1's S (none in the thesis): S^-1 = 200, capped sample by sample at half the sampled-data bound
 # (control/learning.py rate_scale), so the rate is high where ||Y|| is small (the start of the move) and
 # bounded where it is large. K = 5: with (2.67)'s K = 50 the first trial's |w| is already near the floor of the
 # start transient (ratio 0.70 at k = 80), with K = 1 the capped law still diverges. Measured at k = 80:
 # S^-1 = 20 -> ratio 0.14, 200 -> 0.075, 2000 -> 0.064.
-CH2_LEARNING = dict(k_fb=5.0, s_inv=200.0, mu=0.5)
-CH2_SIGN_EPS = 0.01  # smooth sgn (Remark 16): b_f sgn(z_bar) alone makes |w| chatter at 0.4 N m at 1 kHz
 
 
-def _ch2_law(rm, ref):
-    law = L.LearningImpedanceRegressor(rm, ref, m_min=L.min_inertia(rm), **CH2_LEARNING)
-    law.sign_eps = CH2_SIGN_EPS
-    return law
+def _case_law(case: str, law: str, rm):
+    c = cases.get(case)
+    return cases.build_law(c, law, rm), cases.rest_trajectory(c, rm, c.trial_s, 1e-3)
 
 
 def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
     """Law 1 (regressor) on the planar arm of §2.4.1, free motion and constant contact force 0.1 with noise 0.01."""
     sim, rm = fast.ArmSim("planar2_ch2"), cm.load("planar2_ch2")
-    ref = _cartesian_reference(sim, rm, CH2_DX, 1000)
-    md, cd, gd = 0.1, 8.0, 0.1
+    law, ref = _case_law("ch2-free", "learning_regressor", rm)
+    md, cd, gd = cases.CH2_IMPEDANCE
     claims = []
-    free = _trials(out, "free motion", sim, _ch2_law(rm, ref), fast.FreeMotion(2), 1.0, trials)
+    free = _trials(out, "free motion", sim, law, cases.get("ch2-free").environment(), 1.0, trials)
     wp = _w_peaks(free, ref, md, cd, gd)
     ratio = wp[-1] / wp[0]
     claims.append(Claim("2", "learning_regressor (2.18)-(2.26)", "free motion",
                         f"w shrinks with k, <= 10 % of its k=1 peak by k={trials}",
                         f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})", ratio <= 0.1))
     _plot_learning(free, ref, md, cd, gd, {1, 20, 60, trials}, "Ch. 2, first case (cf. Figs. 2.2-2.5)", out, "ch2_free.png")
-    contact = _trials(out, "contact", sim, _ch2_law(rm, ref), fast.ConstantForce(0.1, 2), 1.0, 20, noise=0.01)
+    c = cases.get("ch2-contact")
+    contact = _trials(out, "contact", sim, _case_law(c.name, "learning_regressor", rm)[0], c.environment(), 1.0,
+                      c.trials, noise=c.noise)
     e_free = float(np.abs(free[-1].q - ref.q).max())
     e_contact = float(np.abs(contact[-1].q - ref.q).max())
     claims.append(Claim("2", "learning_regressor", "contact 0.1 + noise 0.01",
@@ -134,27 +121,23 @@ def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
 # Ch. 3 ------------------------------------------------------------------------------------------------------
 # The thesis's rates of §3.3, capped sample by sample at half the sampled-data bound, and the same smooth sgn
 # for both laws (Remark 16) whose boundary layer widens with the switching gain (control/learning.py `sgn`):
-# with the rates as printed both laws diverge at 1 kHz (w 0.09 -> 1.7e3 N m by k = 30).
-CH3_MU = 0.5
-CH3_SIGN_EPS = 0.01
+# with the rates as printed both laws diverge at 1 kHz (w 0.09 -> 1.7e3 N m by k = 30). rig/arm_cases.py.
 
 
 def ch3(out: Path | None = None, trials: int = 30) -> list[Claim]:
     """Law 4 (RBF NN) against law 2 on the planar arm of §3.3; (3.30) reference, (3.31) impedance."""
     sim, rm = fast.ArmSim("planar2_ch3"), cm.load("planar2_ch3")
-    ref = _cartesian_reference(sim, rm, 0.1, 1000)
-    md, cd, gd = 0.1, 8.0, 8.0
-    m_min = L.min_inertia(rm)
+    md, cd, gd = cases.CH3_IMPEDANCE
     claims = []
-    for case, env, noise in (("free motion", fast.FreeMotion(2), 0.0), ("contact 0.02 + noise 0.01", fast.ConstantForce(0.02, 2), 0.01)):
-        nn_law = L.NNLearningImpedance(rm, ref, m_min=m_min, mu=CH3_MU)
-        nn_law.sign_eps = CH3_SIGN_EPS
+    for case, name in (("free motion", "ch3-free"), ("contact 0.02 + noise 0.01", "ch3-contact")):
+        c = cases.get(name)
+        env, noise = c.environment(), c.noise
+        nn_law, ref = _case_law(name, "nn_learning", rm)
         nn = _trials(out, case, sim, nn_law, env, 1.0, trials, noise=noise)
         wp = _w_peaks(nn, ref, md, cd, gd)
         claims.append(Claim("3", "nn_learning (3.7)-(3.10)", case, f"w shrinks by k={trials}",
                             f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {wp[-1] / wp[0]:.2f})", wp[-1] < wp[0]))
-        bound = L.LearningImpedanceBound(rm, ref, m_d=md, c_d=cd, g_d=gd, k_fb=1.0, s0=0.04, m_min=m_min, mu=CH3_MU)
-        bound.sign_eps = CH3_SIGN_EPS
+        bound = _case_law(name, "learning_bound", rm)[0]
         try:
             bd = _trials(out, case, sim, bound, env, 1.0, trials, noise=noise)
             tv_b = fast.total_variation(bd[-1].tau)
@@ -219,13 +202,13 @@ def ch4(out: Path | None = None, trials: int = 8) -> list[Claim]:
 
 # Ch. 5 ------------------------------------------------------------------------------------------------------
 def ch5(out: Path | None = None, duration: float = 30.0) -> list[Claim]:
-    from control.arm import AdaptiveImpedanceArm
     runs = {}
+    c = cases.get("ch5-circle")
     for intention in (False, True):
-        sim, rm = fast.ArmSim("planar2_ch5"), cm.load("planar2_ch5")
-        env = fast.HumanLimb(fast.circle_intention, 0.5, 11.0, 0.1, 0.1, (0, 1))
+        sim, rm = fast.ArmSim(c.plant), cm.load(c.plant)
+        law = cases.build_law(c, "intention_impedance" if intention else "zero_stiffness", rm)
         runs[intention] = _trials(out, "circle, intention" if intention else "circle, zero stiffness", sim,
-                                  AdaptiveImpedanceArm(rm, intention), env, duration, 1)[0]
+                                  law, c.environment(), duration, 1)[0]
     f = {k: fast.rms(np.linalg.norm(t.f, axis=1)) for k, t in runs.items()}
     xh = np.array([fast.circle_intention(t) for t in runs[True].t])
     err = {k: fast.rms(np.linalg.norm(t.x - xh, axis=1)) for k, t in runs.items()}
@@ -257,15 +240,10 @@ def ch5(out: Path | None = None, duration: float = 30.0) -> list[Claim]:
 
 
 # Ch. 6 ------------------------------------------------------------------------------------------------------
-def _ch6_run(out, case: str, intention: str, x_h, duration: float):
-    from control.arm import PositionBasedArm
-    from control.laws import ZeroForceAdaptive
-    sim, rm = fast.ArmSim("planar2_ch6"), cm.load("planar2_ch6")
-    env = fast.HumanLimb(x_h, 1.0, 50.0, 0.4, 0.1, (0,))
-    # §6.4: gamma = 0.01, the literal (6.4) (K_h = 50 makes it fast enough), no velocity filter in simulation
-    zf = ZeroForceAdaptive(gamma=0.01, velocity_filter_hz=0.0, cancel_impedance=True, intention=intention,
-                           M_x=0.1, C_x=10.0, period=4.0)
-    return _trials(out, case, sim, PositionBasedArm(rm, {0: zf}), env, duration, 1)[0]
+def _ch6_run(out, case: str, arm_case: str, law: str):
+    c = cases.get(arm_case)
+    sim, rm = fast.ArmSim(c.plant), cm.load(c.plant)
+    return _trials(out, case, sim, cases.build_law(c, law, rm), c.environment(), c.trial_s, 1)[0]
 
 
 def _window_rms(t, a, b):
@@ -274,12 +252,10 @@ def _window_rms(t, a, b):
 
 
 def ch6(out: Path | None = None) -> list[Claim]:
-    def periodic(t):
-        return np.array([0.2 + 0.1 * math.sin(math.pi * t / 2), 0.0])
-    p2p = _ch6_run(out, "point-to-point (6.8)", "constant", lambda t: np.array([0.25, 0.0]), 10.0)
-    per_68 = _ch6_run(out, "periodic (6.8)", "constant", periodic, 20.0)
-    per_614 = _ch6_run(out, "periodic (6.14)", "periodic", periodic, 20.0)
-    nn = _ch6_run(out, "one period NN (6.24)", "rbf", periodic, 4.0)
+    p2p = _ch6_run(out, "point-to-point (6.8)", "ch6-p2p", "zero_force_p2p")
+    per_68 = _ch6_run(out, "periodic (6.8)", "ch6-periodic", "zero_force_p2p")
+    per_614 = _ch6_run(out, "periodic (6.14)", "ch6-periodic", "zero_force_periodic")
+    nn = _ch6_run(out, "one period NN (6.24)", "ch6-nn", "zero_force_nn")
     first, last = _window_rms(p2p, 0, 1), _window_rms(p2p, 9, 10)
     periods = [_window_rms(per_614, 4 * j, 4 * j + 4) for j in range(5)]
     res68 = _window_rms(per_68, 16, 20)

@@ -26,8 +26,12 @@ DRIVER_STATUS = Topic("driver/status", msgs.DriverStatus)
 CAN_STATS = Topic("can/stats", msgs.CanStats)
 CLOCK = Topic("clock", msgs.Clock)
 STUDY = Topic("study/{study}/{case}", msgs.TrialSample)
+ARM_TRUTH = Topic("truth/{arm}/state", msgs.ArmTruth)
+ARM_CONTROLLER = Topic("controller/arm", msgs.ArmControllerState)
+TRIAL = Topic("experiment/trial", msgs.TrialStart)
 
-ALL = (JOINT_STATE, WRENCH, FT_BIAS, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, TRUTH, EVENTS, DRIVER_STATUS, CAN_STATS, CLOCK, STUDY)
+ALL = (JOINT_STATE, WRENCH, FT_BIAS, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, TRUTH, EVENTS, DRIVER_STATUS, CAN_STATS, CLOCK, STUDY,
+       ARM_TRUTH, ARM_CONTROLLER, TRIAL)
 
 
 def key(rig_id: str, topic: Topic, **names: str) -> str:

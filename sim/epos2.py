@@ -100,6 +100,9 @@ class Profile:
         return False
 
 
+VELOCITY_WINDOW_S = 1e-3  # the drive's velocity measurement window
+
+
 class Epos2Emulator:
     """One EPOS2 node. `attach(ctx, port)` puts it on a CAN port; `control_tick` is its motor-side 1 kHz step.
 
@@ -166,6 +169,7 @@ class Epos2Emulator:
         self.velocity_avg_rpm = 0.0
         self.current_avg_ma = 0.0
         self._prev_raw = None
+        self._raw_history: list[int] = []   # encoder counts of the last VELOCITY_WINDOW_S
         self.following_error_qc = 0
         self.demand = Profile()       # position demand 0x6062 / velocity demand 0x606B
         self._stop_ramp = None        # deceleration (qc/s^2) while a quick stop / fault reaction / halt ramps down
@@ -712,8 +716,14 @@ class Epos2Emulator:
             self._raw_qc = math.floor(q_joint * p.quadcounts_per_rad + 0.5)
         raw = self._raw_qc
         index_crossed = self._prev_raw is not None and raw // self._qc_per_turn != self._prev_raw // self._qc_per_turn
-        if self._prev_raw is not None:
-            self.velocity_rpm = int(round((raw - self._prev_raw) / dt * 60.0 / self._qc_per_turn))
+        # velocity actual: the count difference over 1 ms, whatever the physics step (ref. §1.4: 1 qc/ms resolution)
+        hist = self._raw_history
+        hist.append(raw)
+        span = max(1, int(round(VELOCITY_WINDOW_S / dt)))
+        if len(hist) > span + 1:
+            del hist[0]
+        if len(hist) > 1:
+            self.velocity_rpm = int(round((raw - hist[0]) / ((len(hist) - 1) * dt) * 60.0 / self._qc_per_turn))
         self._prev_raw = raw
         self.position_qc = raw - self._offset_qc
         self.velocity_avg_rpm += (1 - math.exp(-2 * math.pi * 5.0 * dt)) * (self.velocity_rpm - self.velocity_avg_rpm)

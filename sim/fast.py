@@ -36,6 +36,7 @@ class ArmSim:
         self._jp = np.zeros((3, self.nv))
         self._jr = np.zeros((3, self.nv))
         self._task = (0, 1) if name.startswith("planar2") else None
+        self._ft = (self.model.sensor("ft_force").adr[0], self.model.sensor("ft_torque").adr[0])
         # Corke's asymmetric Coulomb friction (control.md §3.1), smoothed over 1e-3 rad/s
         self.k_v = np.zeros(self.model.nu)
         self._coulomb = None
@@ -83,6 +84,12 @@ class ArmSim:
         if self._task is not None:
             return p[list(self._task)], pv[list(self._task)]
         return p, pv
+
+    def sensor_wrench(self) -> np.ndarray:
+        """The wrench the handle applies to its F/T sensor in the sensor frame (ATI convention: minus MuJoCo's
+        parent-on-child reading), as of the last step."""
+        f, t = self._ft
+        return -np.concatenate([self.data.sensordata[f:f + 3], self.data.sensordata[t:t + 3]])
 
     def step(self, tau: np.ndarray, tau_env: np.ndarray | None = None, f_env: np.ndarray | None = None) -> None:
         """Finish the step begun by `prepare` with motor torques `tau`; the environment acts by the joint torque `tau_env` (what it

@@ -130,3 +130,13 @@ def with_overrides(params: WristParams, overrides: dict) -> WristParams:
         else:
             kwargs[key] = value
     return dataclasses.replace(params, **kwargs)
+
+
+# The drives of the thesis's simulated arms when they run on the rig (sim/arm_world.py): the same RE 30 and
+# current loop as the wrist, a 14:1 two-stage GP 32 C and a 6400-count optical encoder [assumed]. The thesis's
+# arms are ideal torque sources; a 111:1 train would add G^2 J_m = 0.041 kg m^2 per joint to links of
+# 0.003-0.027 kg m^2, 14:1 adds 6.6e-4 and still resolves 1.8e-5 rad per quadcount at the joint (a velocity
+# quantum of 0.018 rad/s per 1 ms sample, hence the controller's velocity estimate from position). Physics at
+# 4 kHz: it divides the arm's 1.25 ms control period (two drives and the F/T board do not fit 1 ms of the bus).
+ARM_DRIVE = WristParams(gear=Gear(ratio=14.0, efficiency=0.8), encoder=Encoder(counts_per_turn=6400),
+                        physics_dt=0.00025)

@@ -80,10 +80,10 @@ def test_human_force_reaches_the_handle_sensor():
 
 
 def test_rest_trajectory_is_sampled_on_the_plant_grid():
-    from rig import studies
+    from rig import arm_cases
     from control import model as cm
     sim, rm = fast.ArmSim("planar2_ch2"), cm.load("planar2_ch2")
-    ref = studies._cartesian_reference(sim, rm, studies.CH2_DX, 300)
+    ref = arm_cases.rest_trajectory(arm_cases.get("ch2-free"), rm, 0.3, sim.dt)
     dt = sim.dt
     np.testing.assert_allclose(np.diff(ref.q, axis=0), dt * ref.dq[1:], atol=1e-15)  # q_{i+1} = q_i + dt q'_{i+1}
     np.testing.assert_allclose(np.diff(ref.dq, axis=0), dt * ref.ddq[:-1], atol=1e-12)
@@ -100,10 +100,10 @@ def test_rest_trajectory_is_sampled_on_the_plant_grid():
 def test_capped_learning_rate_keeps_the_sampled_law_finite():
     """Law 1 with S^-1 = 20 (S_0^-1 of (2.67)) and K = 5: as printed it diverges at 1 kHz; capped at half the
     sampled-data bound it learns."""
-    from rig import studies
+    from rig import arm_cases
     from control import learning as L, model as cm
     sim, rm = fast.ArmSim("planar2_ch2"), cm.load("planar2_ch2")
-    ref = studies._cartesian_reference(sim, rm, studies.CH2_DX, 400)
+    ref = arm_cases.rest_trajectory(arm_cases.get("ch2-free"), rm, 0.4, sim.dt)
     capped = L.LearningImpedanceRegressor(rm, ref, k_fb=5.0, s_inv=20.0, m_min=L.min_inertia(rm), mu=0.5)
     tr = fast.run_trials(sim, capped, fast.FreeMotion(2), 0.4, 6)
     z = [np.sqrt(np.mean(np.array(t.logs["z_bar"]) ** 2)) for t in tr]

@@ -1,0 +1,97 @@
+"""The simulated world of an arm experiment: one of the thesis's arms (sim/arms.py) in MuJoCo, one emulated
+EPOS2 per joint in current mode, the ATI F/T sensor at the handle, and the environment acting on the handle.
+
+Per physics step (params.physics_dt): every drive turns its current into joint torque from its own encoder
+reading; the environment (the case's, sim.fast: free motion, constant force, the mass-damper-spring of ch. 4,
+the human limb of ch. 5-6) gives the force the robot exerts on it; its reaction acts on the handle through
+`xfrc_applied`, so the handle's F/T sensor measures it as the real one would. A joint-space environment
+(tau_e of (2.4)) is realised by the handle force f with J^T f = tau_e (the planar arm's J is square).
+
+The rotors' inertia G^2 J_m of the drives is part of the plant (added to MuJoCo's joint armature). The
+environment's time is the controller's trial time: `TrialStart` on experiment/trial sets its origin
+(before the first trial the environment exerts nothing, the experimenter has not engaged it yet). Ground
+truth (`ArmTruth`) is published once per control sample, on the trial's sample instants.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.ft import FtConfig
+from rig import msgs, topics
+from rig.runtime import Component
+from sim.epos2 import Epos2Emulator
+from sim.fast import ArmSim
+from sim.params import ARM_DRIVE, WristParams
+from sim.world import ft_sensor
+
+
+class ArmWorld(Component):
+    name = "sim"
+
+    def __init__(self, plant: str, environment, node_ids, joints, drive: WristParams = ARM_DRIVE,
+                 channel: str = "can0", ft: FtConfig = FtConfig(), bus_bitrate: int = 1_000_000,
+                 control_period_s: float = 0.001, arm: str = "arm"):
+        if len(node_ids) != len(joints):
+            raise ValueError(f"arm world: {len(joints)} joints but {len(node_ids)} EPOS2 nodes")
+        self.sim = ArmSim(plant, dt=drive.physics_dt)
+        if self.sim.nv != len(joints):
+            raise ValueError(f"arm world: plant {plant} has {self.sim.nv} joints, the scenario names {len(joints)}")
+        if self.sim._task is None:
+            raise ValueError(f"arm world: the handle's F/T sensor measures a planar arm's environment; {plant} "
+                             f"is not planar (run it on the fast path: rig studies)")
+        self.sim.model.dof_armature[:] += drive.armature
+        self.environment = environment
+        self.drive = drive
+        self.drives = [Epos2Emulator(n, drive) for n in node_ids]
+        self.ati = ft_sensor(ft, bus_bitrate)
+        self.channel = channel
+        self.joints = list(joints)
+        self.steps_per_sample = max(1, int(round(control_period_s / drive.physics_dt)))
+        self.arm = arm
+        self.trial_origin_ns = None
+        self.steps = 0
+        self._wrench = np.zeros(6)
+
+    def setup(self, ctx):
+        self.ctx = ctx
+        self.sim.reset()
+        for drive in self.drives:
+            drive.attach(ctx, ctx.can(self.channel, node=f"epos2-{drive.node_id}"))
+        self.ati.attach(ctx, ctx.can(self.channel, node="ati"), lambda: self._wrench)
+        ctx.subscribe(ctx.key(topics.TRIAL), self.on_trial)
+        self.k_truth = ctx.key(topics.ARM_TRUTH, arm=self.arm)
+        ctx.call_every(int(self.drive.physics_dt * 1e9), self.tick)
+
+    def on_trial(self, key, msg):
+        self.trial_origin_ns = msg.start_stamp_ns
+
+    def env_time(self, now_ns: int) -> float | None:
+        return None if self.trial_origin_ns is None else max(0.0, (now_ns - self.trial_origin_ns) / 1e9)
+
+    def _on_sample_grid(self, t_env: float | None) -> bool:
+        """Truth once per control sample: on the trial's sample instants (origin + i period) once a trial runs."""
+        if t_env is None:
+            return self.steps % self.steps_per_sample == 0
+        return int(round(t_env / self.drive.physics_dt)) % self.steps_per_sample == 0
+
+    def tick(self):
+        sim, dt = self.sim, self.drive.physics_dt
+        sim.prepare()
+        q, v = sim.q, sim.v
+        tau = np.array([drv.control_tick(q[j], v[j], dt) for j, drv in enumerate(self.drives)])
+        x, x_dot = sim.ee()
+        t_env = self.env_time(self.ctx.now_ns())
+        env = self.environment
+        if t_env is None:
+            f = np.zeros(sim.nv if env.space == "joint" else len(x))
+        else:
+            f = np.asarray(env.force(t_env, q, v, sim.qacc, x, x_dot), float)
+        # a joint-space tau_e as the handle force f with J^T f = tau_e (sim.ee() filled the Jacobian)
+        f_task = np.linalg.solve(sim._jp[list(sim._task)].T, f) if env.space == "joint" else f
+        sim.step(tau, f_env=-f_task)
+        self._wrench = sim.sensor_wrench()
+        self.steps += 1
+        if self._on_sample_grid(t_env):
+            self.ctx.publish(self.k_truth, msgs.ArmTruth(
+                q=q.tolist(), v=v.tolist(), x=x.tolist(), tau_motor=tau.tolist(), f=f.tolist(),
+                t_env=-1.0 if t_env is None else t_env, space=env.space))
