@@ -61,6 +61,8 @@ class ImpedanceLearning:
         self.s_inv = 1.0 / np.asarray(s_1, float)
         self.c_init, self.g_init, self.ab_c, self.ab_g = c_init, g_init, ab_c, ab_g
         self.mu, self.sign_eps = mu, sign_eps
+        self.dead_zone = 0.0   # rad/s: the k_hat update (4.28) sees |y| less this (0: the thesis's law)
+        self.layer_mu = None   # widen the smooth sgn's layer with k_hat (see step); None: fixed at sign_eps
         self.tracking_sign = -1.0
         d = rm.data()
         q_start = np.zeros(rm.nv) if q_start is None else np.asarray(q_start, float)
@@ -106,9 +108,16 @@ class ImpedanceLearning:
         # inner loop (4.26)-(4.28)
         e, de = self.q_d - obs.q, self.dq_d - obs.v
         y = -de - self.mu * sat_sin(e)
-        sg = np.tanh(y / self.sign_eps) if self.sign_eps > 0 else np.sign(y)
+        eps = self.sign_eps
+        if self.layer_mu is not None and eps > 0:
+            # the switching term's slope k_hat / eps acts as velocity feedback on the sampled loop: kept within
+            # layer_mu x the bound 2 M / dt (M: the apparent inertia m_x), as control.learning's sgn does
+            eps = np.maximum(eps, self.k_hat * dt / (self.layer_mu * 2.0 * self.m_x))
+        sg = np.tanh(y / eps) if self.sign_eps > 0 else np.sign(y)
         tau = self.k_p * sat_sin(e) + self.k_d * de - self.k_hat * sg + f
-        self.k_hat += dt * self.s_inv * (y * sg)
+        # (4.28); with dead_zone > 0 the dead-zone modification: y sgn(y) >= 0 rectifies measurement noise
+        y_l = np.sign(y) * np.maximum(np.abs(y) - self.dead_zone, 0.0)
+        self.k_hat += dt * self.s_inv * (y_l * sg)
         # the table update for the next iteration
         C -= self.ab_c * de_x * do
         G -= self.ab_g * e_x * do

@@ -266,8 +266,8 @@ class HighGainImpedance(_IterativeImpedanceLaw):
     `known_bounds(rm)` gives k_M, k_C, k_G of a model by sampling its workspace."""
     name = "high_gain"
 
-    def __init__(self, rm, ref, k_1, k_2, k_3, m_d=0.1, c_d=8.0, g_d=0.1, k_fb=50.0):
-        super().__init__(rm, ref, m_d, c_d, g_d, k_fb)
+    def __init__(self, rm, ref, k_1, k_2, k_3, m_d=0.1, c_d=8.0, g_d=0.1, k_fb=50.0, m_min=None, mu=0.5):
+        super().__init__(rm, ref, m_d, c_d, g_d, k_fb, m_min, mu)
         if min(k_1, k_2, k_3) <= 0:
             raise ValueError(f"(2.54) needs positive K_1, K_2, K_3 (got {k_1}, {k_2}, {k_3})")
         self.k_1, self.k_2, self.k_3 = k_1, k_2, k_3
@@ -276,7 +276,7 @@ class HighGainImpedance(_IterativeImpedanceLaw):
         z, v_r, a_r = self.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
         gain = self.k_1 * np.linalg.norm(a_r) + self.k_2 * np.linalg.norm(obs.v) * np.linalg.norm(v_r) + self.k_3
         self.log = {"z_bar": z}
-        return -gain * self.sgn(z) - self.k_fb * z + obs.f
+        return -gain * self.sgn(z, gain) - self.k_fb * z + obs.f
 
 
 class PDPosition:

@@ -274,9 +274,11 @@ class Driver(Component):
         self._sg = False
         self.cycle += 1
         self._sync_ns = now
-        self.master.send(E.COB_SYNC)
+        # the F/T request first: its turnaround then overlaps the SYNC and the TxPDOs (it would otherwise wait
+        # behind them by arbitration and end the cycle late)
         if self.ati is not None:
             self.ati.poll()
+        self.master.send(E.COB_SYNC)
 
     def _drives_complete(self) -> bool:
         return all({"tp1", "tp2"} <= ax.have for ax in self.axes)

@@ -31,6 +31,7 @@ CH2_DX = -0.1
 CH2_LEARNING = dict(k_fb=5.0, s_inv=200.0, mu=0.5)
 CH2_SIGN_EPS = 0.01   # smooth sgn (Remark 16): b_f sgn(z_bar) alone makes |w| chatter at 0.4 N m at 1 kHz
 CH2_IMPEDANCE = (0.1, 8.0, 0.1)   # M_d, C_d, G_d of (2.67)
+CH2_B_F = 0.01                    # b_f of (2.24): the bound on the friction and disturbance
 # Ch. 3: the thesis's rates of §3.3 capped at half the sampled-data bound, the same smooth sgn for both laws.
 CH3_DX = 0.1
 CH3_MU = 0.5
@@ -49,6 +50,19 @@ RIG_LEARNING = dict(k_fb=RIG_K_FB, dead_zone=0.02, q_filter_hz=10.0, sign_eps=0.
 # 4e3 N m (clamped by the drives). A floor sigma_j >= 30 (a boundary layer phi_1 ||z|| < 30, phi_1 ~ 100):
 # |tau| <= 0.8 N m, RMS |x - x_h| 2.1 mm (17 mm without the floor) over 30 s.
 RIG_ROBUST_CH5 = dict(sigma_min=30.0)
+# Law 5 on the planar arm (the thesis runs it on the PUMA560 only): ch. 4's profile 12 s^5 - 30 s^4 + 20 s^3 of
+# 0.3 rad on each joint in 1 s and back in the next, from the start pose; the environment of §4.3 about that
+# pose. The PUMA's gains scaled to the planar arm's inertia (K_D dt / M_min < 1 at 800 Hz with a sample of
+# delay) and C_x^0 = G_x^0 = 1 for the apparent inertia diag M(q(0)) ~ (0.09, 0.012) kg m^2.
+CH4_PLANAR = dict(k_p=(20.0, 20.0), k_d=(1.0, 1.0), s_1=(0.2, 0.2), c_init=1.0, g_init=1.0, ab_c=0.2, ab_g=0.2)
+CH4_PLANAR_DQ = 0.3
+# M_E: §4.3's 0.01 kg m^2 is < 1 % of the PUMA's joint inertias but 0.7 x the planar arm's second joint (0.014):
+# an environment mass realised from the measured acceleration then rings at the physics rate (the sensor saw
+# 2.5 N m at 4 kHz). Scaled to the same 1 % share of the arm's inertia.
+CH4_PLANAR_M_E = 1e-4
+# as RIG_LEARNING for (4.26)-(4.28), and the layer of k_hat sgn(y) widened with k_hat (its slope stays within a
+# quarter of the one-sample bound: with a sample of delay the fixed layer chattered at 1 N m by trial 3)
+RIG_IMPEDANCE_LEARNING = dict(sign_eps=0.2, dead_zone=0.02, layer_mu=0.25)
 # Ch. 2's lighter arm (M_min 3.1e-3 kg m^2 with the rotors) with a sample of command delay: at mu = 0.5 of the
 # one-sample bound law 1 diverges by trial 2 (w 0.15 -> 50 N m); mu = 0.1 learns (tracking 0.95 -> 0.4 mrad).
 RIG_LEARNING_CH2 = dict(RIG_LEARNING, mu=0.1)
@@ -68,6 +82,11 @@ class ArmCase:
     out_and_back: bool = False           # rest trajectory back to its start at T (alignment condition)
     tuning: dict = field(default_factory=dict)  # attributes set on the laws that have them (k_fb, mu, dead_zone, ...)
     description: str = ""
+
+
+def _q_start(plant: str) -> tuple:
+    from sim import arms
+    return tuple(arms.INITIAL_Q[plant])
 
 
 def _periodic_x_h(t):
@@ -102,6 +121,11 @@ CASES = {c.name: c for c in (
     ArmCase("ch3-contact-rig", "3", "planar2_ch3", ("nn_learning", "learning_bound", "pd_position"),
             lambda: fast.ConstantForce(0.02, 2), 2.0, 10, dx=CH3_DX, out_and_back=True, tuning=RIG_LEARNING,
             description="ch. 3 laws on the rig: constant force 0.02 N m on each joint through the handle"),
+    ArmCase("ch4-planar-rig", "4", "planar2_ch3", ("impedance_learning",),
+            lambda: fast.MassDamperSpring(2, m_e=CH4_PLANAR_M_E, x_e=_q_start("planar2_ch3")), 2.0, 10,
+            tuning=RIG_IMPEDANCE_LEARNING,
+            description="law 5 on the rig: the planar arm of §3.3, ch. 4's environment about the start, "
+                        "joint-space out and back"),
     ArmCase("ch5-circle", "5", "planar2_ch5", ("intention_impedance", "zero_stiffness"),
             lambda: fast.HumanLimb(fast.circle_intention, 0.5, 11.0, 0.1, 0.1, (0, 1)), 30.0, 1,
             description="§5.4: the human intends a circle of radius 0.1 m"),
@@ -117,7 +141,8 @@ CASES = {c.name: c for c in (
 )}
 
 ARM_LAWS = ("learning_regressor", "learning_bound", "high_gain", "nn_learning", "intention_impedance",
-            "zero_stiffness", "zero_force_p2p", "zero_force_periodic", "zero_force_nn", "pd_position")
+            "zero_stiffness", "zero_force_p2p", "zero_force_periodic", "zero_force_nn", "pd_position",
+            "impedance_learning")
 
 
 def get(name: str) -> ArmCase:
@@ -146,6 +171,22 @@ def rest_trajectory(case: ArmCase, rm: cm.RobotModel, t_trial: float, dt: float)
     return L.Reference(*fast.joint_reference(rm, x_of_t, q_start, n, dt))
 
 
+def joint_out_and_back(case: ArmCase, dt: float):
+    """q_0 of a joint-space case: ch. 4's profile of CH4_PLANAR_DQ on every joint in 1 s from the start pose and
+    back in the next second, then at rest (q_0(T) = q_0(0): the alignment condition)."""
+    from control.impedance_learning import puma_task_trajectory
+    n = int(round(case.trial_s / dt))
+    start = np.array(_q_start(case.plant))
+    q1, dq1, ddq1 = puma_task_trajectory(n, dt, t_f=1.0, nv=len(start))   # 0 -> 2 rad at t_f
+    scale = CH4_PLANAR_DQ / 2.0
+    back = np.arange(n) * dt > 1.0
+    k = np.clip(np.arange(n) - int(round(1.0 / dt)), 0, n - 1)
+    q = np.where(back[:, None], 2.0 - q1[k], q1) * scale + start
+    dq = np.where(back[:, None], -dq1[k], dq1) * scale
+    ddq = np.where(back[:, None], -ddq1[k], ddq1) * scale
+    return q, dq, ddq
+
+
 def build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float = 1e-3):
     """The law `law` with the case's chapter parameters on model `rm` at sample time dt."""
     obj = _build_law(case, law, rm, dt)
@@ -172,7 +213,8 @@ def _build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float):
                 obj = L.LearningImpedanceBound(rm, ref, m_d=md, c_d=cd, g_d=gd, m_min=m_min)
                 obj.sign_eps = CH2_SIGN_EPS
             else:
-                obj = L.HighGainImpedance(rm, ref, *L.known_bounds(rm), m_d=md, c_d=cd, g_d=gd)
+                k_m, k_c, k_g = L.known_bounds(rm)   # (2.54): K_3 >= k_G + b_f, b_f as law 1's (2.24)
+                obj = L.HighGainImpedance(rm, ref, k_m, k_c, k_g + CH2_B_F, m_d=md, c_d=cd, g_d=gd, m_min=m_min)
                 obj.sign_eps = CH2_SIGN_EPS
             return obj
         md, cd, gd = CH3_IMPEDANCE
@@ -183,6 +225,10 @@ def _build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float):
                                            m_min=m_min, mu=CH3_MU)
         obj.sign_eps = CH3_SIGN_EPS
         return obj
+    if case.chapter == "4":
+        from control.impedance_learning import ImpedanceLearning
+        q0, dq0, ddq0 = joint_out_and_back(case, dt)
+        return ImpedanceLearning(rm, q0, dq0, ddq0, cost=(50.0, 0.0, 1.0), q_start=q0[0], **CH4_PLANAR)
     if case.chapter == "5":
         from control.arm import AdaptiveImpedanceArm
         return AdaptiveImpedanceArm(rm, intention=(law == "intention_impedance"))
@@ -193,6 +239,16 @@ def _build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float):
     zf = ZeroForceAdaptive(gamma=0.01, velocity_filter_hz=0.0, cancel_impedance=True, intention=intention,
                            M_x=0.1, C_x=10.0, period=4.0)
     return PositionBasedArm(rm, {0: zf}, name=law)
+
+
+def joint_reference(case: ArmCase, rm: cm.RobotModel, dt: float):
+    """q_0, q_0', q_0'' over one trial for the cases that track one (ch. 2-4), else None."""
+    if case.chapter in ("2", "3"):
+        ref = rest_trajectory(case, rm, case.trial_s, dt)
+        return ref.q, ref.dq, ref.ddq
+    if case.chapter == "4":
+        return joint_out_and_back(case, dt)
+    return None
 
 
 def impedance_of(case: ArmCase) -> tuple[float, float, float]:

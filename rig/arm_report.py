@@ -34,7 +34,7 @@ class TrialMetrics:
 
     @staticmethod
     def header(case: arm_cases.ArmCase) -> str:
-        err = "max|q-q0| rad" if case.chapter in ("2", "3") else "RMS|x-x_h| m"
+        err = "max|q-q0| rad" if case.chapter in ("2", "3", "4") else "RMS|x-x_h| m"
         return f"{'trial':>5} {'samples':>7} {'RMS |f|':>10} {'peak |w|':>9} {'RMS |w|':>9} {err:>12}"
 
 
@@ -80,30 +80,31 @@ def trials_from_log(log: Path, scn) -> tuple[list[ArmTrial], bool]:
     return out, truncated
 
 
+def trial_metrics(case: arm_cases.ArmCase, tr, ref, env) -> TrialMetrics:
+    """The metrics of one trial (anything with k, t, q, v, a, x, f: an ArmTrial or a fast-path sim.fast.Trial);
+    ref: arm_cases.joint_reference of the case (None for the human cases)."""
+    n = len(tr.t)
+    rms_f = float(math.sqrt(np.mean(np.sum(tr.f ** 2, axis=1))))
+    peak_w = rms_w = err = math.nan
+    if ref is not None:
+        if case.chapter in ("2", "3"):
+            w = L.impedance_error(tr, L.Reference(*(r[:n] for r in ref)), *arm_cases.impedance_of(case))
+            peak_w, rms_w = float(np.abs(w).max()), float(np.sqrt(np.mean(w ** 2)))
+        err = float(np.abs(tr.q - ref[0][:n]).max())
+    elif hasattr(env, "intention"):
+        x_h = np.array([env.intention(t) for t in tr.t])
+        axes = list(env.axes)
+        err = float(math.sqrt(np.mean(np.sum((tr.x[:, axes] - x_h[:, axes]) ** 2, axis=1))))
+    return TrialMetrics(tr.k, n, rms_f, peak_w, rms_w, err)
+
+
 def score(log: Path, scn) -> tuple[list[TrialMetrics], bool]:
     case = scn.arm.arm_case
     trials, truncated = trials_from_log(log, scn)
     rm = cm.with_armature(cm.load(case.plant), scn.arm_drive.armature)
+    ref = arm_cases.joint_reference(case, rm, scn.period)
     env = case.environment()
-    ref = arm_cases.rest_trajectory(case, rm, case.trial_s, scn.period) if case.chapter in ("2", "3") else None
-    rows = []
-    for tr in trials:
-        n = len(tr.t)
-        rms_f = float(math.sqrt(np.mean(np.sum(tr.f ** 2, axis=1))))
-        if ref is not None:
-            w = L.impedance_error(tr, L.Reference(ref.q[:n], ref.dq[:n], ref.ddq[:n]), *arm_cases.impedance_of(case))
-            peak_w, rms_w = float(np.abs(w).max()), float(np.sqrt(np.mean(w ** 2)))
-            err = float(np.abs(tr.q - ref.q[:n]).max())
-        else:
-            peak_w = rms_w = math.nan
-            if hasattr(env, "intention"):
-                x_h = np.array([env.intention(t) for t in tr.t])
-                axes = list(env.axes)
-                err = float(math.sqrt(np.mean(np.sum((tr.x[:, axes] - x_h[:, axes]) ** 2, axis=1))))
-            else:
-                err = math.nan
-        rows.append(TrialMetrics(tr.k, n, rms_f, peak_w, rms_w, err))
-    return rows, truncated
+    return [trial_metrics(case, tr, ref, env) for tr in trials], truncated
 
 
 def plot(logs: dict[str, Path], scn, out: Path) -> Path:
@@ -118,23 +119,27 @@ def plot(logs: dict[str, Path], scn, out: Path) -> Path:
         trials, _ = trials_from_log(log, scn)
         metrics, _ = score(log, scn)
         rm = cm.with_armature(cm.load(case.plant), scn.arm_drive.armature)
-        iterative = case.chapter in ("2", "3")
-        ref = arm_cases.rest_trajectory(case, rm, case.trial_s, scn.period) if iterative else None
+        with_w = case.chapter in ("2", "3")
+        iterative = case.chapter in ("2", "3", "4")
+        ref = arm_cases.joint_reference(case, rm, scn.period)
         for tr in (trials[0], trials[-1]) if len(trials) > 1 else trials:
-            if iterative:
+            if with_w:
                 n = len(tr.t)
-                w = L.impedance_error(tr, L.Reference(ref.q[:n], ref.dq[:n], ref.ddq[:n]), *arm_cases.impedance_of(case))
+                w = L.impedance_error(tr, L.Reference(*(r[:n] for r in ref)), *arm_cases.impedance_of(case))
                 ax[row, 0].plot(tr.t, np.linalg.norm(w, axis=1), lw=0.7, label=f"k={tr.k}")
             else:
                 ax[row, 0].plot(tr.t, np.linalg.norm(tr.f, axis=1), lw=0.7, label=f"k={tr.k}")
-        ax[row, 0].set_ylabel("||w|| (N m)" if iterative else "||f||")
+        ax[row, 0].set_ylabel("||w|| (N m)" if with_w else "||f||")
         ax[row, 0].set_xlabel("time in trial (s)")
         ax[row, 0].set_title(f"{law} on the rig ({case.name})", fontsize=9)
         ax[row, 0].legend(fontsize=7)
         ks = [m.trial for m in metrics]
         env = case.environment()
         if iterative:
-            ax[row, 1].plot(ks, [m.rms_w for m in metrics], "o-", label="RMS |w| (N m)")
+            if with_w:
+                ax[row, 1].plot(ks, [m.rms_w for m in metrics], "o-", label="RMS |w| (N m)")
+            else:
+                ax[row, 1].plot(ks, [m.rms_force for m in metrics], "o-", label="RMS |f| (N m)")
             ax[row, 1].plot(ks, [m.tracking_error * 100 for m in metrics], "s-", label="max |q - q0| (10 mrad)")
             ax[row, 1].set_xlabel("trial k")
         elif hasattr(env, "intention"):

@@ -36,6 +36,9 @@ class BusConfig:
                                 f"{self.bitrate} bit/s: {exc}") from None
 
 
+ARM_FT_BASE_ID = 0x02
+
+
 @dataclass
 class ArmConfig:
     """The [arm] table: one of the thesis's arm cases (rig/arm_cases.py) on the rig, one EPOS2 per joint in
@@ -187,7 +190,13 @@ def load(path: Path | str) -> Scenario:
             axes.append(axis_from_plant(plant if arm is None else arm_drive, tab))
         except (TypeError, ValueError) as exc:
             raise ScenarioError(f"{path}: {where} {exc}") from None
-    ft = _take(drv.pop("ft", {}), FtConfig, "driver.ft", path)
+    ft_tab = dict(drv.pop("ft", {}))
+    if arm is not None:
+        # the arm's F/T board at base id 0x02 (CAN ids 0x020-0x02F, free in CANopen's predefined set): its
+        # replies then win arbitration over the PDOs and the exchange overlaps the TxPDOs; at the default 0x7F0
+        # it queues behind them and a cycle with one extra RxPDO per axis (the first command) lost its reading
+        ft_tab.setdefault("base_id", ARM_FT_BASE_ID)
+    ft = _take(ft_tab, FtConfig, "driver.ft", path)
     drv_cfg = _take({**drv, "period_s": period, "axes": axes, "ft": ft}, DriverConfig, "driver", path)
     drv_cfg.sensor = drv_cfg.sensor or None  # sensor = "": no F/T board on the bus
     bus = _take(raw.get("bus", {}), BusConfig, "bus", path)

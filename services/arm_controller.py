@@ -12,8 +12,8 @@ joint-space laws (ch. 2-4).
 
 Trials: trial k has round(T / period) samples; at its end the law's `end_trial` runs and trial k+1 starts at the
 next sample where the arm is (the alignment condition, Remark 11); `TrialStart` on experiment/trial announces each
-(the simulated environment takes its time from it). After the last trial the service stops commanding, so the
-driver takes its safe state on its command timeout.
+(the simulated environment takes its time from it). After the last trial the service commands zero torque once
+and stops, so the driver takes its safe state on its command timeout with the arm at rest.
 """
 from __future__ import annotations
 
@@ -156,6 +156,12 @@ class ArmControllerService(Component):
                                                        trials=self.trials, condition="align"))
         self.ctx.event(0, "trial", f"{self.law.name}: trial {self.k}/{self.trials} ({self.case.name})")
 
+    def _release(self, stamp_ns: int):
+        """Zero torque on every joint once: the drives would otherwise hold the last torque until the driver's
+        command timeout (0.25 s), and the arm would run into its quick stop at speed."""
+        for key, j in zip(self.k_cmd, self.joints):
+            self.ctx.publish(key, msgs.JointCommand(mode=CMD_TORQUE, effort=0.0, source_stamp_ns=stamp_ns, name=j))
+
     def interaction_force(self, q: np.ndarray, wr) -> np.ndarray:
         """The thesis's f from the sensor's reading: task rows (task-space laws) or tau_e = J^T f (joint-space)."""
         f_world = -cm.ee_rotation(self.rm, self.d, q) @ np.array([wr.force_x, wr.force_y, wr.force_z])
@@ -170,7 +176,9 @@ class ArmControllerService(Component):
                 self.law.end_trial()
             if self.k >= self.trials:
                 self.done = True
-                self.ctx.event(0, "experiment_done", f"{self.law.name}: {self.trials} trial(s) of {self.case.trial_s} s done")
+                self._release(stamp_ns)
+                self.ctx.event(0, "experiment_done", f"{self.law.name}: {self.trials} trial(s) of {self.case.trial_s} s "
+                                                     f"done; torques released")
                 return
             self._start_trial(stamp_ns)
         q = np.array([s.position for s in states])

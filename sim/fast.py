@@ -355,17 +355,19 @@ def circle_intention(t):
 @dataclass
 class MassDamperSpring:
     """The time-varying environment of §4.3 on every joint, (4.16) with x_E = 0:
-    f = M_E q'' + C_E q' + G_E q, M_E = 0.01 s, C_E = 0.1 s, G_E = 20 s with s = sin^2(pi t), all zero for
-    t > t_release (the force drops to zero at t = 1 s)."""
+    f = M_E q'' + C_E q' + G_E (q - x_E), M_E = 0.01 s, C_E = 0.1 s, G_E = 20 s with s = sin^2(pi t), all zero
+    for t > t_release (the force drops to zero at t = 1 s)."""
     n: int
     m_e: float = 0.01
     c_e: float = 0.1
     g_e: float = 20.0
     t_release: float = 1.0
+    x_e: tuple | None = None   # the environment's rest position (None: q = 0, as §4.3)
     space: str = "joint"
 
     def force(self, t, q, v, a, x, x_dot):
         if t > self.t_release:
             return np.zeros(self.n)
         s = math.sin(math.pi * t) ** 2
-        return s * (self.m_e * a + self.c_e * v + self.g_e * q)
+        e = q if self.x_e is None else q - np.asarray(self.x_e, float)
+        return s * (self.m_e * a + self.c_e * v + self.g_e * e)

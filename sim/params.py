@@ -138,5 +138,8 @@ def with_overrides(params: WristParams, overrides: dict) -> WristParams:
 # 0.003-0.027 kg m^2, 14:1 adds 6.6e-4 and still resolves 1.8e-5 rad per quadcount at the joint (a velocity
 # quantum of 0.018 rad/s per 1 ms sample, hence the controller's velocity estimate from position). Physics at
 # 4 kHz: it divides the arm's 1.25 ms control period (two drives and the F/T board do not fit 1 ms of the bus).
+# Its position regulator (used by the quick stop and the fault reaction while the arm runs in current mode) is
+# tuned for the arm's joints, 0.003-0.1 kg m^2: ~10 Hz on the lightest; the wrist's gains (kd = 8 N m s/rad)
+# ring on them and end in a following-error fault (EMCY 0x8611) [assumed].
 ARM_DRIVE = WristParams(gear=Gear(ratio=14.0, efficiency=0.8), encoder=Encoder(counts_per_turn=6400),
-                        physics_dt=0.00025)
+                        position_loop=PositionLoop(kp=20.0, ki=50.0, kd=0.5), physics_dt=0.00025)

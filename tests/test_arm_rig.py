@@ -1,0 +1,149 @@
+"""The thesis's arm laws on the rig (deterministic executor): the planar arm in MuJoCo, one emulated EPOS2 per
+joint in current mode and the ATI sensor at the handle on one CAN bus, the driver, the arm controller service.
+Scored from the MCAP log against ground truth (rig/arm_report.py)."""
+import math
+
+import numpy as np
+import pytest
+
+from control import model as cm
+from rig import arm_cases, arm_report, topics
+from rig.experiment import run_deterministic, services
+from rig.mcaplog import read_log
+from rig.scenario import ScenarioError, load
+
+
+def _scenario(tmp_path, case, laws, trials=None, trial_s=None, extra=""):
+    lines = ['name = "arm_test"', 'rig_id = "arm"', "seed = 3", "[arm]", f'case = "{case}"']
+    if trials is not None:
+        lines.append(f"trials = {trials}")
+    if trial_s is not None:
+        lines.append(f"trial_s = {trial_s}")
+    lines += ["[control]", "period = 0.00125", "[controller]", f"laws = {laws!r}".replace("'", '"'), extra]
+    path = tmp_path / f"{case}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return load(path)
+
+
+def _run(tmp_path, scn, law):
+    log = tmp_path / f"{law}.mcap"
+    ex = run_deterministic(scn, law, log)
+    rows, truncated = arm_report.score(log, scn)
+    assert not truncated
+    return rows, log, ex
+
+
+LAW_CASES = [("ch2-free-rig", "learning_regressor"), ("ch2-free-rig", "learning_bound"), ("ch2-free-rig", "high_gain"),
+             ("ch2-free-rig", "pd_position"), ("ch3-contact-rig", "nn_learning"), ("ch4-planar-rig", "impedance_learning"),
+             ("ch5-circle-rig", "intention_impedance"), ("ch5-circle-rig", "zero_stiffness"),
+             ("ch6-p2p", "zero_force_p2p"), ("ch6-periodic", "zero_force_periodic"), ("ch6-nn", "zero_force_nn")]
+
+
+def test_every_arm_law_has_a_rig_case():
+    assert {law for _, law in LAW_CASES} == set(arm_cases.ARM_LAWS)
+
+
+def _fast_path(scn, law):
+    """The oracle: the same case, law and sample time on the fast path (MuJoCo with ideal torque sources and
+    exact measurements, the same rotor inertia), scored the same way."""
+    from sim import fast
+    case = scn.arm.arm_case
+    sim = fast.ArmSim(case.plant, dt=scn.period)
+    sim.model.dof_armature[:] += scn.arm_drive.armature
+    rm = cm.with_armature(cm.load(case.plant), scn.arm_drive.armature)
+    env = case.environment()
+    trials = fast.run_trials(sim, arm_cases.build_law(case, law, rm, scn.period), env, case.trial_s, case.trials,
+                             condition="align")
+    ref = arm_cases.joint_reference(case, rm, scn.period)
+    return [arm_report.trial_metrics(case, tr, ref, env) for tr in trials]
+
+
+@pytest.mark.parametrize("case,law", LAW_CASES, ids=[f"{c}-{l}" for c, l in LAW_CASES])
+def test_every_arm_law_runs_in_the_controller_service(tmp_path, case, law):
+    """One trial of up to 2 s through CAN: every sample commanded and applied, no drive fault, and the arm where
+    the fast path puts it: tracking error (max |q - q_0|, or RMS |x - x_h| where a human pushes) within 1.5 x the
+    fast path's + 2 mrad / 2 mm (the rig adds CAN delay, the drives' current loops, the sensor's noise)."""
+    c = arm_cases.get(case)
+    scn = _scenario(tmp_path, case, [law], trials=1, trial_s=min(c.trial_s, 2.0))
+    rows, log, ex = _run(tmp_path, scn, law)
+    driver = next(comp for comp in ex.components if comp.name == "driver")
+    ctl = next(comp for comp in ex.components if comp.name == "controller")
+    assert ctl.done and ctl.steps == int(round(scn.arm.arm_case.trial_s / scn.period))
+    assert driver.rejected == 0 and driver.stale == 0 and driver.missed_cycles == 0
+    messages, _ = read_log(log)
+    events = [m.decode() for m in messages if "/events/" in m.topic]
+    assert not [e for e in events if e.code in ("emcy", "drive_fault", "non_finite_torque")], [e.text for e in events]
+    (row,) = rows
+    assert row.samples >= ctl.steps - 2
+    assert math.isfinite(row.rms_force)
+    (oracle,) = _fast_path(scn, law)
+    assert row.tracking_error <= 1.5 * oracle.tracking_error + 2e-3, (row.row(), oracle.row())
+
+
+def test_nn_learning_on_the_rig_learns_under_the_alignment_condition(tmp_path):
+    """Law 4 through CAN, 6 trials of the out-and-back move, no reset between them: the tracking error falls to
+    <= 0.5 of the first trial's (measured 0.00142 -> 0.00038 rad) and the RMS impedance error to <= 0.8
+    (0.039 -> 0.025 N m); each trial starts where the last one ended."""
+    scn = _scenario(tmp_path, "ch3-free-rig", ["nn_learning"], trials=6)
+    rows, log, _ = _run(tmp_path, scn, "nn_learning")
+    assert [r.trial for r in rows] == list(range(1, 7))
+    assert rows[-1].tracking_error <= 0.5 * rows[0].tracking_error, [r.row() for r in rows]
+    assert rows[-1].rms_w <= 0.8 * rows[0].rms_w, [r.row() for r in rows]
+    trials, _ = arm_report.trials_from_log(log, scn)
+    for prev, nxt in zip(trials, trials[1:]):
+        assert np.abs(nxt.q[0] - prev.q[-1]).max() < 1e-3   # alignment: no reset, one sample apart
+    starts = [m.decode() for m in read_log(log)[0] if m.topic == topics.key("arm", topics.TRIAL)]
+    assert all(s.condition == "align" for s in starts)
+
+
+def test_the_controller_measures_the_contact_force_through_the_handle_sensor(tmp_path):
+    """The constant 0.02 N m of §3.3 on each joint acts on the handle as J^-T tau_e; the controller's tau_e =
+    J^T (-R F_sensor) recovers it from the ATI readings (mean within 2e-3 N m, the sensor's noise ~4e-3)."""
+    scn = _scenario(tmp_path, "ch3-contact-rig", ["pd_position"], trials=1)
+    rows, log, _ = _run(tmp_path, scn, "pd_position")
+    messages, _ = read_log(log)
+    states = [m.decode() for m in messages if m.topic == topics.key("arm", topics.ARM_CONTROLLER)]
+    f = np.array([s.f for s in states[400:]])
+    np.testing.assert_allclose(f.mean(axis=0), [0.02, 0.02], atol=2e-3)
+    assert 1e-3 < f.std(axis=0).max() < 1e-2
+
+
+def test_zero_force_regulation_on_the_rig_brings_the_force_to_zero(tmp_path):
+    """Ch. 6 point-to-point through CAN: RMS f in the 10th second <= 5 % of the first's (measured 1.96 -> 0.024 N)."""
+    scn = _scenario(tmp_path, "ch6-p2p", ["zero_force_p2p"])
+    _, log, _ = _run(tmp_path, scn, "zero_force_p2p")
+    (tr,), _ = arm_report.trials_from_log(log, scn)
+    first = np.sqrt(np.mean(tr.f[tr.t < 1.0, 0] ** 2))
+    last = np.sqrt(np.mean(tr.f[tr.t >= 9.0, 0] ** 2))
+    assert last <= 0.05 * first, (first, last)
+
+
+def test_intention_estimation_on_the_rig_needs_a_fraction_of_the_baselines_force(tmp_path):
+    """Ch. 5 through CAN, 10 s of the circle: RMS |f| with intention estimation <= 0.25 x zero stiffness
+    (measured 0.014 vs 0.097 N over 30 s) and closer to the intended circle."""
+    rows = {}
+    for law in ("intention_impedance", "zero_stiffness"):
+        scn = _scenario(tmp_path, "ch5-circle-rig", [law], trial_s=10.0)
+        rows[law] = _run(tmp_path, scn, law)[0][0]
+    assert rows["intention_impedance"].rms_force <= 0.25 * rows["zero_stiffness"].rms_force, rows
+    assert rows["intention_impedance"].tracking_error < rows["zero_stiffness"].tracking_error, rows
+
+
+def test_arm_scenario_errors_name_the_key(tmp_path):
+    with pytest.raises(ScenarioError, match=r"\[arm\].*unknown arm case 'ch9'"):
+        _scenario(tmp_path, "ch9", ["nn_learning"])
+    with pytest.raises(ScenarioError, match="unknown law 'zero_force' for arm case ch3-free-rig"):
+        _scenario(tmp_path, "ch3-free-rig", ["zero_force"])
+    with pytest.raises(ScenarioError, match=r"not \[\[driver.axes\]\]"):
+        _scenario(tmp_path, "ch3-free-rig", ["nn_learning"], extra="[[driver.axes]]\nnode_id = 1")
+    path = tmp_path / "fast.toml"
+    path.write_text('[arm]\ncase = "ch3-free-rig"\n[control]\nperiod = 0.001\n')
+    with pytest.raises(ScenarioError, match="2 EPOS2 nodes and the ATI board needs 1033 us"):
+        load(path)
+
+
+def test_an_arm_scenario_has_no_human_process(tmp_path):
+    scn = _scenario(tmp_path, "ch6-p2p", ["zero_force_p2p"])
+    assert "human" not in services(scn) and {"sim", "controller", "driver", "recorder"} <= set(services(scn))
+    assert scn.driver.sensor == "arm_ft" and [a.mode for a in scn.driver.axes] == ["current", "current"]
+    assert scn.duration == pytest.approx(10.1)
