@@ -13,6 +13,10 @@
    second, against the SYNC rate), sensor-to-command latency p50/p99 (driver publishes the sensor set of a
    cycle -> driver receives the command answering it), SYNC period p50/p99, missed cycles, CAN bus load,
    and the peak RSS (VmHWM) of every process.
+5. The thesis's arms on the rig (rig/arm_cases.py; two EPOS2 nodes and the ATI board, 1.25 ms period):
+   deterministic executor speed as a multiple of real time per case, and the CPU time each component spends per
+   control period (the arm world's physics and drives, the driver, the arm controller) against the period:
+   the budget that decides whether the one-process-per-component rig executor keeps up in real time.
 """
 from __future__ import annotations
 
@@ -280,6 +284,56 @@ def ft_rates(seconds: float = 1.0) -> dict:
             "limit_nominal_hz": 1 / nominal, "turnaround_us": board.turnaround_ns / 1e3}
 
 
+ARM_BENCH = (("ch3-free-rig", "nn_learning"), ("ch2-free-rig", "learning_regressor"),
+             ("ch5-circle-rig", "intention_impedance"), ("ch6-p2p", "zero_force_p2p"))
+
+
+def arm_costs(seconds: float) -> list[dict]:
+    """Deterministic runs of the arm cases with each component's handlers timed (perf_counter around them)."""
+    from drivers.driver import Driver
+    from rig.experiment import run_deterministic
+    from rig.scenario import load
+    from services.arm_controller import ArmControllerService
+    from sim.arm_world import ArmWorld
+    spent = {}
+
+    def timed(cls, name, key):
+        fn = getattr(cls, name)
+
+        def wrapper(self, *a, **kw):
+            t = time.perf_counter()
+            try:
+                return fn(self, *a, **kw)
+            finally:
+                spent[key] = spent.get(key, 0.0) + time.perf_counter() - t
+        setattr(cls, name, wrapper)
+        return fn
+    originals = [(ArmWorld, "tick", timed(ArmWorld, "tick", "sim")),
+                 (ArmControllerService, "_try_step", timed(ArmControllerService, "_try_step", "controller")),
+                 (Driver, "_cycle_start", timed(Driver, "_cycle_start", "driver")),
+                 (Driver, "on_frame", timed(Driver, "on_frame", "driver"))]
+    rows = []
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            for case, law in ARM_BENCH:
+                path = Path(d) / f"{case}.toml"
+                path.write_text(f'rig_id = "arm"\n[arm]\ncase = "{case}"\ntrials = 1\ntrial_s = {seconds}\n'
+                                f'[control]\nperiod = 0.00125\n[controller]\nlaws = ["{law}"]\n')
+                scn = load(path)
+                spent.clear()
+                t = time.perf_counter()
+                ex = run_deterministic(scn, law, Path(d) / f"{case}.mcap")
+                wall = time.perf_counter() - t
+                driver = next(c for c in ex.components if c.name == "driver")
+                cycles = max(driver.cycle, 1)
+                rows.append(dict(case=case, law=law, speed=(scn.duration + 1.0) / wall,
+                                 per_cycle_us={k: v / cycles * 1e6 for k, v in spent.items()}, period_us=scn.period * 1e6))
+    finally:
+        for cls, name, fn in originals:
+            setattr(cls, name, fn)
+    return rows
+
+
 def main(quick: bool = False) -> int:
     print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
     speed = deterministic_speed(2.0 if quick else 6.0)
@@ -313,6 +367,12 @@ def main(quick: bool = False) -> int:
                 continue
             print(f"  rig executor, {label}: up to {row['rig_hz']:.0f} Hz ({row['rig_hz'] / r['limit_worst_hz']:.2f} of the "
                   f"worst-case limit); missed/cycles per rung: " + ", ".join(f"{hz:.0f} Hz {m}/{c}" for hz, m, c in row["rig_rungs"]))
+    for r in arm_costs(2.0 if quick else 6.0):
+        cost = r["per_cycle_us"]
+        total = sum(cost.values())
+        print(f"arm {r['case']} ({r['law']}): deterministic executor {r['speed']:.2f} x real time; CPU per "
+              f"{r['period_us']:.0f} us period: " + ", ".join(f"{k} {v:.0f} us" for k, v in cost.items()) +
+              f" (sum {total / r['period_us']:.2f} of the period)")
     for period in (0.001, 0.002):
         r = rig_run(period, 4.0 if quick else 10.0)
         print(f"rig executor, {r['period_ms']:.0f} ms period: commands applied {r['command_rate_hz']:.0f} Hz = "

@@ -197,8 +197,13 @@ def cmd_bench(args) -> int:
 def cmd_studies(args) -> int:
     from rig import studies
     names = [n for n in (args.only or "").split(",") if n]
+    args.out = args.out or ("figures/rig" if args.rig else "figures")
     try:
-        claims = studies.run(names, Path(args.out))
+        if args.rig:
+            from rig import rig_studies
+            claims = rig_studies.run(Path(args.out), names)
+        else:
+            claims = studies.run(names, Path(args.out))
     except ValueError as exc:
         raise RigError(str(exc)) from None
     print(studies.HEADER)
@@ -254,8 +259,10 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--out")
     e.set_defaults(fn=cmd_eds)
     st = sub.add_parser("studies", help="the thesis's simulation studies (ch. 2-6): figures and a claims table")
-    st.add_argument("--only", help="comma-separated subset of ch2,ch3,ch4,ch5,ch6")
-    st.add_argument("--out", default="figures")
+    st.add_argument("--only", help="comma-separated subset of ch2,ch3,ch4,ch5,ch6 (with --rig: of the rig cases)")
+    st.add_argument("--rig", action="store_true", help="the arm cases through the whole rig (deterministic executor): "
+                    "CAN, EPOS2 drives, the handle's F/T sensor, the driver and the arm controller service")
+    st.add_argument("--out", default=None, help="figures and table.md (default figures, with --rig figures/rig)")
     st.set_defaults(fn=cmd_studies)
     b = sub.add_parser("bench", help="benchmarks: executor speed, control rate, latency, memory")
     b.add_argument("--quick", action="store_true")

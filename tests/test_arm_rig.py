@@ -147,3 +147,15 @@ def test_an_arm_scenario_has_no_human_process(tmp_path):
     assert "human" not in services(scn) and {"sim", "controller", "driver", "recorder"} <= set(services(scn))
     assert scn.driver.sensor == "arm_ft" and [a.mode for a in scn.driver.axes] == ["current", "current"]
     assert scn.duration == pytest.approx(10.1)
+
+
+def test_rig_studies_command_writes_its_table_and_figure(tmp_path):
+    """`rig studies --rig --only ch6-nn`: the NN law (6.24) through the rig against (6.8) on the same case."""
+    from rig import rig_studies
+    claims = rig_studies.run(tmp_path, ["ch6-nn"])
+    (claim,) = claims
+    assert claim.holds, claim.measured
+    assert (tmp_path / "ch6-nn.png").stat().st_size > 10_000
+    assert "zero_force_nn (6.24)" in (tmp_path / "table.md").read_text()
+    with pytest.raises(ValueError, match="unknown rig case ch9"):
+        rig_studies.run(None, ["ch9"])
