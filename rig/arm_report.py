@@ -17,6 +17,7 @@ from control import learning as L
 from control import model as cm
 from rig import arm_cases, topics
 from rig.mcaplog import read_log
+from sim import fast
 
 
 @dataclass
@@ -38,20 +39,9 @@ class TrialMetrics:
         return f"{'trial':>5} {'samples':>7} {'RMS |f|':>10} {'peak |w|':>9} {'RMS |w|':>9} {err:>12}"
 
 
-@dataclass
-class ArmTrial:
-    """One trial's ground truth on the control samples."""
-    k: int
-    t: np.ndarray
-    q: np.ndarray
-    v: np.ndarray
-    a: np.ndarray
-    x: np.ndarray
-    f: np.ndarray
-
-
-def trials_from_log(log: Path, scn) -> tuple[list[ArmTrial], bool]:
-    """The trials of an arm run, from its TrialStart and ArmTruth messages; the flag says the log was truncated."""
+def trials_from_log(log: Path, scn) -> tuple[list[fast.Trial], bool]:
+    """The trials of an arm run as the fast path's Trial (ground truth on the control samples; f_meas = f), from
+    its TrialStart and ArmTruth messages; the flag says the log was truncated."""
     messages, truncated = read_log(log)
     k_trial = topics.key(scn.rig_id, topics.TRIAL)
     k_truth = topics.key(scn.rig_id, topics.ARM_TRUTH, arm="arm")
@@ -72,16 +62,16 @@ def trials_from_log(log: Path, scn) -> tuple[list[ArmTrial], bool]:
         idx = idx[np.abs(stamps[idx] - want) <= period * 1e9 / 2]
         if len(idx) < 2:
             continue
-        q = np.array([truth[i].q for i in idx])
-        v = np.array([truth[i].v for i in idx])
+        q, v, x, f = (np.array([getattr(truth[i], name) for i in idx]) for name in ("q", "v", "x", "f"))
         a = np.vstack([np.diff(v, axis=0) / period, np.zeros((1, v.shape[1]))])
-        out.append(ArmTrial(st.trial, np.arange(len(idx)) * period, q, v, a,
-                            np.array([truth[i].x for i in idx]), np.array([truth[i].f for i in idx])))
+        tau = np.array([truth[i].tau_motor for i in idx])
+        out.append(fast.Trial(st.trial, np.arange(len(idx)) * period, q, v, a, x, np.gradient(x, period, axis=0),
+                              tau, f, f))
     return out, truncated
 
 
 def trial_metrics(case: arm_cases.ArmCase, tr, ref, env) -> TrialMetrics:
-    """The metrics of one trial (anything with k, t, q, v, a, x, f: an ArmTrial or a fast-path sim.fast.Trial);
+    """The metrics of one trial (a sim.fast.Trial, from the fast path or from a rig log);
     ref: arm_cases.joint_reference of the case (None for the human cases)."""
     n = len(tr.t)
     rms_f = float(math.sqrt(np.mean(np.sum(tr.f ** 2, axis=1))))
