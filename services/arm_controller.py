@@ -13,7 +13,9 @@ joint-space laws (ch. 2-4).
 Trials: trial k has round(T / period) samples; at its end the law's `end_trial` runs and trial k+1 starts at the
 next sample where the arm is (the alignment condition, Remark 11); `TrialStart` on experiment/trial announces each
 (the simulated environment takes its time from it). After the last trial the service commands zero torque once
-and stops, so the driver takes its safe state on its command timeout with the arm at rest.
+and stops, so the driver takes its safe state on its command timeout with the arm at rest. A joint state flagged
+FLAG_SAFE_STATE (a drive fault, a lost node, ...) ends the experiment there: no trial starts or resumes on a
+driver in its safe state.
 """
 from __future__ import annotations
 
@@ -116,6 +118,7 @@ class ArmControllerService(Component):
         self.k = 0
         self.i = 0
         self.done = False
+        self.aborted: str | None = None
         self.steps = 0
         self._states: dict[str, object] = {}
         self._wrench = None
@@ -146,6 +149,12 @@ class ArmControllerService(Component):
         if any(s is None or s.stamp_ns != wr.stamp_ns for s in states):
             return
         self._last_stamp = wr.stamp_ns
+        if any(st.flags & msgs.FLAG_SAFE_STATE for st in states):
+            if self.k:   # a trial cut by the driver's safe state breaks the alignment condition: end the experiment
+                self.done = True
+                self.aborted = f"the driver took its safe state in trial {self.k} at t = {self.i * self.period_s:.3f} s"
+                self.ctx.event(2, "experiment_aborted", f"{self.law.name}: {self.aborted}; no further commands")
+            return
         self._step(wr.stamp_ns, states, wr)
 
     def _start_trial(self, stamp_ns: int):

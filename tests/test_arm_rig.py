@@ -159,3 +159,25 @@ def test_rig_studies_command_writes_its_table_and_figure(tmp_path):
     assert "zero_force_nn (6.24)" in (tmp_path / "table.md").read_text()
     with pytest.raises(ValueError, match="unknown rig case ch9"):
         rig_studies.run(None, ["ch9"])
+
+
+def test_a_drive_fault_mid_trial_ends_the_arm_experiment(tmp_path):
+    """An overcurrent on joint 2's EPOS2 in trial 1: the driver quick-stops both axes, the controller sees the
+    safe-state flag, ends the experiment with an event naming the trial and sends nothing after it."""
+    from rig.experiment import build
+    from rig.runtime import DeterministicExecutor
+    scn = _scenario(tmp_path, "ch3-free-rig", ["nn_learning"], trials=3)
+    ex = DeterministicExecutor("arm", seed=1)
+    world, ctl, driver = (build(scn, n, "nn_learning") for n in ("sim", "controller", "driver"))
+    ex.add(world, ctl, driver)
+    commands, events = [], []
+    ex.subscribe("nancy/arm/command/*", lambda k, m: commands.append(ex.now_ns()))
+    ex.subscribe("nancy/arm/events/**", lambda k, m: events.append((ex.now_ns(), m)))
+    ex.call_at(1_500_000_000, world.drives[1].overcurrent)
+    ex.run(3_000_000_000)
+    assert ctl.aborted and "trial 1" in ctl.aborted and ctl.k == 1
+    (t_abort, ev), = [(t, e) for t, e in events if e.code == "experiment_aborted"]
+    assert ev.level == 2 and ev.source == "controller"
+    assert 1.5e9 < t_abort < 1.52e9
+    assert max(commands) <= t_abort
+    assert driver.state in ("safe", "recovering", "ready") and driver.safe_reason
