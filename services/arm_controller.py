@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pinocchio as pin
 
 from control import model as cm
 from drivers.epos2 import CMD_TORQUE
@@ -60,15 +61,13 @@ class VelocityObserver:
     def __init__(self, rm: cm.RobotModel, w: float = 30.0):
         if w <= 0:
             raise ValueError(f"velocity observer: bandwidth {w} rad/s must be positive")
-        import pinocchio as pin
-        self._aba = pin.aba
         self.rm, self.d, self.w = rm, rm.data(), w
         self.q = None
 
     def step(self, q, v, tau, tau_e, dt: float) -> np.ndarray:
         if self.q is None:
             self.q, self.v = np.array(q, float), np.array(v, float)
-        a = self._aba(self.rm.pin_model, self.d, self.q, self.v, np.asarray(tau, float) - tau_e)
+        a = pin.aba(self.rm.pin_model, self.d, self.q, self.v, np.asarray(tau, float) - tau_e)
         err = q - self.q
         self.q = self.q + dt * (self.v + 2.0 * self.w * err)
         self.v = self.v + dt * (np.asarray(a) + self.w * self.w * err)

@@ -36,7 +36,7 @@ class ArmWorld(Component):
         self.sim = ArmSim(plant, dt=drive.physics_dt)
         if self.sim.nv != len(joints):
             raise ValueError(f"arm world: plant {plant} has {self.sim.nv} joints, the scenario names {len(joints)}")
-        if self.sim._task is None:
+        if not self.sim.planar:
             raise ValueError(f"arm world: the handle's F/T sensor measures a planar arm's environment; {plant} "
                              f"is not planar (run it on the fast path: rig studies)")
         self.sim.model.dof_armature[:] += drive.armature
@@ -87,7 +87,7 @@ class ArmWorld(Component):
         else:
             f = np.asarray(env.force(t_env, q, v, sim.qacc, x, x_dot), float)
         # a joint-space tau_e as the handle force f with J^T f = tau_e (sim.ee() filled the Jacobian)
-        f_task = np.linalg.solve(sim._jp[list(sim._task)].T, f) if env.space == "joint" else f
+        f_task = np.linalg.solve(sim.task_jacobian().T, f) if env.space == "joint" else f
         sim.step(tau, f_env=-f_task)
         self._wrench = sim.sensor_wrench()
         self.steps += 1

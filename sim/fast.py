@@ -85,6 +85,14 @@ class ArmSim:
             return p[list(self._task)], pv[list(self._task)]
         return p, pv
 
+    @property
+    def planar(self) -> bool:
+        return self._task is not None
+
+    def task_jacobian(self) -> np.ndarray:
+        """The handle's translational Jacobian in the task rows, as of the last `ee()`."""
+        return self._jp[list(self._task)] if self._task is not None else self._jp.copy()
+
     def sensor_wrench(self) -> np.ndarray:
         """The wrench the handle applies to its F/T sensor in the sensor frame (ATI convention: minus MuJoCo's
         parent-on-child reading), as of the last step."""
