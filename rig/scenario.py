@@ -135,8 +135,7 @@ def load(path: Path | str) -> Scenario:
         except (KeyError, TypeError) as exc:
             raise ScenarioError(f"{path}: [arm.drive] {exc.args[0] if exc.args else exc}") from None
     try:
-        default_duration = 10.0 if arm is None else arm.arm_case.trials * arm.arm_case.trial_s + 0.1
-        duration = float(raw.get("duration", default_duration))
+        duration = float(raw.get("duration", 10.0))
         seed = int(raw.get("seed", 0))
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"{path}: duration/seed must be numbers ({exc})") from None
@@ -205,6 +204,9 @@ def load(path: Path | str) -> Scenario:
         check_bus_load(drv_cfg)
     except ValueError as exc:
         raise ScenarioError(f"{path}: {exc}") from None
+    if arm is not None and "duration" not in raw:
+        # every trial, after the F/T bias the driver takes before it is ready (counted from the first joint state)
+        duration = arm.arm_case.trials * arm.arm_case.trial_s + (ft.bias_samples * period if ft.bias_at_start else 0) + 0.1
     rec = raw.get("recorder", {})
     return Scenario(name=str(raw.get("name", path.stem)), path=path, duration=duration, seed=seed,
                     rig_id=str(raw.get("rig_id", "wrist")), laws=laws, law_params=law_params, plant=plant,

@@ -146,7 +146,7 @@ def test_an_arm_scenario_has_no_human_process(tmp_path):
     scn = _scenario(tmp_path, "ch6-p2p", ["zero_force_p2p"])
     assert "human" not in services(scn) and {"sim", "controller", "driver", "recorder"} <= set(services(scn))
     assert scn.driver.sensor == "arm_ft" and [a.mode for a in scn.driver.axes] == ["current", "current"]
-    assert scn.duration == pytest.approx(10.1)
+    assert scn.duration == pytest.approx(10.0 + 200 * 0.00125 + 0.1)  # the trial after the F/T bias
 
 
 def test_rig_studies_command_writes_its_table_and_figure(tmp_path):
