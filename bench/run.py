@@ -285,7 +285,7 @@ def ft_rates(seconds: float = 1.0) -> dict:
 
 
 ARM_BENCH = (("ch3-free-rig", "nn_learning"), ("ch2-free-rig", "learning_regressor"),
-             ("ch5-circle-rig", "intention_impedance"), ("ch6-p2p", "zero_force_p2p"))
+             ("ch5-circle-rig", "intention_impedance"), ("ch6-p2p-rig", "zero_force_p2p"))
 
 
 def arm_costs(seconds: float) -> list[dict]:

@@ -54,6 +54,9 @@ class PositionBasedArm:
         self.lam, self.k_d, self.gamma = lam, k_d, gamma
         self.name = name or "position_based_" + "_".join(getattr(law, "name", "law") for law in outer.values())
         self.theta = np.zeros(rm.n_params)
+        self.dead_zone = 0.0   # rad/s: the adaptation sees ||s|| less this (0: Slotine and Li's law as it is)
+        self.desired_regressor = False  # Y on q_d, q_d', q_d'' (Sadegh and Horowitz's desired compensation)
+        self.leakage = 0.0     # 1/s: sigma-modification theta' = -Gamma Y^T s - leakage theta (0: none)
         self.log = {}
 
     @property
@@ -92,9 +95,18 @@ class PositionBasedArm:
         v_r = dq_d - self.lam * e
         a_r = ddq_d - self.lam * (obs.v - dq_d)
         s = obs.v - v_r
-        Y = cm.slotine_li_regressor(self.rm, self.d, obs.q, obs.v, v_r, a_r)
+        if self.desired_regressor:
+            # the measured q' enters Y through q_r'' = q_d'' - Lambda (q' - q_d') and s alike: their noise is
+            # correlated, Y^T s has a bias ~ Lambda |n|^2 and theta drifts; on the desired trajectory it has none
+            Y = cm.slotine_li_regressor(self.rm, self.d, q_d, dq_d, dq_d, ddq_d)
+        else:
+            Y = cm.slotine_li_regressor(self.rm, self.d, obs.q, obs.v, v_r, a_r)
         tau = Y @ self.theta - self.k_d * s
-        self.theta -= self.gamma * (Y.T @ s) * self.dt
+        # with dead_zone > 0 the dead-zone modification: measured velocities make s noisy and theta drifts
+        # (on the rig: ||theta|| 0.04 -> 4.8 in 16 s, demanding 33 N m)
+        ns = float(np.linalg.norm(s))
+        s_l = s * (max(0.0, 1.0 - self.dead_zone / ns) if ns > 0 else 0.0)
+        self.theta -= (self.gamma * (Y.T @ s_l) + self.leakage * self.theta) * self.dt
         first = next(iter(outs.values()), None)
         self.log = {"x_d": x_d.copy(), "e_1": (x_d - obs.x).copy(), "q_err": e,
                     "theta_norm": float(np.linalg.norm(self.theta)),

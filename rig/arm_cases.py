@@ -16,6 +16,7 @@ Rig variants (name ends in "-rig") differ from the fast path's cases where the r
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -63,6 +64,12 @@ CH4_PLANAR_M_E = 1e-4
 # as RIG_LEARNING for (4.26)-(4.28), and the layer of k_hat sgn(y) widened with k_hat (its slope stays within a
 # quarter of the one-sample bound: with a sample of delay the fixed layer chattered at 1 N m by trial 3)
 RIG_IMPEDANCE_LEARNING = dict(sign_eps=0.2, dead_zone=0.02, layer_mu=0.25)
+# The position-based inner loop of ch. 6 (Slotine and Li, §6.4) on measured signals: q' enters both Y (through
+# q_r'') and s, so Y^T s carries a bias ~ Lambda |noise|^2 and theta drifted (||theta|| 0.04 -> 30 in 1.5 s with the
+# observer; 0.04 -> 4.8 in 16 s with a 100 Hz velocity filter; the drives clamped 92 % of the commands). The
+# regressor on the desired trajectory (Sadegh and Horowitz) and a leakage of 2 1/s (sigma-modification):
+# ||theta|| <= 0.03, no command limited, RMS f per period 3.28, 1.75, 0.94, 0.51, 0.27 N.
+RIG_INNER_LOOP = dict(desired_regressor=True, leakage=2.0)
 # Ch. 2's lighter arm (M_min 3.1e-3 kg m^2 with the rotors) with a sample of command delay: at mu = 0.5 of the
 # one-sample bound law 1 diverges by trial 2 (w 0.15 -> 50 N m); mu = 0.1 learns (tracking 0.95 -> 0.4 mrad).
 RIG_LEARNING_CH2 = dict(RIG_LEARNING, mu=0.1)
@@ -139,6 +146,10 @@ CASES = {c.name: c for c in (
     ArmCase("ch6-nn", "6", "planar2_ch6", ("zero_force_nn", "zero_force_p2p"), _limb_ch6(_periodic_x_h), 4.0, 1,
             description="§6.4: one period of x_h as the non-periodic case, NN (6.24)"),
 )}
+# ch. 6 on the rig: the same cases with the inner loop made robust to measured signals (RIG_INNER_LOOP)
+for _name in ("ch6-p2p", "ch6-periodic", "ch6-nn"):
+    CASES[_name + "-rig"] = dataclasses.replace(CASES[_name], name=_name + "-rig", tuning=RIG_INNER_LOOP,
+                                                description=CASES[_name].description + ", on the rig")
 
 ARM_LAWS = ("learning_regressor", "learning_bound", "high_gain", "nn_learning", "intention_impedance",
             "zero_stiffness", "zero_force_p2p", "zero_force_periodic", "zero_force_nn", "pd_position",

@@ -21,9 +21,9 @@ RIG_RUNS = (("ch2-free-rig", ("learning_regressor", "learning_bound", "high_gain
             ("ch3-contact-rig", ("nn_learning",), 10),
             ("ch4-planar-rig", ("impedance_learning",), 6),
             ("ch5-circle-rig", ("intention_impedance", "zero_stiffness"), 1),
-            ("ch6-p2p", ("zero_force_p2p",), 1),
-            ("ch6-periodic", ("zero_force_periodic", "zero_force_p2p"), 1),
-            ("ch6-nn", ("zero_force_nn", "zero_force_p2p"), 1))
+            ("ch6-p2p-rig", ("zero_force_p2p",), 1),
+            ("ch6-periodic-rig", ("zero_force_periodic", "zero_force_p2p"), 1),
+            ("ch6-nn-rig", ("zero_force_nn", "zero_force_p2p"), 1))
 LEARNING = {"learning_regressor", "learning_bound", "nn_learning", "impedance_learning"}
 
 
@@ -84,11 +84,11 @@ def run_case(case: str, laws, trials: int, out: Path | None, work: Path) -> list
             claims.append(Claim(c.chapter, law, case, "the cost decreases over iterations (C = [50, 0, 1])",
                                 f"mean cost {cost[0]:.3f} -> {cost[-1]:.3f}; max |q - q0| {first.tracking_error:.4f} -> "
                                 f"{last.tracking_error:.4f} rad", cost[-1] < cost[0]))
-        elif case == "ch6-p2p":
+        elif case == "ch6-p2p-rig":
             f0, f1 = _window_rms(logs[law], scn, 0.0, 1.0), _window_rms(logs[law], scn, c.trial_s - 1.0, c.trial_s)
             claims.append(Claim("6", law, case, "the force goes to zero",
                                 f"RMS f {f0:.3f} N (first s) -> {f1:.4f} N (last s)", f1 < 0.05 * f0))
-    if case == "ch6-periodic":
+    if case == "ch6-periodic-rig":
         per = [_window_rms(logs["zero_force_periodic"], scn, 4.0 * j, 4.0 * j + 4.0) for j in range(5)]
         res = [_window_rms(logs["zero_force_p2p"], scn, 4.0 * j, 4.0 * j + 4.0) for j in (0, 4)]
         claims += [Claim("6", "zero_force_periodic (6.14)", case, "the force falls period after period",
@@ -96,7 +96,7 @@ def run_case(case: str, laws, trials: int, out: Path | None, work: Path) -> list
                          all(b < a for a, b in zip(per, per[1:])) and per[-1] < 0.2 * per[0]),
                    Claim("6", "zero_force_p2p (6.8)", case, "a residual force remains",
                          f"RMS f {res[0]:.3f} N (first period) -> {res[1]:.3f} N (fifth)", res[1] > 0.5 * res[0])]
-    if case == "ch6-nn":
+    if case == "ch6-nn-rig":
         nn, p2p = (_window_rms(logs[law], scn, 0.0, c.trial_s) for law in ("zero_force_nn", "zero_force_p2p"))
         claims.append(Claim("6", "zero_force_nn (6.24)", case, "follows x_h with small force",
                             f"RMS f {nn:.3f} N vs {p2p:.3f} N with (6.8)", nn < 0.5 * p2p))

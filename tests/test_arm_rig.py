@@ -36,7 +36,8 @@ def _run(tmp_path, scn, law):
 LAW_CASES = [("ch2-free-rig", "learning_regressor"), ("ch2-free-rig", "learning_bound"), ("ch2-free-rig", "high_gain"),
              ("ch2-free-rig", "pd_position"), ("ch3-contact-rig", "nn_learning"), ("ch4-planar-rig", "impedance_learning"),
              ("ch5-circle-rig", "intention_impedance"), ("ch5-circle-rig", "zero_stiffness"),
-             ("ch6-p2p", "zero_force_p2p"), ("ch6-periodic", "zero_force_periodic"), ("ch6-nn", "zero_force_nn")]
+             ("ch6-p2p-rig", "zero_force_p2p"), ("ch6-periodic-rig", "zero_force_periodic"),
+             ("ch6-nn-rig", "zero_force_nn")]
 
 
 def test_every_arm_law_has_a_rig_case():
@@ -110,7 +111,7 @@ def test_the_controller_measures_the_contact_force_through_the_handle_sensor(tmp
 
 def test_zero_force_regulation_on_the_rig_brings_the_force_to_zero(tmp_path):
     """Ch. 6 point-to-point through CAN: RMS f in the 10th second <= 5 % of the first's (measured 1.96 -> 0.024 N)."""
-    scn = _scenario(tmp_path, "ch6-p2p", ["zero_force_p2p"])
+    scn = _scenario(tmp_path, "ch6-p2p-rig", ["zero_force_p2p"])
     _, log, _ = _run(tmp_path, scn, "zero_force_p2p")
     (tr,), _ = arm_report.trials_from_log(log, scn)
     first = np.sqrt(np.mean(tr.f[tr.t < 1.0, 0] ** 2))
@@ -143,7 +144,7 @@ def test_arm_scenario_errors_name_the_key(tmp_path):
 
 
 def test_an_arm_scenario_has_no_human_process(tmp_path):
-    scn = _scenario(tmp_path, "ch6-p2p", ["zero_force_p2p"])
+    scn = _scenario(tmp_path, "ch6-p2p-rig", ["zero_force_p2p"])
     assert "human" not in services(scn) and {"sim", "controller", "driver", "recorder"} <= set(services(scn))
     assert scn.driver.sensor == "arm_ft" and [a.mode for a in scn.driver.axes] == ["current", "current"]
     assert scn.duration == pytest.approx(10.0 + 200 * 0.00125 + 0.1)  # the trial after the F/T bias
@@ -152,10 +153,10 @@ def test_an_arm_scenario_has_no_human_process(tmp_path):
 def test_rig_studies_command_writes_its_table_and_figure(tmp_path):
     """`rig studies --rig --only ch6-nn`: the NN law (6.24) through the rig against (6.8) on the same case."""
     from rig import rig_studies
-    claims = rig_studies.run(tmp_path, ["ch6-nn"])
+    claims = rig_studies.run(tmp_path, ["ch6-nn-rig"])
     (claim,) = claims
     assert claim.holds, claim.measured
-    assert (tmp_path / "ch6-nn.png").stat().st_size > 10_000
+    assert (tmp_path / "ch6-nn-rig.png").stat().st_size > 10_000
     assert "zero_force_nn (6.24)" in (tmp_path / "table.md").read_text()
     with pytest.raises(ValueError, match="unknown rig case ch9"):
         rig_studies.run(None, ["ch9"])
