@@ -113,6 +113,7 @@ class _IterativeImpedanceLaw:
         self.m_min, self.mu = m_min, mu  # the sampled-data cap of rate_scale / sgn (None: off)
         self.dead_zone = 0.0             # rad/s: see learn_next
         self.q_filter_hz = 0.0           # Hz: see end_trial
+        self.alignment = False           # trials follow one another without a reset: see start_trial
 
     def rate_scale(self, loop_gain: float) -> float:
         """Scale for the learning rates where the sampled loop needs it. One sample after the torque, z_bar moves
@@ -156,11 +157,15 @@ class _IterativeImpedanceLaw:
         self._pending = update
 
     def start_trial(self, k: int, n_steps: int, dt: float) -> None:
+        """Under the alignment condition (`alignment`, set by the runner) the impedance-error filter tau_l carries
+        over from the last trial, as z_bar^k(0) = z_bar^{k-1}(t_f) in the proof of Lemma 1 needs; a reset would
+        make z_bar jump by tau_l at every trial start (on the rig in contact: peak w 0.17 -> 5 N m by trial 3)."""
         self._pending = None
         if n_steps > len(self.ref.q):
             raise ValueError(f"{self.name}: the trial has {n_steps} samples but the rest trajectory only {len(self.ref.q)}")
         self.k, self.dt = k, dt
-        self.err.reset()
+        if not self.alignment or k == 1:
+            self.err.reset()
         self._allocate(n_steps)
 
     def _allocate(self, n_steps: int) -> None:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from rig import arm_cases, arm_report
 from rig.studies import HEADER, Claim
+from sim import fast
 
 # (case, laws run, trials): the learning laws over their trials, the baselines over one
 RIG_RUNS = (("ch2-free-rig", ("learning_regressor", "learning_bound", "high_gain", "pd_position"), 10),
@@ -70,7 +71,14 @@ def run_case(case: str, laws, trials: int, out: Path | None, work: Path) -> list
     claims = []
     for law, r in rows.items():
         first, last = r[0], r[-1]
-        if c.chapter in ("2", "3") and law in LEARNING:
+        if c.chapter in ("2", "3") and law in LEARNING and isinstance(c.environment(), fast.ConstantForce):
+            # in contact the arm is meant to leave q_0 (the impedance complies): the learning's measure is w alone
+            ok = last.peak_w < first.peak_w and last.rms_w <= 0.8 * first.rms_w
+            claims.append(Claim(c.chapter, law, case, f"w shrinks over {len(r)} trials under the alignment condition "
+                                f"(peak falls, RMS to <= 0.8)",
+                                f"peak |w| {first.peak_w:.4f} -> {last.peak_w:.4f}, RMS |w| {first.rms_w:.4f} -> "
+                                f"{last.rms_w:.4f} N m; max |q - q0| {last.tracking_error * 1e3:.2f} mrad", ok))
+        elif c.chapter in ("2", "3") and law in LEARNING:
             ok = last.tracking_error <= 0.5 * first.tracking_error and last.rms_w < first.rms_w
             claims.append(Claim(c.chapter, law, case, f"learning under the alignment condition: tracking error and "
                                 f"RMS w fall over {len(r)} trials",

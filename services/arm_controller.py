@@ -101,6 +101,8 @@ class ArmControllerService(Component):
         self.rm = cm.with_armature(cm.load(case.plant), armature)
         self.d = self.rm.data()
         self.law = arm_cases.build_law(case, law, self.rm, period_s)
+        if hasattr(self.law, "alignment"):
+            self.law.alignment = True   # trial after trial without a reset (Remark 11)
         self.joints = list(joints)
         if len(self.joints) != self.rm.nv:
             raise ValueError(f"arm controller: {case.plant} has {self.rm.nv} joints, the scenario names {len(self.joints)}")

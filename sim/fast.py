@@ -198,6 +198,8 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
     if duration <= 0 or trials < 1:
         raise ValueError(f"need duration > 0 and trials >= 1 (got {duration}, {trials})")
     rng = np.random.default_rng(seed)
+    if hasattr(law, "alignment"):
+        law.alignment = condition == "align"
     n = int(round(duration / sim.dt))
     nv = sim.nv
     out: list[Trial] = []
