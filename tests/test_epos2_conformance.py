@@ -302,6 +302,9 @@ def test_state_machine_statusword_at_each_step(bench):
     b.cw(0x0F)
     assert b.sw() & m == 0x0137  # transition 16
     b.cw(0x07)
+    # disable operation with 0x605C = 1 (the default) slows down first and switches at the end of the ramp, one
+    # control tick at rest: the SDO read right after the write may land in the same tick
+    assert b.wait(lambda: b.epos.state == E.SW_SWITCHED_ON, 0.02)
     assert b.sw() & m == 0x0123  # disable operation
     b.cw(0x00)
     assert b.sw() & m == 0x0140  # disable voltage
