@@ -1,5 +1,7 @@
 # The rig executor's processes (the same commands as rig/launcher.py: tests/test_compose.py checks it).
-# `docker compose up` brings up the Nancy wrist rig with zero-force regulation; logs land in ./logs.
+# `docker compose up` brings up the Nancy wrist rig with zero-force regulation; logs land in ./logs. Another
+# scenario and law: RIG_SCENARIO=scenarios/arm_ch6_zero_force.toml RIG_LAW=zero_force_p2p docker compose up
+# (an arm scenario's human service has nothing to do: its limb is physics in sim).
 # For a real CAN bus, give sim no role (remove it) and point [bus] at socketcan/can0 with network_mode: host.
 x-rig: &rig
   build: .
@@ -19,20 +21,20 @@ services:
     build: .
     image: nancy-rig:latest
     depends_on: [zenoh]
-    command: ["service", "canbus", "--scenario", "scenarios/wrist_point_to_point.toml", "--law", "zero_force", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536", "--listen", "0.0.0.0:29536"]
+    command: ["service", "canbus", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536", "--listen", "0.0.0.0:29536"]
   recorder:
     <<: *rig
-    command: ["service", "recorder", "--scenario", "scenarios/wrist_point_to_point.toml", "--law", "zero_force", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
+    command: ["service", "recorder", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
   sim:
     <<: *rig
-    command: ["service", "sim", "--scenario", "scenarios/wrist_point_to_point.toml", "--law", "zero_force", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
+    command: ["service", "sim", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
   controller:
     <<: *rig
-    command: ["service", "controller", "--scenario", "scenarios/wrist_point_to_point.toml", "--law", "zero_force", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
+    command: ["service", "controller", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
   human:
     <<: *rig
-    command: ["service", "human", "--scenario", "scenarios/wrist_point_to_point.toml", "--law", "zero_force", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
+    command: ["service", "human", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
   driver:
     <<: *rig
     depends_on: [zenoh, canbus, sim, controller, recorder]
-    command: ["service", "driver", "--scenario", "scenarios/wrist_point_to_point.toml", "--law", "zero_force", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
+    command: ["service", "driver", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]

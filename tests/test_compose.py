@@ -7,6 +7,12 @@ from rig import launcher
 from tests.conftest import ROOT
 
 
+def _interpolate(text: str) -> str:
+    """${VAR:-default} -> default (the variables unset), the only form the compose file uses."""
+    import re
+    return re.sub(r"\$\{[A-Z_]+:-([^}]*)\}", r"\1", text)
+
+
 def test_compose_services_match_the_launcher():
     compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
     services = compose["services"]
@@ -16,6 +22,7 @@ def test_compose_services_match_the_launcher():
     for name in rig_services:
         cmd = services[name]["command"]
         argv = shlex.split(cmd) if isinstance(cmd, str) else list(cmd)
+        argv = [_interpolate(a) for a in argv]   # as compose does with the variables unset
         want = launcher.service_argv(name, "scenarios/wrist_point_to_point.toml", "zero_force", "logs/compose.mcap",
                                      zenoh="tcp/zenoh:7447", can_channel="canbus:29536",
                                      listen="0.0.0.0:29536" if name == "canbus" else None,
