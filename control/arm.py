@@ -14,8 +14,6 @@ of e and f, which we convert here.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from control import model as cm

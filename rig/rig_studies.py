@@ -12,7 +12,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from rig import arm_cases, arm_report
+from rig import arm_report
 from rig.studies import HEADER, Claim
 from sim import fast
 
