@@ -52,7 +52,6 @@ class PositionBasedArm:
         self.lam, self.k_d, self.gamma = lam, k_d, gamma
         self.name = name or "position_based_" + "_".join(getattr(law, "name", "law") for law in outer.values())
         self.theta = np.zeros(rm.n_params)
-        self.dead_zone = 0.0   # rad/s: the adaptation sees ||s|| less this (0: Slotine and Li's law as it is)
         self.desired_regressor = False  # Y on q_d, q_d', q_d'' (Sadegh and Horowitz's desired compensation)
         self.leakage = 0.0     # 1/s: sigma-modification theta' = -Gamma Y^T s - leakage theta (0: none)
         self.log = {}
@@ -100,11 +99,7 @@ class PositionBasedArm:
         else:
             Y = cm.slotine_li_regressor(self.rm, self.d, obs.q, obs.v, v_r, a_r)
         tau = Y @ self.theta - self.k_d * s
-        # with dead_zone > 0 the dead-zone modification: measured velocities make s noisy and theta drifts
-        # (on the rig: ||theta|| 0.04 -> 4.8 in 16 s, demanding 33 N m)
-        ns = float(np.linalg.norm(s))
-        s_l = s * (max(0.0, 1.0 - self.dead_zone / ns) if ns > 0 else 0.0)
-        self.theta -= (self.gamma * (Y.T @ s_l) + self.leakage * self.theta) * self.dt
+        self.theta -= (self.gamma * (Y.T @ s) + self.leakage * self.theta) * self.dt
         first = next(iter(outs.values()), None)
         self.log = {"x_d": x_d.copy(), "e_1": (x_d - obs.x).copy(), "q_err": e,
                     "theta_norm": float(np.linalg.norm(self.theta)),
@@ -132,7 +127,6 @@ class AdaptiveImpedanceArm:
         self.k_f = 1.0 / m_x
         self.k_x, self.b = k_x, b
         self.alpha, self.nodes, self.rbf_center, self.rbf_width = alpha, nodes, rbf_center, rbf_width
-        self.dead_zone = 0.0   # m/s: the k_j update (5.14) sees ||z|| less this (0: the thesis's law)
         self.sigma_min = 0.0   # floor of sigma_j (0: the thesis's 1/(t + 10)^2, which makes the term a sgn(z) in time)
         self.log = {}
 
@@ -180,10 +174,7 @@ class AdaptiveImpedanceArm:
         nz = float(np.linalg.norm(z))
         robust = sum(self.k_hat[j] * phi[j] ** 2 / (phi[j] * nz + sigma) for j in range(3)) * z
         u = -self.k_x * z - robust + f
-        # (5.14); with dead_zone > 0 the dead-zone modification (Ioannou and Sun §8.5): k_j' >= 0 rectifies the
-        # noise in a measured z, so k_j would grow and the robust term chatter (on the rig: |tau| 4e3 N m demanded)
-        nz_l = max(0.0, nz - self.dead_zone)
-        self.k_hat += self.dt * (-a_j * self.k_hat + self.b * phi ** 2 * nz_l ** 2 / (phi * nz_l + sigma))
+        self.k_hat += self.dt * (-a_j * self.k_hat + self.b * phi ** 2 * nz ** 2 / (phi * nz + sigma))
         self.f_l = self.f_l + self.dt * dfl
         self.log = {"x_0": x0.copy(), "z": z.copy(), "k_hat": self.k_hat.copy()}
         return J.T @ u

@@ -59,12 +59,6 @@ def with_armature(rm: RobotModel, armature) -> RobotModel:
     return RobotModel(m, rm.ee_frame, rm.task_rows, rm.name)
 
 
-def ee_rotation(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
-    """Orientation of the end-effector frame (the handle's F/T sensor frame) in the world, 3x3."""
-    pin.framesForwardKinematics(rm.pin_model, d, np.asarray(q, float))
-    return d.oMf[rm.ee_frame].rotation.copy()
-
-
 def mass_matrix(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
     """M(q) of (2.4), rotor armature included; crba fills the upper triangle only."""
     M = pin.crba(rm.pin_model, d, np.asarray(q, float))
@@ -96,11 +90,18 @@ def jacobian_full(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
     return np.array(J).reshape(6, rm.nv)  # a 1-DOF model comes back as a vector
 
 
+def ee_pose(rm: RobotModel, d: pin.Data, q) -> tuple[np.ndarray, np.ndarray]:
+    """phi(q) of (2.1) (task rows of the translation for planar plants) and the orientation of the end-effector
+    frame (the handle's F/T sensor frame) in the world, from one forward-kinematics pass."""
+    pin.framesForwardKinematics(rm.pin_model, d, np.asarray(q, float))
+    pose = d.oMf[rm.ee_frame]
+    p = pose.translation
+    return (p[list(rm.task_rows)].copy() if max(rm.task_rows) < 3 else p.copy()), pose.rotation.copy()
+
+
 def ee_position(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
     """phi(q) of (2.1): the end-effector position (task rows of the translation for planar plants)."""
-    pin.framesForwardKinematics(rm.pin_model, d, np.asarray(q, float))
-    p = d.oMf[rm.ee_frame].translation
-    return p[list(rm.task_rows)].copy() if max(rm.task_rows) < 3 else p.copy()
+    return ee_pose(rm, d, q)[0]
 
 
 def jacobian_dot_times_v(rm: RobotModel, d: pin.Data, q, v) -> np.ndarray:

@@ -1,8 +1,8 @@
 """The driver: the only component that talks CAN. CANopen master of one or more EPOS2 nodes, ATI driver, SYNC
 producer, safety limits and watchdogs. Publishes joint states and the wrench in SI units; applies joint commands.
 
-Per control period k (all on the same bus, in this order):
-  SYNC -> every EPOS2 applies the RxPDOs received during cycle k-1 and samples its TxPDOs; READ_SG to the ATI;
+Per control period k (all on the same bus, queued in this order, sent by arbitration):
+  READ_SG to the ATI; SYNC -> every EPOS2 applies the RxPDOs received during cycle k-1 and samples its TxPDOs;
   per node TxPDO1 (statusword, position, current) and TxPDO2 (velocity, mode), the two READ_SG replies ->
   one JointState per joint and the Wrench, stamped with the SYNC time; the controller's commands for cycle k ->
   validated, limited -> RxPDO1 (controlword + the mode's set-point, drivers.epos2.CYCLIC_MODES), applied at SYNC k+1.

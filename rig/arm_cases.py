@@ -166,8 +166,7 @@ def get(name: str) -> ArmCase:
 def rest_trajectory(case: ArmCase, rm: cm.RobotModel, t_trial: float, dt: float) -> L.Reference:
     """q_0 = integral of J^-1 x_0' (§2.4.1) for the case's minimum-jerk Cartesian move of dx along X in 1 s from
     the arm's start; out and back: the return in the next second, then at rest (q_0(T) = q_0(0))."""
-    from sim import arms
-    q_start = np.array(arms.INITIAL_Q[case.plant], float)
+    q_start = np.array(_q_start(case.plant), float)
     x0 = cm.ee_position(rm, rm.data(), q_start)
     dx = case.dx
 

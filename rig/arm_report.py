@@ -88,30 +88,37 @@ def trial_metrics(case: arm_cases.ArmCase, tr, ref, env) -> TrialMetrics:
     return TrialMetrics(tr.k, n, rms_f, peak_w, rms_w, err)
 
 
-def score(log: Path, scn) -> tuple[list[TrialMetrics], bool]:
+def _reference(scn):
+    """The case's joint reference on the control samples (None for the human cases) and its environment."""
     case = scn.arm.arm_case
-    trials, truncated = trials_from_log(log, scn)
     rm = cm.with_armature(cm.load(case.plant), scn.arm_drive.armature)
-    ref = arm_cases.joint_reference(case, rm, scn.period)
-    env = case.environment()
-    return [trial_metrics(case, tr, ref, env) for tr in trials], truncated
+    return arm_cases.joint_reference(case, rm, scn.period), case.environment()
 
 
-def plot(logs: dict[str, Path], scn, out: Path) -> Path:
-    """Per law: the impedance error norm (iterative cases) or the force norm over time for the first and last
+def metrics_of(trials: list, scn) -> list[TrialMetrics]:
+    """The per-trial metrics of an arm run's trials (from trials_from_log)."""
+    ref, env = _reference(scn)
+    return [trial_metrics(scn.arm.arm_case, tr, ref, env) for tr in trials]
+
+
+def score(log: Path, scn) -> tuple[list[TrialMetrics], bool]:
+    trials, truncated = trials_from_log(log, scn)
+    return metrics_of(trials, scn), truncated
+
+
+def plot(runs: dict[str, list], scn, out: Path) -> Path:
+    """Per law (runs: law -> its trials, from trials_from_log): the impedance error norm (iterative cases) or the force norm over time for the first and last
     trials, and the per-trial metric, laid out like the thesis's learning figures (Figs. 2.2-2.5, 3.1-3.4, 5.x, 6.x)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     case = scn.arm.arm_case
-    fig, ax = plt.subplots(len(logs), 2, figsize=(11, 3.6 * len(logs)), squeeze=False)
-    for row, (law, log) in enumerate(logs.items()):
-        trials, _ = trials_from_log(log, scn)
-        metrics, _ = score(log, scn)
-        rm = cm.with_armature(cm.load(case.plant), scn.arm_drive.armature)
-        with_w = case.chapter in ("2", "3")
-        iterative = case.chapter in ("2", "3", "4")
-        ref = arm_cases.joint_reference(case, rm, scn.period)
+    ref, env = _reference(scn)
+    with_w = case.chapter in ("2", "3")
+    iterative = case.chapter in ("2", "3", "4")
+    fig, ax = plt.subplots(len(runs), 2, figsize=(11, 3.6 * len(runs)), squeeze=False)
+    for row, (law, trials) in enumerate(runs.items()):
+        metrics = [trial_metrics(case, tr, ref, env) for tr in trials]
         for tr in (trials[0], trials[-1]) if len(trials) > 1 else trials:
             if with_w:
                 n = len(tr.t)
@@ -124,7 +131,6 @@ def plot(logs: dict[str, Path], scn, out: Path) -> Path:
         ax[row, 0].set_title(f"{law} on the rig ({case.name})", fontsize=9)
         ax[row, 0].legend(fontsize=7)
         ks = [m.trial for m in metrics]
-        env = case.environment()
         if iterative:
             if with_w:
                 ax[row, 1].plot(ks, [m.rms_w for m in metrics], "o-", label="RMS |w| (N m)")

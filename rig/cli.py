@@ -78,14 +78,15 @@ def _arm_results(scn, logs: dict, args, out: Path) -> int:
     case = scn.arm.arm_case
     print(f"\n{scn.name}: arm case {case.name} ({case.description}), {args.executor} executor, "
           f"{case.trials} trial(s) of {case.trial_s:.1f} s")
+    runs = {}
     for law, log in logs.items():
-        rows, truncated = arm_report.score(log, scn)
+        runs[law], truncated = arm_report.trials_from_log(log, scn)
         print(f"\n{law}{' (log truncated, recovered)' if truncated else ''}")
         print(arm_report.TrialMetrics.header(case))
-        for r in rows:
+        for r in arm_report.metrics_of(runs[law], scn):
             print(r.row())
     if not args.no_plot:
-        print(f"plot: {arm_report.plot(logs, scn, out / f'{scn.name}-{args.executor}.png')}")
+        print(f"plot: {arm_report.plot(runs, scn, out / f'{scn.name}-{args.executor}.png')}")
     return 0
 
 

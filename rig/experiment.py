@@ -17,13 +17,6 @@ from rig.scenario import Scenario
 SERVICES = ("sim", "driver", "controller", "human", "recorder")
 
 
-def services(scn: Scenario) -> tuple[str, ...]:
-    """The components of a scenario: an arm case has no human emulator (its limb and intention are the case's
-    environment, inside sim)."""
-    from rig.launcher import services_for
-    return tuple(n for n in SERVICES if n in services_for(scn))
-
-
 def build(scn: Scenario, name: str, law: str, log_path: Path | None = None):
     """One component of the rig, the same object for both executors."""
     if scn.arm is not None and name in ("sim", "controller"):
@@ -73,8 +66,9 @@ def log_path_for(scn: Scenario, law: str, executor: str, out_dir: Path) -> Path:
 def run_deterministic(scn: Scenario, law: str, log_path: Path, progress: bool = False, extra=()) -> DeterministicExecutor:
     """All components in one process, simulated time; returns the executor (for its counters)."""
     ex = DeterministicExecutor(scn.rig_id, seed=scn.seed, bitrate=scn.bus.bitrate)
+    from rig.launcher import services_for
     comps = [build(scn, n, law, log_path) for n in ("recorder", "sim", "controller", "human", "driver")
-             if n in services(scn)]
+             if n in services_for(scn)]
     ex.add(*comps, *extra)
     driver = comps[-1]
     t_total = scn.duration + 1.0  # the driver boots in ~0.6 s of simulated time before the human starts

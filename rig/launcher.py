@@ -113,7 +113,8 @@ class RigProcesses:
 
 
 def services_for(scn: Scenario) -> tuple[str, ...]:
-    """The processes of a scenario on the simulated bus (an arm case has no human emulator process)."""
+    """The processes of a scenario on the simulated bus, in start order; an arm case has no human emulator (its
+    limb and intention are the case's environment, inside sim). The deterministic executor runs the same set."""
     return tuple(n for n in SERVICES if not (scn.arm is not None and n == "human"))
 
 

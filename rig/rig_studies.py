@@ -12,8 +12,10 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from rig import arm_report
-from rig.studies import HEADER, Claim
+from rig.studies import HEADER, Claim, window_rms
 from sim import fast
 
 # (case, laws run, trials): the learning laws over their trials, the baselines over one
@@ -37,16 +39,8 @@ def _scenario(d: Path, case: str, laws, trials: int):
     return load(path)
 
 
-def _window_rms(log: Path, scn, a: float, b: float) -> float:
-    import numpy as np
-    (tr,), _ = arm_report.trials_from_log(log, scn)
-    sl = (tr.t >= a) & (tr.t < b)
-    return float(np.sqrt(np.mean(tr.f[sl, 0] ** 2)))
-
-
 def _signal_per_trial(log: Path, scn, name: str) -> list[float]:
     """The mean per trial of one signal the law logs (ArmControllerState.params)."""
-    import numpy as np
     from rig import topics
     from rig.mcaplog import read_log
     key = topics.key(scn.rig_id, topics.ARM_CONTROLLER)
@@ -61,13 +55,14 @@ def run_case(case: str, laws, trials: int, out: Path | None, work: Path) -> list
     from rig.experiment import run_deterministic
     scn = _scenario(work, case, laws, trials)
     c = scn.arm.arm_case
-    rows, logs = {}, {}
+    rows, logs, runs = {}, {}, {}
     for law in laws:
         logs[law] = work / f"{case}-{law}.mcap"
         run_deterministic(scn, law, logs[law])
-        rows[law] = arm_report.score(logs[law], scn)[0]
+        runs[law] = arm_report.trials_from_log(logs[law], scn)[0]
+        rows[law] = arm_report.metrics_of(runs[law], scn)
     if out is not None:
-        arm_report.plot(logs, scn, out / f"{case}.png")
+        arm_report.plot(runs, scn, out / f"{case}.png")
     claims = []
     for law, r in rows.items():
         first, last = r[0], r[-1]
@@ -93,19 +88,20 @@ def run_case(case: str, laws, trials: int, out: Path | None, work: Path) -> list
                                 f"mean cost {cost[0]:.3f} -> {cost[-1]:.3f}; max |q - q0| {first.tracking_error:.4f} -> "
                                 f"{last.tracking_error:.4f} rad", cost[-1] < cost[0]))
         elif case == "ch6-p2p-rig":
-            f0, f1 = _window_rms(logs[law], scn, 0.0, 1.0), _window_rms(logs[law], scn, c.trial_s - 1.0, c.trial_s)
+            (tr,) = runs[law]
+            f0, f1 = window_rms(tr, 0.0, 1.0), window_rms(tr, c.trial_s - 1.0, c.trial_s)
             claims.append(Claim("6", law, case, "the force goes to zero",
                                 f"RMS f {f0:.3f} N (first s) -> {f1:.4f} N (last s)", f1 < 0.05 * f0))
     if case == "ch6-periodic-rig":
-        per = [_window_rms(logs["zero_force_periodic"], scn, 4.0 * j, 4.0 * j + 4.0) for j in range(5)]
-        res = [_window_rms(logs["zero_force_p2p"], scn, 4.0 * j, 4.0 * j + 4.0) for j in (0, 4)]
+        per = [window_rms(runs["zero_force_periodic"][0], 4.0 * j, 4.0 * j + 4.0) for j in range(5)]
+        res = [window_rms(runs["zero_force_p2p"][0], 4.0 * j, 4.0 * j + 4.0) for j in (0, 4)]
         claims += [Claim("6", "zero_force_periodic (6.14)", case, "the force falls period after period",
                          "RMS f per period " + ", ".join(f"{p:.3f}" for p in per) + " N",
                          all(b < a for a, b in zip(per, per[1:])) and per[-1] < 0.2 * per[0]),
                    Claim("6", "zero_force_p2p (6.8)", case, "a residual force remains",
                          f"RMS f {res[0]:.3f} N (first period) -> {res[1]:.3f} N (fifth)", res[1] > 0.5 * res[0])]
     if case == "ch6-nn-rig":
-        nn, p2p = (_window_rms(logs[law], scn, 0.0, c.trial_s) for law in ("zero_force_nn", "zero_force_p2p"))
+        nn, p2p = (window_rms(runs[law][0], 0.0, c.trial_s) for law in ("zero_force_nn", "zero_force_p2p"))
         claims.append(Claim("6", "zero_force_nn (6.24)", case, "follows x_h with small force",
                             f"RMS f {nn:.3f} N vs {p2p:.3f} N with (6.8)", nn < 0.5 * p2p))
     if c.chapter == "5":

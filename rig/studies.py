@@ -246,8 +246,9 @@ def _ch6_run(out, case: str, arm_case: str, law: str):
     return _trials(out, case, sim, cases.build_law(c, law, rm), c.environment(), c.trial_s, 1)[0]
 
 
-def _window_rms(t, a, b):
-    sl = slice(int(a / 1e-3), int(b / 1e-3))
+def window_rms(t, a, b):
+    """RMS of the force along X between a and b seconds of a trial."""
+    sl = (t.t >= a - 1e-9) & (t.t < b - 1e-9)
     return fast.rms(t.f[sl, 0])
 
 
@@ -256,10 +257,10 @@ def ch6(out: Path | None = None) -> list[Claim]:
     per_68 = _ch6_run(out, "periodic (6.8)", "ch6-periodic", "zero_force_p2p")
     per_614 = _ch6_run(out, "periodic (6.14)", "ch6-periodic", "zero_force_periodic")
     nn = _ch6_run(out, "one period NN (6.24)", "ch6-nn", "zero_force_nn")
-    first, last = _window_rms(p2p, 0, 1), _window_rms(p2p, 9, 10)
-    periods = [_window_rms(per_614, 4 * j, 4 * j + 4) for j in range(5)]
-    res68 = _window_rms(per_68, 16, 20)
-    nn_rms, c68_first = _window_rms(nn, 0, 4), _window_rms(per_68, 0, 4)
+    first, last = window_rms(p2p, 0, 1), window_rms(p2p, 9, 10)
+    periods = [window_rms(per_614, 4 * j, 4 * j + 4) for j in range(5)]
+    res68 = window_rms(per_68, 16, 20)
+    nn_rms, c68_first = window_rms(nn, 0, 4), window_rms(per_68, 0, 4)
     claims = [
         Claim("6", "zero_force (6.4)-(6.8)", "point-to-point x_h = 0.25", "the force goes to zero",
               f"RMS f {first:.3f} N (0-1 s) -> {last:.4f} N (9-10 s)", last < 0.05 * first),

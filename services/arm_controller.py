@@ -172,13 +172,9 @@ class ArmControllerService(Component):
         for key, j in zip(self.k_cmd, self.joints):
             self.ctx.publish(key, msgs.JointCommand(mode=CMD_TORQUE, effort=0.0, source_stamp_ns=stamp_ns, name=j))
 
-    def interaction_force(self, q: np.ndarray, wr) -> np.ndarray:
-        """The thesis's f from the sensor's reading: task rows (task-space laws) or tau_e = J^T f (joint-space)."""
-        f_world = -cm.ee_rotation(self.rm, self.d, q) @ np.array([wr.force_x, wr.force_y, wr.force_z])
-        f_task = f_world[list(self.rm.task_rows)]
-        if self.space == "task":
-            return f_task
-        return cm.jacobian(self.rm, self.d, q).T @ f_task
+    def interaction_force(self, R: np.ndarray, wr) -> np.ndarray:
+        """The thesis's f in the task rows from the sensor's reading (R: the sensor frame in the world)."""
+        return (-R @ np.array([wr.force_x, wr.force_y, wr.force_z]))[list(self.rm.task_rows)]
 
     def _step(self, stamp_ns: int, states, wr):
         if self.k == 0 or self.i >= self.n:
@@ -192,12 +188,14 @@ class ArmControllerService(Component):
                 return
             self._start_trial(stamp_ns)
         q = np.array([s.position for s in states])
-        f = self.interaction_force(q, wr)
-        tau_e = f if self.space == "joint" else cm.jacobian(self.rm, self.d, q).T @ f
+        x, R = cm.ee_pose(self.rm, self.d, q)
+        J = cm.jacobian(self.rm, self.d, q)
+        f_task = self.interaction_force(R, wr)
+        tau_e = J.T @ f_task
+        f = f_task if self.space == "task" else tau_e   # what the law measures: task force or tau_e of (2.4)
         v = self.vel.step(q, np.array([s.velocity for s in states]), np.array([s.effort for s in states]), tau_e,
                           self.period_s)
-        x = cm.ee_position(self.rm, self.d, q)
-        x_dot = cm.jacobian(self.rm, self.d, q) @ v
+        x_dot = J @ v
         obs = Obs(self.i, self.i * self.period_s, q, v, x, x_dot, f)
         tau = np.asarray(self.law.step(obs), float)
         if not np.all(np.isfinite(tau)):

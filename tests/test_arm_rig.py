@@ -8,7 +8,8 @@ import pytest
 
 from control import model as cm
 from rig import arm_cases, arm_report, topics
-from rig.experiment import run_deterministic, services
+from rig.experiment import run_deterministic
+from rig.launcher import services_for
 from rig.mcaplog import read_log
 from rig.scenario import ScenarioError, load
 
@@ -145,7 +146,7 @@ def test_arm_scenario_errors_name_the_key(tmp_path):
 
 def test_an_arm_scenario_has_no_human_process(tmp_path):
     scn = _scenario(tmp_path, "ch6-p2p-rig", ["zero_force_p2p"])
-    assert "human" not in services(scn) and {"sim", "controller", "driver", "recorder"} <= set(services(scn))
+    assert "human" not in services_for(scn) and {"sim", "controller", "driver", "recorder"} <= set(services_for(scn))
     assert scn.driver.sensor == "arm_ft" and [a.mode for a in scn.driver.axes] == ["current", "current"]
     assert scn.duration == pytest.approx(10.0 + 200 * 0.00125 + 0.1)  # the trial after the F/T bias
 
