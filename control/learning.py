@@ -114,6 +114,7 @@ class _IterativeImpedanceLaw:
         self.dead_zone = 0.0             # rad/s: see learn_next
         self.q_filter_hz = 0.0           # Hz: see end_trial
         self.alignment = False           # trials follow one another without a reset: see start_trial
+        self.widen_layer = True          # see sgn
 
     def rate_scale(self, loop_gain: float) -> float:
         """Scale for the learning rates where the sampled loop needs it. One sample after the torque, z_bar moves
@@ -127,13 +128,15 @@ class _IterativeImpedanceLaw:
 
     def sgn(self, z: np.ndarray, gain: float = 0.0) -> np.ndarray:
         """sgn of (2.24), (2.47), (2.54), (3.9); with sign_eps > 0 the smooth threshold tanh(z / eps) that
-        Remark 16 allows (a sampled controller chatters on the discontinuity). With m_min set, the boundary
-        layer widens with the switching term's `gain` so that its slope gain / eps stays within mu times the
-        sampled-data bound 2 m_min / dt (a growing B_hat would otherwise turn it into chattering)."""
+        Remark 16 allows (a sampled controller chatters on the discontinuity). With m_min set and widen_layer,
+        the boundary layer widens with the switching term's `gain` so that its slope gain / eps stays within mu
+        times the sampled-data bound 2 m_min / dt (a growing gain would otherwise turn it into chattering). That
+        turns the high switching gain Remark 16 blames for law 2's chattering into a bounded linear one; with
+        widen_layer False the layer stays sign_eps wide, the smooth threshold function as Remark 16 has it."""
         if self.sign_eps <= 0:
             return np.sign(z)
         eps = self.sign_eps
-        if self.m_min is not None and gain > 0:
+        if self.widen_layer and self.m_min is not None and gain > 0:
             eps = max(eps, gain * self.dt / (self.mu * 2.0 * self.m_min))
         return np.tanh(z / eps)
 

@@ -33,10 +33,17 @@ CH2_LEARNING = dict(k_fb=5.0, s_inv=200.0, mu=0.5)
 CH2_SIGN_EPS = 0.01   # smooth sgn (Remark 16): b_f sgn(z_bar) alone makes |w| chatter at 0.4 N m at 1 kHz
 CH2_IMPEDANCE = (0.1, 8.0, 0.1)   # M_d, C_d, G_d of (2.67)
 CH2_B_F = 0.01                    # b_f of (2.24): the bound on the friction and disturbance
-# Ch. 3: the thesis's rates of §3.3 capped at half the sampled-data bound, the same smooth sgn for both laws.
+# Ch. 3: the thesis's rates of §3.3 capped at half the sampled-data bound, and for both laws the same smooth
+# threshold tanh(z_bar / eps) in place of sgn (Remark 16), its layer fixed (widen_layer off): the comparison of
+# §3.3 / Figs. 3.11-3.12 is about law 2's switching gain, which covers the whole dynamics, against law 4's B_hat,
+# which covers only the NN's approximation error. Measured at k = 30, TV of tau NN vs law 2 (free; contact):
+# eps 0.01: 54.6 vs 142 (both chatter; 80.3 vs 197), 0.03: 0.506 vs 147 (20.9 vs 148, NN's w no longer shrinks
+# in contact), 0.1: 0.511 vs 16.8 (15.5 vs 94.0; the force noise alone gives 13.7), 0.3: 1.70 vs 0.500 (law 2's
+# slope is then within the sampled-data bound). Widening the layer with the gain (the sampled-data remedy used
+# in ch. 2 and on the rig) removes the high gain itself: 0.5045 vs 0.5027, and neither chatters.
 CH3_DX = 0.1
 CH3_MU = 0.5
-CH3_SIGN_EPS = 0.01
+CH3_SIGN_EPS = 0.1
 CH3_IMPEDANCE = (0.1, 8.0, 8.0)   # (3.31)
 RIG_K_FB = 1.0
 # Measured signals on the rig: z_bar carries the velocity estimate's and the F/T sensor's noise (3.5e-3 rad/s
@@ -45,7 +52,7 @@ RIG_K_FB = 1.0
 # 0.039 -> 4.3 N m, the tracking error still learned 0.0014 -> 0.0003 rad by trial 2). A dead zone of 0.02 rad/s
 # on the update, a boundary layer of 0.2 rad/s (~50 x the noise) and a 10 Hz Q-filter (control/learning.py
 # learn_next, sgn, end_trial): w RMS 0.039 -> 0.024 over 10 trials. Boundary layer 0.1: w RMS grows to 0.21.
-RIG_LEARNING = dict(k_fb=RIG_K_FB, dead_zone=0.02, q_filter_hz=10.0, sign_eps=0.2)
+RIG_LEARNING = dict(k_fb=RIG_K_FB, dead_zone=0.02, q_filter_hz=10.0, sign_eps=0.2, widen_layer=True)
 # (5.13)-(5.14) on measured signals: with sigma_j = 1/(t + 10)^2 -> 0 the robust term is k_j phi_j sgn(z) and
 # k_j' ~ b_j phi_j ||z|| >= 0 rectifies noise: on the rig k_1 grew to 50-70 and the law demanded |tau| up to
 # 4e3 N m (clamped by the drives). A floor sigma_j >= 30 (a boundary layer phi_1 ||z|| < 30, phi_1 ~ 100):
@@ -233,7 +240,7 @@ def _build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float):
         else:
             obj = L.LearningImpedanceBound(rm, ref, m_d=md, c_d=cd, g_d=gd, k_fb=1.0, s0=0.04,
                                            m_min=m_min, mu=CH3_MU)
-        obj.sign_eps = CH3_SIGN_EPS
+        obj.sign_eps, obj.widen_layer = CH3_SIGN_EPS, False
         return obj
     if case.chapter == "4":
         from control.impedance_learning import ImpedanceLearning

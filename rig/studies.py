@@ -119,9 +119,14 @@ def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
 
 
 # Ch. 3 ------------------------------------------------------------------------------------------------------
-# The thesis's rates of §3.3, capped sample by sample at half the sampled-data bound, and the same smooth sgn
-# for both laws (Remark 16) whose boundary layer widens with the switching gain (control/learning.py `sgn`):
-# with the rates as printed both laws diverge at 1 kHz (w 0.09 -> 1.7e3 N m by k = 30). rig/arm_cases.py.
+# The thesis's rates of §3.3, capped sample by sample at half the sampled-data bound (with the rates as printed
+# both laws diverge at 1 kHz: w 0.09 -> 1.7e3 N m by k = 30), and the same fixed smooth threshold for both laws'
+# sgn (Remark 16). rig/arm_cases.py gives the boundary layer and what other widths measured.
+
+
+def _chatter_onset(tv: list[float]) -> int | None:
+    """The first iteration whose torque's total variation exceeds twice the first trial's (None: never)."""
+    return next((k for k, v in enumerate(tv, 1) if v > 2 * tv[0]), None)
 
 
 def ch3(out: Path | None = None, trials: int = 30) -> list[Claim]:
@@ -129,7 +134,9 @@ def ch3(out: Path | None = None, trials: int = 30) -> list[Claim]:
     sim, rm = fast.ArmSim("planar2_ch3"), cm.load("planar2_ch3")
     md, cd, gd = cases.CH3_IMPEDANCE
     claims = []
-    for case, name in (("free motion", "ch3-free"), ("contact 0.02 + noise 0.01", "ch3-contact")):
+    plt = _plt()
+    fig, ax = plt.subplots(2, 2, figsize=(12, 7))
+    for col, (case, name) in enumerate((("free motion", "ch3-free"), ("contact 0.02 + noise 0.01", "ch3-contact"))):
         c = cases.get(name)
         env, noise = c.environment(), c.noise
         nn_law, ref = _case_law(name, "nn_learning", rm)
@@ -140,15 +147,31 @@ def ch3(out: Path | None = None, trials: int = 30) -> list[Claim]:
         bound = _case_law(name, "learning_bound", rm)[0]
         try:
             bd = _trials(out, case, sim, bound, env, 1.0, trials, noise=noise)
-            tv_b = fast.total_variation(bd[-1].tau)
+            tv_b = [fast.total_variation(t.tau) for t in bd]
         except FloatingPointError:
-            bd, tv_b = None, math.inf
-        tv_n = fast.total_variation(nn[-1].tau)
+            bd, tv_b = None, [math.inf]
+        tv_n = [fast.total_variation(t.tau) for t in nn]
+        onset = _chatter_onset(tv_b)
         claims.append(Claim("3", "nn_learning vs learning_bound (2.45)", case,
                             "law 4's torque chatters less than law 2's (total variation of tau at the last k)",
-                            f"TV {tv_n:.4g} vs {tv_b:.4g} N m", tv_n < tv_b and wp[-1] < wp[0] and math.isfinite(tv_b)))
+                            f"TV {tv_n[-1]:.4g} vs {tv_b[-1]:.4g} N m (law 2's TV doubles from k = {onset}; "
+                            f"law 4's k = 1 -> {trials}: {tv_n[0]:.4g} -> {tv_n[-1]:.4g})",
+                            tv_n[-1] < tv_b[-1] and wp[-1] < wp[0] and math.isfinite(tv_b[-1])))
         _plot_learning(nn, ref, md, cd, gd, {1, 10, trials}, f"Ch. 3, NN law, {case} (cf. Figs. 3.1-3.10)", out,
                        f"ch3_{'free' if noise == 0 else 'contact'}.png")
+        ax[0, col].plot(nn[-1].t, nn[-1].tau[:, 0], lw=0.7, label="law 4 (NN)")
+        if bd is not None:
+            ax[0, col].plot(bd[-1].t, bd[-1].tau[:, 0], lw=0.7, label="law 2 (bounds)")
+        ax[0, col].set_title(f"{case}: tau_1 at k = {trials} (cf. Figs. 3.5, 3.10-3.12)", fontsize=9)
+        ax[0, col].set_xlabel("time (s)")
+        ax[0, col].set_ylabel("tau_1 (N m)")
+        ax[1, col].semilogy(range(1, len(tv_n) + 1), tv_n, "o-", ms=3, label="law 4 (NN)")
+        ax[1, col].semilogy(range(1, len(tv_b) + 1), tv_b, "s-", ms=3, label="law 2 (bounds)")
+        ax[1, col].set_xlabel("iteration k")
+        ax[1, col].set_ylabel("total variation of tau (N m)")
+        for a in ax[:, col]:
+            a.legend(fontsize=7)
+    _save(fig, out, "ch3_chatter.png")
     return claims
 
 

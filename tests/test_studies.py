@@ -23,6 +23,7 @@ def _find(claims, chapter, text):
     ("2", "10 %"),
     ("2", "drifts away"),
     ("3", "w shrinks"),
+    ("3", "chatters less"),
     ("4", "cost decreases"),
     ("4", "stiffness and damping rise"),
     ("5", "1/10"),
@@ -37,14 +38,6 @@ def test_claim_holds(claims, chapter, text):
         assert c.holds, f"ch. {c.chapter} {c.law} [{c.case}]: {c.claim}: measured {c.measured}"
 
 
-@pytest.mark.xfail(strict=True, reason="with the same smooth sgn for both laws the NN law's torque does not chatter "
-                   "less than law 2's in free motion (measured TV 0.5045 vs 0.5027 N m; in contact 15.76 vs 16.16)")
-@pytest.mark.parametrize("chapter, text", [("3", "chatters less")])
-def test_claim_not_reproduced_yet(claims, chapter, text):
-    for c in _find(claims, chapter, text):
-        assert c.holds, f"{c.claim}: measured {c.measured}"
-
-
 @pytest.mark.xfail(strict=True, reason="with C(t) = [3, 0, 1] the stiffness falls but the damping and the force "
                    "rise over the iterations (measured C_x 10.1 -> 10.8, |f_1| 0.26 -> 0.31 N m)")
 def test_ch4_compliant_case(claims):
@@ -54,7 +47,7 @@ def test_ch4_compliant_case(claims):
 
 def test_figures_and_table_written(claims):
     out = claims[1]
-    for chapter, files in {"ch2": ["ch2_free.png", "ch2_contact.png"], "ch3": ["ch3_free.png", "ch3_contact.png"],
+    for chapter, files in {"ch2": ["ch2_free.png", "ch2_contact.png"], "ch3": ["ch3_free.png", "ch3_contact.png", "ch3_chatter.png"],
                            "ch4": ["ch4_c50.png", "ch4_c3.png"], "ch5": ["ch5.png"], "ch6": ["ch6.png"]}.items():
         for f in files:
             p = out / chapter / f
