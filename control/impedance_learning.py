@@ -5,11 +5,19 @@ Outer loop: the target impedance (4.1) M_x (q_0'' - q_d'') + C_x (q_0' - q_d') +
 virtual desired trajectory q_d from the task trajectory q_0 and the measured force f; C_x^k(t), G_x^k(t) are
 learned across iterations by gradient following with the betterment estimate of the gradient (4.25):
     C_x^k = C_x^{k-1} - alpha beta_C e_x' (o' - o_d'),   G_x^k = G_x^{k-1} - alpha beta_G e_x (o' - o_d'),
-with e_x = q_0 - q and o = C(t) [x, x', integral f]^T (4.21), o_d = C(t) [x_0, x_0', integral f_d]^T.
-Choice: from (4.18)-(4.22) as printed, o' - o_d' = -c_1 e_x' - c_2 e_x'' + c_3 (f - f_d) (position enters o with a
-plus sign); the text's cost ||50 e_x - integral e_f|| flips the sign of the tracking term. We follow the
-derivation (`tracking_sign = -1`; +1 gives the text's sign: measured, case 1 then lowers G_x 9.5 -> 6.9 and
-its cost grows to 3.8e4, so the derivation's sign is the default) and report the cost Upsilon = |o - o_d| = |-c_1 e_x - c_2 e_x' + c_3 integral (f - f_d)| per sample.
+with o = C(t) [x, x', integral f]^T (4.21), o_d = C(t) [x_0, x_0', integral f_d]^T.
+Choices:
+- e_x = x_0 - x of (4.15) is the error of (4.1)'s own trajectory, q_0 - q_d: (4.15) is the sensitivity of (4.1),
+  and in the two-loop framework the x of (4.1) is the outer loop's output ("q_d = integral J^-1 x' where x is
+  obtained from (4.1)", §4.2), which the inner loop tracks (Theorem 5). The measured q_0 - q also carries the
+  inner loop's tracking error (on the PUMA560 its Coulomb friction over K_P: ~0.03 rad on joint 1, ten times
+  (4.1)'s deflection); fed into (4.25) as c_1 e_x'^2 >= 0 it raised C_x whatever C(t) asked for (measured,
+  C = [3, 0, 1]: C_x 10.1 -> 10.8 in contact where the thesis has it fall) and it brings velocity noise in on the
+  rig. The cost Upsilon is reported on the measured motion, the performance the learning is for.
+- From (4.18)-(4.22) as printed, o' - o_d' = -c_1 e_x' - c_2 e_x'' + c_3 (f - f_d) (position enters o with a plus
+  sign); the text's cost ||50 e_x - integral e_f|| flips the sign of the tracking term. We follow the derivation
+  (`tracking_sign = -1`; +1 gives the text's sign) and report the cost
+  Upsilon = |-c_1 e_x - c_2 e_x' + c_3 integral (f - f_d)| per sample, e_x = q_0 - q measured.
 M_x is fixed to the apparent inertia: diag M(q(0)) (§4.3 "equal to the apparent inertia").
 
 Inner loop (4.26)-(4.28): tau = K_P Sin(e) + K_D e' - K_s_hat sgn(y) + f with e = q_d - q, y = -e' - mu Sin(e)
@@ -95,11 +103,11 @@ class ImpedanceLearning:
         i, dt = obs.i, self.dt
         q0, dq0, ddq0 = self.q0[i], self.dq0[i], self.ddq0[i]
         f = obs.f
-        # learning (4.25) at this sample, from this trial's measured errors (the gradient of the current trial)
-        e_x, de_x = q0 - obs.q, dq0 - obs.v
+        # learning (4.25) at this sample from (4.1)'s own error (module docstring); the cost on the measured motion
+        e_x, de_x = q0 - self.q_d, dq0 - self.dq_d
         do = self.tracking_sign * self.c[0] * de_x + self.c[2] * (f - self.f_d)
         self.f_int += (f - self.f_d) * dt
-        self.cost[i] = float(np.linalg.norm(-self.c[0] * e_x - self.c[1] * de_x + self.c[2] * self.f_int))
+        self.cost[i] = float(np.linalg.norm(-self.c[0] * (q0 - obs.q) - self.c[1] * (dq0 - obs.v) + self.c[2] * self.f_int))
         C, G = self.C[i], self.G[i]
         # outer loop: integrate the impedance model (4.1) for q_d with this trial's C_x^k(t), G_x^k(t)
         dd_qd = ddq0 + (C * (dq0 - self.dq_d) + G * (q0 - self.q_d) - f) / self.m_x

@@ -176,47 +176,76 @@ def ch3(out: Path | None = None, trials: int = 30) -> list[Claim]:
 
 
 # Ch. 4 ------------------------------------------------------------------------------------------------------
+# The inner loop's adaptive gains k_hat of (4.28) carry over from trial to trial and keep growing for tens of
+# trials (the PUMA's Coulomb friction, ~25 N m on joint 1, and gravity against S_1^-1 |y| from k_hat(0) = 0): on
+# their own they cut the cost 7.34 -> 1.20 in 8 trials with the impedance fixed. So every run has a twin with the
+# impedance fixed at C_x^0, G_x^0 (alpha beta_C = alpha beta_G = 0) and the same inner loop, and the claims compare
+# the learning run with its twin at the last trial: the difference is what (4.25) does. Much of it is learned in
+# the first trial, where joint 2 sags under gravity into the environment (-0.28 rad, -4.7 N m) before k_hat has
+# grown. Measured with 10 warm-up trials of the inner loop first (impedance fixed): every comparison with the twin
+# still goes the thesis's way (C = [50, 0, 1]: cost 0.928 vs 0.965, RMS e 8.70 vs 9.47 mrad; C = [3, 0, 1]: C_x
+# 9.94 -> 9.52, RMS f 0.2378 vs 0.2407 N m), but C = [3, 0, 1]'s own cost then rises 0.308 -> 0.313 with the
+# inner loop's drift (its twin's 0.319).
+
+
 def ch4(out: Path | None = None, trials: int = 8) -> list[Claim]:
     from control.impedance_learning import ImpedanceLearning, puma_task_trajectory
     sim, rm = fast.ArmSim("puma560"), cm.load("puma560")
     n = 5000
     q0, dq0, ddq0 = puma_task_trajectory(n, sim.dt)
+    contact = slice(0, 1000)
     claims = []
     plt = _plt()
     for c1, tag in ((50.0, "C = [50, 0, 1]"), (3.0, "C = [3, 0, 1]")):
-        law = ImpedanceLearning(rm, q0, dq0, ddq0, cost=(c1, 0.0, 1.0))
-        tr = _trials(out, tag, sim, law, fast.MassDamperSpring(6), 5.0, trials)
-        contact = slice(0, 1000)
+        runs = {}
+        for learned in (True, False):
+            law = ImpedanceLearning(rm, q0, dq0, ddq0, cost=(c1, 0.0, 1.0))
+            if not learned:
+                law.ab_c = law.ab_g = 0.0
+            runs[learned] = _trials(out, tag + ("" if learned else ", fixed impedance"), sim, law,
+                                    fast.MassDamperSpring(6), 5.0, trials)
+        tr, twin = runs[True], runs[False]
         cost = [float(t.logs["cost"].mean()) for t in tr]
-        g1 = [float(t.logs["G_x"][contact, 0].mean()) for t in tr]
-        c1s = [float(t.logs["C_x"][contact, 0].mean()) for t in tr]
-        err = [float(np.abs(t.q[contact, 0] - q0[contact, 0]).max()) for t in tr]
-        force = [float(np.abs(t.f[contact, 0]).max()) for t in tr]
+        cost_fixed = float(twin[-1].logs["cost"].mean())
+        g1 = [float(t.logs["G_x"][contact].mean()) for t in tr]     # over the contact and the six joints
+        c1s = [float(t.logs["C_x"][contact].mean()) for t in tr]
+        err = {k: fast.rms((q0[contact] - r[-1].q[contact]).ravel()) for k, r in runs.items()}
+        force = {k: fast.rms(r[-1].f[contact].ravel()) for k, r in runs.items()}
         claims.append(Claim("4", "impedance_learning (4.25)-(4.28)", tag, "the cost decreases over iterations",
-                            f"mean cost {cost[0]:.3f} -> {cost[-1]:.3f}", cost[-1] < cost[0]))
+                            f"mean cost {cost[0]:.3f} -> {cost[-1]:.3f} ({cost_fixed:.3f} with the impedance fixed)",
+                            cost[-1] < cost[0] and cost[-1] < cost_fixed))
+        diff = (f"RMS e {err[True] * 1e3:.3f} vs {err[False] * 1e3:.3f} mrad and RMS f {force[True]:.4f} vs "
+                f"{force[False]:.4f} N m in contact with the impedance fixed")
         if c1 == 50.0:
-            ok = g1[-1] > g1[0] and c1s[-1] > c1s[0] and err[-1] < err[0]
+            ok = g1[-1] > g1[0] and c1s[-1] > c1s[0] and err[True] < err[False] and force[True] > force[False]
             claims.append(Claim("4", "impedance_learning", tag, "stiffness and damping rise in contact, tracking error falls",
-                                f"G_x {g1[0]:.2f} -> {g1[-1]:.2f}, C_x {c1s[0]:.2f} -> {c1s[-1]:.2f}, |e_1| {err[0]:.4f} -> {err[-1]:.4f} rad", ok))
+                                f"G_x {g1[0]:.3f} -> {g1[-1]:.3f}, C_x {c1s[0]:.3f} -> {c1s[-1]:.3f}; {diff}", ok))
         else:
-            ok = g1[-1] < g1[0] and c1s[-1] < c1s[0] and force[-1] < force[0]
+            ok = g1[-1] < g1[0] and c1s[-1] < c1s[0] and force[True] < force[False] and err[True] > err[False]
             claims.append(Claim("4", "impedance_learning", tag, "stiffness and damping fall in contact, force falls",
-                                f"G_x {g1[0]:.2f} -> {g1[-1]:.2f}, C_x {c1s[0]:.2f} -> {c1s[-1]:.2f}, |f_1| {force[0]:.4f} -> {force[-1]:.4f} N m", ok))
+                                f"G_x {g1[0]:.3f} -> {g1[-1]:.3f}, C_x {c1s[0]:.3f} -> {c1s[-1]:.3f}; {diff}", ok))
         fig, ax = plt.subplots(2, 2, figsize=(10, 7))
-        ax[0, 0].plot(range(1, len(cost) + 1), cost, "o-")
+        ax[0, 0].plot(range(1, len(cost) + 1), cost, "o-", label="impedance learned")
+        ax[0, 0].plot(range(1, len(twin) + 1), [float(t.logs["cost"].mean()) for t in twin], "s--",
+                      label="impedance fixed (same inner loop)")
         ax[0, 0].set_xlabel("iteration k")
         ax[0, 0].set_ylabel("mean cost")
+        ax[0, 0].legend(fontsize=7)
+        j = 1   # joint 2: joint 1's impedance moves least (the largest M_x, and its error is mostly friction)
         for t in tr:
             if t.k in (1, len(tr) // 2, len(tr)):
-                ax[0, 1].plot(t.t, t.q[:, 0] - q0[:, 0], label=f"k={t.k}")
-                ax[1, 0].plot(t.t, t.f[:, 0], label=f"k={t.k}")
-                ax[1, 1].plot(t.t, t.logs["G_x"][:, 0], label=f"G_x k={t.k}")
-                ax[1, 1].plot(t.t, t.logs["C_x"][:, 0], "--", label=f"C_x k={t.k}")
-        ax[0, 1].set_ylabel("joint 1 tracking error (rad)")
-        ax[1, 0].set_ylabel("joint 1 force (N m)")
-        ax[1, 1].set_ylabel("joint 1 impedance")
+                ax[0, 1].plot(t.t, t.q[:, j] - q0[:, j], label=f"k={t.k}")
+                ax[1, 0].plot(t.t, t.f[:, j], label=f"k={t.k}")
+                ax[1, 1].plot(t.t, t.logs["G_x"][:, j], label=f"G_x k={t.k}")
+                ax[1, 1].plot(t.t, t.logs["C_x"][:, j], "--", label=f"C_x k={t.k}")
+        ax[0, 1].plot(twin[-1].t, twin[-1].q[:, j] - q0[:, j], "k:", label=f"fixed, k={twin[-1].k}")
+        ax[1, 0].plot(twin[-1].t, twin[-1].f[:, j], "k:", label=f"fixed, k={twin[-1].k}")
+        ax[0, 1].set_ylabel(f"joint {j + 1} tracking error (rad)")
+        ax[1, 0].set_ylabel(f"joint {j + 1} force (N m)")
+        ax[1, 1].set_ylabel(f"joint {j + 1} impedance")
         for a in (ax[0, 1], ax[1, 0], ax[1, 1]):
             a.set_xlabel("time (s)")
+            a.set_xlim(0, 2)
             a.legend(fontsize=7)
         fig.suptitle(f"Ch. 4, {tag} (cf. Figs. 4.2-4.7)")
         _save(fig, out, f"ch4_c{int(c1)}.png")

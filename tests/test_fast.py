@@ -1,5 +1,6 @@
 """The fast-path trial runner: resetting vs alignment condition (Remark 11, (2.40)), the stop rule, bad input,
 and the human-limb environment's force seen by the handle's F/T sensor."""
+import math
 import mujoco
 import numpy as np
 import pytest
@@ -111,3 +112,36 @@ def test_capped_learning_rate_keeps_the_sampled_law_finite():
     raw = L.LearningImpedanceRegressor(rm, ref, k_fb=5.0, s_inv=20.0)
     tr = fast.run_trials(sim, raw, fast.FreeMotion(2), 0.4, 6)
     assert np.sqrt(np.mean(np.array(tr[-1].logs["z_bar"]) ** 2)) > 1e3 * z[0]  # as printed: it diverges
+
+
+def test_impedance_learning_learns_from_its_impedance_model_not_the_inner_loop_error():
+    """(4.25) with (4.15)'s e_x from (4.1)'s own trajectory q_d: the same forces teach the same C_x, G_x whatever
+    the inner loop's tracking error; with no force and q_d on q_0 nothing is learned; a force raises or lowers the
+    impedance as C(t) weighs tracking against force (cases 1 and 2 of §4.3)."""
+    from control import model as cm
+    from control.impedance_learning import ImpedanceLearning
+    rm = cm.load("planar2_ch3")
+    n, dt = 400, 1e-3
+    t = np.arange(n) * dt
+    q0 = np.stack([0.1 * t ** 2, -0.05 * t ** 2], 1)
+    dq0, ddq0 = np.gradient(q0, dt, axis=0), np.full_like(q0, 0.0)
+    ddq0[:] = [0.2, -0.1]
+
+    def learn(cost, force, lag):
+        law = ImpedanceLearning(rm, q0, dq0, ddq0, cost=cost, c_init=1.0, g_init=1.0, k_p=(20, 20), k_d=(1, 1),
+                                s_1=(0.2, 0.2))
+        law.start_trial(1, n, dt)
+        for i in range(n):
+            f = np.full(2, force * math.sin(math.pi * t[i] / t[-1]))
+            law.step(fast.Obs(i, t[i], q0[i] - lag, dq0[i], np.zeros(2), np.zeros(2), f))
+        return law.C.copy(), law.G.copy()
+
+    c_a, g_a = learn((50.0, 0.0, 1.0), 0.5, 0.0)
+    c_b, g_b = learn((50.0, 0.0, 1.0), 0.5, 0.03)
+    np.testing.assert_allclose(c_a, c_b, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(g_a, g_b, rtol=0, atol=1e-12)
+    c_0, g_0 = learn((50.0, 0.0, 1.0), 0.0, 0.03)
+    assert np.abs(c_0 - 1.0).max() < 1e-4 and np.abs(g_0 - 1.0).max() < 1e-4   # q_d's own discretisation only
+    assert c_a.mean() > 1.0 and g_a.mean() > 1.0            # tracking weighted: stiffen
+    c_2, g_2 = learn((0.1, 0.0, 1.0), 0.5, 0.0)
+    assert c_2.mean() < 1.0 and g_2.mean() < 1.0            # force weighted: comply

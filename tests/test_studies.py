@@ -1,6 +1,5 @@
 """Reproduction of the thesis's simulation studies (rig/studies.py) on the fast path: every claim the
-study checks, with the thesis's numbers and the measured ones. Claims the rig does not reproduce yet are
-strict xfails that state the measured value, so they turn into failures the day they start to hold."""
+study checks, with the thesis's numbers and the measured ones."""
 import pytest
 
 from rig import studies
@@ -26,6 +25,7 @@ def _find(claims, chapter, text):
     ("3", "chatters less"),
     ("4", "cost decreases"),
     ("4", "stiffness and damping rise"),
+    ("4", "fall in contact"),
     ("5", "1/10"),
     ("5", "tracks the intended circle"),
     ("6", "force goes to zero"),
@@ -36,13 +36,6 @@ def _find(claims, chapter, text):
 def test_claim_holds(claims, chapter, text):
     for c in _find(claims, chapter, text):
         assert c.holds, f"ch. {c.chapter} {c.law} [{c.case}]: {c.claim}: measured {c.measured}"
-
-
-@pytest.mark.xfail(strict=True, reason="with C(t) = [3, 0, 1] the stiffness falls but the damping and the force "
-                   "rise over the iterations (measured C_x 10.1 -> 10.8, |f_1| 0.26 -> 0.31 N m)")
-def test_ch4_compliant_case(claims):
-    for c in _find(claims, "4", "fall in contact"):
-        assert c.holds, f"{c.claim}: measured {c.measured}"
 
 
 def test_figures_and_table_written(claims):
