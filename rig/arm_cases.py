@@ -153,6 +153,10 @@ CASES = {c.name: c for c in (
     ArmCase("ch6-nn", "6", "planar2_ch6", ("zero_force_nn", "zero_force_p2p"), _limb_ch6(_periodic_x_h), 4.0, 1,
             description="§6.4: one period of x_h as the non-periodic case, NN (6.24)"),
 )}
+# law 5's control: the same inner loop with the impedance fixed at C_x^0, G_x^0 (rig/studies.py ch. 4 says why)
+CASES["ch4-planar-fixed-rig"] = dataclasses.replace(
+    CASES["ch4-planar-rig"], name="ch4-planar-fixed-rig", tuning=dict(RIG_IMPEDANCE_LEARNING, ab_c=0.0, ab_g=0.0),
+    description="law 5's inner loop on the rig with the impedance fixed (alpha beta_C = alpha beta_G = 0)")
 # ch. 6 on the rig: the same cases with the inner loop made robust to measured signals (RIG_INNER_LOOP)
 for _name in ("ch6-p2p", "ch6-periodic", "ch6-nn"):
     CASES[_name + "-rig"] = dataclasses.replace(CASES[_name], name=_name + "-rig", tuning=RIG_INNER_LOOP,

@@ -83,10 +83,16 @@ def run_case(case: str, laws, trials: int, out: Path | None, work: Path) -> list
             claims.append(Claim(c.chapter, law, case, "(no learning: reference for the learning laws)",
                                 f"max |q - q0| {last.tracking_error * 1e3:.2f} mrad, RMS |w| {last.rms_w:.4f} N m", True))
         elif c.chapter == "4":
+            # against its twin with the impedance fixed: the inner loop's k_hat learns across trials too
+            twin_scn = _scenario(work, case.replace("-rig", "-fixed-rig"), laws, trials)
+            twin_log = work / f"{twin_scn.name}-{law}.mcap"
+            run_deterministic(twin_scn, law, twin_log)
             cost = _signal_per_trial(logs[law], scn, "cost")
+            fixed = _signal_per_trial(twin_log, twin_scn, "cost")
             claims.append(Claim(c.chapter, law, case, "the cost decreases over iterations (C = [50, 0, 1])",
-                                f"mean cost {cost[0]:.3f} -> {cost[-1]:.3f}; max |q - q0| {first.tracking_error:.4f} -> "
-                                f"{last.tracking_error:.4f} rad", cost[-1] < cost[0]))
+                                f"mean cost {cost[0]:.3f} -> {cost[-1]:.3f} ({fixed[-1]:.3f} with the impedance fixed); "
+                                f"max |q - q0| {first.tracking_error:.4f} -> {last.tracking_error:.4f} rad",
+                                cost[-1] < cost[0] and cost[-1] < fixed[-1]))
         elif case == "ch6-p2p-rig":
             (tr,) = runs[law]
             f0, f1 = window_rms(tr, 0.0, 1.0), window_rms(tr, c.trial_s - 1.0, c.trial_s)
