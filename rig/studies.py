@@ -99,13 +99,28 @@ def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
     law, ref = _case_law("ch2-free", "learning_regressor", rm)
     md, cd, gd = cases.CH2_IMPEDANCE
     claims = []
-    free = _trials(out, "free motion", sim, law, cases.get("ch2-free").environment(), 1.0, trials)
+    free = _trials(out, "free motion", sim, law, cases.get("ch2-free").environment(), 1.0, trials, keep_learned=True)
     wp = _w_peaks(free, ref, md, cd, gd)
     ratio = wp[-1] / wp[0]
     claims.append(Claim("2", "learning_regressor (2.18)-(2.26)", "free motion",
                         f"w shrinks with k, <= 10 % of its k=1 peak by k={trials}",
                         f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})", ratio <= 0.1))
+    # "theta_hat^60 and theta_hat^80 are almost the same" (§2.4.2): their RMS difference against theta_hat^80's
+    theta = [t.learned[0] for t in free]
+    k_mid = max(1, round(trials * 0.75))
+    settle = fast.rms(theta[-1] - theta[k_mid - 1]) / fast.rms(theta[-1])
+    claims.append(Claim("2", "learning_regressor", "free motion", f"the estimates theta_hat settle (k={k_mid} vs k={trials})",
+                        f"RMS(theta^{trials} - theta^{k_mid}) = {settle:.2%} of RMS(theta^{trials}); change per "
+                        f"iteration {fast.rms(theta[1] - theta[0]):.2e} (k=2) -> {fast.rms(theta[-1] - theta[-2]):.2e}",
+                        settle < 0.05))
     _plot_learning(free, ref, md, cd, gd, {1, 20, 60, trials}, "Ch. 2, first case (cf. Figs. 2.2-2.5)", out, "ch2_free.png")
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.semilogy(range(2, len(theta) + 1), [fast.rms(b - a) for a, b in zip(theta, theta[1:])], "o-", ms=3)
+    ax.set_xlabel("iteration k")
+    ax.set_ylabel("RMS(theta^k - theta^(k-1))")
+    ax.set_title("Ch. 2, first case: the estimates settle (cf. Figs. 2.4-2.5)", fontsize=9)
+    _save(fig, out, "ch2_theta.png")
     c = cases.get("ch2-contact")
     contact = _trials(out, "contact", sim, _case_law(c.name, "learning_regressor", rm)[0], c.environment(), 1.0,
                       c.trials, noise=c.noise)

@@ -185,14 +185,16 @@ class Trial:
     f: np.ndarray         # true interaction force
     f_meas: np.ndarray    # measured
     logs: dict = field(default_factory=dict)   # per-step signals the law exposes (law.log)
+    learned: list = field(default_factory=list)  # the law's learned tables after the trial (keep_learned)
 
 
 def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, trials: int,
                noise: float = 0.0, condition: str = "reset", stop: Callable[[Trial], bool] | None = None,
-               seed: int = 0, progress: bool = False) -> list[Trial]:
+               seed: int = 0, progress: bool = False, keep_learned: bool = False) -> list[Trial]:
     """Run `trials` repetitions of `duration` seconds. `noise` is the amplitude of the uniform force
     measurement noise (Assumption 1). condition: "reset" (resetting condition) or "align" (alignment
-    condition (2.40)). `stop(trial)` ends the run early when it returns True (the stop rule on the error bound)."""
+    condition (2.40)). `stop(trial)` ends the run early when it returns True (the stop rule on the error bound).
+    keep_learned: each Trial keeps a copy of the law's learned tables (`law.learned()`) as they end the trial."""
     if condition not in ("reset", "align"):
         raise ValueError(f"condition must be 'reset' or 'align', got {condition!r}")
     if duration <= 0 or trials < 1:
@@ -238,7 +240,8 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
                 logs.setdefault(key, []).append(np.array(val, float))
         law.end_trial()
         trial = Trial(k, np.arange(n) * sim.dt, rec["q"], rec["v"], rec["a"], rec["x"], rec["xd"], rec["tau"],
-                      rec["f"], rec["fm"], {key: np.array(v) for key, v in logs.items()})
+                      rec["f"], rec["fm"], {key: np.array(v) for key, v in logs.items()},
+                      [np.array(x) for x in getattr(law, "learned", list)()] if keep_learned else [])
         out.append(trial)
         if progress:
             print(f"\r  {law.name}: trial {k}/{trials}", end="", file=sys.stderr, flush=True)

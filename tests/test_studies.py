@@ -21,6 +21,7 @@ def _find(claims, chapter, text):
 @pytest.mark.parametrize("chapter, text", [
     ("2", "10 %"),
     ("2", "drifts away"),
+    ("2", "settle"),
     ("3", "w shrinks"),
     ("3", "chatters less"),
     ("4", "cost decreases"),
@@ -40,7 +41,7 @@ def test_claim_holds(claims, chapter, text):
 
 def test_figures_and_table_written(claims):
     out = claims[1]
-    for chapter, files in {"ch2": ["ch2_free.png", "ch2_contact.png"], "ch3": ["ch3_free.png", "ch3_contact.png", "ch3_chatter.png"],
+    for chapter, files in {"ch2": ["ch2_free.png", "ch2_contact.png", "ch2_theta.png"], "ch3": ["ch3_free.png", "ch3_contact.png", "ch3_chatter.png"],
                            "ch4": ["ch4_c50.png", "ch4_c3.png"], "ch5": ["ch5.png"], "ch6": ["ch6.png"]}.items():
         for f in files:
             p = out / chapter / f
