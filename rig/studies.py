@@ -58,7 +58,10 @@ def _trials(out: Path | None, case: str, sim, law, env, duration: float, trials:
 
 
 def _w_peaks(trials, ref, md, cd, gd):
-    return [float(np.abs(L.impedance_error(t, ref, md, cd, gd)).max()) for t in trials]
+    """Peak |w| per trial over the samples the pointwise laws can learn: the table entry of the trial's last
+    sample is updated with z_bar one sample later (control/learning.py), which falls outside the trial, so the
+    torque there is never learned and w at t_f stays at its k = 1 value."""
+    return [float(np.abs(L.impedance_error(t, ref, md, cd, gd)[:-1]).max()) for t in trials]
 
 
 def _plot_learning(trials, ref, md, cd, gd, ks, title, out, name):
@@ -114,6 +117,20 @@ def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
                         f"iteration {fast.rms(theta[1] - theta[0]):.2e} (k=2) -> {fast.rms(theta[-1] - theta[-2]):.2e}",
                         settle < 0.05))
     _plot_learning(free, ref, md, cd, gd, {1, 20, 60, trials}, "Ch. 2, first case (cf. Figs. 2.2-2.5)", out, "ch2_free.png")
+    # §2.4's own study runs law 2 ((2.45), (2.48)) with (2.66)-(2.67): K = 50, S_0 = 0.05. Sampled, its switching
+    # term theta_hat_0 [|q_r''|, |q'||q_r'|, 1] sgn(z_bar) cannot supply the start's feed-forward (z_bar ~ 0 there:
+    # the k = 1 peak is M_d q_0'' of the first samples) and, its layer widened to keep the sampled loop stable, it
+    # acts as at most ~3.5 N m s/rad of damping beside K = 50. Measured: peak |w| unchanged at 1 kHz and at 10 kHz
+    # (0.00175 -> 0.00173, RMS 0.00092 -> 0.00064 over 80 trials); with the layer fixed at 0.01 or 0.1 it chatters
+    # (w 0.009 -> 3-4 N m by k = 20-80). The study's other ch. 2 claims run law 1, whose feed-forward Y theta_hat can.
+    bound = _trials(out, "free motion", sim, _case_law("ch2-free", "learning_bound", rm)[0],
+                    cases.get("ch2-free").environment(), 1.0, trials)
+    wb = _w_peaks(bound, ref, md, cd, gd)
+    rb = [fast.rms(np.linalg.norm(L.impedance_error(t, ref, md, cd, gd), axis=1)) for t in (bound[0], bound[-1])]
+    claims.append(Claim("2", "learning_bound (2.45)-(2.48), (2.66)-(2.67)", "free motion",
+                        f"with §2.4's own law and gains, w shrinks to a tenth of its k=1 peak by k={trials}",
+                        f"peak |w| {wb[0]:.4f} -> {wb[-1]:.4f} N m (ratio {wb[-1] / wb[0]:.2f}), RMS {rb[0]:.5f} -> "
+                        f"{rb[1]:.5f}", wb[-1] <= 0.1 * wb[0]))
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.semilogy(range(2, len(theta) + 1), [fast.rms(b - a) for a, b in zip(theta, theta[1:])], "o-", ms=3)

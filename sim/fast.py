@@ -314,8 +314,8 @@ def joint_reference(rm, x_of_t: Callable, q_start: np.ndarray, n: int, dt: float
         return np.linalg.solve(cm.jacobian(rm, d, q), x_of_t(t)[1])
 
     q = np.array(q_start, float)
-    qs = np.zeros((n, len(q)))
-    for i in range(n):
+    qs = np.zeros((n + 1, len(q)))   # one sample past the trial, for its last q_0''
+    for i in range(n + 1):
         t = i * dt
         qs[i] = q
         k1 = qdot(q, t)
@@ -324,8 +324,8 @@ def joint_reference(rm, x_of_t: Callable, q_start: np.ndarray, n: int, dt: float
         k4 = qdot(q + dt * k3, t + dt)
         q = q + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     dq_p = np.vstack([qdot(qs[0], 0.0)[None, :], np.diff(qs, axis=0) / dt])
-    ddq_p = np.vstack([np.diff(dq_p, axis=0) / dt, np.zeros((1, len(q)))])
-    return qs, dq_p, ddq_p
+    ddq_p = np.diff(dq_p, axis=0) / dt
+    return qs[:n], dq_p[:n], ddq_p
 
 
 def rms(x) -> float:

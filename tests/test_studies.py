@@ -9,7 +9,9 @@ from rig import studies
 def claims(tmp_path_factory):
     out = tmp_path_factory.mktemp("studies")
     result = studies.run([], out)
-    return {(c.chapter, c.case, c.claim): c for c in result}, out
+    claims = {(c.chapter, c.case, c.claim): c for c in result}
+    assert len(claims) == len(result), "two claims with the same chapter, case and text"
+    return claims, out
 
 
 def _find(claims, chapter, text):
@@ -37,6 +39,16 @@ def _find(claims, chapter, text):
 def test_claim_holds(claims, chapter, text):
     for c in _find(claims, chapter, text):
         assert c.holds, f"ch. {c.chapter} {c.law} [{c.case}]: {c.claim}: measured {c.measured}"
+
+
+@pytest.mark.xfail(strict=True, reason="sampled at 1 kHz, law 2's switching term sgn(z_bar) theta_hat_0 cannot supply the "
+                   "feed-forward of the start (z_bar ~ 0 there) and K = 50 already holds z_bar at its floor: measured "
+                   "peak |w| 0.0085 -> 0.0085 N m by k = 80 (ratio 0.99); at 10 kHz 0.00175 -> 0.00173; with the "
+                   "boundary layer fixed instead of widened with the gain it chatters (w 0.009 -> 3-4 N m)")
+def test_ch2_with_the_thesis_law_2(claims):
+    """§2.4 runs law 2 with (2.66)-(2.67); the ch. 2 claim above holds with law 1."""
+    for c in _find(claims, "2", "§2.4's own law"):
+        assert c.holds, f"{c.claim}: measured {c.measured}"
 
 
 def test_figures_and_table_written(claims):
