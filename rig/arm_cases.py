@@ -80,6 +80,12 @@ RIG_INNER_LOOP = dict(desired_regressor=True, leakage=2.0)
 # Ch. 2's lighter arm (M_min 3.1e-3 kg m^2 with the rotors) with a sample of command delay: at mu = 0.5 of the
 # one-sample bound law 1 diverges by trial 2 (w 0.15 -> 50 N m); mu = 0.1 learns (tracking 0.95 -> 0.4 mrad).
 RIG_LEARNING_CH2 = dict(RIG_LEARNING, mu=0.1)
+# Ch. 2's G_d = 0.1 N m/rad (80 x softer than ch. 3's) turns the F/T sensor's drift into position: the emulated
+# Mini40's offset random walk (sim/ati.py, an assumed 0.5 counts/sqrt(s) per gauge) moved the arm off q_0 trial by
+# trial (law 1 over 10 trials, biased at start-up only: max |q - q_0| 0.95 -> 1.34 mrad; with the random walk
+# off, 1.00 -> 0.46). So the free-motion trial ends with 0.5 s at rest on q_0 and the controller asks the driver
+# for a fresh bias 0.15 s into it (200 readings, 0.25 s at 800 Hz), as one re-zeroes an unloaded F/T sensor.
+CH2_REBIAS_AT_S = 2.15
 
 
 @dataclass(frozen=True)
@@ -96,6 +102,8 @@ class ArmCase:
     out_and_back: bool = False           # rest trajectory back to its start at T (alignment condition)
     tuning: dict = field(default_factory=dict)  # attributes set on the laws that have them (k_fb, mu, dead_zone, ...)
     description: str = ""
+    rebias_at_s: float | None = None     # rig, free motion: re-bias the handle sensor at this t of every trial
+                                         # (the arm back at rest on q_0, the handle unloaded)
 
 
 def _q_start(plant: str) -> tuple:
@@ -122,8 +130,10 @@ CASES = {c.name: c for c in (
             lambda: fast.ConstantForce(0.1, 2), 1.0, 20, noise=0.01, dx=CH2_DX,
             description="§2.4.2 second case: constant force 0.1 N m on each joint, noise 0.01"),
     ArmCase("ch2-free-rig", "2", "planar2_ch2", ("learning_regressor", "learning_bound", "high_gain", "pd_position"),
-            lambda: fast.FreeMotion(2), 2.0, 10, dx=CH2_DX, out_and_back=True, tuning=RIG_LEARNING_CH2,
-            description="ch. 2 laws on the rig: free motion, out and back, alignment condition"),
+            lambda: fast.FreeMotion(2), 2.5, 10, dx=CH2_DX, out_and_back=True, tuning=RIG_LEARNING_CH2,
+            rebias_at_s=CH2_REBIAS_AT_S,
+            description="ch. 2 laws on the rig: free motion, out and back, alignment condition, the handle sensor "
+                        "re-biased at rest in every trial"),
     ArmCase("ch3-free", "3", "planar2_ch3", ("nn_learning", "learning_bound", "pd_position"), lambda: fast.FreeMotion(2), 1.0, 30,
             dx=CH3_DX, description="§3.3 first case: free motion"),
     ArmCase("ch3-contact", "3", "planar2_ch3", ("nn_learning", "learning_bound", "pd_position"),

@@ -15,7 +15,8 @@ next sample where the arm is (the alignment condition, Remark 11); `TrialStart` 
 (the simulated environment takes its time from it). After the last trial the service commands zero torque once
 and stops, so the driver takes its safe state on its command timeout with the arm at rest. A joint state flagged
 FLAG_SAFE_STATE (a drive fault, a lost node, ...) ends the experiment there: no trial starts or resumes on a
-driver in its safe state.
+driver in its safe state. A case with `rebias_at_s` (free motion, the arm at rest on q_0 then) asks the driver for
+a fresh F/T bias at that time of every trial (BiasRequest on wrench/<sensor>/bias).
 """
 from __future__ import annotations
 
@@ -133,6 +134,8 @@ class ArmControllerService(Component):
         self.k_cmd = [ctx.key(topics.COMMAND, joint=j) for j in self.joints]
         self.k_state = ctx.key(topics.ARM_CONTROLLER)
         self.k_trial = ctx.key(topics.TRIAL)
+        self.k_bias = ctx.key(topics.FT_BIAS, sensor=self.sensor)
+        self.i_rebias = None if self.case.rebias_at_s is None else int(round(self.case.rebias_at_s / self.period_s))
 
     def on_state(self, key, msg):
         self._states[msg.name] = msg
@@ -187,6 +190,8 @@ class ArmControllerService(Component):
                                                      f"done; torques released")
                 return
             self._start_trial(stamp_ns)
+        if self.i == self.i_rebias:
+            self.ctx.publish(self.k_bias, msgs.BiasRequest(samples=0))   # 0: the driver's bias_samples
         q = np.array([s.position for s in states])
         x, R = cm.ee_pose(self.rm, self.d, q)
         J = cm.jacobian(self.rm, self.d, q)

@@ -183,3 +183,19 @@ def test_a_drive_fault_mid_trial_ends_the_arm_experiment(tmp_path):
     assert 1.5e9 < t_abort < 1.52e9
     assert max(commands) <= t_abort
     assert driver.state in ("safe", "recovering", "ready") and driver.safe_reason
+
+
+def test_free_motion_case_rebiases_the_handle_sensor_at_rest_in_every_trial(tmp_path):
+    """ch2-free-rig ends each trial at rest on q_0 and asks the driver for a fresh F/T bias there
+    (arm_cases.CH2_REBIAS_AT_S): one bias at start-up and one per trial, each taken with the arm at rest."""
+    scn = _scenario(tmp_path, "ch2-free-rig", ["pd_position"], trials=2)
+    _, log, _ = _run(tmp_path, scn, "pd_position")
+    messages, _ = read_log(log)
+    events = [m.decode() for m in messages if "/events/" in m.topic]
+    biased = [e for e in events if e.code == "ft_biased"]
+    assert len(biased) == 3, [e.text for e in biased]
+    states = [m.decode() for m in messages if m.topic == topics.key("arm", topics.ARM_CONTROLLER)]
+    n = int(round(scn.arm.arm_case.trial_s / scn.period))
+    i_bias = int(round(arm_cases.CH2_REBIAS_AT_S / scn.period))
+    at_rest = [s for s in states if i_bias <= round(s.t / scn.period) < n]
+    assert at_rest and max(np.abs(s.v).max() for s in at_rest) < 0.02   # rad/s: the arm is at rest while biased
