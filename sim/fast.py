@@ -21,6 +21,7 @@ from sim import arms
 
 class ArmSim:
     """MuJoCo plant of a named arm. Joint torques in; state, end-effector pose and the F/T reading out."""
+    COULOMB_WIDTH = 1e-3   # rad/s: tanh(q' / width) in place of sgn(q')
 
     def __init__(self, name: str, dt: float = 1e-3, coulomb: bool = True):
         self.name = name
@@ -37,7 +38,7 @@ class ArmSim:
         self._jr = np.zeros((3, self.nv))
         self._task = (0, 1) if name.startswith("planar2") else None
         self._ft = (self.model.sensor("ft_force").adr[0], self.model.sensor("ft_torque").adr[0])
-        # Corke's asymmetric Coulomb friction (control.md §3.1), smoothed over 1e-3 rad/s
+        # Corke's asymmetric Coulomb friction (control.md §3.1), smoothed over COULOMB_WIDTH
         self.k_v = np.zeros(self.model.nu)
         self._coulomb = None
         if name == "puma560" and coulomb:
@@ -70,7 +71,7 @@ class ArmSim:
         studies use stays stable at 1 kHz; `step` subtracts K_v q' from ctrl, so the torque applied at the
         sample instant is still exactly the law's."""
         self.k_v = np.broadcast_to(np.asarray(k_v, float), (self.model.nu,)).copy()
-        self.model.actuator_biasprm[:, 2] = -self.k_v
+        self.model.actuator_biasprm[:, 2] = -self.k_v   # `step` adds the friction's slope where the plant has one
 
     def prepare(self) -> None:
         """Position- and velocity-dependent quantities for the current state (mj_step1; control.md §1.2)."""
@@ -104,12 +105,20 @@ class ArmSim:
         exerts on the robot, i.e. -tau_e of (2.4)) or by the force `f_env` on the handle (task rows), which the
         handle's F/T sensor sees (xfrc_applied; control.md §1.3)."""
         d = self.data
-        d.ctrl[:] = tau + self.k_v * d.qvel
-        d.qfrc_applied[:] = 0.0 if tau_env is None else tau_env
-        if self._coulomb is not None:
+        if self._coulomb is None:
+            d.ctrl[:] = tau + self.k_v * d.qvel
+        else:
+            # the smoothed Coulomb friction's slope (up to 2.7e4 N m s/rad on joint 1) integrated implicitly with the
+            # law's K_v: explicitly, dt slope / M ~ 6 and the plant itself chattered near q' = 0 (torque TV in the
+            # ch. 4 contact 2.4e3 N m on joint 2, 12 vs 1.1 N m of force ripple on joint 1 without friction)
             pos, neg = self._coulomb
-            s = np.tanh(d.qvel / 1e-3)
-            d.qfrc_applied -= np.where(s > 0, pos, neg) * s
+            s = np.tanh(d.qvel / self.COULOMB_WIDTH)
+            tc = np.where(s > 0, pos, neg)
+            friction = tc * s
+            k_v = self.k_v + tc * (1.0 - s * s) / self.COULOMB_WIDTH
+            self.model.actuator_biasprm[:, 2] = -k_v
+            d.ctrl[:] = tau + k_v * d.qvel - friction
+        d.qfrc_applied[:] = 0.0 if tau_env is None else tau_env
         d.xfrc_applied[self._handle] = 0.0
         if f_env is not None:
             f3 = np.zeros(3)

@@ -145,3 +145,32 @@ def test_impedance_learning_learns_from_its_impedance_model_not_the_inner_loop_e
     assert c_a.mean() > 1.0 and g_a.mean() > 1.0            # tracking weighted: stiffen
     c_2, g_2 = learn((0.1, 0.0, 1.0), 0.5, 0.0)
     assert c_2.mean() < 1.0 and g_2.mean() < 1.0            # force weighted: comply
+
+
+def test_puma_coulomb_friction_holds_below_breakaway_and_slides_above():
+    """Corke's Coulomb friction of joint 1 (control.md §3.1) on the fast path: under gravity compensation plus a
+    joint-1 torque of half its breakaway the joint creeps inside the smoothing band without chattering (its
+    velocity never changes sign); at 1.5 x breakaway it accelerates at (1.5 - 1) Tc / M_11 less its viscous friction."""
+    from control import model as cm
+    from sim import arms
+    _, visc, tc_pos, _ = arms.puma_joint_friction()
+    rm = cm.load("puma560")
+    d = rm.data()
+    for factor in (0.5, 1.5):
+        sim = fast.ArmSim("puma560")
+        vs = []
+        for _ in range(300):
+            sim.prepare()
+            tau = cm.gravity(rm, d, sim.q)
+            tau[0] += factor * tc_pos[0]
+            sim.step(tau)
+            vs.append(sim.v[0])
+        vs = np.array(vs)
+        if factor < 1:
+            assert np.abs(vs).max() < 2 * fast.ArmSim.COULOMB_WIDTH
+            assert np.all(vs[5:] >= 0)            # creeps one way: no chattering across q' = 0
+        else:
+            m11 = cm.mass_matrix(rm, d, sim.q)[0, 0]
+            accel = (vs[60] - vs[20]) / (40 * sim.dt)
+            expected = (0.5 * tc_pos[0] - visc[0] * 0.5 * (vs[60] + vs[20])) / m11
+            assert accel == pytest.approx(expected, rel=0.05), (accel, expected)
