@@ -215,9 +215,9 @@ def ch3(out: Path | None = None, trials: int = 30) -> list[Claim]:
 # the learning run with its twin at the last trial: the difference is what (4.25) does. Much of it is learned in
 # the first trial, where joint 2 sags under gravity into the environment (-0.28 rad, -4.7 N m) before k_hat has
 # grown. Measured with 10 warm-up trials of the inner loop first (impedance fixed): every comparison with the twin
-# still goes the thesis's way (C = [50, 0, 1]: cost 0.928 vs 0.965, RMS e 8.70 vs 9.47 mrad; C = [3, 0, 1]: C_x
-# 9.94 -> 9.52, RMS f 0.2378 vs 0.2407 N m), but C = [3, 0, 1]'s own cost then rises 0.308 -> 0.313 with the
-# inner loop's drift (its twin's 0.319).
+# still goes the thesis's way (C = [50, 0, 1]: cost 0.930 vs 0.968, RMS e 8.71 vs 9.48 mrad; C = [3, 0, 1]: C_x
+# 9.94 -> 9.52, RMS f 0.2375 vs 0.2404 N m), but C = [3, 0, 1]'s own cost then rises 0.307 -> 0.312 with the
+# inner loop's drift (its twin's 0.318).
 
 
 def ch4(out: Path | None = None, trials: int = 8) -> list[Claim]:
