@@ -256,7 +256,7 @@ def ch4(out: Path | None = None, trials: int = 8) -> list[Claim]:
             ok = g1[-1] < g1[0] and c1s[-1] < c1s[0] and force[True] < force[False] and err[True] > err[False]
             claims.append(Claim("4", "impedance_learning", tag, "stiffness and damping fall in contact, force falls",
                                 f"G_x {g1[0]:.3f} -> {g1[-1]:.3f}, C_x {c1s[0]:.3f} -> {c1s[-1]:.3f}; {diff}", ok))
-        fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+        fig, ax = plt.subplots(3, 2, figsize=(10, 10))
         ax[0, 0].plot(range(1, len(cost) + 1), cost, "o-", label="impedance learned")
         ax[0, 0].plot(range(1, len(twin) + 1), [float(t.logs["cost"].mean()) for t in twin], "s--",
                       label="impedance fixed (same inner loop)")
@@ -272,10 +272,16 @@ def ch4(out: Path | None = None, trials: int = 8) -> list[Claim]:
                 ax[1, 1].plot(t.t, t.logs["C_x"][:, j], "--", label=f"C_x k={t.k}")
         ax[0, 1].plot(twin[-1].t, twin[-1].q[:, j] - q0[:, j], "k:", label=f"fixed, k={twin[-1].k}")
         ax[1, 0].plot(twin[-1].t, twin[-1].f[:, j], "k:", label=f"fixed, k={twin[-1].k}")
+        # what (4.25) changed: the learning run minus its twin at the last trial, every joint
+        for jj in range(tr[-1].q.shape[1]):
+            ax[2, 0].plot(tr[-1].t, (tr[-1].q[:, jj] - twin[-1].q[:, jj]) * 1e3, lw=0.8, label=f"joint {jj + 1}")
+            ax[2, 1].plot(tr[-1].t, tr[-1].f[:, jj] - twin[-1].f[:, jj], lw=0.8, label=f"joint {jj + 1}")
+        ax[2, 0].set_ylabel(f"q learned - q fixed, k={tr[-1].k} (mrad)")
+        ax[2, 1].set_ylabel(f"f learned - f fixed, k={tr[-1].k} (N m)")
         ax[0, 1].set_ylabel(f"joint {j + 1} tracking error (rad)")
         ax[1, 0].set_ylabel(f"joint {j + 1} force (N m)")
         ax[1, 1].set_ylabel(f"joint {j + 1} impedance")
-        for a in (ax[0, 1], ax[1, 0], ax[1, 1]):
+        for a in (ax[0, 1], ax[1, 0], ax[1, 1], ax[2, 0], ax[2, 1]):
             a.set_xlabel("time (s)")
             a.set_xlim(0, 2)
             a.legend(fontsize=7)
