@@ -292,7 +292,7 @@ def arm_costs(seconds: float) -> list[dict]:
     """Deterministic runs of the arm cases with each component's handlers timed (perf_counter around them)."""
     from drivers.driver import Driver
     from rig.experiment import run_deterministic
-    from rig.scenario import load
+    from rig.scenario import write_arm_scenario
     from services.arm_controller import ArmControllerService
     from sim.arm_world import ArmWorld
     spent = {}
@@ -316,10 +316,7 @@ def arm_costs(seconds: float) -> list[dict]:
     try:
         with tempfile.TemporaryDirectory() as d:
             for case, law in ARM_BENCH:
-                path = Path(d) / f"{case}.toml"
-                path.write_text(f'rig_id = "arm"\n[arm]\ncase = "{case}"\ntrials = 1\ntrial_s = {seconds}\n'
-                                f'[control]\nperiod = 0.00125\n[controller]\nlaws = ["{law}"]\n')
-                scn = load(path)
+                scn = write_arm_scenario(Path(d) / f"{case}.toml", case, [law], trials=1, trial_s=seconds)
                 spent.clear()
                 t = time.perf_counter()
                 ex = run_deterministic(scn, law, Path(d) / f"{case}.mcap")

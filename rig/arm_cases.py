@@ -3,8 +3,8 @@ simulation studies (rig/studies.py) and the rig (sim/arm_world.py + services/arm
 CAN, the emulated EPOS2 drives and the handle's F/T sensor).
 
 A case names the plant, the environment, the laws that may run on it (the chapter's law first, then its
-comparisons and baselines), the trial length T and the number of trials. `build_law(case, law, rm, t_trial,
-dt)` builds a law with the chapter's parameters for a model and a sample time.
+comparisons and baselines), the trial length T and the number of trials. `build_law(case, law, rm, dt)` builds
+a law with the chapter's parameters for a model and a sample time.
 
 Rig variants (name ends in "-rig") differ from the fast path's cases where the rig is physically different:
 - the rest trajectory goes out and comes back (1 s each way, (2.64)'s profile), so q_0(0) = q_0(T) and the
@@ -239,14 +239,12 @@ def _build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float):
             md, cd, gd = CH2_IMPEDANCE
             if law == "learning_regressor":
                 obj = L.LearningImpedanceRegressor(rm, ref, m_min=m_min, **CH2_LEARNING)
-                obj.sign_eps = CH2_SIGN_EPS
             elif law == "learning_bound":
                 obj = L.LearningImpedanceBound(rm, ref, m_d=md, c_d=cd, g_d=gd, m_min=m_min)
-                obj.sign_eps = CH2_SIGN_EPS
             else:
                 k_m, k_c, k_g = L.known_bounds(rm)   # (2.54): K_3 >= k_G + b_f, b_f as law 1's (2.24)
                 obj = L.HighGainImpedance(rm, ref, k_m, k_c, k_g + CH2_B_F, m_d=md, c_d=cd, g_d=gd, m_min=m_min)
-                obj.sign_eps = CH2_SIGN_EPS
+            obj.sign_eps = CH2_SIGN_EPS
             return obj
         md, cd, gd = CH3_IMPEDANCE
         if law == "nn_learning":

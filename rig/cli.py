@@ -22,7 +22,6 @@ def _scenario(path):
 
 
 def cmd_run(args) -> int:
-    from control.laws import LAWS
     from rig.experiment import Metrics, log_path_for, plot, run_deterministic, score
     scn = _scenario(args.scenario)
     laws = args.law or scn.laws
@@ -40,10 +39,9 @@ def cmd_run(args) -> int:
         from rig.launcher import RT_PRIORITY_ENV
         os.environ[RT_PRIORITY_ENV] = str(args.rt_priority)  # the services started from here inherit it
     logs = {}
-    known = LAWS if scn.arm is None else scn.arm.arm_case.laws
     for law in laws:
-        if law not in known:
-            raise RigError(f"unknown law {law!r} (known: {', '.join(known)})")
+        if law not in scn.known_laws:
+            raise RigError(f"unknown law {law!r} (known: {', '.join(scn.known_laws)})")
         log = log_path_for(scn, law, args.executor, out)
         t = time.perf_counter()
         if args.executor == "deterministic":

@@ -54,7 +54,7 @@ def _build_arm(scn: Scenario, name: str, law: str):
                         control_period_s=scn.period)
     from services.arm_controller import ArmControllerService
     return ArmControllerService(case, law, arm.joints, sensor=scn.driver.sensor, period_s=scn.period,
-                                trials=case.trials, armature=scn.arm_drive.armature, velocity=arm.velocity,
+                                armature=scn.arm_drive.armature, velocity=arm.velocity,
                                 velocity_bandwidth=arm.velocity_bandwidth)
 
 

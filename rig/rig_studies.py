@@ -31,12 +31,8 @@ LEARNING = {"learning_regressor", "learning_bound", "nn_learning", "impedance_le
 
 
 def _scenario(d: Path, case: str, laws, trials: int):
-    from rig.scenario import load
-    path = d / f"{case}.toml"
-    names = ", ".join(f'"{law}"' for law in laws)
-    path.write_text(f'name = "{case}"\nrig_id = "arm"\nseed = 1\n[arm]\ncase = "{case}"\ntrials = {trials}\n'
-                    f'[control]\nperiod = 0.00125\n[controller]\nlaws = [{names}]\n')
-    return load(path)
+    from rig.scenario import write_arm_scenario
+    return write_arm_scenario(d / f"{case}.toml", case, laws, trials=trials, seed=1)
 
 
 def _signal_per_trial(log: Path, scn, name: str) -> list[float]:

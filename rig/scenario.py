@@ -4,6 +4,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -56,7 +57,6 @@ class ArmConfig:
 
     def __post_init__(self):
         from rig import arm_cases
-        import dataclasses
         base = arm_cases.get(self.case)
         if self.trials is not None and self.trials < 1:
             raise ValueError(f"trials must be >= 1, got {self.trials}")
@@ -90,6 +90,27 @@ class Scenario:
 
     def make_law(self, name: str):
         return make_law(name, **self.law_params.get(name, {}))
+
+    @property
+    def known_laws(self) -> tuple[str, ...]:
+        return _known_laws(self.arm)
+
+
+def _known_laws(arm: ArmConfig | None) -> tuple[str, ...]:
+    """The laws a scenario can run: the wrist's (control.laws) or its arm case's."""
+    return tuple(LAWS) if arm is None else arm.arm_case.laws
+
+
+def write_arm_scenario(path: Path, case: str, laws, trials: int | None = None, trial_s: float | None = None,
+                       seed: int = 0, name: str | None = None, extra: str = "") -> "Scenario":
+    """Write and load the scenario file of one arm case on the rig at 1.25 ms (rig studies, bench, tests);
+    `extra`: more TOML appended as it is."""
+    lines = [f'name = "{name or path.stem}"', 'rig_id = "arm"', f"seed = {seed}", "[arm]", f'case = "{case}"']
+    lines += [f"trials = {trials}"] * (trials is not None) + [f"trial_s = {trial_s}"] * (trial_s is not None)
+    lines += ["[control]", "period = 0.00125", "[controller]", "laws = [" + ", ".join(f'"{law}"' for law in laws) + "]",
+              extra]
+    path.write_text("\n".join(lines) + "\n")
+    return load(path)
 
 
 def _take(table: dict, cls, where: str, path: Path):
@@ -153,7 +174,7 @@ def load(path: Path | str) -> Scenario:
     human_tab.setdefault("damping", plant.limb.damping)
     human = _take(human_tab, Intention, "human", path)
     ctl = raw.get("controller", {})
-    known_laws = LAWS if arm is None else arm.arm_case.laws
+    known_laws = _known_laws(arm)
     laws = list(ctl.get("laws", ["impedance", "zero_force"] if arm is None else arm.arm_case.laws[:1]))
     for law in laws:
         if law not in known_laws:

@@ -96,7 +96,7 @@ class ArmControllerService(Component):
     name = "controller"
 
     def __init__(self, case: arm_cases.ArmCase, law: str, joints, sensor: str = "arm_ft", period_s: float = 0.001,
-                 trials: int | None = None, armature: float = 0.0, velocity: str = "observer",
+                 armature: float = 0.0, velocity: str = "observer",
                  velocity_bandwidth: float = 30.0):
         self.case = case
         self.rm = cm.with_armature(cm.load(case.plant), armature)
@@ -109,7 +109,7 @@ class ArmControllerService(Component):
             raise ValueError(f"arm controller: {case.plant} has {self.rm.nv} joints, the scenario names {len(self.joints)}")
         self.sensor = sensor
         self.period_s = period_s
-        self.trials = case.trials if trials is None else trials
+        self.trials = case.trials
         self.n = int(round(case.trial_s / period_s))
         self.space = case.environment().space
         if velocity not in VELOCITY_ESTIMATES:

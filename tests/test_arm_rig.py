@@ -11,19 +11,12 @@ from rig import arm_cases, arm_report, topics
 from rig.experiment import run_deterministic
 from rig.launcher import services_for
 from rig.mcaplog import read_log
-from rig.scenario import ScenarioError, load
+from rig.scenario import ScenarioError, load, write_arm_scenario
 
 
 def _scenario(tmp_path, case, laws, trials=None, trial_s=None, extra=""):
-    lines = ['name = "arm_test"', 'rig_id = "arm"', "seed = 3", "[arm]", f'case = "{case}"']
-    if trials is not None:
-        lines.append(f"trials = {trials}")
-    if trial_s is not None:
-        lines.append(f"trial_s = {trial_s}")
-    lines += ["[control]", "period = 0.00125", "[controller]", f"laws = {laws!r}".replace("'", '"'), extra]
-    path = tmp_path / f"{case}.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return load(path)
+    return write_arm_scenario(tmp_path / f"{case}.toml", case, laws, trials=trials, trial_s=trial_s, seed=3,
+                              name="arm_test", extra=extra)
 
 
 def _run(tmp_path, scn, law):

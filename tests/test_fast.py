@@ -124,8 +124,7 @@ def test_impedance_learning_learns_from_its_impedance_model_not_the_inner_loop_e
     n, dt = 400, 1e-3
     t = np.arange(n) * dt
     q0 = np.stack([0.1 * t ** 2, -0.05 * t ** 2], 1)
-    dq0, ddq0 = np.gradient(q0, dt, axis=0), np.full_like(q0, 0.0)
-    ddq0[:] = [0.2, -0.1]
+    dq0, ddq0 = np.gradient(q0, dt, axis=0), np.tile([0.2, -0.1], (n, 1))
 
     def learn(cost, force, lag):
         law = ImpedanceLearning(rm, q0, dq0, ddq0, cost=cost, c_init=1.0, g_init=1.0, k_p=(20, 20), k_d=(1, 1),
