@@ -1,4 +1,4 @@
-# The rig executor's processes (the same commands as rig/launcher.py: tests/test_compose.py checks it).
+# The real-time executor's processes (the same commands as rig/launcher.py: tests/test_compose.py checks it).
 # `docker compose up` brings up the Nancy wrist rig with zero-force regulation; logs land in ./logs. Another
 # scenario and law: RIG_SCENARIO=scenarios/arm_ch6_zero_force.toml RIG_LAW=zero_force_p2p docker compose up
 # (an arm scenario's human service has nothing to do: its limb is physics in sim).

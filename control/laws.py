@@ -1,5 +1,5 @@
 """Control laws of the thesis (Li, NUS 2013) as small objects: parameters (thesis values as defaults),
-learned state, and `step(obs, dt) -> Output`, independent of any transport (DESIGN.md §7).
+learned state, and `step(obs, dt) -> Output`, independent of any transport (docs/architecture.md §7).
 
 Sign convention (rig/conventions.py): x is the joint angle, f the torque the robot exerts on the human,
 f = -(sensor Tz). With the target impedance model (4.1)

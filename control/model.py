@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from sim.arms import mjcf_path
+from plants import mjcf_path
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,7 @@ EE_SITE = {"wrist": "ft_sensor"}
 
 
 def load(name: str, path: Path | None = None, gravity=(0.0, 0.0, -9.81)) -> RobotModel:
-    """The Pinocchio model of a plant from its MJCF; Pinocchio ignores <option gravity> (control.md §2.1), so
+    """The Pinocchio model of a plant from its MJCF; Pinocchio ignores <option gravity> (docs/reference/control.md §2.1), so
     gravity is set here. Planar plants use the x-y rows of the Jacobian, the others all six."""
     m = pin.buildModelFromMJCF(str(path or mjcf_path(name)))
     m.gravity = pin.Motion(np.array(gravity, float), np.zeros(3))

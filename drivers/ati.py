@@ -1,4 +1,4 @@
-"""Host side of the ATI F/T sensor on CAN: the F/T CAN OEM board (NETCANOEM) and the Net F/T box (ati.md §1A/§1B).
+"""Host side of the ATI F/T sensor on CAN: the F/T CAN OEM board (NETCANOEM) and the Net F/T box (docs/reference/ati.md §1A/§1B).
 
 Both present the same surface to the driver: `start()` (a generator: identify, read or take the calibration),
 `poll()` (one request per cycle), `on_frame(msg)` -> a raw reading when the reply is complete, `wrench(raw)`
@@ -12,7 +12,7 @@ import can
 import numpy as np
 
 from drivers.sequence import DeviceError, Wait
-from rig import ati as A
+from devices import ati as A
 
 
 class _Host:

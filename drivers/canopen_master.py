@@ -10,7 +10,7 @@ import struct
 import can
 
 from drivers.sequence import DeviceError, Wait
-from rig import epos2 as E
+from devices import epos2 as E
 
 
 class SdoAbort(DeviceError):

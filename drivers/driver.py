@@ -23,14 +23,15 @@ import numpy as np
 
 from drivers.ati import AtiBoard, NetFtBox
 from drivers.ft import FtChain, FtConfig
-from drivers.epos2 import CMD_POSITION, CMD_TORQUE, CMD_VELOCITY, Axis, AxisConfig, cycle_bus_time
+from core.msgs import CommandMode
+from drivers.epos2 import Axis, AxisConfig, cycle_bus_time
 from drivers.sequence import Sequence, Wait
-from rig import ati as A
-from rig import epos2 as E
-from rig import msgs, topics
+from devices import ati as A
+from devices import epos2 as E
+from core import msgs, topics
 
 __all__ = ["AxisConfig", "BusLoadError", "Driver", "DriverConfig", "check_bus_load"]
-from rig.runtime import Component
+from core.component import Component
 
 
 @dataclass
@@ -45,7 +46,7 @@ class DriverConfig:
     heartbeat_timeout_factor: float = 3.0
     pdo_timeout_s: float = 0.1        # an axis whose TxPDO1 stays away this long (over >= 3 SYNCs) is lost
     command_timeout_s: float = 0.25   # once armed: no valid command for this long -> quick stop (this VM class
-                                      # stalls processes for up to ~0.25 s: ../shared/reference/control.md §1.8)
+                                      # stalls processes for up to ~0.25 s: docs/reference/control.md §1.8)
     max_command_age_s: float = 0.02   # a command answering older state is stale and rejected
     arming_timeout_s: float = 10.0    # enabled but never commanded for this long -> disable
     recover: bool = True              # after a drive fault or a lost node: fault reset / re-boot, re-enable, ready
@@ -400,7 +401,7 @@ class Driver(Component):
             self._reject("rejected", f"{ax.cfg.joint}: command mode {cmd.mode} but the axis runs {ax.cfg.mode} "
                                      f"(command mode {ax.command_mode})")
             return
-        value = {CMD_POSITION: cmd.position, CMD_TORQUE: cmd.effort, CMD_VELOCITY: cmd.velocity}[cmd.mode]
+        value = getattr(cmd, ax.command_mode.field)
         if not math.isfinite(value):
             self._reject("rejected", f"non-finite command value {value!r}")
             return

@@ -15,21 +15,21 @@ from dataclasses import dataclass
 
 import can
 
+from core.msgs import CommandMode
 from drivers.canopen_master import CanopenMaster
 from drivers.sequence import DeviceError, Timeout, Wait
-from rig import epos2 as E
-from rig import vcan
+from devices import epos2 as E
+from canbus.bittiming import worst_case_bits
 
-CMD_POSITION, CMD_TORQUE, CMD_VELOCITY = 1, 2, 3  # msgs.JointCommand.mode
 
 # driver mode -> (EPOS2 mode of operation, set-point object, its bits, the JointCommand mode it takes)
 CYCLIC_MODES = {
-    "position": (E.MODE_POSITION, 0x2062, 32, CMD_POSITION),
-    "current": (E.MODE_CURRENT, 0x2030, 16, CMD_TORQUE),
-    "velocity": (E.MODE_VELOCITY, 0x206B, 32, CMD_VELOCITY),
-    "profile_position": (E.MODE_PROFILE_POSITION, 0x607A, 32, CMD_POSITION),
-    "profile_velocity": (E.MODE_PROFILE_VELOCITY, 0x60FF, 32, CMD_VELOCITY),
-    "interpolated_position": (E.MODE_INTERPOLATED, 0x20C1, 64, CMD_POSITION),
+    "position": (E.MODE_POSITION, 0x2062, 32, CommandMode.POSITION),
+    "current": (E.MODE_CURRENT, 0x2030, 16, CommandMode.TORQUE),
+    "velocity": (E.MODE_VELOCITY, 0x206B, 32, CommandMode.VELOCITY),
+    "profile_position": (E.MODE_PROFILE_POSITION, 0x607A, 32, CommandMode.POSITION),
+    "profile_velocity": (E.MODE_PROFILE_VELOCITY, 0x60FF, 32, CommandMode.VELOCITY),
+    "interpolated_position": (E.MODE_INTERPOLATED, 0x20C1, 64, CommandMode.POSITION),
 }
 TPDO1 = [(0x6041, 0, 16), (0x6064, 0, 32), (0x6078, 0, 16)]
 TPDO2 = [(0x606C, 0, 32), (0x6061, 0, 8)]
@@ -110,9 +110,9 @@ def cycle_frames(axes: list[AxisConfig], ft_exchange: tuple[int, ...] = ()) -> l
 def cycle_bus_time(axes: list[AxisConfig], ft_exchange: tuple[int, ...], bitrate: int, heartbeat_ms: int,
                    period_s: float) -> float:
     """Worst-case (full bit stuffing) bus time of one cycle in s, heartbeats amortised over the cycle."""
-    bits = sum(vcan.worst_case_bits(n) for n in cycle_frames(axes, ft_exchange))
+    bits = sum(worst_case_bits(n) for n in cycle_frames(axes, ft_exchange))
     if heartbeat_ms:
-        bits += len(axes) * vcan.worst_case_bits(1) * period_s / (heartbeat_ms / 1e3)
+        bits += len(axes) * worst_case_bits(1) * period_s / (heartbeat_ms / 1e3)
     return bits / bitrate
 
 
@@ -244,7 +244,7 @@ class Axis:
     def hold(self) -> None:
         """Set-point = where the axis is, at rest (on enabling and in the safe state)."""
         self.target_qc = self.position_qc or 0
-        if self.command_mode == CMD_POSITION:
+        if self.command_mode == CommandMode.POSITION:
             self.setpoint = self.target_qc if self.setpoint_bits != 64 else self._pvt(self.target_qc, 0, 0)
         else:
             self.setpoint = 0
@@ -280,7 +280,7 @@ class Axis:
         """Convert an SI command to the set-point, within the axis limits; returns a note when it was limited."""
         a = self.cfg
         note = None
-        if self.command_mode == CMD_POSITION:
+        if self.command_mode == CommandMode.POSITION:
             last = self.target_qc / a.qc_per_rad
             q = min(max(value, a.position_min), a.position_max)
             q = min(max(q, last - a.max_position_step), last + a.max_position_step)
@@ -295,7 +295,7 @@ class Axis:
                 self.setpoint = qc
                 self._ppm_edge = self._ppm_edge or qc != self.target_qc
             self.target_qc = qc
-        elif self.command_mode == CMD_TORQUE:
+        elif self.command_mode == CommandMode.TORQUE:
             amps = value / a.torque_per_amp
             clamped = min(max(amps, -a.max_current), a.max_current)
             if clamped != amps:

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rig import ati as A
-from rig import msgs
+from devices import ati as A
+from core import msgs
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
@@ -129,15 +129,9 @@ def make_filter(spec: dict, rate_hz: float):
 
 # ---- configuration and chain ---------------------------------------------------------------------------
 @dataclass
-class FtConfig:
-    """The [driver.ft] table: which product, its calibration, bias, tool, frames and filters."""
-    protocol: str = "netcanoem"          # "netcanoem" (F/T CAN OEM board) or "netft" (Net F/T box)
-    base_id: int | None = None           # None: the protocol's default (rig/ati.py)
-    calibration_index: int = 0           # NETCANOEM: SET_CALIB at start
-    calibration: str = "SI-40-2"         # the Mini40 range (rated loads for the overload flag)
-    netft_short: bool = False            # Net F/T: 16-bit short data instead of 32-bit long
-    counts_per_force: int = 1_000_000    # Net F/T: not readable over CAN
-    counts_per_torque: int = 1_000_000
+class FtConfig(A.FtBoard):
+    """The [driver.ft] table: the board on the bus (devices.ati.FtBoard: product, base id, calibration) and the
+    host's processing of its readings: bias, tool, frames and filters."""
     bias_at_start: bool = True
     bias_samples: int = 200
     reply_timeout_s: float = 0.1
@@ -151,21 +145,9 @@ class FtConfig:
     filters: list = field(default_factory=list)  # e.g. [{type = "lowpass", cutoff_hz = 100, order = 2}]
 
     def __post_init__(self):
-        if self.protocol not in ("netcanoem", "netft"):
-            raise ValueError(f"ft protocol {self.protocol!r} is not one of netcanoem, netft")
-        if self.calibration not in A.MINI40:
-            raise ValueError(f"ft calibration {self.calibration!r} is not one of {', '.join(A.MINI40)}")
-        if self.base_id is None:
-            self.base_id = A.DEFAULT_BASE_ID if self.protocol == "netcanoem" else A.DEFAULT_NETFT_BASE
+        super().__post_init__()
         for spec in self.filters:
             make_filter(spec, 1000.0)  # reject a bad filter at load time
-
-    @property
-    def exchange(self) -> tuple[int, ...]:
-        """Payload lengths of the frames of one poll (for the cycle's bus time)."""
-        if self.protocol == "netft":
-            return A.NETFT_SHORT_EXCHANGE if self.netft_short else A.NETFT_LONG_EXCHANGE
-        return A.READ_SG_EXCHANGE
 
     @property
     def rated(self) -> np.ndarray:

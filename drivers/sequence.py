@@ -1,4 +1,4 @@
-"""Step-wise exchanges for a single-threaded executor (DESIGN.md §3): a generator yields what it waits for.
+"""Step-wise exchanges for a single-threaded executor (docs/architecture.md §3): a generator yields what it waits for.
 
 A blocking exchange (an SDO upload waiting for its reply, a boot-up frame, a state reached) is written as
 straight-line generator code; `Sequence` resumes it when a matching CAN frame arrives or a timer fires.

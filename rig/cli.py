@@ -7,9 +7,9 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_SCENARIO = ROOT / "scenarios" / "wrist_point_to_point.toml"
-LOGS = ROOT / "logs"
+from rig.scenario import DEFAULT_SCENARIO
+
+LOGS = Path("logs")   # relative to where the command runs
 
 
 class RigError(RuntimeError):
@@ -22,10 +22,17 @@ def _scenario(path):
 
 
 def cmd_run(args) -> int:
-    from rig.experiment import Metrics, log_path_for, plot, run_deterministic, score
+    from experiments.wrist_report import Metrics, plot, score
+    from rig.assembly import log_path_for, run_deterministic
     scn = _scenario(args.scenario)
     laws = args.law or scn.laws
     out = Path(args.out)
+    from rig.launcher import choose_ports
+    try:
+        for note in choose_ports(scn, args.zenoh_port, args.can_port):
+            print(f"  ports: {note}", file=sys.stderr)
+    except ValueError as exc:
+        raise RigError(str(exc)) from None
     services = None
     if getattr(args, "hardware", False):
         from rig.launcher import hardware_services
@@ -33,7 +40,7 @@ def cmd_run(args) -> int:
             services = hardware_services(scn)
         except ValueError as exc:
             raise RigError(str(exc)) from None
-        args.executor = "rig"
+        args.executor = "realtime"
     if getattr(args, "rt_priority", None) is not None:
         import os
         from rig.launcher import RT_PRIORITY_ENV
@@ -47,8 +54,8 @@ def cmd_run(args) -> int:
         if args.executor == "deterministic":
             run_deterministic(scn, law, log, progress=not args.quiet)
         else:
-            from rig.launcher import run_rig, services_for
-            run_rig(scn, law, log, progress=not args.quiet, services=services or services_for(scn))
+            from rig.launcher import run_realtime, services_for
+            run_realtime(scn, law, log, progress=not args.quiet, services=services or services_for(scn))
         logs[law] = log
         print(f"  {law}: {log} ({time.perf_counter() - t:.1f} s wall)", file=sys.stderr)
     if scn.arm is not None:
@@ -72,7 +79,7 @@ def cmd_run(args) -> int:
 
 
 def _arm_results(scn, logs: dict, args, out: Path) -> int:
-    from rig import arm_report
+    from experiments import arm_report
     case = scn.arm.arm_case
     print(f"\n{scn.name}: arm case {case.name} ({case.description}), {args.executor} executor, "
           f"{case.trials} trial(s) of {case.trial_s:.1f} s")
@@ -95,7 +102,7 @@ def cmd_demo(args) -> int:
 
 
 def cmd_service(args) -> int:
-    """One process of the rig executor (what the launcher and docker-compose start)."""
+    """One process of the real-time executor (what the launcher and docker-compose start)."""
     from rig.scenario import load
     scn = load(args.scenario)
     if args.zenoh:
@@ -112,7 +119,7 @@ def cmd_service(args) -> int:
         print(f"{args.name}: {note}", file=sys.stderr, flush=True)
     if args.name == "router":
         import zenoh
-        from rig.transport import config
+        from core.transport import config
         endpoint = args.listen or scn.zenoh_endpoint
         session = zenoh.open(config("router", endpoint))
         signal.signal(signal.SIGINT, lambda *a: stop.update(flag=True))
@@ -122,16 +129,16 @@ def cmd_service(args) -> int:
             time.sleep(0.1)
         session.close()
         return 0
-    from rig.runtime import RealtimeRunner
-    from rig.transport import ZenohTransport
+    from executors.realtime import RealtimeRunner
+    from core.transport import ZenohTransport
     transport = ZenohTransport(scn.zenoh_endpoint, service=args.name, rig_id=scn.rig_id)
 
     runner = RealtimeRunner(scn.rig_id, transport, seed=scn.seed, can_factory=lambda _channel: scn.bus.open())
     if args.name == "canbus":
-        from rig.vcan import CanHub
+        from canbus.rigcan import CanHub
         comp = CanHub(listen=args.listen or scn.bus.channel, bitrate=scn.bus.bitrate)
     else:
-        from rig.experiment import build
+        from rig.assembly import build
         comp = build(scn, args.name, args.law, Path(args.log))
     signal.signal(signal.SIGINT, lambda *a: runner.stop())
     signal.signal(signal.SIGTERM, lambda *a: runner.stop())
@@ -148,8 +155,44 @@ def cmd_service(args) -> int:
     return 0
 
 
+def cmd_devices(args) -> int:
+    """The emulated devices alone (world, EPOS2, ATI board, the CAN hub; no driver) for an outside CANopen master."""
+    from canbus.rigcan import CanHub
+    from core.transport import LocalTransport
+    from executors.realtime import RealtimeRunner
+    from devices import epos2
+    from rig.assembly import build
+    from rig.launcher import choose_ports
+    scn = _scenario(args.scenario)
+    if scn.bus.interface != "rigcan":
+        raise RigError(f"{scn.path}: rig devices puts the emulated devices on the rig's virtual bus; [bus] is "
+                       f"{scn.bus.interface}")
+    try:
+        choose_ports(scn, can_port=args.can_port)
+    except ValueError as exc:
+        raise RigError(str(exc)) from None
+    runner = RealtimeRunner(scn.rig_id, LocalTransport(), seed=scn.seed, can_factory=lambda _channel: scn.bus.open())
+    hub = CanHub(listen=scn.bus.channel, bitrate=scn.bus.bitrate)
+    try:
+        runner.add(hub, build(scn, "sim", scn.laws[0]))
+    except OSError as exc:
+        raise RigError(f"cannot listen on {scn.bus.channel}: {exc.strerror or exc} (choose another with --can-port)") from None
+    signal.signal(signal.SIGINT, lambda *a: runner.stop())
+    signal.signal(signal.SIGTERM, lambda *a: runner.stop())
+    nodes = ", ".join(str(a.node_id) for a in scn.driver.axes)
+    ft = "" if not scn.driver.sensor else f", ATI {scn.driver.ft.protocol} base 0x{scn.driver.ft.base_id:02X}"
+    print(f"READY devices on rigcan {scn.bus.channel} at {scn.bus.bitrate} bit/s: EPOS2 node(s) {nodes}{ft}; "
+          f"EDS {epos2.EDS_PATH}", flush=True)
+    print(f"  python-can: can.Bus(interface=\"rigcan\", channel=\"{scn.bus.channel}\"); Ctrl-C stops", flush=True)
+    try:
+        runner.run()
+    finally:
+        runner.finish()
+    return 0
+
+
 def cmd_report(args) -> int:
-    from rig.experiment import Metrics, plot, score
+    from experiments.wrist_report import Metrics, plot, score
     scn = _scenario(args.scenario)
     if scn.arm is not None:
         args.executor, args.no_plot = "log", False
@@ -165,7 +208,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_log(args) -> int:
-    from rig.mcaplog import read_log, recover
+    from core.mcaplog import read_log, recover
     if args.action == "info":
         messages, truncated = read_log(args.path)
         counts = {}
@@ -183,24 +226,24 @@ def cmd_log(args) -> int:
 
 
 def cmd_eds(args) -> int:
-    from rig import epos2
+    from devices import epos2
     print(epos2.write_eds(Path(args.out) if args.out else epos2.EDS_PATH))
     return 0
 
 
 def cmd_bench(args) -> int:
-    from bench.run import main as bench_main
+    from rig.bench import main as bench_main
     return bench_main(quick=args.quick)
 
 
 def cmd_studies(args) -> int:
-    from rig import studies
+    from experiments import studies
     names = [n for n in (args.only or "").split(",") if n]
     args.out = args.out or ("figures/rig" if args.rig else "figures")
     try:
         if args.rig:
-            from rig import rig_studies
-            claims = rig_studies.run(Path(args.out), names)
+            from rig import hil_studies
+            claims = hil_studies.run(names, Path(args.out))
         else:
             claims = studies.run(names, Path(args.out))
     except ValueError as exc:
@@ -213,13 +256,20 @@ def cmd_studies(args) -> int:
     return 0
 
 
+def _port_options(p) -> None:
+    p.add_argument("--zenoh-port", type=int, metavar="N",
+                   help="real-time executor: the zenoh router on 127.0.0.1:N (0: a free port); default: the scenario's")
+    p.add_argument("--can-port", type=int, metavar="N",
+                   help="real-time executor: the virtual CAN hub on 127.0.0.1:N (0: a free port); default: the scenario's")
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rig", description="Nancy wrist HIL rig (Li, NUS 2013): emulated EPOS2 70/10 "
                                 "and ATI Mini40 on CAN, CANopen driver, thesis controllers, zenoh, MCAP.")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a scenario file with each of its laws and print the metrics table")
     r.add_argument("scenario")
-    r.add_argument("--executor", choices=("deterministic", "rig"), default="deterministic")
+    r.add_argument("--executor", choices=("deterministic", "realtime"), default="deterministic")
     r.add_argument("--law", action="append", help="law to run (repeatable; default: the scenario's laws)")
     r.add_argument("--rt-priority", type=int, metavar="N",
                    help="run every rig process at SCHED_FIFO priority N (1-99; needs root or CAP_SYS_NICE)")
@@ -228,14 +278,22 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=str(LOGS))
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.add_argument("--no-plot", action="store_true")
+    _port_options(r)
     r.set_defaults(fn=cmd_run)
     d = sub.add_parser("demo", help="the point-to-point wrist experiment, both laws, through all rig processes")
-    d.add_argument("--executor", choices=("deterministic", "rig"), default="rig")
+    d.add_argument("--executor", choices=("deterministic", "realtime"), default="realtime")
     d.add_argument("--out", default=str(LOGS))
     d.add_argument("--quiet", action="store_true")
     d.add_argument("--no-plot", action="store_true")
+    _port_options(d)
     d.set_defaults(fn=cmd_demo)
-    s = sub.add_parser("service", help="run one process of the rig executor (used by the launcher and docker compose)")
+    dv = sub.add_parser("devices", help="the emulated EPOS2 and ATI board alone on the virtual CAN bus (no driver), "
+                                        "for your own CANopen master")
+    dv.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO))
+    dv.add_argument("--can-port", type=int, metavar="N", help="the hub's loopback port (0: a free one); default: "
+                                                                 "the scenario's [bus] channel")
+    dv.set_defaults(fn=cmd_devices)
+    s = sub.add_parser("service", help="run one process of the real-time executor (used by the launcher and docker compose)")
     s.add_argument("name", choices=("router", "canbus", "sim", "driver", "controller", "human", "recorder"))
     s.add_argument("--scenario", required=True)
     s.add_argument("--law", default="zero_force")

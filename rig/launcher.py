@@ -1,4 +1,4 @@
-"""The rig executor: one OS process per component (DESIGN.md §3), started and stopped by PID.
+"""The real-time executor's processes: one OS process per component (docs/architecture.md §3), started and stopped by PID.
 
 `service_argv` is the one definition of each process's command line; docker-compose.yml runs the same
 commands (tests/test_compose.py checks it).
@@ -13,7 +13,7 @@ import threading
 import time
 from pathlib import Path
 
-from rig import topics
+from core import topics
 from rig.scenario import Scenario
 
 # start order: transport first, then the recorder so it sees everything, the world, the services, the driver last
@@ -39,6 +39,28 @@ def apply_rt_priority(env=os.environ) -> str:
     except PermissionError:
         return f"SCHED_FIFO priority {prio} refused (needs root or CAP_SYS_NICE): running at normal priority"
     return f"running at SCHED_FIFO priority {prio}"
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nobody listens on now (the OS picks it)."""
+    import socket
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def choose_ports(scn: Scenario, zenoh_port: int | None = None, can_port: int | None = None) -> list[str]:
+    """Move the scenario's zenoh endpoint and rigcan hub to loopback ports (0: a free one); returns what changed."""
+    notes = []
+    if zenoh_port is not None:
+        scn.zenoh_endpoint = f"tcp/127.0.0.1:{zenoh_port or free_port()}"
+        notes.append(f"zenoh {scn.zenoh_endpoint}")
+    if can_port is not None:
+        if scn.bus.interface != "rigcan":
+            raise ValueError(f"--can-port moves the rig's virtual CAN hub; this scenario's [bus] is {scn.bus.interface}")
+        scn.bus.channel = f"127.0.0.1:{can_port or free_port()}"
+        notes.append(f"rigcan {scn.bus.channel}")
+    return notes
 
 
 def service_argv(name: str, scenario: str, law: str, log: str, zenoh: str | None = None,
@@ -79,7 +101,8 @@ class RigProcesses:
         self.stop()
 
     def _start(self, name: str):
-        argv = service_argv(name, str(self.scn.path), self.law, str(self.log), program=(sys.executable, "-m", "rig"))
+        argv = service_argv(name, str(self.scn.path), self.law, str(self.log), zenoh=self.scn.zenoh_endpoint,
+                            can_channel=self.scn.bus.channel, program=(sys.executable, "-m", "rig"))
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=self.env)
         self.procs[name] = proc
         lines: list[str] = []
@@ -129,9 +152,9 @@ def hardware_services(scn: Scenario) -> tuple[str, ...]:
     return HARDWARE_SERVICES
 
 
-def run_rig(scn: Scenario, law: str, log: Path, progress: bool = True, services=SERVICES) -> dict:
+def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, services=SERVICES) -> dict:
     """Bring the rig up, run the experiment for scn.duration from the first joint state, bring it down."""
-    from rig.transport import ZenohTransport
+    from core.transport import ZenohTransport
     first_state = threading.Event()
     with RigProcesses(scn, law, log, services=services) as rig:
         watcher = ZenohTransport(scn.zenoh_endpoint)

@@ -1,4 +1,4 @@
-"""Scenario files (TOML): plant, devices, human, controller laws and parameters, duration (DESIGN.md §8).
+"""Scenario files (TOML): plant, devices, human, controller laws and parameters, duration (docs/architecture.md §8).
 
 `load` validates everything up front and raises ScenarioError with one line that names the file and the key.
 """
@@ -12,13 +12,29 @@ from pathlib import Path
 from control.laws import LAWS, make_law
 from drivers.driver import AxisConfig, DriverConfig, check_bus_load
 from drivers.ft import FtConfig
-from rig import epos2 as E
+from devices import epos2 as E
 from services.human import Intention
-from sim.params import ARM_DRIVE, WristParams, with_overrides
+from plants.params import ARM_DRIVE, WristParams, with_overrides
+
+
+SCENARIOS_DIR = Path(__file__).parent / "scenarios"   # the shipped scenarios (also ./scenarios in the repository)
+DEFAULT_SCENARIO = SCENARIOS_DIR / "wrist_point_to_point.toml"
 
 
 class ScenarioError(ValueError):
     pass
+
+
+def resolve(path_or_name: Path | str) -> Path:
+    """A scenario file by path, or a shipped scenario by its name (`wrist_point_to_point`)."""
+    path = Path(path_or_name)
+    if path.is_file():
+        return path
+    shipped = SCENARIOS_DIR / (path.name if path.suffix == ".toml" else f"{path.name}.toml")
+    if path.parent in (Path("."), Path("scenarios")) and shipped.is_file():
+        return shipped
+    known = ", ".join(sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml")))
+    raise ScenarioError(f"scenario file {path} does not exist (shipped scenarios: {known})")
 
 
 @dataclass
@@ -56,7 +72,7 @@ class ArmConfig:
     drive: dict = field(default_factory=dict)  # overrides of sim.params.ARM_DRIVE, e.g. {gear = {ratio = 33.0}}
 
     def __post_init__(self):
-        from rig import arm_cases
+        from experiments import cases as arm_cases
         base = arm_cases.get(self.case)
         if self.trials is not None and self.trials < 1:
             raise ValueError(f"trials must be >= 1, got {self.trials}")
@@ -136,9 +152,7 @@ def axis_from_plant(p: WristParams, overrides: dict) -> AxisConfig:
 
 
 def load(path: Path | str) -> Scenario:
-    path = Path(path)
-    if not path.is_file():
-        raise ScenarioError(f"scenario file {path} does not exist")
+    path = resolve(path)
     try:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:

@@ -1,7 +1,7 @@
-"""Arm controller service: runs one arm law of the thesis (rig/arm_cases.py) on the bus, trial after trial.
+"""Arm controller service: runs one arm law of the thesis (control/) on the bus, trial after trial.
 
 Per SYNC the driver publishes one JointState per joint and the handle's Wrench, all with the SYNC's stamp;
-when the whole set of one stamp has arrived, the service builds what the law measures (sim.fast.Obs: q, the
+when the whole set of one stamp has arrived, the service builds what the law measures (control.interface.Obs: q, the
 velocity estimate, the task position and velocity from its Pinocchio model, the interaction force) and
 publishes the law's joint torques as torque commands answering that stamp, plus its internal state.
 
@@ -21,15 +21,16 @@ a fresh F/T bias at that time of every trial (BiasRequest on wrench/<sensor>/bia
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
 
 from control import model as cm
-from drivers.epos2 import CMD_TORQUE
-from rig import arm_cases, msgs, topics
-from rig.runtime import Component
-from sim.fast import Obs
+from core.msgs import CommandMode
+from core import msgs, topics
+from core.component import Component
+from control.interface import Obs
 
 
 class VelocityFilter:
@@ -92,26 +93,39 @@ def flatten_log(log: dict) -> tuple[list[str], list[float]]:
     return names, values
 
 
+@dataclass(frozen=True)
+class ArmTrials:
+    """What the service runs: `trials` trials of `trial_s` each of one arm case (experiments/cases.py), the law's
+    force in joint space (tau_e of (2.4)) or task space (f), and the time of each trial to re-bias the F/T sensor at."""
+    name: str
+    trials: int
+    trial_s: float
+    space: str                          # "joint" or "task"
+    rebias_at_s: float | None = None
+
+
 class ArmControllerService(Component):
     name = "controller"
 
-    def __init__(self, case: arm_cases.ArmCase, law: str, joints, sensor: str = "arm_ft", period_s: float = 0.001,
-                 armature: float = 0.0, velocity: str = "observer",
-                 velocity_bandwidth: float = 30.0):
-        self.case = case
-        self.rm = cm.with_armature(cm.load(case.plant), armature)
+    def __init__(self, law, rm: cm.RobotModel, plan: ArmTrials, joints, sensor: str = "arm_ft",
+                 period_s: float = 0.001, velocity: str = "observer", velocity_bandwidth: float = 30.0):
+        """`law`: an arm law (control/interface.py ArmLaw) built for model `rm` at sample time `period_s`."""
+        if plan.space not in ("joint", "task"):
+            raise ValueError(f"arm controller: space {plan.space!r} is not 'joint' or 'task'")
+        self.plan = plan
+        self.rm = rm
         self.d = self.rm.data()
-        self.law = arm_cases.build_law(case, law, self.rm, period_s)
+        self.law = law
         if hasattr(self.law, "alignment"):
             self.law.alignment = True   # trial after trial without a reset (Remark 11)
         self.joints = list(joints)
         if len(self.joints) != self.rm.nv:
-            raise ValueError(f"arm controller: {case.plant} has {self.rm.nv} joints, the scenario names {len(self.joints)}")
+            raise ValueError(f"arm controller: {rm.name} has {self.rm.nv} joints, the scenario names {len(self.joints)}")
         self.sensor = sensor
         self.period_s = period_s
-        self.trials = case.trials
-        self.n = int(round(case.trial_s / period_s))
-        self.space = case.environment().space
+        self.trials = plan.trials
+        self.n = int(round(plan.trial_s / period_s))
+        self.space = plan.space
         if velocity not in VELOCITY_ESTIMATES:
             raise ValueError(f"arm controller: velocity {velocity!r} is not one of {', '.join(VELOCITY_ESTIMATES)}")
         # observer: bandwidth in rad/s; filter: cut-off in Hz (0 = the drives' velocity as it comes)
@@ -135,7 +149,7 @@ class ArmControllerService(Component):
         self.k_state = ctx.key(topics.ARM_CONTROLLER)
         self.k_trial = ctx.key(topics.TRIAL)
         self.k_bias = ctx.key(topics.FT_BIAS, sensor=self.sensor)
-        self.i_rebias = None if self.case.rebias_at_s is None else int(round(self.case.rebias_at_s / self.period_s))
+        self.i_rebias = None if self.plan.rebias_at_s is None else int(round(self.plan.rebias_at_s / self.period_s))
 
     def on_state(self, key, msg):
         self._states[msg.name] = msg
@@ -165,15 +179,15 @@ class ArmControllerService(Component):
         self.k += 1
         self.i = 0
         self.law.start_trial(self.k, self.n, self.period_s)
-        self.ctx.publish(self.k_trial, msgs.TrialStart(trial=self.k, start_stamp_ns=stamp_ns, duration=self.case.trial_s,
+        self.ctx.publish(self.k_trial, msgs.TrialStart(trial=self.k, start_stamp_ns=stamp_ns, duration=self.plan.trial_s,
                                                        trials=self.trials, condition="align"))
-        self.ctx.event(0, "trial", f"{self.law.name}: trial {self.k}/{self.trials} ({self.case.name})")
+        self.ctx.event(0, "trial", f"{self.law.name}: trial {self.k}/{self.trials} ({self.plan.name})")
 
     def _release(self, stamp_ns: int):
         """Zero torque on every joint once: the drives would otherwise hold the last torque until the driver's
         command timeout (0.25 s), and the arm would run into its quick stop at speed."""
         for key, j in zip(self.k_cmd, self.joints):
-            self.ctx.publish(key, msgs.JointCommand(mode=CMD_TORQUE, effort=0.0, source_stamp_ns=stamp_ns, name=j))
+            self.ctx.publish(key, msgs.JointCommand(mode=CommandMode.TORQUE, effort=0.0, source_stamp_ns=stamp_ns, name=j))
 
     def interaction_force(self, R: np.ndarray, wr) -> np.ndarray:
         """The thesis's f in the task rows from the sensor's reading (R: the sensor frame in the world)."""
@@ -186,7 +200,7 @@ class ArmControllerService(Component):
             if self.k >= self.trials:
                 self.done = True
                 self._release(stamp_ns)
-                self.ctx.event(0, "experiment_done", f"{self.law.name}: {self.trials} trial(s) of {self.case.trial_s} s "
+                self.ctx.event(0, "experiment_done", f"{self.law.name}: {self.trials} trial(s) of {self.plan.trial_s} s "
                                                      f"done; torques released")
                 return
             self._start_trial(stamp_ns)
@@ -209,7 +223,7 @@ class ArmControllerService(Component):
                                                     f"t = {obs.t:.3f} s: stopped commanding")
             return
         for key, j, tj in zip(self.k_cmd, self.joints, tau):
-            self.ctx.publish(key, msgs.JointCommand(mode=CMD_TORQUE, effort=float(tj), source_stamp_ns=stamp_ns, name=j))
+            self.ctx.publish(key, msgs.JointCommand(mode=CommandMode.TORQUE, effort=float(tj), source_stamp_ns=stamp_ns, name=j))
         names, values = flatten_log(getattr(self.law, "log", {}))
         self.ctx.publish(self.k_state, msgs.ArmControllerState(
             trial=self.k, t=obs.t, q=q.tolist(), v=v.tolist(), x=x.tolist(), f=f.tolist(), tau=tau.tolist(),

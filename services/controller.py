@@ -1,4 +1,4 @@
-"""Controller service: runs one law of control/laws.py on the bus (DESIGN.md §7).
+"""Controller service: runs one law of control/laws.py on the bus (docs/architecture.md §7).
 
 Subscribes to the joint state and the wrench; when both of one control cycle (same stamp) have arrived it steps
 the law and publishes the position command (answering that stamp) and the controller's internal state.
@@ -6,8 +6,9 @@ the law and publishes the position command (answering that stamp) and the contro
 from __future__ import annotations
 
 from control.laws import Observation
-from rig import conventions, msgs, topics
-from rig.runtime import Component
+from core import conventions, msgs, topics
+from core.msgs import CommandMode
+from core.component import Component
 
 
 class ControllerService(Component):
@@ -50,7 +51,7 @@ class ControllerService(Component):
                           f=conventions.interaction_force(wr.torque_z))
         out = self.law.step(obs, dt)
         self.steps += 1
-        self.ctx.publish(self.k_cmd, msgs.JointCommand(mode=1, position=out.x_d, source_stamp_ns=js.stamp_ns,
+        self.ctx.publish(self.k_cmd, msgs.JointCommand(mode=CommandMode.POSITION, position=out.x_d, source_stamp_ns=js.stamp_ns,
                                                       name=self.joint))
         self.ctx.publish(self.k_state, msgs.ControllerState(
             x=obs.x, x_dot=obs.x_dot, x_d=out.x_d, x_0=out.x_0, f=obs.f, impedance_error=out.impedance_error,

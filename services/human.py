@@ -1,4 +1,4 @@
-"""Human-operator emulator: the CNS side of the limb (DESIGN.md §2). Publishes the intention q_h(t) and the limb
+"""Human-operator emulator: the CNS side of the limb (docs/architecture.md §2). Publishes the intention q_h(t) and the limb
 impedance (5.2); the limb's mechanics act inside the plant.
 
 Profiles (ch. 5.5 / 6.5 experiments, Fig. 5.16): `point_to_point` moves the intention from the start angle to a
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from rig import msgs, topics
-from rig.runtime import Component
+from core import msgs, topics
+from core.component import Component
 
 
 def minimum_jerk(s: float) -> tuple[float, float]:

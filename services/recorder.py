@@ -1,11 +1,11 @@
-"""Recorder: every message of the rig to one MCAP file, payload bytes unchanged (DESIGN.md §6)."""
+"""Recorder: every message of the rig to one MCAP file, payload bytes unchanged (docs/architecture.md §6)."""
 from __future__ import annotations
 
 from pathlib import Path
 
-from rig import topics
-from rig.mcaplog import LogWriter
-from rig.runtime import Component
+from core import topics
+from core.mcaplog import LogWriter
+from core.component import Component
 
 
 class Recorder(Component):

@@ -1,8 +1,8 @@
-"""The simulated world of an arm experiment: one of the thesis's arms (sim/arms.py) in MuJoCo, one emulated
+"""The simulated world of an arm experiment: one of the thesis's arms (plants/) in MuJoCo, one emulated
 EPOS2 per joint in current mode, the ATI F/T sensor at the handle, and the environment acting on the handle.
 
 Per physics step (params.physics_dt): every drive turns its current into joint torque from its own encoder
-reading; the environment (the case's, sim.fast: free motion, constant force, the mass-damper-spring of ch. 4,
+reading; the environment (the case's, sim/environments.py: free motion, constant force, the mass-damper-spring of ch. 4,
 the human limb of ch. 5-6) gives the force the robot exerts on it; its reaction acts on the handle through
 `xfrc_applied`, so the handle's F/T sensor measures it as the real one would. A joint-space environment
 (tau_e of (2.4)) is realised by the handle force f with J^T f = tau_e (the planar arm's J is square).
@@ -16,20 +16,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.ft import FtConfig
-from rig import msgs, topics
-from rig.runtime import Component
+from core import msgs, topics
+from core.component import Component
+from devices.ati import FtBoard
 from sim.epos2 import Epos2Emulator
-from sim.fast import ArmSim
-from sim.params import ARM_DRIVE, WristParams
-from sim.world import ft_sensor
+from sim.arm_plant import ArmSim
+from plants.params import ARM_DRIVE, WristParams
+from sim.ati import emulated_board
 
 
 class ArmWorld(Component):
     name = "sim"
 
     def __init__(self, plant: str, environment, node_ids, joints, drive: WristParams = ARM_DRIVE,
-                 channel: str = "can0", ft: FtConfig = FtConfig(), bus_bitrate: int = 1_000_000,
+                 channel: str = "can0", ft: FtBoard = FtBoard(), bus_bitrate: int = 1_000_000,
                  control_period_s: float = 0.001, arm: str = "arm"):
         if len(node_ids) != len(joints):
             raise ValueError(f"arm world: {len(joints)} joints but {len(node_ids)} EPOS2 nodes")
@@ -43,7 +43,7 @@ class ArmWorld(Component):
         self.environment = environment
         self.drive = drive
         self.drives = [Epos2Emulator(n, drive) for n in node_ids]
-        self.ati = ft_sensor(ft, bus_bitrate)
+        self.ati = emulated_board(ft, bus_bitrate)
         self.channel = channel
         self.joints = list(joints)
         self.steps_per_sample = max(1, int(round(control_period_s / drive.physics_dt)))

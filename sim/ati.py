@@ -1,4 +1,4 @@
-"""Emulated ATI Mini40 on CAN (../shared/reference/ati.md): the transducer, and either the F/T CAN OEM board
+"""Emulated ATI Mini40 on CAN (docs/reference/ati.md): the transducer, and either the F/T CAN OEM board
 (NETCANOEM, §1A) or the Net F/T box's CAN interface (§1B) in front of it.
 
 `Transducer` (the physics, no CAN): six strain gauges driven by the true wrench at the sensor site through the
@@ -22,14 +22,14 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from rig import ati as A
+from devices import ati as A
 
 
 @dataclass(frozen=True)
 class Calibration:
     """One calibration stored on the board: the Mini40 range it is for, counts per unit and unit codes."""
     name: str = "SI-40-2"
-    counts_per_force: int = 1_000_000      # a real NETCANOEM dump (ati.md §1A)
+    counts_per_force: int = 1_000_000      # a real NETCANOEM dump (docs/reference/ati.md §1A)
     counts_per_torque: int = 1_000_000
     force_unit: int = A.UNIT_FORCE_N
     torque_unit: int = A.UNIT_TORQUE_NM
@@ -259,7 +259,7 @@ class _Board:
 
 
 class AtiNetCanOem(_Board):
-    """The F/T CAN OEM board: answers requests on (base_id << 4) | opcode (ati.md §1A message table)."""
+    """The F/T CAN OEM board: answers requests on (base_id << 4) | opcode (docs/reference/ati.md §1A message table)."""
 
     def __init__(self, calibrations=(Calibration(),), base_id: int = A.DEFAULT_BASE_ID, serial: str = "FT40002",
                  firmware=(3, 8, 2), bitrate: int = 1_000_000, bus_bitrate: int | None = None,
@@ -362,7 +362,7 @@ class AtiNetCanOem(_Board):
 
 
 class NetFtCan(_Board):
-    """The Net F/T box's CAN interface: requests on `base`, calibrated counts on base + 1..6 (ati.md §1B)."""
+    """The Net F/T box's CAN interface: requests on `base`, calibrated counts on base + 1..6 (docs/reference/ati.md §1B)."""
 
     def __init__(self, calibration: Calibration = Calibration(), base: int = A.DEFAULT_NETFT_BASE,
                  bitrate: int = 1_000_000, bus_bitrate: int | None = None,
@@ -407,3 +407,13 @@ class NetFtCan(_Board):
             sg, _ = self.gauges()
             self.bias_counts = self.M @ (sg - self.factory_offsets)
         # NETFT_CLEAR_THRESHOLD: thresholds are not modelled, so there is no latch to clear
+
+
+def emulated_board(ft: A.FtBoard, bitrate: int = 1_000_000):
+    """The emulated Mini40 a driver configured for board `ft` expects: its product, base id, bit rate and calibration
+    (the OEM board holds it in slot calibration_index; the other slots are empty)."""
+    cal = Calibration(ft.calibration, ft.counts_per_force, ft.counts_per_torque)
+    if ft.protocol == "netft":
+        return NetFtCan(cal, base=ft.base_id, bitrate=bitrate)
+    slots = [None] * ft.calibration_index + [cal]
+    return AtiNetCanOem(slots, base_id=ft.base_id, bitrate=bitrate)

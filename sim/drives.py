@@ -6,9 +6,9 @@ the bus and the driver, not an arm's dynamics.
 """
 from __future__ import annotations
 
-from rig.runtime import Component
+from core.component import Component
 from sim.epos2 import Epos2Emulator
-from sim.params import WristParams
+from plants.params import WristParams
 from sim.plant import WristPlant
 
 

@@ -2,7 +2,7 @@
 
 Built on the `canopen` package where it is sound (the object dictionary parsed from the project's EDS, the SDO
 server with expedited and segmented transfers, `LocalNode`'s data store) plus everything it lacks
-(../shared/reference/epos2.md §2.1):
+(docs/reference/epos2.md §2.1):
 
 - NMT (CiA 301): boot-up `boot_time_s` after power-on / reset node, reset communication, the NMT state gating
   SDO (pre-op, operational) and PDO (operational); heartbeat producer 0x1017 and consumer 0x1016; node
@@ -37,7 +37,7 @@ import canopen
 from canopen.objectdictionary import ODVariable
 from canopen.sdo.exceptions import SdoAbortedError
 
-from rig import epos2 as E
+from devices import epos2 as E
 
 REFRESH_S = 0.002         # power-stage refresh on enabling [assumed duration]
 MEASURE_INIT_S = 0.003    # offset current measurement on enabling [assumed duration]
@@ -311,7 +311,7 @@ class Epos2Emulator:
     def _on_remote(self, cob: int) -> None:
         if cob == E.COB_HEARTBEAT + self.node_id:
             if self._value(0x1017):
-                return  # heartbeat on: node guarding is not served (epos2.md §1.10)
+                return  # heartbeat on: node guarding is not served (docs/reference/epos2.md §1.10)
             self._send(cob, bytes([(self.nmt_state & 0x7F) | (self._guard_toggle << 7)]))
             self._guard_toggle ^= 1
             life_ms = self._value(0x100C) * self._value(0x100D)
@@ -511,7 +511,7 @@ class Epos2Emulator:
 
     # -- EMCY and faults -------------------------------------------------------------------------
     def emergency(self, code: int) -> None:
-        """Send EMCY (bytes 0-1 code, 2 error register, 3-7 zero: epos2.md §1.9) and log it in 0x1003."""
+        """Send EMCY (bytes 0-1 code, 2 error register, 3-7 zero: docs/reference/epos2.md §1.9) and log it in 0x1003."""
         _, reg_bit = E.EMCY.get(code, ("unknown", 0x01))
         self.error_register |= reg_bit | 0x01
         self.error_history.insert(0, code)

@@ -6,35 +6,25 @@ spring-damper is physics and stays here; only the CNS's commands (intention, imp
 """
 from __future__ import annotations
 
-from rig import conventions, msgs, topics
-from rig.runtime import Component
-from drivers.ft import FtConfig
-from sim.ati import AtiNetCanOem, Calibration, NetFtCan
+from core import conventions, msgs, topics
+from core.component import Component
+from devices.ati import FtBoard
+from sim.ati import emulated_board
 from sim.epos2 import Epos2Emulator
-from sim.params import WristParams
+from plants.params import WristParams
 from sim.plant import WristPlant
-
-
-def ft_sensor(ft: FtConfig, bitrate: int = 1_000_000):
-    """The emulated Mini40 the driver's [driver.ft] expects: its product, base id, bit rate and calibration
-    (the OEM board holds it in slot calibration_index; the other slots are empty)."""
-    cal = Calibration(ft.calibration, ft.counts_per_force, ft.counts_per_torque)
-    if ft.protocol == "netft":
-        return NetFtCan(cal, base=ft.base_id, bitrate=bitrate)
-    slots = [None] * ft.calibration_index + [cal]
-    return AtiNetCanOem(slots, base_id=ft.base_id, bitrate=bitrate)
 
 
 class SimWorld(Component):
     name = "sim"
 
     def __init__(self, params: WristParams = WristParams(), node_id: int = 1, channel: str = "can0",
-                 joint: str = "wrist", ft: FtConfig = FtConfig(), bus_bitrate: int = 1_000_000,
+                 joint: str = "wrist", ft: FtBoard = FtBoard(), bus_bitrate: int = 1_000_000,
                  truth_every: int = 1, clock_period_s: float = 0.1):
         self.params = params
         self.plant = WristPlant(params)
         self.epos = Epos2Emulator(node_id, params)
-        self.ati = ft_sensor(ft, bus_bitrate)
+        self.ati = emulated_board(ft, bus_bitrate)
         self.channel = channel
         self.joint = joint
         self.truth_every = truth_every

@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 
 from control import model as cm
-from rig import arm_cases, arm_report, topics
-from rig.experiment import run_deterministic
+from core import topics
+from experiments import arm_report
+from experiments import cases as arm_cases
+from rig.assembly import run_deterministic
 from rig.launcher import services_for
-from rig.mcaplog import read_log
+from core.mcaplog import read_log
 from rig.scenario import ScenarioError, load, write_arm_scenario
 
 
@@ -41,13 +43,14 @@ def test_every_arm_law_has_a_rig_case():
 def _fast_path(scn, law):
     """The oracle: the same case, law and sample time on the fast path (MuJoCo with ideal torque sources and
     exact measurements, the same rotor inertia), scored the same way."""
-    from sim import fast
+    from experiments.fastpath import run_trials
+    from sim.arm_plant import ArmSim
     case = scn.arm.arm_case
-    sim = fast.ArmSim(case.plant, dt=scn.period)
+    sim = ArmSim(case.plant, dt=scn.period)
     sim.model.dof_armature[:] += scn.arm_drive.armature
     rm = cm.with_armature(cm.load(case.plant), scn.arm_drive.armature)
     env = case.environment()
-    trials = fast.run_trials(sim, arm_cases.build_law(case, law, rm, scn.period), env, case.trial_s, case.trials,
+    trials = run_trials(sim, arm_cases.build_law(case, law, rm, scn.period), env, case.trial_s, case.trials,
                              condition="align")
     ref = arm_cases.joint_reference(case, rm, scn.period)
     return [arm_report.trial_metrics(case, tr, ref, env) for tr in trials]
@@ -144,23 +147,23 @@ def test_an_arm_scenario_has_no_human_process(tmp_path):
     assert scn.duration == pytest.approx(10.0 + 200 * 0.00125 + 0.1)  # the trial after the F/T bias
 
 
-def test_rig_studies_command_writes_its_table_and_figure(tmp_path):
+def test_hil_studies_command_writes_its_table_and_figure(tmp_path):
     """`rig studies --rig --only ch6-nn`: the NN law (6.24) through the rig against (6.8) on the same case."""
-    from rig import rig_studies
-    claims = rig_studies.run(tmp_path, ["ch6-nn-rig"])
+    from rig import hil_studies
+    claims = hil_studies.run(["ch6-nn-rig"], tmp_path)
     (claim,) = claims
     assert claim.holds, claim.measured
     assert (tmp_path / "ch6-nn-rig.png").stat().st_size > 10_000
     assert "zero_force_nn (6.24)" in (tmp_path / "table.md").read_text()
     with pytest.raises(ValueError, match="unknown rig case ch9"):
-        rig_studies.run(None, ["ch9"])
+        hil_studies.run(["ch9"], None)
 
 
 def test_a_drive_fault_mid_trial_ends_the_arm_experiment(tmp_path):
     """An overcurrent on joint 2's EPOS2 in trial 1: the driver quick-stops both axes, the controller sees the
     safe-state flag, ends the experiment with an event naming the trial and sends nothing after it."""
-    from rig.experiment import build
-    from rig.runtime import DeterministicExecutor
+    from rig.assembly import build
+    from executors.deterministic import DeterministicExecutor
     scn = _scenario(tmp_path, "ch3-free-rig", ["nn_learning"], trials=3)
     ex = DeterministicExecutor("arm", seed=1)
     world, ctl, driver = (build(scn, n, "nn_learning") for n in ("sim", "controller", "driver"))

@@ -1,5 +1,5 @@
 """The emulated ATI boards, talked to only over CAN by a client written here from the reference table
-(../shared/reference/ati.md §1A, §1B) -- not the driver's code and not rig/ati.py's constants."""
+(docs/reference/ati.md §1A, §1B) -- not the driver's code and not rig/ati.py's constants."""
 from __future__ import annotations
 
 import math
@@ -9,7 +9,9 @@ import can
 import numpy as np
 import pytest
 
-from rig.runtime import Component, DeterministicExecutor
+from core.component import Component
+
+from executors.deterministic import DeterministicExecutor
 from sim.ati import AtiNetCanOem, Calibration, NetFtCan
 
 BASE = 0x7F          # the rig's default base id: requests and replies on 0x7F0 | opcode

@@ -5,10 +5,12 @@ import can
 import numpy as np
 import pytest
 
-from rig import epos2 as E
-from rig import msgs, topics
-from rig.experiment import build
-from rig.runtime import Component, DeterministicExecutor
+from devices import epos2 as E
+from core import msgs, topics
+from core.msgs import CommandMode
+from rig.assembly import build
+from core.component import Component
+from executors.deterministic import DeterministicExecutor
 from rig.scenario import load
 from tests.conftest import SCENARIO
 
@@ -136,9 +138,9 @@ def test_bad_commands_are_counted_and_reported_never_crash():
                 ex.call_at(ex.now_ns() + 1_000_000, inject)
                 return
             ex._transmit(k, b"\x00\x01garbage", msgs.JointCommand)  # malformed payload
-            ex.publish(k, msgs.JointCommand(mode=1, position=float("nan"), source_stamp_ns=ex.now_ns(), name="wrist"))
-            ex.publish(k, msgs.JointCommand(mode=1, position=0.0, source_stamp_ns=ex.now_ns() - 10**9, name="wrist"))
-            ex.publish(k, msgs.JointCommand(mode=2, effort=1.0, source_stamp_ns=ex.now_ns(), name="wrist"))
+            ex.publish(k, msgs.JointCommand(mode=CommandMode.POSITION, position=float("nan"), source_stamp_ns=ex.now_ns(), name="wrist"))
+            ex.publish(k, msgs.JointCommand(mode=CommandMode.POSITION, position=0.0, source_stamp_ns=ex.now_ns() - 10**9, name="wrist"))
+            ex.publish(k, msgs.JointCommand(mode=CommandMode.TORQUE, effort=1.0, source_stamp_ns=ex.now_ns(), name="wrist"))
         ex.call_at(500_000_000, inject)
     scn, ex, comps, tap = run(1.5, components=("sim", "driver"), keys=keys, setup=hook)
     drv = comps["driver"]
@@ -158,7 +160,7 @@ def test_position_step_limit_and_command_timeout_quick_stop():
         def on_state(key, m):  # a runaway controller: asks for 1 rad at once, then goes silent after 100 cycles
             state["n"] += 1
             if state["n"] <= 100:
-                ex.publish(k, msgs.JointCommand(mode=1, position=1.0, source_stamp_ns=m.stamp_ns, name="wrist"))
+                ex.publish(k, msgs.JointCommand(mode=CommandMode.POSITION, position=1.0, source_stamp_ns=m.stamp_ns, name="wrist"))
         ex.subscribe(topics.key("wrist", topics.JOINT_STATE, joint="wrist"), on_state)
     scn, ex, comps, tap = run(2.0, components=("sim", "driver"), setup=hook)
     drv, sim = comps["driver"], comps["sim"]
@@ -173,7 +175,7 @@ def test_position_step_limit_and_command_timeout_quick_stop():
 
 def test_missing_device_is_a_clear_error():
     from drivers.sequence import DeviceError
-    from rig.experiment import run_deterministic
+    from rig.assembly import run_deterministic
     scn = load(SCENARIO)
     scn.driver.axis.node_id = 5  # nothing answers at node 5
     with pytest.raises(DeviceError, match="no boot-up frame from CANopen node 5"):

@@ -7,14 +7,16 @@ import math
 import pytest
 
 from drivers.driver import BusLoadError, Driver, DriverConfig
-from drivers.epos2 import CMD_POSITION, CMD_TORQUE, CMD_VELOCITY, CYCLIC_MODES, AxisConfig
+from core.msgs import CommandMode
+from drivers.epos2 import CYCLIC_MODES, AxisConfig
 from drivers.sequence import DeviceError
-from rig import epos2 as E
-from rig import msgs, topics
-from rig.runtime import Component, DeterministicExecutor
+from devices import epos2 as E
+from core import msgs, topics
+from core.component import Component
+from executors.deterministic import DeterministicExecutor
 from rig.scenario import axis_from_plant
 from sim.drives import AxisBench
-from sim.params import WristParams
+from plants.params import WristParams
 
 P = WristParams()
 
@@ -47,7 +49,7 @@ class Commander(Component):
         cmd = self.law(joint, self.ctx.now_ns() / 1e9, m)
         if cmd is not None:
             mode, value = cmd
-            field = {CMD_POSITION: "position", CMD_TORQUE: "effort", CMD_VELOCITY: "velocity"}[mode]
+            field = CommandMode(mode).field
             self.ctx.publish(self.ctx.key(topics.COMMAND, joint=joint),
                              msgs.JointCommand(mode=mode, source_stamp_ns=m.stamp_ns, name=joint, **{field: value}))
 
@@ -70,7 +72,7 @@ def run(axes, law, seconds, period=0.001, hook=None, bench_kw=None, **cfg):
 
 
 def sine(amplitude=0.2, freq=0.5, t0=0.5):
-    return lambda joint, t, m: (CMD_POSITION, amplitude * math.sin(2 * math.pi * freq * max(t - t0, 0.0)))
+    return lambda joint, t, m: (CommandMode.POSITION, amplitude * math.sin(2 * math.pi * freq * max(t - t0, 0.0)))
 
 
 def test_six_nodes_refuse_a_cycle_that_does_not_fit_the_bus():
@@ -98,16 +100,16 @@ def test_six_nodes_at_one_sync_track_their_commands():
 @pytest.mark.parametrize("mode", ["current", "velocity", "profile_position", "profile_velocity", "interpolated_position"])
 def test_every_cyclic_mode_moves_the_axis_as_commanded(mode):
     kind = CYCLIC_MODES[mode][3]
-    laws = {CMD_TORQUE: lambda j, t, m: (CMD_TORQUE, 0.3 if t < 1.0 else -0.3),
-            CMD_VELOCITY: lambda j, t, m: (CMD_VELOCITY, 0.5),
-            CMD_POSITION: sine(0.3, 0.5, 0.5)}
+    laws = {CommandMode.TORQUE: lambda j, t, m: (CommandMode.TORQUE, 0.3 if t < 1.0 else -0.3),
+            CommandMode.VELOCITY: lambda j, t, m: (CommandMode.VELOCITY, 0.5),
+            CommandMode.POSITION: sine(0.3, 0.5, 0.5)}
     ex, bench, drv, cmd = run([axis(1, mode, velocity_gains=(1000, 1000))], laws[kind], 2.0)
     assert drv.state == "running" and bench.drives[1].mode == E.MODES[mode]
     states = [m for _, m in cmd.states["j1"]]
-    if kind == CMD_TORQUE:
+    if kind == CommandMode.TORQUE:
         v = [m.velocity for m in states]
         assert max(v) > 0.5 and v[-1] < max(v) - 0.5  # accelerated by +0.3 N m, then braked by -0.3 N m
-    elif kind == CMD_VELOCITY:
+    elif kind == CommandMode.VELOCITY:
         assert abs(sum(m.velocity for m in states[-200:]) / 200 - 0.5) < 0.02
     else:
         last = states[-1]
@@ -183,7 +185,7 @@ def test_identity_mismatch_refuses_to_start_with_a_clear_error():
 
 def test_homing_at_boot_then_cyclic_position():
     ex, bench, drv, cmd = run([axis(1, homing_method=E.HOMING_CURRENT_NEG, home_offset_qc=20000, homing_current_ma=1500)],
-                              lambda j, t, m: (CMD_POSITION, m.position), 8.0, boot_timeout_s=2.0)
+                              lambda j, t, m: (CommandMode.POSITION, m.position), 8.0, boot_timeout_s=2.0)
     d = bench.drives[1]
     assert drv.state == "running" and d.statusword & E.SW_HOMED and d.mode == E.MODE_POSITION
     # home = 20000 qc from the negative end stop, position 0 there (0x2081 = 0)

@@ -1,21 +1,22 @@
 """EPOS2 emulator conformance, driven only through CAN by the `canopen` library as an outside master.
 
 The emulator runs inside the wrist world (SimWorld: MuJoCo plant, EPOS2, ATI) in the deterministic executor;
-canopen joins its CAN segment through rig.lockstep.ExecutorBus. Expected values come from
-../shared/reference/epos2.md (statusword table §1.8, EMCY codes §1.9, NMT §1.10, PDO defaults §1.7).
+canopen joins its CAN segment through the `riglockstep` python-can interface (canbus/lockstep.py). Expected values come from
+docs/reference/epos2.md (statusword table §1.8, EMCY codes §1.9, NMT §1.10, PDO defaults §1.7).
 """
 from __future__ import annotations
 
 import math
 import struct
 
+import can
 import canopen
 import pytest
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
-from rig import epos2 as E
-from rig.lockstep import ExecutorBus
-from rig.runtime import Component, DeterministicExecutor
+from devices import epos2 as E
+from core.component import Component
+from executors.deterministic import DeterministicExecutor
 from sim.world import SimWorld
 
 NODE = 1
@@ -44,7 +45,7 @@ class Bench:
         self.tap = FrameTap()
         self.ex.add(self.world, self.tap)
         self.epos = self.world.epos
-        self.bus = ExecutorBus(self.ex, "can0", speed=5.0)
+        self.bus = can.Bus(interface="riglockstep", channel="can0", executor=self.ex, speed=5.0)
         self.net = canopen.Network(self.bus)
         self.net.connect()
         self.node = canopen.RemoteNode(NODE, str(E.EDS_PATH))
@@ -140,7 +141,7 @@ def test_every_object_reads_with_its_type_and_writes_by_access(bench):
     assert sdo[0x1008].raw == "EPOS2 70/10"  # a segmented upload (11 bytes)
     assert sdo[0x1018][1].raw == E.VENDOR_ID and sdo[0x1018][2].raw == E.PRODUCT_CODE
     assert _sdo_abort(lambda: sdo.upload(0x6003, 0)) == 0x06020000
-    assert _sdo_abort(lambda: sdo.upload(0x60F9, 3)) == 0x06090011  # the EPOS2 has no 0x60F9:3 (epos2.md §1.6)
+    assert _sdo_abort(lambda: sdo.upload(0x60F9, 3)) == 0x06090011  # the EPOS2 has no 0x60F9:3 (docs/reference/epos2.md §1.6)
     assert _sdo_abort(lambda: sdo.download(0x6060, 0, b"\x02")) == 0x06090030  # mode 2 does not exist on an EPOS2
 
 
@@ -295,7 +296,7 @@ def test_state_machine_statusword_at_each_step(bench):
     states = [struct.unpack_from("<H", msg.data)[0] & m for _, msg in b.tap.since(t, 0x180 + NODE)]
     if states[0] == 0x0123:  # the event TxPDO's first transmission on entering operational may fall after t
         states = states[1:]
-    assert states == [0x4123, 0x4133, 0x0137]  # refresh, measure init, operation enabled (epos2.md §1.8)
+    assert states == [0x4123, 0x4133, 0x0137]  # refresh, measure init, operation enabled (docs/reference/epos2.md §1.8)
     assert b.sw() & m == 0x0137 and b.sw() & 0x0100
     b.cw(0x02)
     assert b.sw() & m == 0x0117  # quick stop active
@@ -364,7 +365,7 @@ def test_current_velocity_and_position_modes_move_the_plant(bench):
 @pytest.mark.parametrize("index, cw, final", [(0x605C, 0x07, E.SW_SWITCHED_ON), (0x605B, 0x06, E.SW_READY_TO_SWITCH_ON)])
 def test_disable_operation_and_shutdown_option_codes(bench, index, cw, final):
     """0x605C / 0x605B = 1: slow down with the profile deceleration 0x6084, then leave operation enabled;
-    = 0: the power stage goes off at once (epos2.md §1.1: defaults 1 and 0)."""
+    = 0: the power stage goes off at once (docs/reference/epos2.md §1.1: defaults 1 and 0)."""
     b = bench
     b.node.sdo[0x6084].raw = 5000  # rpm/s: from -1000 rpm, 0.2 s to rest
     for code in (1, 0):

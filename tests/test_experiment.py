@@ -2,8 +2,10 @@
 import subprocess
 import sys
 
-from rig.experiment import run_deterministic, score
-from rig.mcaplog import read_log
+from rig.assembly import run_deterministic
+
+from experiments.wrist_report import score
+from core.mcaplog import read_log
 from rig.scenario import load
 from tests.conftest import ROOT, SCENARIO
 

@@ -5,7 +5,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim import fast
+from control.interface import Obs
+
+from experiments.fastpath import run_trials
+
+from sim.arm_plant import ArmSim
+
+from sim.environments import FreeMotion, HumanLimb
 
 
 class Push:
@@ -31,18 +37,18 @@ class Push:
 
 
 def test_reset_condition_starts_every_trial_at_q0():
-    sim = fast.ArmSim("planar2_ch2")
+    sim = ArmSim("planar2_ch2")
     law = Push([0.01, 0.0])
-    trials = fast.run_trials(sim, law, fast.FreeMotion(2), 0.2, 3, condition="reset")
+    trials = run_trials(sim, law, FreeMotion(2), 0.2, 3, condition="reset")
     for q in law.starts:
         np.testing.assert_allclose(q, sim.q_init)
     assert np.abs(trials[-1].q[-1] - sim.q_init).max() > 1e-3
 
 
 def test_alignment_condition_starts_where_the_last_trial_stopped():
-    sim = fast.ArmSim("planar2_ch2")
+    sim = ArmSim("planar2_ch2")
     law = Push([0.01, 0.0])
-    trials = fast.run_trials(sim, law, fast.FreeMotion(2), 0.2, 3, condition="align")
+    trials = run_trials(sim, law, FreeMotion(2), 0.2, 3, condition="align")
     for k in (1, 2):
         end_prev = trials[k - 1].q[-1] + trials[k - 1].v[-1] * sim.dt  # the state after the last step
         np.testing.assert_allclose(law.starts[k], end_prev, atol=1e-5)
@@ -50,24 +56,24 @@ def test_alignment_condition_starts_where_the_last_trial_stopped():
 
 
 def test_stop_rule_ends_the_run_early():
-    sim = fast.ArmSim("planar2_ch2")
-    trials = fast.run_trials(sim, Push([0.0, 0.0]), fast.FreeMotion(2), 0.05, 10, stop=lambda t: t.k == 2)
+    sim = ArmSim("planar2_ch2")
+    trials = run_trials(sim, Push([0.0, 0.0]), FreeMotion(2), 0.05, 10, stop=lambda t: t.k == 2)
     assert [t.k for t in trials] == [1, 2]
 
 
 @pytest.mark.parametrize("kwargs, match", [({"condition": "rewind"}, "reset' or 'align"),
                                            ({"trials": 0}, "trials >= 1")])
 def test_bad_runner_input(kwargs, match):
-    sim = fast.ArmSim("planar2_ch2")
+    sim = ArmSim("planar2_ch2")
     args = dict(duration=0.1, trials=1) | kwargs
     with pytest.raises(ValueError, match=match):
-        fast.run_trials(sim, Push([0, 0]), fast.FreeMotion(2), **args)
+        run_trials(sim, Push([0, 0]), FreeMotion(2), **args)
 
 
 def test_human_force_reaches_the_handle_sensor():
     """The limb's force enters through xfrc_applied at the handle, so the F/T sensor there measures it."""
-    sim = fast.ArmSim("planar2_ch6")
-    limb = fast.HumanLimb(lambda t: np.array([0.25, 0.0]), 1.0, 50.0, 0.0, 0.0, (0,))
+    sim = ArmSim("planar2_ch6")
+    limb = HumanLimb(lambda t: np.array([0.25, 0.0]), 1.0, 50.0, 0.0, 0.0, (0,))
     sim.prepare()
     x, xd = sim.ee()
     f = limb.force(0.0, sim.q, sim.v, sim.qacc, x, xd)
@@ -81,9 +87,9 @@ def test_human_force_reaches_the_handle_sensor():
 
 
 def test_rest_trajectory_is_sampled_on_the_plant_grid():
-    from rig import arm_cases
+    from experiments import cases as arm_cases
     from control import model as cm
-    sim, rm = fast.ArmSim("planar2_ch2"), cm.load("planar2_ch2")
+    sim, rm = ArmSim("planar2_ch2"), cm.load("planar2_ch2")
     ref = arm_cases.rest_trajectory(arm_cases.get("ch2-free"), rm, 0.3, sim.dt)
     dt = sim.dt
     np.testing.assert_allclose(np.diff(ref.q, axis=0), dt * ref.dq[1:], atol=1e-15)  # q_{i+1} = q_i + dt q'_{i+1}
@@ -101,16 +107,16 @@ def test_rest_trajectory_is_sampled_on_the_plant_grid():
 def test_capped_learning_rate_keeps_the_sampled_law_finite():
     """Law 1 with S^-1 = 20 (S_0^-1 of (2.67)) and K = 5: as printed it diverges at 1 kHz; capped at half the
     sampled-data bound it learns."""
-    from rig import arm_cases
+    from experiments import cases as arm_cases
     from control import learning as L, model as cm
-    sim, rm = fast.ArmSim("planar2_ch2"), cm.load("planar2_ch2")
+    sim, rm = ArmSim("planar2_ch2"), cm.load("planar2_ch2")
     ref = arm_cases.rest_trajectory(arm_cases.get("ch2-free"), rm, 0.4, sim.dt)
     capped = L.LearningImpedanceRegressor(rm, ref, k_fb=5.0, s_inv=20.0, m_min=L.min_inertia(rm), mu=0.5)
-    tr = fast.run_trials(sim, capped, fast.FreeMotion(2), 0.4, 6)
+    tr = run_trials(sim, capped, FreeMotion(2), 0.4, 6)
     z = [np.sqrt(np.mean(np.array(t.logs["z_bar"]) ** 2)) for t in tr]
     assert z[-1] < 0.5 * z[0]
     raw = L.LearningImpedanceRegressor(rm, ref, k_fb=5.0, s_inv=20.0)
-    tr = fast.run_trials(sim, raw, fast.FreeMotion(2), 0.4, 6)
+    tr = run_trials(sim, raw, FreeMotion(2), 0.4, 6)
     assert np.sqrt(np.mean(np.array(tr[-1].logs["z_bar"]) ** 2)) > 1e3 * z[0]  # as printed: it diverges
 
 
@@ -132,7 +138,7 @@ def test_impedance_learning_learns_from_its_impedance_model_not_the_inner_loop_e
         law.start_trial(1, n, dt)
         for i in range(n):
             f = np.full(2, force * math.sin(math.pi * t[i] / t[-1]))
-            law.step(fast.Obs(i, t[i], q0[i] - lag, dq0[i], np.zeros(2), np.zeros(2), f))
+            law.step(Obs(i, t[i], q0[i] - lag, dq0[i], np.zeros(2), np.zeros(2), f))
         return law.C.copy(), law.G.copy()
 
     c_a, g_a = learn((50.0, 0.0, 1.0), 0.5, 0.0)
@@ -147,16 +153,16 @@ def test_impedance_learning_learns_from_its_impedance_model_not_the_inner_loop_e
 
 
 def test_puma_coulomb_friction_holds_below_breakaway_and_slides_above():
-    """Corke's Coulomb friction of joint 1 (control.md §3.1) on the fast path: under gravity compensation plus a
+    """Corke's Coulomb friction of joint 1 (docs/reference/control.md §3.1) on the fast path: under gravity compensation plus a
     joint-1 torque of half its breakaway the joint creeps inside the smoothing band without chattering (its
     velocity never changes sign); at 1.5 x breakaway it accelerates at (1.5 - 1) Tc / M_11 less its viscous friction."""
     from control import model as cm
-    from sim import arms
-    _, visc, tc_pos, _ = arms.puma_joint_friction()
+    from plants.arms import puma_joint_friction
+    _, visc, tc_pos, _ = puma_joint_friction()
     rm = cm.load("puma560")
     d = rm.data()
     for factor in (0.5, 1.5):
-        sim = fast.ArmSim("puma560")
+        sim = ArmSim("puma560")
         vs = []
         for _ in range(300):
             sim.prepare()
@@ -166,7 +172,7 @@ def test_puma_coulomb_friction_holds_below_breakaway_and_slides_above():
             vs.append(sim.v[0])
         vs = np.array(vs)
         if factor < 1:
-            assert np.abs(vs).max() < 2 * fast.ArmSim.COULOMB_WIDTH
+            assert np.abs(vs).max() < 2 * ArmSim.COULOMB_WIDTH
             assert np.all(vs[5:] >= 0)            # creeps one way: no chattering across q' = 0
         else:
             m11 = cm.mass_matrix(rm, d, sim.q)[0, 0]

@@ -9,14 +9,15 @@ import numpy as np
 import pytest
 
 from drivers.driver import Driver, DriverConfig
-from drivers.epos2 import CMD_POSITION
+from core.msgs import CommandMode
 from drivers.ft import FtConfig, LowPass, MovingMean, rotation_axis_angle, rotation_rpy, tool_gravity_wrench
-from rig import msgs, topics
-from rig.runtime import Component, DeterministicExecutor
+from core import msgs, topics
+from core.component import Component
+from executors.deterministic import DeterministicExecutor
 from rig.scenario import axis_from_plant
 from sim.drives import AxisBench
-from sim.params import WristParams
-from sim.world import ft_sensor
+from plants.params import WristParams
+from sim.ati import emulated_board
 
 P = WristParams()
 AXIS = axis_from_plant(P, {"joint": "j1", "node_id": 1})
@@ -30,7 +31,7 @@ class FtBench(Component):
     def __init__(self, ft: FtConfig, load, tool_mass=0.0, tool_com=(0, 0, 0)):
         self.axes = AxisBench([1], P)
         self.ft = ft
-        self.board = ft_sensor(ft)
+        self.board = emulated_board(ft)
         self.load = load
         self.tool = (tool_mass, np.array(tool_com, dtype=float))
 
@@ -60,7 +61,7 @@ class Recorder(Component):
 
     def on_state(self, key, m):
         self.ctx.publish(self.ctx.key(topics.COMMAND, joint="j1"), msgs.JointCommand(
-            mode=CMD_POSITION, position=self.position(self.ctx.now_ns() / 1e9), source_stamp_ns=m.stamp_ns, name="j1"))
+            mode=CommandMode.POSITION, position=self.position(self.ctx.now_ns() / 1e9), source_stamp_ns=m.stamp_ns, name="j1"))
 
     def between(self, t0, t1):
         rows = [(m, t) for t, m in self.wrenches if t0 * 1e9 <= t < t1 * 1e9]

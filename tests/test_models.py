@@ -1,14 +1,15 @@
 """The plants: Pinocchio (controller side) and MuJoCo (simulator) agree on M, C q', G and J at random states,
 the PUMA560 matches Corke's published gravity load, the regressor reproduces the dynamics, and the shipped
-MJCF files are what sim/arms.py generates."""
+MJCF files are what plants/ generates."""
 import mujoco
 import numpy as np
 import pytest
 
 from control import model as cm
-from sim import arms
+import plants
+from plants.arms import PLANAR_ARMS
 
-PLANTS = sorted(arms.plants())
+PLANTS = sorted(plants.plants())
 
 
 def _rel(a, b):
@@ -17,7 +18,7 @@ def _rel(a, b):
 
 @pytest.mark.parametrize("name", PLANTS)
 def test_pinocchio_agrees_with_mujoco(name):
-    mm = mujoco.MjModel.from_xml_path(str(arms.mjcf_path(name)))
+    mm = mujoco.MjModel.from_xml_path(str(plants.mjcf_path(name)))
     md = mujoco.MjData(mm)
     rm = cm.load(name)
     d = rm.data()
@@ -44,7 +45,7 @@ def test_pinocchio_agrees_with_mujoco(name):
 
 
 def test_puma560_gravity_load_matches_corke():
-    """RTB's gravload(qn) = [0, 31.6399, 6.0351, 0, 0.0283, 0] (control.md §3.2)."""
+    """RTB's gravload(qn) = [0, 31.6399, 6.0351, 0, 0.0283, 0] (docs/reference/control.md §3.2)."""
     rm = cm.load("puma560")
     g = cm.gravity(rm, rm.data(), [0, np.pi / 4, np.pi, 0, np.pi / 4, 0])
     np.testing.assert_allclose(g, [0, 31.6399, 6.0351, 0, 0.0283, 0], atol=1e-4)
@@ -65,7 +66,7 @@ def test_slotine_li_regressor_reproduces_dynamics(name):
 def test_planar_arm_mass_matrix_is_the_thesis_formula():
     """(2.63): M11 = m1 lc1^2 + m2 (l1^2 + lc2^2 + 2 l1 lc2 c2) + i1 + i2, M12 = m2 (lc2^2 + l1 lc2 c2) + i2,
     M22 = m2 lc2^2 + i2, and G = 0 in the horizontal plane."""
-    p = arms.PLANAR_ARMS["planar2_ch2"]
+    p = PLANAR_ARMS["planar2_ch2"]
     rm = cm.load("planar2_ch2")
     q = np.array([0.3, 1.1])
     c2 = np.cos(q[1])
@@ -77,10 +78,10 @@ def test_planar_arm_mass_matrix_is_the_thesis_formula():
 
 
 def test_shipped_models_match_generator():
-    for name, text in arms.plants().items():
-        assert arms.mjcf_path(name).read_text() == text, f"sim/models/{name}.xml is stale: run python -m sim.arms"
+    for name, text in plants.plants().items():
+        assert plants.mjcf_path(name).read_text() == text, f"plants/models/{name}.xml is stale: run python -m plants"
 
 
 def test_unknown_plant_is_a_clear_error():
     with pytest.raises(FileNotFoundError, match="known plants"):
-        arms.mjcf_path("puma600")
+        plants.mjcf_path("puma600")

@@ -5,9 +5,9 @@ import can
 import pytest
 from mcap_ros2._dynamic import generate_dynamic
 
-from rig import msgs, topics
-from rig.runtime import DeterministicExecutor
-from rig.vcan import frame_bits, nominal_bits, worst_case_bits
+from core import msgs, topics
+from executors.deterministic import DeterministicExecutor
+from canbus.bittiming import frame_bits, nominal_bits, worst_case_bits
 
 
 @pytest.mark.parametrize("mt", list(msgs.ALL.values()), ids=lambda m: m.short_name)
@@ -68,7 +68,7 @@ def test_frame_bits_match_bit_level_oracle_and_bounds(arb_id, data):
     n = frame_bits(arb_id, len(data), data)
     assert n == _bits_by_hand(arb_id, data)
     assert nominal_bits(len(data)) <= n <= worst_case_bits(len(data))
-    assert nominal_bits(8) == 111 and worst_case_bits(8) == 135 and worst_case_bits(0) == 55  # epos2.md §4
+    assert nominal_bits(8) == 111 and worst_case_bits(8) == 135 and worst_case_bits(0) == 55  # docs/reference/epos2.md §4
 
 
 def test_segment_arbitration_order_timing_and_load():

@@ -14,9 +14,9 @@ import pytest
 from drivers.driver import Driver, DriverConfig
 from rig.cli import DEFAULT_SCENARIO, main
 from rig.launcher import HARDWARE_SERVICES, RT_PRIORITY_ENV, apply_rt_priority, hardware_services
-from rig.runtime import RealtimeRunner
+from executors.realtime import RealtimeRunner
 from rig.scenario import BusConfig, load
-from rig.transport import LocalTransport
+from core.transport import LocalTransport
 from sim.drives import AxisBench
 from tests.test_driver_nodes import P, Commander, axis, sine
 

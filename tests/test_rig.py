@@ -1,4 +1,4 @@
-"""The rig executor: real processes, zenoh on loopback, the virtual CAN across processes. Every process started
+"""The real-time executor: real processes, zenoh on loopback, the virtual CAN across processes. Every process started
 here is stopped by PID (RigProcesses.stop), also when the test fails."""
 import os
 import signal
@@ -8,12 +8,12 @@ import time
 import canopen
 import pytest
 
-from rig import epos2 as E
-from rig import msgs, topics
+from devices import epos2 as E
+from core import msgs, topics
 from rig.launcher import RigProcesses
-from rig.mcaplog import read_log
+from core.mcaplog import read_log
 from rig.scenario import load
-from rig.transport import ZenohTransport
+from core.transport import ZenohTransport
 
 
 def _wait(pred, timeout, what):

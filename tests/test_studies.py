@@ -2,7 +2,7 @@
 study checks, with the thesis's numbers and the measured ones."""
 import pytest
 
-from rig import studies
+from experiments import studies
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,7 @@ def test_figures_and_table_written(claims):
         for f in files:
             p = out / chapter / f
             assert p.exists() and p.stat().st_size > 10_000, p
-    from rig.mcaplog import read_log
+    from core.mcaplog import read_log
     logs = {chapter: sorted((out / chapter).glob("*.mcap")) for chapter in ("ch2", "ch3", "ch4", "ch5", "ch6")}
     assert all(logs.values()), logs
     messages, truncated = read_log(out / "ch2" / "contact-learning_regressor.mcap")

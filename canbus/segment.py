@@ -1,0 +1,153 @@
+"""The CAN segment model, transport-free (docs/architecture.md §4).
+
+`CanSegment`: one global frame order, arbitration by identifier among frames waiting when the bus goes idle,
+frame duration at the bit rate, load statistics, fault injection. It runs inside the deterministic executor,
+or inside the hub process of the real-time executor (canbus/rigcan.py). Its context only needs `now_ns` and
+`call_at`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import can
+
+from canbus.bittiming import msg_bits
+from core import msgs
+
+
+@dataclass
+class Faults:
+    """Fault injection on the segment: drop frames by id, corrupt them (error frame + retransmission),
+    delay a node's frames, or hold a node bus-off (its frames never reach the wire)."""
+    drop_ids: set = field(default_factory=set)
+    corrupt_ids: set = field(default_factory=set)
+    delay_ns: dict = field(default_factory=dict)  # node id -> extra delay
+    bus_off_nodes: set = field(default_factory=set)
+
+
+ERROR_FRAME_BITS = 20  # 6 flag + up to 6 echo + 8 delimiter; worst case used for the bus time
+
+
+class CanSegment:
+    """One CAN segment: global order, arbitration by identifier, bit-exact durations, statistics."""
+
+    def __init__(self, ctx, bitrate: int = 1_000_000, name: str = "can0"):
+        self.ctx = ctx
+        self.name = name
+        self.bitrate = bitrate
+        self.faults = Faults()
+        self._nodes: dict[int, object] = {}
+        self._next_node = 0
+        self._pending: list[tuple] = []
+        self._busy_until = 0
+        self._arbitration_armed = False
+        self._order = 0
+        self.frames = 0
+        self.bits = 0
+        self.busy_ns = 0
+        self.arbitrations_lost = 0
+        self.dropped = 0
+        self.error_frames = 0
+        self.t_start = ctx.now_ns()
+
+    def attach(self, deliver, receive_own: bool = False) -> int:
+        node_id = self._next_node
+        self._next_node += 1
+        self._nodes[node_id] = (deliver, receive_own)
+        return node_id
+
+    def detach(self, node_id: int) -> None:
+        self._nodes.pop(node_id, None)
+        self._pending = [p for p in self._pending if p[3] != node_id]
+
+    def submit(self, node_id: int, msg: can.Message) -> None:
+        if node_id in self.faults.bus_off_nodes:
+            self.dropped += 1
+            return
+        t = self.ctx.now_ns() + self.faults.delay_ns.get(node_id, 0)
+        self._order += 1
+        key = (msg.arbitration_id if not msg.is_extended_id else (msg.arbitration_id >> 18)) << 1 | int(msg.is_remote_frame)
+        self._pending.append((key, self._order, t, node_id, msg))
+        if not self._arbitration_armed:
+            self._arbitration_armed = True
+            self.ctx.call_at(max(t, self._busy_until), self._arbitrate)
+
+    def _arbitrate(self) -> None:
+        """Put pending frames on the wire in identifier order. The bus timeline is the model's own: a frame
+        starts when the bus went idle (or when it was queued), not when a late wall-clock wake-up looks at it,
+        and frames whose end is already past are delivered at once (the hub catches up instead of starving
+        low-priority identifiers)."""
+        now = self.ctx.now_ns()
+        while self._pending:
+            start = max(self._busy_until, min(p[2] for p in self._pending))
+            if start > now:
+                self.ctx.call_at(start, self._arbitrate)
+                return
+            ready = [p for p in self._pending if p[2] <= start]
+            winner = min(ready)
+            self.arbitrations_lost += len(ready) - 1
+            self._pending.remove(winner)
+            msg, node_id = winner[4], winner[3]
+            nbits = msg_bits(msg)
+            if msg.arbitration_id in self.faults.corrupt_ids:
+                # an error frame destroys it half-way; the controller retransmits automatically
+                self._occupy(start, nbits // 2 + ERROR_FRAME_BITS)
+                self.error_frames += 1
+                self.faults.corrupt_ids.discard(msg.arbitration_id)
+                self._pending.append(winner)
+                continue
+            self._occupy(start, nbits)
+            if self._busy_until > now:
+                self.ctx.call_at(self._busy_until, self._frame_end, node_id, msg)
+                return
+            self._deliver(node_id, msg, self._busy_until)
+        self._arbitration_armed = False
+
+    def _occupy(self, start: int, nbits: int) -> None:
+        duration = nbits * 1_000_000_000 // self.bitrate
+        self._busy_until = start + duration
+        self.bits += nbits
+        self.busy_ns += duration
+
+    def _frame_end(self, sender: int, msg: can.Message) -> None:
+        self._deliver(sender, msg, self._busy_until)
+        self._arbitrate()
+
+    def _deliver(self, sender: int, msg: can.Message, t_end: int) -> None:
+        if msg.arbitration_id in self.faults.drop_ids:
+            self.dropped += 1
+            return
+        self.frames += 1
+        out = can.Message(timestamp=t_end / 1e9, arbitration_id=msg.arbitration_id, data=msg.data, dlc=msg.dlc,
+                          is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                          channel=self.name)
+        for node_id, (deliver, own) in list(self._nodes.items()):
+            if node_id != sender or own:
+                deliver(out)
+
+    def load(self) -> float:
+        elapsed = self.ctx.now_ns() - self.t_start
+        return self.busy_ns / elapsed if elapsed > 0 else 0.0
+
+    def stats(self) -> msgs.CanStats:
+        return msgs.CanStats(frames=self.frames, bits=self.bits, busy_ns=self.busy_ns, load=self.load(),
+                             arbitrations_lost=self.arbitrations_lost, dropped=self.dropped, bitrate=self.bitrate)
+
+
+class SegmentPort:
+    """A component's attachment to an in-process segment (deterministic executor)."""
+
+    def __init__(self, segment: CanSegment):
+        self.segment = segment
+        self._handlers: list = []
+        self.node_id = segment.attach(self._deliver)
+
+    def _deliver(self, msg):
+        for h in self._handlers:
+            h(msg)
+
+    def send(self, msg: can.Message) -> None:
+        self.segment.submit(self.node_id, msg)
+
+    def on_frame(self, handler) -> None:
+        self._handlers.append(handler)

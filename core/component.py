@@ -1,0 +1,176 @@
+"""Components and their context: the contract every part of the rig is written against (docs/architecture.md §3).
+
+A component owns no loop and no thread. In `setup(ctx)` it subscribes to keys, attaches to CAN
+channels and arms timers; afterwards it only reacts, at the time `ctx.now_ns()` says. The same
+component objects run in every executor (executors/): deterministic in simulated time, or in real time.
+`WallClock` is the only place that reads the wall clock.
+"""
+from __future__ import annotations
+
+import hashlib
+import time
+from collections import defaultdict
+from typing import Callable
+
+import numpy as np
+
+from core import msgs, topics
+
+
+class Component:
+    """Base class: a named state machine that reacts to inputs at times given by its context."""
+
+    name = "component"
+
+    def setup(self, ctx: "Context") -> None:
+        raise NotImplementedError(f"{type(self).__name__} must define setup(ctx)")
+
+    def finish(self) -> None:
+        """Called once when the run ends (flush files, release devices)."""
+
+
+class Timer:
+    __slots__ = ("cancelled",)
+
+    def __init__(self):
+        self.cancelled = False
+
+    def cancel(self):
+        self.cancelled = True
+
+
+def key_matches(pattern: str, key: str) -> bool:
+    """Zenoh key-expression match for the subset the rig uses: literal chunks, `*` (one chunk), `**` (any)."""
+    return _match(pattern.split("/"), key.split("/"))
+
+
+def _match(p: list[str], k: list[str]) -> bool:
+    if not p:
+        return not k
+    if p[0] == "**":
+        return any(_match(p[1:], k[i:]) for i in range(len(k) + 1))
+    if not k:
+        return False
+    return (p[0] == "*" or p[0] == k[0]) and _match(p[1:], k[1:])
+
+
+def seed_for(seed: int, name: str) -> int:
+    """A stable per-component seed (independent of Python's hash randomisation)."""
+    return int.from_bytes(hashlib.sha256(f"{seed}:{name}".encode()).digest()[:8], "little")
+
+
+class Context:
+    """What a component may use: the clock, timers, publish/subscribe, CAN ports, a seeded RNG, events.
+
+    Subclasses (one per executor) provide `now_ns`, `call_at`, `_transmit`, `_listen` and `can`.
+    """
+
+    def __init__(self, rig_id: str, seed: int = 0):
+        self.rig_id = rig_id
+        self.seed = seed
+        self._seq = defaultdict(int)
+        self.bad_payloads = 0
+        self._owner = "rig"
+
+    # -- time ------------------------------------------------------------------------------------
+    def now_ns(self) -> int:
+        raise NotImplementedError
+
+    def call_at(self, t_ns: int, fn: Callable[[], None]) -> Timer:
+        raise NotImplementedError
+
+    def call_every(self, period_ns: int, fn: Callable[[], None], start_ns: int | None = None) -> Timer:
+        """Call `fn` at start, start+period, ...; the grid does not drift, and slots already missed
+        (a real-time runner that fell behind) are skipped rather than fired in a burst."""
+        timer = Timer()
+        t0 = self.now_ns() if start_ns is None else start_ns
+        slot = [0]
+
+        def fire():
+            if timer.cancelled:
+                return
+            fn()
+            k = slot[0] + 1
+            now = self.now_ns()
+            if t0 + k * period_ns <= now:
+                k = (now - t0) // period_ns + 1
+            slot[0] = k
+            self.call_at(t0 + k * period_ns, fire)
+
+        self.call_at(t0, fire)
+        return timer
+
+    # -- pub/sub ---------------------------------------------------------------------------------
+    def key(self, topic: topics.Topic, **names) -> str:
+        return topics.key(self.rig_id, topic, **names)
+
+    def publish(self, keyexpr: str, msg) -> bytes:
+        """Stamp (if unset), sequence and send a message; returns the payload bytes."""
+        if msg.stamp_ns == 0:
+            msg.stamp_ns = self.now_ns()
+        self._seq[keyexpr] += 1
+        msg.seq = self._seq[keyexpr]
+        payload = msg.msgtype.encode(msg)
+        self._transmit(keyexpr, payload, msg.msgtype)
+        return payload
+
+    def subscribe(self, pattern: str, handler: Callable, raw: bool = False) -> None:
+        """Subscribe; `handler(key, msg)` gets decoded messages, or `handler(key, payload, t_ns)` with raw=True.
+
+        A payload that does not decode is counted and reported as an event, never raised into the rig.
+        """
+        if raw:
+            self._listen(pattern, handler)
+            return
+
+        def decode_then(key, payload, t_ns):
+            try:
+                msg = topics.msgtype_for_key(key).decode(payload)
+            except (KeyError, msgs.SchemaError) as exc:
+                self.bad_payloads += 1
+                self.event(1, "bad_payload", f"dropped message on {key}: {exc} (total {self.bad_payloads})")
+                return
+            handler(key, msg)
+
+        self._listen(pattern, decode_then)
+
+    def event(self, level: int, code: str, text: str, source: str | None = None) -> None:
+        src = source or self._owner
+        self.publish(self.key(topics.EVENTS, source=src), msgs.Event(level=level, source=src, code=code, text=text))
+
+    def _transmit(self, keyexpr: str, payload: bytes, msgtype: msgs.MsgType) -> None:
+        raise NotImplementedError
+
+    def _listen(self, pattern: str, handler) -> None:
+        raise NotImplementedError
+
+    # -- CAN and randomness ----------------------------------------------------------------------
+    def can(self, channel: str, node: str | None = None):
+        """A CAN port on `channel` with `send(can.Message)` and `on_frame(handler(msg))`; each `node` name is its
+        own controller on the segment (frames it sends are not delivered back to it)."""
+        raise NotImplementedError
+
+    def rng(self, name: str) -> np.random.Generator:
+        return np.random.default_rng(seed_for(self.seed, name))
+
+
+class ComponentContext:
+    """A view of a context that carries the owning component's name (for events)."""
+
+    def __init__(self, base: Context, owner: str):
+        self._base = base
+        self._owner = owner
+
+    def __getattr__(self, item):
+        return getattr(self._base, item)
+
+    def event(self, level, code, text, source=None):
+        self._base.event(level, code, text, source or self._owner)
+
+
+class WallClock:
+    """The only place the rig reads the wall clock: CLOCK_REALTIME in ns (comparable across processes)."""
+
+    @staticmethod
+    def now_ns() -> int:
+        return time.time_ns()

@@ -1,0 +1,257 @@
+"""Message schemas of the rig: one definition per message type, used for the zenoh payload and the MCAP schema.
+
+Encoding: ROS 2 CDR (little-endian, XCDR1 plain) with `ros2msg` schema text. Why: Foxglove decodes
+`ros2msg`+`cdr` from MCAP natively, so do ROS 2 tools and the `mcap-ros2-support` reader (an independent
+decoder the tests use as an oracle); the payload is packed with one `struct` call for the fixed part,
+a few microseconds per message from Python, where `json.dumps` costs ~10 us (docs/reference/bus.md §3.1).
+
+Every message starts with `stamp_ns` (int64, ns of the clock it was made in) and `seq` (uint32 per
+publisher), so the recorder reads the source stamp from bytes 4..12 of the payload without decoding.
+
+Units are SI; angles in rad. Force sign convention: see core/conventions.py.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+import struct
+from typing import Any
+
+PACKAGE = "nancy_msgs"
+CDR_LE_HEADER = b"\x00\x01\x00\x00"
+
+_PRIM = {  # ros2msg type -> (struct code, size)
+    "bool": ("?", 1), "int8": ("b", 1), "uint8": ("B", 1), "int16": ("h", 2), "uint16": ("H", 2),
+    "int32": ("i", 4), "uint32": ("I", 4), "int64": ("q", 8), "uint64": ("Q", 8), "float64": ("d", 8),
+}
+_DEFAULTS = {"bool": False, "string": "", "float64": 0.0}
+
+
+class SchemaError(ValueError):
+    """A payload that does not decode as the named message type."""
+
+
+class MsgType:
+    """One message type: fields (name, ros2msg type), its dataclass, CDR codec and schema text."""
+
+    def __init__(self, name: str, fields: list[tuple[str, str]], doc: str):
+        self.short_name = name
+        self.name = f"{PACKAGE}/msg/{name}"
+        self.doc = doc
+        self.fields = [("stamp_ns", "int64"), ("seq", "uint32")] + list(fields)
+        fixed, tail = [], []
+        for fname, ftype in self.fields:
+            (tail if (ftype == "string" or ftype.endswith("[]")) else fixed).append((fname, ftype))
+            if tail and ftype in _PRIM:
+                raise TypeError(f"{name}: put fixed-size field {fname} before strings and arrays")
+        self._fixed_names = [f for f, _ in fixed]
+        self._tail = tail
+        fmt, off = "<", 0
+        for _, ftype in fixed:
+            code, size = _PRIM[ftype]
+            pad = (-off) % size
+            fmt += "x" * pad + code
+            off += pad + size
+        self._fixed = struct.Struct(fmt)
+        self._fixed_len = off
+        self.cls = dataclasses.make_dataclass(
+            name,
+            [(f, Any, dataclasses.field(default_factory=_factory(t))) for f, t in self.fields],
+            namespace={"__doc__": doc, "msgtype": self},
+            slots=True,
+        )
+
+    @property
+    def schema_text(self) -> str:
+        lines = [f"# {self.doc}"] + [f"{t} {n}" for n, t in self.fields]
+        return "\n".join(lines) + "\n"
+
+    def __call__(self, **kw):
+        return self.cls(**kw)
+
+    def encode(self, msg) -> bytes:
+        try:
+            head = self._fixed.pack(*[getattr(msg, f) for f in self._fixed_names])
+        except struct.error as exc:
+            raise SchemaError(f"{self.name}: {exc}") from None
+        if not self._tail:
+            return CDR_LE_HEADER + head
+        buf = bytearray(head)
+        for fname, ftype in self._tail:
+            _put(buf, ftype, getattr(msg, fname))
+        return CDR_LE_HEADER + bytes(buf)
+
+    def decode(self, payload: bytes):
+        if len(payload) < 4 + self._fixed_len or payload[:4] != CDR_LE_HEADER:
+            raise SchemaError(f"{self.name}: payload of {len(payload)} bytes is not CDR_LE of this type")
+        body = memoryview(payload)[4:]
+        values = dict(zip(self._fixed_names, self._fixed.unpack_from(body, 0)))
+        off = self._fixed_len
+        try:
+            for fname, ftype in self._tail:
+                values[fname], off = _get(body, off, ftype)
+        except (struct.error, UnicodeDecodeError, IndexError) as exc:
+            raise SchemaError(f"{self.name}: truncated or malformed payload ({exc})") from None
+        if off != len(body):
+            raise SchemaError(f"{self.name}: {len(body) - off} trailing bytes")
+        return self.cls(**values)
+
+
+def _factory(ftype):
+    if ftype.endswith("[]"):
+        return list
+    default = _DEFAULTS.get(ftype, 0)
+    return lambda: default
+
+
+def _align(buf: bytearray, size: int) -> None:
+    buf.extend(b"\x00" * ((-len(buf)) % size))
+
+
+def _put(buf: bytearray, ftype: str, value) -> None:
+    if ftype == "string":
+        raw = value.encode("utf-8") + b"\x00"
+        _align(buf, 4)
+        buf.extend(struct.pack("<I", len(raw)) + raw)
+    elif ftype == "string[]":
+        _align(buf, 4)
+        buf.extend(struct.pack("<I", len(value)))
+        for item in value:
+            _put(buf, "string", item)
+    else:
+        code, size = _PRIM[ftype[:-2]]
+        _align(buf, 4)
+        buf.extend(struct.pack("<I", len(value)))
+        if value:
+            _align(buf, size)
+            buf.extend(struct.pack(f"<{len(value)}{code}", *value))
+
+
+def _get(body, off: int, ftype: str):
+    off += (-off) % 4
+    (n,) = struct.unpack_from("<I", body, off)
+    off += 4
+    if ftype == "string":
+        if n == 0 or off + n > len(body):
+            raise SchemaError("bad string length")
+        return bytes(body[off:off + n - 1]).decode("utf-8"), off + n
+    if ftype == "string[]":
+        items = []
+        for _ in range(n):
+            item, off = _get(body, off, "string")
+            items.append(item)
+        return items, off
+    code, size = _PRIM[ftype[:-2]]
+    if n:
+        off += (-off) % size
+        if off + n * size > len(body):
+            raise SchemaError("sequence runs past the payload")
+        vals = list(struct.unpack_from(f"<{n}{code}", body, off))
+        return vals, off + n * size
+    return [], off
+
+
+def stamp_of(payload: bytes) -> int:
+    """Source stamp (ns) of any rig message, read without decoding."""
+    return struct.unpack_from("<q", payload, 4)[0]
+
+
+# --- the message types -------------------------------------------------------------------------
+
+JointState = MsgType("JointState", [
+    ("position", "float64"), ("velocity", "float64"), ("effort", "float64"), ("current", "float64"),
+    ("statusword", "uint16"), ("mode", "int8"), ("flags", "uint32"), ("name", "string"),
+], "Measured joint state in SI (rad, rad/s, N m at the joint from the motor current, A), stamped at the SYNC that sampled it")
+
+# flags of JointState and Wrench
+FLAG_STALE_SENSOR = 1      # this cycle's reading did not come: the last one, repeated
+FLAG_SAFE_STATE = 2        # the driver is in its safe state
+FLAG_FT_SATURATED = 4      # a gauge at the end of its ADC range: the wrench is not the load
+FLAG_FT_OVERLOAD = 8       # beyond the calibration's rated range
+FLAG_FT_STATUS_ERROR = 16  # the F/T board's status word reports an error (see the events)
+FLAG_FT_UNBIASED = 32      # no bias taken yet
+
+Wrench = MsgType("Wrench", [
+    ("force_x", "float64"), ("force_y", "float64"), ("force_z", "float64"),
+    ("torque_x", "float64"), ("torque_y", "float64"), ("torque_z", "float64"),
+    ("status", "uint16"), ("flags", "uint32"), ("frame_id", "string"),
+], "Wrench the tool side applies to the F/T sensor (ATI convention), N and N m, bias and tool weight removed, in frame_id (the sensor's or the control frame); flags: FLAG_*")
+
+class CommandMode(enum.IntEnum):
+    """`JointCommand.mode`: which field of the command carries the set-point, and its unit."""
+    POSITION = 1   # `position`, rad
+    TORQUE = 2     # `effort`, N m
+    VELOCITY = 3   # `velocity`, rad/s
+
+    @property
+    def field(self) -> str:
+        return _COMMAND_FIELDS[self]
+
+
+_COMMAND_FIELDS = {CommandMode.POSITION: "position", CommandMode.TORQUE: "effort", CommandMode.VELOCITY: "velocity"}
+
+JointCommand = MsgType("JointCommand", [
+    ("mode", "uint8"), ("position", "float64"), ("effort", "float64"), ("velocity", "float64"),
+    ("source_stamp_ns", "int64"), ("name", "string"),
+], "Joint command: mode 1 = position [rad], mode 2 = torque [N m], mode 3 = velocity [rad/s]; source_stamp_ns = stamp of the state it answers")
+
+ControllerState = MsgType("ControllerState", [
+    ("x", "float64"), ("x_dot", "float64"), ("x_d", "float64"), ("x_0", "float64"), ("f", "float64"),
+    ("impedance_error", "float64"), ("law", "string"), ("param_names", "string[]"), ("params", "float64[]"),
+], "Controller internals: x, x_d (position demand), x_0 (rest position), f (force the robot exerts on the environment, thesis sign), learned parameters")
+
+HumanIntent = MsgType("HumanIntent", [
+    ("intention", "float64"), ("intention_rate", "float64"), ("stiffness", "float64"), ("damping", "float64"),
+    ("active", "bool"),
+], "Human CNS output: intended joint angle q_h [rad] and its rate, limb stiffness K_h [N m/rad] and damping C_h [N m s/rad] (limb model (5.2))")
+
+Truth = MsgType("Truth", [
+    ("q", "float64"), ("q_dot", "float64"), ("tau_motor", "float64"), ("tau_human", "float64"),
+    ("f", "float64"), ("q_h", "float64"), ("sensor_torque_z", "float64"), ("motor_current", "float64"),
+], "Ground truth from the plant: joint angle/rate, motor torque at the joint, torque the human applies to the plate, thesis f = -tau_human, intention, true sensor Tz")
+
+TrialSample = MsgType("TrialSample", [
+    ("trial", "uint32"), ("t", "float64"), ("q", "float64[]"), ("v", "float64[]"), ("x", "float64[]"),
+    ("tau", "float64[]"), ("f", "float64[]"), ("f_meas", "float64[]"), ("law", "string"),
+], "One control sample of a fast-path trial (rig/studies.py): iteration k, s into the trial, joint angles [rad] and rates, task position [m], torque [N m], interaction force true and measured; stamp = (k - 1) T + t")
+
+ArmTruth = MsgType("ArmTruth", [
+    ("t_env", "float64"), ("q", "float64[]"), ("v", "float64[]"), ("x", "float64[]"), ("tau_motor", "float64[]"), ("f", "float64[]"),
+    ("space", "string"),
+], "Ground truth of an arm world (sim/arm_world.py): joint angles [rad] and rates, task position [m], motor torques at the joints [N m], the force the robot exerts on the environment (thesis sign; per joint for space = joint, per task axis for space = task), s into the environment's trial")
+
+ArmControllerState = MsgType("ArmControllerState", [
+    ("trial", "uint32"), ("t", "float64"), ("q", "float64[]"), ("v", "float64[]"), ("x", "float64[]"),
+    ("f", "float64[]"), ("tau", "float64[]"), ("law", "string"), ("param_names", "string[]"), ("params", "float64[]"),
+], "Arm controller internals at one control sample: iteration k, s into the trial, the measured q, q' (as the law saw them), task position, measured interaction force (thesis sign, the law's space), commanded joint torques, the law's logged signals flattened")
+
+TrialStart = MsgType("TrialStart", [
+    ("start_stamp_ns", "int64"), ("duration", "float64"), ("trial", "uint32"), ("trials", "uint32"),
+    ("condition", "string"),
+], "An iteration of an arm experiment begins: trial k of `trials`, its first sample measured at start_stamp_ns, T [s], resetting/alignment condition")
+
+BiasRequest = MsgType("BiasRequest", [("samples", "uint32")],
+                      "Take the F/T bias now from this many readings (0: the driver's configured number); the sensor must be unloaded")
+
+Event = MsgType("Event", [
+    ("level", "uint8"), ("source", "string"), ("code", "string"), ("text", "string"),
+], "Something a person should know: level 0 info, 1 warning, 2 error")
+
+DriverStatus = MsgType("DriverStatus", [
+    ("cycles", "uint64"), ("missed_cycles", "uint64"), ("rejected_commands", "uint64"), ("limited_commands", "uint64"),
+    ("stale_commands", "uint64"), ("latency_p50_us", "float64"), ("latency_p99_us", "float64"),
+    ("period_p50_us", "float64"), ("period_p99_us", "float64"), ("latency_samples", "uint64"),
+    ("state", "string"),
+], "Driver counters and sensor-to-command latency / cycle period percentiles since start")
+
+CanStats = MsgType("CanStats", [
+    ("frames", "uint64"), ("bits", "uint64"), ("busy_ns", "uint64"), ("load", "float64"), ("arbitrations_lost", "uint64"),
+    ("dropped", "uint64"), ("bitrate", "uint32"),
+], "Virtual CAN segment statistics since start; load = busy time / elapsed time")
+
+Clock = MsgType("Clock", [], "Time of the clock that drives the rig (simulated or wall)")
+
+ALL = {t.short_name: t for t in (JointState, Wrench, JointCommand, ControllerState, HumanIntent, Truth, Event,
+                                 DriverStatus, CanStats, Clock, TrialSample, BiasRequest, ArmTruth, ArmControllerState,
+                                 TrialStart)}
+BY_NAME = {t.name: t for t in ALL.values()}

@@ -1,0 +1,56 @@
+"""Every key expression of the rig, defined once (docs/architecture.md §6). All live under `nancy/<rig_id>/`."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from core import msgs
+
+ROOT = "nancy"
+
+
+@dataclass(frozen=True)
+class Topic:
+    suffix: str
+    msgtype: msgs.MsgType
+
+
+JOINT_STATE = Topic("joint/{joint}/state", msgs.JointState)
+WRENCH = Topic("wrench/{sensor}", msgs.Wrench)
+FT_BIAS = Topic("wrench/{sensor}/bias", msgs.BiasRequest)
+COMMAND = Topic("command/{joint}", msgs.JointCommand)
+CONTROLLER_STATE = Topic("controller/state", msgs.ControllerState)
+HUMAN_INTENT = Topic("human/intent", msgs.HumanIntent)
+TRUTH = Topic("truth/{joint}", msgs.Truth)
+EVENTS = Topic("events/{source}", msgs.Event)
+DRIVER_STATUS = Topic("driver/status", msgs.DriverStatus)
+CAN_STATS = Topic("can/stats", msgs.CanStats)
+CLOCK = Topic("clock", msgs.Clock)
+STUDY = Topic("study/{study}/{case}", msgs.TrialSample)
+ARM_TRUTH = Topic("truth/{arm}/state", msgs.ArmTruth)
+ARM_CONTROLLER = Topic("controller/arm", msgs.ArmControllerState)
+TRIAL = Topic("experiment/trial", msgs.TrialStart)
+
+ALL = (JOINT_STATE, WRENCH, FT_BIAS, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, TRUTH, EVENTS, DRIVER_STATUS, CAN_STATS, CLOCK, STUDY,
+       ARM_TRUTH, ARM_CONTROLLER, TRIAL)
+
+
+def key(rig_id: str, topic: Topic, **names: str) -> str:
+    """Full key expression, e.g. key('demo', JOINT_STATE, joint='wrist') -> 'nancy/demo/joint/wrist/state'."""
+    return f"{ROOT}/{rig_id}/" + topic.suffix.format(**names)
+
+
+def everything(rig_id: str) -> str:
+    return f"{ROOT}/{rig_id}/**"
+
+
+def msgtype_for_key(keyexpr: str) -> msgs.MsgType:
+    """The message type carried on a concrete key (raises KeyError for a key outside the rig's tree)."""
+    parts = keyexpr.split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        raise KeyError(keyexpr)
+    rest = parts[2:]
+    for t in ALL:
+        pattern = t.suffix.split("/")
+        if len(pattern) == len(rest) and all(p.startswith("{") or p == r for p, r in zip(pattern, rest)):
+            return t.msgtype
+    raise KeyError(keyexpr)

@@ -1,0 +1,142 @@
+"""The fast path: one plant, one environment and one law stepped in a plain loop at 1 kHz, trial after trial.
+
+This is the simulation-study executor of the thesis's chapters (the multi-process rig runs the Nancy wrist).
+The plant is MuJoCo from the plant's MJCF (sim/arm_plant.py, plants/); the law sees only measured signals and its own
+Pinocchio model. Iterative laws keep their learned state across trials; between trials the runner applies
+the resetting condition (back to q(0), q' = 0) or the alignment condition (start where the last trial
+stopped; thesis Remark 11, Lemma 1 (2.40)) and stops early once a trial's error measure is within a bound.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from control.interface import ArmLaw, Obs
+from sim.arm_plant import ArmSim
+from sim.environments import Environment
+
+
+@dataclass
+class Trial:
+    k: int
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    x: np.ndarray
+    x_dot: np.ndarray
+    tau: np.ndarray
+    f: np.ndarray         # true interaction force
+    f_meas: np.ndarray    # measured
+    logs: dict = field(default_factory=dict)   # per-step signals the law exposes (law.log)
+    learned: list = field(default_factory=list)  # the law's learned tables after the trial (keep_learned)
+
+
+def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, trials: int,
+               noise: float = 0.0, condition: str = "reset", stop: Callable[[Trial], bool] | None = None,
+               seed: int = 0, progress: bool = False, keep_learned: bool = False) -> list[Trial]:
+    """Run `trials` repetitions of `duration` seconds. `noise` is the amplitude of the uniform force
+    measurement noise (Assumption 1). condition: "reset" (resetting condition) or "align" (alignment
+    condition (2.40)). `stop(trial)` ends the run early when it returns True (the stop rule on the error bound).
+    keep_learned: each Trial keeps a copy of the law's learned tables (`law.learned()`) as they end the trial."""
+    if condition not in ("reset", "align"):
+        raise ValueError(f"condition must be 'reset' or 'align', got {condition!r}")
+    if duration <= 0 or trials < 1:
+        raise ValueError(f"need duration > 0 and trials >= 1 (got {duration}, {trials})")
+    rng = np.random.default_rng(seed)
+    if hasattr(law, "alignment"):
+        law.alignment = condition == "align"
+    n = int(round(duration / sim.dt))
+    nv = sim.nv
+    out: list[Trial] = []
+    sim.reset()
+    for k in range(1, trials + 1):
+        if condition == "reset" or k == 1:
+            sim.reset()
+        else:
+            q_end, v_end = sim.q, sim.v
+            sim.reset(q_end, v_end)
+        law.start_trial(k, n, sim.dt)
+        sim.set_velocity_gain(getattr(law, "velocity_gain", 0.0))
+        sim.prepare()
+        x0, _ = sim.ee()
+        nf = len(env.force(0.0, sim.q, sim.v, sim.qacc, x0, np.zeros_like(x0)))
+        rec = {key: np.zeros((n, dim)) for key, dim in
+               (("q", nv), ("v", nv), ("a", nv), ("x", len(x0)), ("xd", len(x0)), ("tau", nv), ("f", nf), ("fm", nf))}
+        logs: dict[str, list] = {}
+        for i in range(n):
+            t = i * sim.dt
+            sim.prepare()
+            q, v = sim.q, sim.v
+            x, x_dot = sim.ee()
+            f = env.force(t, q, v, sim.qacc, x, x_dot)
+            f_meas = f + (rng.uniform(-noise, noise, f.shape) if noise > 0 else 0.0)
+            tau = np.asarray(law.step(Obs(i, t, q, v, x, x_dot, f_meas)), float)
+            if not np.all(np.isfinite(tau)):
+                raise FloatingPointError(f"{law.name}: non-finite torque at trial {k}, t = {t:.3f} s")
+            if env.space == "joint":
+                sim.step(tau, tau_env=-f)
+            else:
+                sim.step(tau, f_env=-f)
+            for key, val in (("q", q), ("v", v), ("a", sim.qacc), ("x", x), ("xd", x_dot), ("tau", tau), ("f", f), ("fm", f_meas)):
+                rec[key][i] = val
+            for key, val in getattr(law, "log", {}).items():
+                logs.setdefault(key, []).append(np.array(val, float))
+        law.end_trial()
+        trial = Trial(k, np.arange(n) * sim.dt, rec["q"], rec["v"], rec["a"], rec["x"], rec["xd"], rec["tau"],
+                      rec["f"], rec["fm"], {key: np.array(v) for key, v in logs.items()},
+                      [np.array(x) for x in getattr(law, "learned", list)()] if keep_learned else [])
+        out.append(trial)
+        if progress:
+            print(f"\r  {law.name}: trial {k}/{trials}", end="", file=sys.stderr, flush=True)
+        if stop is not None and stop(trial):
+            break
+    if progress:
+        print(file=sys.stderr)
+    return out
+
+
+def slug(text: str) -> str:
+    """A name for files and key expressions: runs of anything but letters, digits, '.', '-' become one '_'."""
+    import re
+    return re.sub(r"[^A-Za-z0-9.-]+", "_", text).strip("_")
+
+
+def write_trials(path, study: str, case: str, law_name: str, trials: list[Trial]) -> int:
+    """The trials of one run as an MCAP log (one TrialSample per control sample on nancy/studies/study/<study>/
+    <case>, on one time line: trial k starts at (k - 1) T); returns the number of messages."""
+    from core import msgs, topics
+    from core.mcaplog import LogWriter
+    if not trials:
+        return 0
+    key = topics.key("studies", topics.STUDY, study=study, case=slug(case))
+    n = len(trials[0].t)
+    dt = float(trials[0].t[1] - trials[0].t[0]) if n > 1 else 1e-3
+    writer = LogWriter(path, metadata={"study": study, "case": case, "law": law_name, "trials": len(trials)})
+    enc = msgs.TrialSample.encode
+    try:
+        for tr in trials:
+            base = (tr.k - 1) * n
+            for i in range(len(tr.t)):
+                stamp = int(round((base + i) * dt * 1e9))
+                writer.write(key, enc(msgs.TrialSample(
+                    stamp_ns=stamp, trial=tr.k, t=float(tr.t[i]), q=tr.q[i].tolist(), v=tr.v[i].tolist(),
+                    x=tr.x[i].tolist(), tau=tr.tau[i].tolist(), f=tr.f[i].tolist(), f_meas=tr.f_meas[i].tolist(),
+                    law=law_name)), stamp)
+    finally:
+        writer.close()
+    return writer.messages
+
+
+def total_variation(x: np.ndarray) -> float:
+    """Sum of |x[i+1] - x[i]| over time and components: the chattering measure of ch. 3."""
+    return float(np.abs(np.diff(x, axis=0)).sum())
+
+
+def rms(x) -> float:
+    x = np.asarray(x, float)
+    return float(math.sqrt(np.mean(x ** 2))) if x.size else math.nan

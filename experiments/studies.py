@@ -1,0 +1,411 @@
+"""The thesis's simulation studies, chapter by chapter, on the fast path (sim.fast): each returns the claims
+it checks (the thesis's claim, the measured value, whether it holds) and, given a directory, writes a figure
+set laid out like the chapter's figures. `rig studies` runs them and prints the table.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from control import model as cm
+from control import learning as L
+from experiments import cases
+from experiments.fastpath import rms, run_trials, slug, total_variation, write_trials
+from sim.arm_plant import ArmSim
+from sim.environments import MassDamperSpring, circle_intention
+
+
+@dataclass
+class Claim:
+    chapter: str
+    law: str
+    case: str
+    claim: str
+    measured: str
+    holds: bool
+
+    def row(self) -> str:
+        return f"| {self.chapter} | {self.law} | {self.case} | {self.claim} | {self.measured} | {'yes' if self.holds else 'NO'} |"
+
+
+HEADER = "| ch. | law | case | thesis's claim | measured | holds |\n|---|---|---|---|---|---|"
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, out: Path | None, name: str):
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+    _plt().close(fig)
+
+
+def _trials(out: Path | None, case: str, sim, law, env, duration: float, trials: int, **kw) -> list:
+    """run_trials, and the trials logged to out/<case>-<law>.mcap (one TrialSample per control sample)."""
+    tr = run_trials(sim, law, env, duration, trials, **kw)
+    if out is not None:
+        write_trials(out / f"{slug(case)}-{law.name}.mcap", out.name, case, law.name, tr)
+    return tr
+
+
+def _w_peaks(trials, ref, md, cd, gd):
+    """Peak |w| per trial over the samples the pointwise laws can learn: the table entry of the trial's last
+    sample is updated with z_bar one sample later (control/learning.py), which falls outside the trial, so the
+    torque there is never learned and w at t_f stays at its k = 1 value."""
+    return [float(np.abs(L.impedance_error(t, ref, md, cd, gd)[:-1]).max()) for t in trials]
+
+
+def _plot_learning(trials, ref, md, cd, gd, ks, title, out, name):
+    plt = _plt()
+    fig, ax = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for t in trials:
+        if t.k in ks:
+            w = L.impedance_error(t, ref, md, cd, gd)
+            ax[0].plot(t.t, np.linalg.norm(w, axis=1), label=f"k={t.k}")
+            ax[1].plot(t.t, np.linalg.norm(t.q - ref.q[:len(t.t)], axis=1), label=f"k={t.k}")
+            ax[2].plot(t.t, t.tau[:, 0], lw=0.7, label=f"k={t.k}")
+    ax[0].set_ylabel("||w|| (N m)")
+    ax[1].set_ylabel("||q - q_0|| (rad)")
+    ax[2].set_ylabel("tau_1 (N m)")
+    ax[2].set_xlabel("time (s)")
+    ax[0].legend()
+    ax[0].set_title(title)
+    _save(fig, out, name)
+
+
+# Ch. 2 ------------------------------------------------------------------------------------------------------
+# The cases, their laws and parameters are defined once in rig/arm_cases.py (the rig runs the same ones).
+# Law 1's S (none in the thesis): S^-1 = 200, capped sample by sample at half the sampled-data bound
+# (control/learning.py rate_scale), so the rate is high where ||Y|| is small (the start of the move) and
+# bounded where it is large. K = 5: with (2.67)'s K = 50 the first trial's |w| is already near the floor of the
+# start transient (ratio 0.70 at k = 80), with K = 1 the capped law still diverges. Measured at k = 80:
+# S^-1 = 20 -> ratio 0.14, 200 -> 0.075, 2000 -> 0.064.
+
+
+def _case_law(case: str, law: str, rm):
+    c = cases.get(case)
+    return cases.build_law(c, law, rm), cases.rest_trajectory(c, rm, c.trial_s, 1e-3)
+
+
+def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
+    """Law 1 (regressor) on the planar arm of §2.4.1, free motion and constant contact force 0.1 with noise 0.01."""
+    sim, rm = ArmSim("planar2_ch2"), cm.load("planar2_ch2")
+    law, ref = _case_law("ch2-free", "learning_regressor", rm)
+    md, cd, gd = cases.CH2_IMPEDANCE
+    claims = []
+    free = _trials(out, "free motion", sim, law, cases.get("ch2-free").environment(), 1.0, trials, keep_learned=True)
+    wp = _w_peaks(free, ref, md, cd, gd)
+    ratio = wp[-1] / wp[0]
+    claims.append(Claim("2", "learning_regressor (2.18)-(2.26)", "free motion",
+                        f"w shrinks with k, <= 10 % of its k=1 peak by k={trials}",
+                        f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})", ratio <= 0.1))
+    # "theta_hat^60 and theta_hat^80 are almost the same" (§2.4.2): their RMS difference against theta_hat^80's
+    theta = [t.learned[0] for t in free]
+    k_mid = max(1, round(trials * 0.75))
+    settle = rms(theta[-1] - theta[k_mid - 1]) / rms(theta[-1])
+    claims.append(Claim("2", "learning_regressor", "free motion", f"the estimates theta_hat settle (k={k_mid} vs k={trials})",
+                        f"RMS(theta^{trials} - theta^{k_mid}) = {settle:.2%} of RMS(theta^{trials}); change per "
+                        f"iteration {rms(theta[1] - theta[0]):.2e} (k=2) -> {rms(theta[-1] - theta[-2]):.2e}",
+                        settle < 0.05))
+    _plot_learning(free, ref, md, cd, gd, {1, 20, 60, trials}, "Ch. 2, first case (cf. Figs. 2.2-2.5)", out, "ch2_free.png")
+    # §2.4's own study runs law 2 ((2.45), (2.48)) with (2.66)-(2.67): K = 50, S_0 = 0.05. Sampled, its switching
+    # term theta_hat_0 [|q_r''|, |q'||q_r'|, 1] sgn(z_bar) cannot supply the start's feed-forward (z_bar ~ 0 there:
+    # the k = 1 peak is M_d q_0'' of the first samples) and, its layer widened to keep the sampled loop stable, it
+    # acts as at most ~3.5 N m s/rad of damping beside K = 50. Measured: peak |w| unchanged at 1 kHz and at 10 kHz
+    # (0.00175 -> 0.00173, RMS 0.00092 -> 0.00064 over 80 trials); with the layer fixed at 0.01 or 0.1 it chatters
+    # (w 0.009 -> 3-4 N m by k = 20-80). The study's other ch. 2 claims run law 1, whose feed-forward Y theta_hat can.
+    bound = _trials(out, "free motion", sim, _case_law("ch2-free", "learning_bound", rm)[0],
+                    cases.get("ch2-free").environment(), 1.0, trials)
+    wb = _w_peaks(bound, ref, md, cd, gd)
+    rb = [rms(np.linalg.norm(L.impedance_error(t, ref, md, cd, gd), axis=1)) for t in (bound[0], bound[-1])]
+    claims.append(Claim("2", "learning_bound (2.45)-(2.48), (2.66)-(2.67)", "free motion",
+                        f"with §2.4's own law and gains, w shrinks to a tenth of its k=1 peak by k={trials}",
+                        f"peak |w| {wb[0]:.4f} -> {wb[-1]:.4f} N m (ratio {wb[-1] / wb[0]:.2f}), RMS {rb[0]:.5f} -> "
+                        f"{rb[1]:.5f}", wb[-1] <= 0.1 * wb[0]))
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.semilogy(range(2, len(theta) + 1), [rms(b - a) for a, b in zip(theta, theta[1:])], "o-", ms=3)
+    ax.set_xlabel("iteration k")
+    ax.set_ylabel("RMS(theta^k - theta^(k-1))")
+    ax.set_title("Ch. 2, first case: the estimates settle (cf. Figs. 2.4-2.5)", fontsize=9)
+    _save(fig, out, "ch2_theta.png")
+    c = cases.get("ch2-contact")
+    contact = _trials(out, "contact", sim, _case_law(c.name, "learning_regressor", rm)[0], c.environment(), 1.0,
+                      c.trials, noise=c.noise)
+    e_free = float(np.abs(free[-1].q - ref.q).max())
+    e_contact = float(np.abs(contact[-1].q - ref.q).max())
+    claims.append(Claim("2", "learning_regressor", "contact 0.1 + noise 0.01",
+                        "the arm drifts away from q_0 (compliance): tracking error larger than free motion",
+                        f"max |q - q_0| {e_contact:.4f} rad vs {e_free:.5f} rad free", e_contact > 2 * e_free))
+    _plot_learning(contact, ref, md, cd, gd, {1, 10, 20}, "Ch. 2, second case (cf. Figs. 2.6-2.8)", out, "ch2_contact.png")
+    return claims
+
+
+# Ch. 3 ------------------------------------------------------------------------------------------------------
+# The thesis's rates of §3.3, capped sample by sample at half the sampled-data bound (with the rates as printed
+# both laws diverge at 1 kHz: w 0.09 -> 1.7e3 N m by k = 30), and the same fixed smooth threshold for both laws'
+# sgn (Remark 16). rig/arm_cases.py gives the boundary layer and what other widths measured.
+
+
+def _chatter_onset(tv: list[float]) -> int | None:
+    """The first iteration whose torque's total variation exceeds twice the first trial's (None: never)."""
+    return next((k for k, v in enumerate(tv, 1) if v > 2 * tv[0]), None)
+
+
+def ch3(out: Path | None = None, trials: int = 30) -> list[Claim]:
+    """Law 4 (RBF NN) against law 2 on the planar arm of §3.3; (3.30) reference, (3.31) impedance."""
+    sim, rm = ArmSim("planar2_ch3"), cm.load("planar2_ch3")
+    md, cd, gd = cases.CH3_IMPEDANCE
+    claims = []
+    plt = _plt()
+    fig, ax = plt.subplots(2, 2, figsize=(12, 7))
+    for col, (case, name) in enumerate((("free motion", "ch3-free"), ("contact 0.02 + noise 0.01", "ch3-contact"))):
+        c = cases.get(name)
+        env, noise = c.environment(), c.noise
+        nn_law, ref = _case_law(name, "nn_learning", rm)
+        nn = _trials(out, case, sim, nn_law, env, 1.0, trials, noise=noise)
+        wp = _w_peaks(nn, ref, md, cd, gd)
+        claims.append(Claim("3", "nn_learning (3.7)-(3.10)", case, f"w shrinks by k={trials}",
+                            f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {wp[-1] / wp[0]:.2f})", wp[-1] < wp[0]))
+        bound = _case_law(name, "learning_bound", rm)[0]
+        try:
+            bd = _trials(out, case, sim, bound, env, 1.0, trials, noise=noise)
+            tv_b = [total_variation(t.tau) for t in bd]
+        except FloatingPointError:
+            bd, tv_b = None, [math.inf]
+        tv_n = [total_variation(t.tau) for t in nn]
+        onset = _chatter_onset(tv_b)
+        claims.append(Claim("3", "nn_learning vs learning_bound (2.45)", case,
+                            "law 4's torque chatters less than law 2's (total variation of tau at the last k)",
+                            f"TV {tv_n[-1]:.4g} vs {tv_b[-1]:.4g} N m (law 2's TV doubles from k = {onset}; "
+                            f"law 4's k = 1 -> {trials}: {tv_n[0]:.4g} -> {tv_n[-1]:.4g})",
+                            tv_n[-1] < tv_b[-1] and wp[-1] < wp[0] and math.isfinite(tv_b[-1])))
+        _plot_learning(nn, ref, md, cd, gd, {1, 10, trials}, f"Ch. 3, NN law, {case} (cf. Figs. 3.1-3.10)", out,
+                       f"ch3_{'free' if noise == 0 else 'contact'}.png")
+        ax[0, col].plot(nn[-1].t, nn[-1].tau[:, 0], lw=0.7, label="law 4 (NN)")
+        if bd is not None:
+            ax[0, col].plot(bd[-1].t, bd[-1].tau[:, 0], lw=0.7, label="law 2 (bounds)")
+        ax[0, col].set_title(f"{case}: tau_1 at k = {trials} (cf. Figs. 3.5, 3.10-3.12)", fontsize=9)
+        ax[0, col].set_xlabel("time (s)")
+        ax[0, col].set_ylabel("tau_1 (N m)")
+        ax[1, col].semilogy(range(1, len(tv_n) + 1), tv_n, "o-", ms=3, label="law 4 (NN)")
+        ax[1, col].semilogy(range(1, len(tv_b) + 1), tv_b, "s-", ms=3, label="law 2 (bounds)")
+        ax[1, col].set_xlabel("iteration k")
+        ax[1, col].set_ylabel("total variation of tau (N m)")
+        for a in ax[:, col]:
+            a.legend(fontsize=7)
+    _save(fig, out, "ch3_chatter.png")
+    return claims
+
+
+# Ch. 4 ------------------------------------------------------------------------------------------------------
+# The inner loop's adaptive gains k_hat of (4.28) carry over from trial to trial and keep growing for tens of
+# trials (the PUMA's Coulomb friction, ~25 N m on joint 1, and gravity against S_1^-1 |y| from k_hat(0) = 0): on
+# their own they cut the cost 7.34 -> 1.20 in 8 trials with the impedance fixed. So every run has a twin with the
+# impedance fixed at C_x^0, G_x^0 (alpha beta_C = alpha beta_G = 0) and the same inner loop, and the claims compare
+# the learning run with its twin at the last trial: the difference is what (4.25) does. Much of it is learned in
+# the first trial, where joint 2 sags under gravity into the environment (-0.28 rad, -4.7 N m) before k_hat has
+# grown. Measured with 10 warm-up trials of the inner loop first (impedance fixed): every comparison with the twin
+# still goes the thesis's way (C = [50, 0, 1]: cost 0.930 vs 0.968, RMS e 8.71 vs 9.48 mrad; C = [3, 0, 1]: C_x
+# 9.94 -> 9.52, RMS f 0.2375 vs 0.2404 N m), but C = [3, 0, 1]'s own cost then rises 0.307 -> 0.312 with the
+# inner loop's drift (its twin's 0.318).
+
+
+def ch4(out: Path | None = None, trials: int = 8) -> list[Claim]:
+    from control.impedance_learning import ImpedanceLearning, puma_task_trajectory
+    sim, rm = ArmSim("puma560"), cm.load("puma560")
+    n = 5000
+    q0, dq0, ddq0 = puma_task_trajectory(n, sim.dt)
+    contact = slice(0, 1000)
+    claims = []
+    plt = _plt()
+    for c1, tag in ((50.0, "C = [50, 0, 1]"), (3.0, "C = [3, 0, 1]")):
+        runs = {}
+        for learned in (True, False):
+            law = ImpedanceLearning(rm, q0, dq0, ddq0, cost=(c1, 0.0, 1.0))
+            if not learned:
+                law.ab_c = law.ab_g = 0.0
+            runs[learned] = _trials(out, tag + ("" if learned else ", fixed impedance"), sim, law,
+                                    MassDamperSpring(6), 5.0, trials)
+        tr, twin = runs[True], runs[False]
+        cost = [float(t.logs["cost"].mean()) for t in tr]
+        cost_fixed = float(twin[-1].logs["cost"].mean())
+        g1 = [float(t.logs["G_x"][contact].mean()) for t in tr]     # over the contact and the six joints
+        c1s = [float(t.logs["C_x"][contact].mean()) for t in tr]
+        err = {k: rms((q0[contact] - r[-1].q[contact]).ravel()) for k, r in runs.items()}
+        force = {k: rms(r[-1].f[contact].ravel()) for k, r in runs.items()}
+        claims.append(Claim("4", "impedance_learning (4.25)-(4.28)", tag, "the cost decreases over iterations",
+                            f"mean cost {cost[0]:.3f} -> {cost[-1]:.3f} ({cost_fixed:.3f} with the impedance fixed)",
+                            cost[-1] < cost[0] and cost[-1] < cost_fixed))
+        diff = (f"RMS e {err[True] * 1e3:.3f} vs {err[False] * 1e3:.3f} mrad and RMS f {force[True]:.4f} vs "
+                f"{force[False]:.4f} N m in contact with the impedance fixed")
+        if c1 == 50.0:
+            ok = g1[-1] > g1[0] and c1s[-1] > c1s[0] and err[True] < err[False] and force[True] > force[False]
+            claims.append(Claim("4", "impedance_learning", tag, "stiffness and damping rise in contact, tracking error falls",
+                                f"G_x {g1[0]:.3f} -> {g1[-1]:.3f}, C_x {c1s[0]:.3f} -> {c1s[-1]:.3f}; {diff}", ok))
+        else:
+            ok = g1[-1] < g1[0] and c1s[-1] < c1s[0] and force[True] < force[False] and err[True] > err[False]
+            claims.append(Claim("4", "impedance_learning", tag, "stiffness and damping fall in contact, force falls",
+                                f"G_x {g1[0]:.3f} -> {g1[-1]:.3f}, C_x {c1s[0]:.3f} -> {c1s[-1]:.3f}; {diff}", ok))
+        fig, ax = plt.subplots(3, 2, figsize=(10, 10))
+        ax[0, 0].plot(range(1, len(cost) + 1), cost, "o-", label="impedance learned")
+        ax[0, 0].plot(range(1, len(twin) + 1), [float(t.logs["cost"].mean()) for t in twin], "s--",
+                      label="impedance fixed (same inner loop)")
+        ax[0, 0].set_xlabel("iteration k")
+        ax[0, 0].set_ylabel("mean cost")
+        ax[0, 0].legend(fontsize=7)
+        j = 1   # joint 2: joint 1's impedance moves least (the largest M_x, and its error is mostly friction)
+        for t in tr:
+            if t.k in (1, len(tr) // 2, len(tr)):
+                ax[0, 1].plot(t.t, t.q[:, j] - q0[:, j], label=f"k={t.k}")
+                ax[1, 0].plot(t.t, t.f[:, j], label=f"k={t.k}")
+                ax[1, 1].plot(t.t, t.logs["G_x"][:, j], label=f"G_x k={t.k}")
+                ax[1, 1].plot(t.t, t.logs["C_x"][:, j], "--", label=f"C_x k={t.k}")
+        ax[0, 1].plot(twin[-1].t, twin[-1].q[:, j] - q0[:, j], "k:", label=f"fixed, k={twin[-1].k}")
+        ax[1, 0].plot(twin[-1].t, twin[-1].f[:, j], "k:", label=f"fixed, k={twin[-1].k}")
+        # what (4.25) changed: the learning run minus its twin at the last trial, every joint
+        for jj in range(tr[-1].q.shape[1]):
+            ax[2, 0].plot(tr[-1].t, (tr[-1].q[:, jj] - twin[-1].q[:, jj]) * 1e3, lw=0.8, label=f"joint {jj + 1}")
+            ax[2, 1].plot(tr[-1].t, tr[-1].f[:, jj] - twin[-1].f[:, jj], lw=0.8, label=f"joint {jj + 1}")
+        ax[2, 0].set_ylabel(f"q learned - q fixed, k={tr[-1].k} (mrad)")
+        ax[2, 1].set_ylabel(f"f learned - f fixed, k={tr[-1].k} (N m)")
+        ax[0, 1].set_ylabel(f"joint {j + 1} tracking error (rad)")
+        ax[1, 0].set_ylabel(f"joint {j + 1} force (N m)")
+        ax[1, 1].set_ylabel(f"joint {j + 1} impedance")
+        for a in (ax[0, 1], ax[1, 0], ax[1, 1], ax[2, 0], ax[2, 1]):
+            a.set_xlabel("time (s)")
+            a.set_xlim(0, 2)
+            a.legend(fontsize=7)
+        fig.suptitle(f"Ch. 4, {tag} (cf. Figs. 4.2-4.7)")
+        _save(fig, out, f"ch4_c{int(c1)}.png")
+    return claims
+
+
+# Ch. 5 ------------------------------------------------------------------------------------------------------
+def ch5(out: Path | None = None, duration: float = 30.0) -> list[Claim]:
+    runs = {}
+    c = cases.get("ch5-circle")
+    for intention in (False, True):
+        sim, rm = ArmSim(c.plant), cm.load(c.plant)
+        law = cases.build_law(c, "intention_impedance" if intention else "zero_stiffness", rm)
+        runs[intention] = _trials(out, "circle, intention" if intention else "circle, zero stiffness", sim,
+                                  law, c.environment(), duration, 1)[0]
+    f = {k: rms(np.linalg.norm(t.f, axis=1)) for k, t in runs.items()}
+    xh = np.array([circle_intention(t) for t in runs[True].t])
+    err = {k: rms(np.linalg.norm(t.x - xh, axis=1)) for k, t in runs.items()}
+    claims = [Claim("5", "intention (5.3)-(5.9) + adaptive impedance (5.13)-(5.14)", "circle r = 0.1 m",
+                    "interaction force about 1/10 of zero-stiffness impedance control's",
+                    f"RMS |f| {f[True]:.4f} vs {f[False]:.4f} N (ratio {f[True] / f[False]:.3f})", f[True] / f[False] < 0.25),
+              Claim("5", "intention", "circle r = 0.1 m", "the arm tracks the intended circle",
+                    f"RMS |x - x_h| {err[True] * 1000:.2f} mm vs {err[False] * 1000:.2f} mm baseline", err[True] < 0.5 * err[False])]
+    plt = _plt()
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4.5))
+    ax[0].plot(xh[:, 0], xh[:, 1], "k--", label="intention x_h")
+    for k, t in runs.items():
+        lab = "with intention estimation" if k else "zero-stiffness impedance"
+        ax[0].plot(t.x[:, 0], t.x[:, 1], label=lab)
+        ax[1].plot(t.t, t.x[:, 0], label=lab)
+        ax[2].plot(t.t, np.linalg.norm(t.f, axis=1), label=lab)
+    ax[1].plot(runs[True].t, xh[:, 0], "k--", label="x_h")
+    ax[0].set_xlabel("X (m)")
+    ax[0].set_ylabel("Y (m)")
+    ax[1].set_xlabel("time (s)")
+    ax[1].set_ylabel("X (m)")
+    ax[2].set_xlabel("time (s)")
+    ax[2].set_ylabel("|f| (N)")
+    for a in ax:
+        a.legend(fontsize=7)
+    fig.suptitle("Ch. 5 (cf. Figs. 5.4-5.15)")
+    _save(fig, out, "ch5.png")
+    return claims
+
+
+# Ch. 6 ------------------------------------------------------------------------------------------------------
+def _ch6_run(out, case: str, arm_case: str, law: str):
+    c = cases.get(arm_case)
+    sim, rm = ArmSim(c.plant), cm.load(c.plant)
+    return _trials(out, case, sim, cases.build_law(c, law, rm), c.environment(), c.trial_s, 1)[0]
+
+
+def window_rms(t, a, b):
+    """RMS of the force along X between a and b seconds of a trial."""
+    sl = (t.t >= a - 1e-9) & (t.t < b - 1e-9)
+    return rms(t.f[sl, 0])
+
+
+def ch6(out: Path | None = None) -> list[Claim]:
+    p2p = _ch6_run(out, "point-to-point (6.8)", "ch6-p2p", "zero_force_p2p")
+    per_68 = _ch6_run(out, "periodic (6.8)", "ch6-periodic", "zero_force_p2p")
+    per_614 = _ch6_run(out, "periodic (6.14)", "ch6-periodic", "zero_force_periodic")
+    nn = _ch6_run(out, "one period NN (6.24)", "ch6-nn", "zero_force_nn")
+    first, last = window_rms(p2p, 0, 1), window_rms(p2p, 9, 10)
+    periods = [window_rms(per_614, 4 * j, 4 * j + 4) for j in range(5)]
+    res68 = window_rms(per_68, 16, 20)
+    nn_rms, c68_first = window_rms(nn, 0, 4), window_rms(per_68, 0, 4)
+    claims = [
+        Claim("6", "zero_force (6.4)-(6.8)", "point-to-point x_h = 0.25", "the force goes to zero",
+              f"RMS f {first:.3f} N (0-1 s) -> {last:.4f} N (9-10 s)", last < 0.05 * first),
+        Claim("6", "zero_force (6.8)", "periodic x_h = 0.2 + 0.1 sin(pi t / 2)", "a residual force remains",
+              f"RMS f {res68:.3f} N in the fifth period", res68 > 0.5 * c68_first),
+        Claim("6", "zero_force periodic (6.14)", "periodic", "the force falls period after period",
+              "RMS f per period " + ", ".join(f"{p:.3f}" for p in periods) + " N",
+              all(b < a for a, b in zip(periods, periods[1:])) and periods[-1] < 0.2 * periods[0]),
+        Claim("6", "zero_force NN (6.24)", "one period (non-periodic)", "follows x_h with small force",
+              f"RMS f {nn_rms:.3f} N vs {c68_first:.3f} N with (6.8)", nn_rms < 0.5 * c68_first),
+    ]
+    plt = _plt()
+    fig, ax = plt.subplots(4, 2, figsize=(12, 11))
+    for row, (tr, lab, xh) in enumerate(((p2p, "point-to-point, (6.8)", lambda t: 0.25 + 0 * t),
+                                         (per_68, "periodic, (6.8)", lambda t: 0.2 + 0.1 * np.sin(np.pi * t / 2)),
+                                         (per_614, "periodic, (6.14)", lambda t: 0.2 + 0.1 * np.sin(np.pi * t / 2)),
+                                         (nn, "non-periodic, NN (6.24)", lambda t: 0.2 + 0.1 * np.sin(np.pi * t / 2)))):
+        ax[row, 0].plot(tr.t, xh(tr.t), "k--", label="x_h (human)")
+        ax[row, 0].plot(tr.t, tr.logs["x_d"][:, 0], label="x_d (robot desired)")
+        ax[row, 0].plot(tr.t, tr.x[:, 0], label="x (actual)")
+        ax[row, 0].set_ylabel("X (m)")
+        ax[row, 0].set_title(lab, fontsize=9)
+        ax[row, 0].legend(fontsize=7)
+        ax[row, 1].plot(tr.t, tr.f[:, 0])
+        ax[row, 1].set_ylabel("f (N)")
+    ax[-1, 0].set_xlabel("time (s)")
+    ax[-1, 1].set_xlabel("time (s)")
+    fig.suptitle("Ch. 6 zero-force regulation (cf. Figs. 6.2-6.12)")
+    _save(fig, out, "ch6.png")
+    return claims
+
+
+STUDIES = {"ch2": ch2, "ch3": ch3, "ch4": ch4, "ch5": ch5, "ch6": ch6}
+
+
+def run(names, out: Path | None) -> list[Claim]:
+    """Run the named studies (all when empty), write the figures and table.md under `out`, return the claims."""
+    names = list(names) or list(STUDIES)
+    bad = [n for n in names if n not in STUDIES]
+    if bad:
+        raise ValueError(f"unknown study {', '.join(bad)} (known: {', '.join(STUDIES)})")
+    claims = []
+    for name in names:
+        t = time.perf_counter()
+        print(f"  {name} ...", end="", file=sys.stderr, flush=True)
+        claims += STUDIES[name](out / name if out is not None else None)
+        print(f" {time.perf_counter() - t:.1f} s", file=sys.stderr)
+    write_table(claims, out)
+    return claims
+
+
+def write_table(claims: list[Claim], out: Path | None) -> None:
+    """The claims as out/table.md (nothing without `out`)."""
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "table.md").write_text(HEADER + "\n" + "\n".join(c.row() for c in claims) + "\n")

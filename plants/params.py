@@ -1,0 +1,145 @@
+"""Physical values of the simulated Nancy wrist: the one place where they are stated, each with its source
+or the reason for the assumption. The thesis gives none of them (ch. 4.4, 5.5, 6.5 name only the EPOS2
+70/10 and the ATI Mini40); where a catalogue value is used it is quoted from the maxon catalogue from memory
+and marked [assumed]: replace with the real motor's data sheet before trusting absolute torques.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+
+@dataclass(frozen=True)
+class Motor:
+    """maxon RE 30 (310007, 24 V) [assumed: a motor size that an EPOS2 70/10 drives for a humanoid wrist]."""
+    torque_constant: float = 0.0259      # N m/A  (catalogue 25.9 mNm/A)
+    resistance: float = 0.611            # ohm, terminal
+    inductance: float = 0.119e-3         # H, terminal
+    rotor_inertia: float = 33.5e-7       # kg m^2 (33.5 g cm^2)
+    nominal_current: float = 3.44        # A, max continuous
+    supply_voltage: float = 24.0         # V at the EPOS2 power stage
+    thermal_time_constant: float = 16.3  # s, winding [catalogue value; EPOS2 0x6410:5 holds it in 0.1 s]
+
+
+@dataclass(frozen=True)
+class Gear:
+    """maxon GP 32 C planetary, 111:1, 3 stages [assumed]."""
+    ratio: float = 111.0
+    efficiency: float = 0.75
+
+
+@dataclass(frozen=True)
+class Encoder:
+    """maxon MR encoder, 512 counts per turn -> 2048 quadcounts per motor turn [assumed]."""
+    counts_per_turn: int = 512
+
+    @property
+    def quadcounts_per_rad_motor(self) -> float:
+        return 4 * self.counts_per_turn / (2 * math.pi)
+
+
+@dataclass(frozen=True)
+class Link:
+    """Wrist flange and the plate the human holds (Fig. 5.16), sizes [assumed]."""
+    flange_mass: float = 0.15            # kg, between the gear output and the sensor
+    flange_inertia_z: float = 2.0e-5     # kg m^2 about the wrist axis
+    sensor_mass: float = 0.05            # kg, Mini40 body (40 mm x 12.2 mm; docs/reference/ati.md §2) [mass assumed]
+    plate_mass: float = 0.20             # kg, 10 cm x 10 cm plate
+    plate_com: float = 0.05              # m from the axis along the plate
+    plate_inertia_z: float = 3.3e-4      # kg m^2 about its own centre (m (a^2+b^2)/12)
+    grip_radius: float = 0.08            # m from the axis where the hand pushes
+    viscous_friction: float = 0.05       # N m s/rad at the joint (gear losses) [assumed]
+    coulomb_friction: float = 0.08       # N m at the joint (gear breakaway) [assumed]
+    stop_angle: float = 2.0              # rad: mechanical end stops at +-stop_angle (homing target) [assumed]
+
+
+@dataclass(frozen=True)
+class Limb:
+    """Human limb model (5.1)/(5.2) for the wrist: f = C_h q' + K_h (q - q_h) + delta, the hand's mass in the plant.
+
+    The thesis's planar study (ch. 6.4) uses C_h = 1 N s/m, K_h = 50 N/m and
+    delta = -(0.4 x - 0.1 x')/(1 + x^2 + x'^2 + t^2). For a wrist held by a hand we keep the ratio C_h/K_h = 0.02 s
+    with K_h = 5 N m/rad (human wrist stiffness is of the order 1-10 N m/rad in relaxed holding [assumed]) and
+    scale delta by K_h/50.
+    """
+    hand_mass: float = 0.4               # kg, M_h: the part of the hand that moves with the plate [assumed]
+    stiffness: float = 5.0               # N m/rad, K_h
+    damping: float = 0.1                 # N m s/rad, C_h
+    delta_q: float = -0.04               # N m/rad, numerator gain on q of delta
+    delta_q_dot: float = 0.01            # N m s/rad, numerator gain on q' of delta
+
+
+@dataclass(frozen=True)
+class PositionLoop:
+    """EPOS2 position regulator (mode -1) in SI at the joint: PID, 1 kHz. Chosen for ~15 Hz bandwidth on the
+    reflected inertia (armature ~0.041 kg m^2) [assumed; the EDS gains 0x60FB are in firmware units]."""
+    kp: float = 450.0                    # N m/rad
+    ki: float = 2000.0                   # N m/(rad s)
+    kd: float = 8.0                      # N m s/rad
+
+
+@dataclass(frozen=True)
+class CurrentLoop:
+    """EPOS2 current regulator: PI at 10 kHz, tuned for ~1 kHz bandwidth on the winding's R-L (pole cancellation)."""
+    rate_hz: float = 10_000.0
+    bandwidth_hz: float = 1000.0
+
+
+@dataclass(frozen=True)
+class WristParams:
+    motor: Motor = field(default_factory=Motor)
+    gear: Gear = field(default_factory=Gear)
+    encoder: Encoder = field(default_factory=Encoder)
+    link: Link = field(default_factory=Link)
+    limb: Limb = field(default_factory=Limb)
+    position_loop: PositionLoop = field(default_factory=PositionLoop)
+    current_loop: CurrentLoop = field(default_factory=CurrentLoop)
+    physics_dt: float = 0.001            # s (docs/architecture.md §2: physics at >= 1 kHz)
+
+    @property
+    def armature(self) -> float:
+        """Reflected rotor inertia at the joint, G^2 J_m."""
+        return self.gear.ratio ** 2 * self.motor.rotor_inertia
+
+    @property
+    def torque_per_amp(self) -> float:
+        """Joint torque per motor ampere through the gear."""
+        return self.motor.torque_constant * self.gear.ratio * self.gear.efficiency
+
+    @property
+    def quadcounts_per_rad(self) -> float:
+        """Encoder quadcounts per joint radian (the encoder sits on the motor shaft)."""
+        return self.encoder.quadcounts_per_rad_motor * self.gear.ratio
+
+
+def with_overrides(params: WristParams, overrides: dict) -> WristParams:
+    """A copy with values from a scenario table, e.g. {'limb': {'stiffness': 8.0}}; unknown keys are an error."""
+    import dataclasses
+    kwargs = {}
+    names = {f.name for f in fields(params)}
+    for key, value in overrides.items():
+        if key not in names:
+            raise KeyError(f"unknown plant parameter group {key!r} (known: {', '.join(sorted(names))})")
+        current = getattr(params, key)
+        if isinstance(value, dict):
+            sub_names = {f.name for f in fields(current)}
+            bad = set(value) - sub_names
+            if bad:
+                raise KeyError(f"unknown parameter(s) {', '.join(sorted(bad))} in [{key}] (known: {', '.join(sorted(sub_names))})")
+            kwargs[key] = dataclasses.replace(current, **value)
+        else:
+            kwargs[key] = value
+    return dataclasses.replace(params, **kwargs)
+
+
+# The drives of the thesis's simulated arms when they run on the rig (sim/arm_world.py): the same RE 30 and
+# current loop as the wrist, a 14:1 two-stage GP 32 C and a 6400-count optical encoder [assumed]. The thesis's
+# arms are ideal torque sources; a 111:1 train would add G^2 J_m = 0.041 kg m^2 per joint to links of
+# 0.003-0.027 kg m^2, 14:1 adds 6.6e-4 and still resolves 1.8e-5 rad per quadcount at the joint (a velocity
+# quantum of 0.018 rad/s per 1 ms sample, hence the controller's velocity estimate from position). Physics at
+# 4 kHz: it divides the arm's 1.25 ms control period (two drives and the F/T board do not fit 1 ms of the bus).
+# Its position regulator (used by the quick stop and the fault reaction while the arm runs in current mode) is
+# tuned for the arm's joints, 0.003-0.1 kg m^2: ~10 Hz on the lightest; the wrist's gains (kd = 8 N m s/rad)
+# ring on them and end in a following-error fault (EMCY 0x8611) [assumed].
+ARM_DRIVE = WristParams(gear=Gear(ratio=14.0, efficiency=0.8), encoder=Encoder(counts_per_turn=6400),
+                        position_loop=PositionLoop(kp=20.0, ki=50.0, kd=0.5), physics_dt=0.00025)

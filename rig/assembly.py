@@ -1,0 +1,83 @@
+"""Assembly: the components of a scenario, built once for every executor, and a deterministic run of them."""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from executors.deterministic import DeterministicExecutor
+from rig.scenario import Scenario
+
+SERVICES = ("sim", "driver", "controller", "human", "recorder")
+
+
+def build(scn: Scenario, name: str, law: str, log_path: Path | None = None):
+    """One component of the rig, the same object for both executors."""
+    if scn.arm is not None and name in ("sim", "controller"):
+        return _build_arm(scn, name, law)
+    if name == "sim":
+        if len(scn.driver.axes) > 1:  # several nodes: a bench of independent axes (no hand, no F/T board)
+            from sim.drives import AxisBench
+            return AxisBench([a.node_id for a in scn.driver.axes], scn.plant, channel=scn.driver.channel)
+        from sim.world import SimWorld
+        return SimWorld(scn.plant, node_id=scn.driver.axis.node_id, channel=scn.driver.channel,
+                        joint=scn.driver.axis.joint, ft=scn.driver.ft,
+                        bus_bitrate=scn.bus.bitrate)
+    if name == "driver":
+        from drivers.driver import Driver
+        return Driver(scn.driver)
+    if name == "controller":
+        from services.controller import ControllerService
+        return ControllerService(scn.make_law(law), joint=scn.driver.axis.joint, sensor=scn.driver.sensor,
+                                 period_s=scn.period)
+    if name == "human":
+        from services.human import HumanOperator
+        return HumanOperator(scn.human, joint=scn.driver.axis.joint)
+    if name == "recorder":
+        from services.recorder import Recorder
+        return Recorder(log_path, scn.flush_interval, metadata={"scenario": scn.name, "law": law, "seed": scn.seed})
+    raise ValueError(f"unknown service {name!r} (known: {', '.join(SERVICES)})")
+
+
+def _build_arm(scn: Scenario, name: str, law: str):
+    arm, case = scn.arm, scn.arm.arm_case
+    if name == "sim":
+        from sim.arm_world import ArmWorld
+        return ArmWorld(case.plant, case.environment(), arm.node_ids, arm.joints, drive=scn.arm_drive,
+                        channel=scn.driver.channel, ft=scn.driver.ft, bus_bitrate=scn.bus.bitrate,
+                        control_period_s=scn.period)
+    from control import model as cm
+    from experiments.cases import build_law
+    from services.arm_controller import ArmControllerService, ArmTrials
+    rm = cm.with_armature(cm.load(case.plant), scn.arm_drive.armature)
+    plan = ArmTrials(case.name, case.trials, case.trial_s, case.environment().space, case.rebias_at_s)
+    return ArmControllerService(build_law(case, law, rm, scn.period), rm, plan, arm.joints, sensor=scn.driver.sensor,
+                                period_s=scn.period, velocity=arm.velocity, velocity_bandwidth=arm.velocity_bandwidth)
+
+
+def log_path_for(scn: Scenario, law: str, executor: str, out_dir: Path) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return out_dir / f"{scn.name}-{law}-{executor}-{stamp}.mcap"
+
+
+def run_deterministic(scn: Scenario, law: str, log_path: Path, progress: bool = False, extra=()) -> DeterministicExecutor:
+    """All components in one process, simulated time; returns the executor (for its counters)."""
+    ex = DeterministicExecutor(scn.rig_id, seed=scn.seed, bitrate=scn.bus.bitrate)
+    from rig.launcher import services_for
+    comps = [build(scn, n, law, log_path) for n in ("recorder", "sim", "controller", "human", "driver")
+             if n in services_for(scn)]
+    ex.add(*comps, *extra)
+    driver = comps[-1]
+    t_total = scn.duration + 1.0  # the driver boots in ~0.6 s of simulated time before the human starts
+
+    def show(t_ns):
+        print(f"\r  [{law}] simulated {t_ns / 1e9:5.1f} / {t_total:.1f} s  driver {driver.state}", end="", file=sys.stderr, flush=True)
+    try:
+        ex.run(int(t_total * 1e9), progress=show if progress else None)
+    finally:
+        ex.finish()
+        if progress:
+            print(file=sys.stderr)
+    if driver.error is not None:
+        raise driver.error
+    return ex

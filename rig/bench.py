@@ -1,0 +1,383 @@
+"""Benchmarks (`rig bench`): numbers, measured in this run, as ratios where they compare.
+
+0. Fast path (sim.fast) speed at 1 kHz in multiples of real time for the 2-DOF arm and the PUMA560, against
+   the plant alone in the same loop.
+1. Deterministic executor speed as a multiple of real time (point-to-point scenario, zero-force law).
+2. SYNC rate limit with 1, 2 and 6 EPOS2 nodes: the computed bus-time limit of the PDO set (worst-case and
+   nominal stuffing) against the highest rate without missed cycles on the modelled bus (deterministic
+   executor) and in the real-time executor (one process per component), at normal priority and at
+   SCHED_FIFO priority 10 ($RIG_RT_PRIORITY) where the user may.
+3. ATI wrench rate on the virtual bus at 1 Mbit/s (back-to-back polling, and the shortest driver cycle without
+   a lost reply) against the READ_SG bus-time limit.
+4. Rig executor at a 1 ms and a 2 ms control period: achieved control rate (commands the driver applied per
+   second, against the SYNC rate), sensor-to-command latency p50/p99 (driver publishes the sensor set of a
+   cycle -> driver receives the command answering it), SYNC period p50/p99, missed cycles, CAN bus load,
+   and the peak RSS (VmHWM) of every process.
+5. The thesis's arms on the rig (rig/arm_cases.py; two EPOS2 nodes and the ATI board, 1.25 ms period):
+   deterministic executor speed as a multiple of real time per case, and the CPU time each component spends per
+   control period (the arm world's physics and drives, the driver, the arm controller) against the period:
+   the budget that decides whether the one-process-per-component real-time executor keeps up in real time.
+"""
+from __future__ import annotations
+
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from core import topics
+from rig.scenario import DEFAULT_SCENARIO
+from core.mcaplog import read_log
+
+
+def _vmhwm_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1])
+    return -1
+
+
+def deterministic_speed(seconds: float) -> float:
+    from rig.assembly import run_deterministic
+    from rig.scenario import load
+    scn = load(DEFAULT_SCENARIO)
+    scn.duration = seconds
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        run_deterministic(scn, "zero_force", Path(d) / "b.mcap")
+        wall = time.perf_counter() - t
+    return (seconds + 1.0) / wall
+
+
+def rig_run(period_s: float, seconds: float) -> dict:
+    from rig.launcher import RigProcesses
+    from rig.scenario import load
+    from core.transport import ZenohTransport
+    scn = load(DEFAULT_SCENARIO)
+    scn.period = scn.driver.period_s = period_s
+    with tempfile.TemporaryDirectory() as d:
+        text = DEFAULT_SCENARIO.read_text().replace("period = 0.001", f"period = {period_s}")
+        path = Path(d) / "bench.toml"
+        path.write_text(text)
+        scn.path = path
+        log = Path(d) / "bench.mcap"
+        with RigProcesses(scn, "zero_force", log) as rig:
+            watch = ZenohTransport(scn.zenoh_endpoint)
+            seen = []
+            watch.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint="wrist"), lambda k, p: seen.append(1))
+            deadline = time.monotonic() + 30
+            while not seen and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(seconds)
+            watch.close()
+            rss = {name: _vmhwm_kib(p.pid) / 1024 for name, p in rig.procs.items()}
+        messages, _ = read_log(log)
+    k_status = topics.key(scn.rig_id, topics.DRIVER_STATUS)
+    k_cmd = topics.key(scn.rig_id, topics.COMMAND, joint="wrist")
+    k_can = topics.key(scn.rig_id, topics.CAN_STATS)
+    status = [m.decode() for m in messages if m.topic == k_status][-1]
+    cmds = [m.log_time for m in messages if m.topic == k_cmd]
+    can = [m.decode() for m in messages if m.topic == k_can]
+    span = (cmds[-1] - cmds[0]) / 1e9 if len(cmds) > 1 else float("nan")
+    return {"period_ms": period_s * 1e3, "command_rate_hz": (len(cmds) - 1) / span if span else 0.0,
+            "sync_rate_hz": 1e6 / status.period_p50_us if status.period_p50_us else 0.0,
+            "latency_p50_ms": status.latency_p50_us / 1e3, "latency_p99_ms": status.latency_p99_us / 1e3,
+            "period_p50_ms": status.period_p50_us / 1e3, "period_p99_ms": status.period_p99_us / 1e3,
+            "missed": status.missed_cycles, "cycles": status.cycles, "stale": status.stale_commands,
+            "bus_load": can[-1].load if can else float("nan"), "rss_mib": rss}
+
+
+class _ZeroTorque:
+    """Plant-only baseline for the fast-path ratio: no law work at all."""
+    name = "zero_torque"
+
+    def __init__(self, nv):
+        self.nv = nv
+
+    def start_trial(self, k, n, dt):
+        pass
+
+    def end_trial(self):
+        pass
+
+    def step(self, obs):
+        return np.zeros(self.nv)
+
+
+def fast_path_speed(seconds: float) -> list[tuple[str, float, float]]:
+    """Fast path at 1 kHz (sim.fast): simulated seconds per wall second for the 2-DOF arm with zero-force
+    regulation (ch. 6) and the PUMA560 with impedance learning (ch. 4), and the plant alone in the same loop."""
+    from control import model as cm
+    from control.arm import PositionBasedArm
+    from control.impedance_learning import ImpedanceLearning, puma_task_trajectory
+    from control.laws import ZeroForceAdaptive
+    from experiments.fastpath import run_trials
+    from sim.arm_plant import ArmSim
+    from sim.environments import HumanLimb, MassDamperSpring
+    out = []
+    for plant, make_law, env in (
+            ("planar2_ch6", lambda rm: PositionBasedArm(rm, {0: ZeroForceAdaptive(gamma=0.01, velocity_filter_hz=0.0,
+                                                                                  cancel_impedance=True)}),
+             HumanLimb(lambda t: np.array([0.25, 0.0]), 1.0, 50.0, 0.4, 0.1, (0,))),
+            ("puma560", lambda rm: ImpedanceLearning(rm, *puma_task_trajectory(int(seconds * 1000), 1e-3)),
+             MassDamperSpring(6))):
+        rates = []
+        for law_of in (make_law, lambda rm: _ZeroTorque(rm.nv)):
+            sim, rm = ArmSim(plant), cm.load(plant)
+            law = law_of(rm)
+            t = time.perf_counter()
+            run_trials(sim, law, env, seconds, 1)
+            rates.append(seconds / (time.perf_counter() - t))
+        out.append((plant, rates[0], rates[1]))
+    return out
+
+
+def _axes(n: int):
+    from rig.scenario import axis_from_plant
+    from plants.params import WristParams
+    return [axis_from_plant(WristParams(), {"joint": f"j{k}", "node_id": k}) for k in range(1, n + 1)]
+
+
+def _no_missed_deterministic(n: int, period_s: float, seconds: float = 0.4) -> bool:
+    from drivers.driver import Driver, DriverConfig
+    from executors.deterministic import DeterministicExecutor
+    from sim.drives import AxisBench
+    ex = DeterministicExecutor("bench", seed=1)
+    drv = Driver(DriverConfig(axes=_axes(n), period_s=period_s, sensor=None, max_bus_load=100.0))
+    ex.add(AxisBench(range(1, n + 1)), drv)
+    while drv.state != "ready" and ex.now_ns() < 5e9:  # booting and enabling take longer at long periods
+        ex.run(ex.now_ns() + 50_000_000)
+    if drv.state != "ready":
+        return False
+    start = drv.missed_cycles
+    ex.run(ex.now_ns() + int(seconds * 1e9))
+    return drv.missed_cycles == start
+
+
+def _no_missed_rig(n: int, period_s: float, seconds: float, env=None) -> tuple[bool, int, int]:
+    """Rig executor (router, canbus, sim, driver as processes): `seconds` of cycles from 1 s after the
+    driver's first `ready` status; (no cycle missed, missed, cycles)."""
+    import re
+    import threading
+    from rig.launcher import RigProcesses
+    from rig.scenario import load
+    from core.transport import ZenohTransport
+    blocks = "".join(f"\n[[driver.axes]]\njoint = \"j{k}\"\nnode_id = {k}\n" for k in range(1, n + 1))
+    text = DEFAULT_SCENARIO.read_text().replace("period = 0.001", f"period = {period_s}")
+    text = re.sub(r"\[driver\.axis\][^\[]*", "", text).replace("[driver]\n", "[driver]\nmax_bus_load = 1.0\nsensor = \"\"\n") + blocks
+    status: list = []
+    ready = threading.Event()
+
+    def on_status(key, payload):
+        s = topics.DRIVER_STATUS.msgtype.decode(payload)
+        if s.state == "ready":
+            status.append(s)
+            ready.set()
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "bench.toml"
+        path.write_text(text)
+        scn = load(path)
+        with RigProcesses(scn, "impedance", Path(d) / "bench.mcap", services=("router", "canbus", "sim", "driver"),
+                          env=env) as rig:
+            watcher = ZenohTransport(scn.zenoh_endpoint)
+            try:
+                watcher.subscribe(topics.key(scn.rig_id, topics.DRIVER_STATUS), on_status)
+                if not ready.wait(20.0):
+                    raise RuntimeError(f"{n} node(s) at {period_s * 1e3:g} ms: the driver did not get ready: "
+                                       + " | ".join(rig.outputs["driver"][-3:]))
+                time.sleep(1.0)  # start-up: the first second after `ready` is not steady state
+                k0 = len(status)
+                time.sleep(seconds)
+                first, last = status[k0 - 1], status[-1]
+            finally:
+                watcher.close()
+    missed, cycles = last.missed_cycles - first.missed_cycles, last.cycles - first.cycles
+    return missed == 0 and cycles > 0, missed, cycles
+
+
+def sync_rate_limits(quick: bool, env=None) -> list[dict]:
+    """Per node count: computed limit (worst-case / nominal stuffing), highest SYNC rate without missed cycles on
+    the modelled bus (bisection on the period) and in the real-time executor (a rising ladder of rates, up to the
+    first with more than 5 % of its cycles missed; every rung's count is kept)."""
+    from drivers.epos2 import cycle_bus_time, cycle_frames
+    from canbus.bittiming import nominal_bits
+    out = []
+    for n in (1, 2, 6):
+        axes = _axes(n)
+        t_worst = cycle_bus_time(axes, (), 1_000_000, 50, 0.001)
+        t_nominal = sum(nominal_bits(k) for k in cycle_frames(axes)) / 1e6
+        lo, hi = t_nominal * 0.5, t_worst * 2.0  # bisection: hi has no missed cycles, lo has
+        if not _no_missed_deterministic(n, hi):
+            hi = float("nan")
+        else:
+            for _ in range(7 if quick else 10):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (lo, mid) if _no_missed_deterministic(n, mid) else (mid, hi)
+        ladder = (0.01, 0.005, 0.002) if quick else (0.02, 0.01, 0.005, 0.003, 0.002, 0.0015, 0.001)
+        rig_best, rungs = float("nan"), []
+        for period in ladder:
+            if period < t_worst:  # the driver refuses it (max_bus_load 1.0 here)
+                break
+            ok, missed, cycles = _no_missed_rig(n, period, 2.0 if quick else 4.0, env)
+            rungs.append((1 / period, missed, cycles))
+            if ok:
+                rig_best = 1 / period  # the ladder rises: the last rung without a miss
+            if missed > 0.05 * cycles:
+                break
+        out.append({"nodes": n, "limit_worst_hz": 1 / t_worst, "limit_nominal_hz": 1 / t_nominal,
+                    "modelled_bus_hz": 1 / hi, "rig_hz": rig_best, "rig_rungs": rungs})
+    return out
+
+
+def ft_rates(seconds: float = 1.0) -> dict:
+    """Highest wrench rate of the emulated Mini40 and the driver's ATI host on the virtual bus at 1 Mbit/s:
+    back-to-back polling (the next READ_SG as soon as a reply is complete) with the driver's AtiBoard, and the
+    shortest driver cycle (one EPOS2 axis + the sensor) without a lost reply; against the READ_SG bus-time
+    limit (request + two replies, worst-case and nominal stuffing)."""
+    from drivers.ati import AtiBoard
+    from drivers.driver import Driver, DriverConfig
+    from drivers.sequence import Sequence
+    from devices import ati as A
+    from executors.deterministic import DeterministicExecutor
+    from canbus.bittiming import nominal_bits, worst_case_bits
+    from sim.ati import AtiNetCanOem
+    from sim.world import SimWorld
+    ex = DeterministicExecutor("bench", seed=1)
+    board = AtiNetCanOem()
+    board.attach(ex, ex.can("can0", node="ati"), lambda: np.zeros(6))
+    port = ex.can("can0", node="host")
+    host = AtiBoard(port, now_ns=ex.now_ns)
+    seq = Sequence(ex, host.start())
+    count = [0]
+
+    def on_frame(m):
+        if not seq.done:
+            seq.on_frame(m)
+        elif host.on_frame(m) is not None:
+            count[0] += 1
+            host.poll()
+    port.on_frame(on_frame)
+    ex.run(100_000_000)
+    t0, n0 = ex.now_ns(), count[0]
+    host.poll()
+    ex.run(t0 + int(seconds * 1e9))
+    back_to_back = (count[0] - n0) / seconds
+
+    def lost(period):
+        exd = DeterministicExecutor("bench", seed=1)
+        drv = Driver(DriverConfig(axes=_axes(1), period_s=period, sensor="ft", max_bus_load=100.0))
+        exd.add(SimWorld(ft=drv.cfg.ft), drv)
+        while drv.state != "ready" and exd.now_ns() < 5e9:
+            exd.run(exd.now_ns() + 50_000_000)
+        if drv.state != "ready":
+            return True
+        start = drv.ft_replies_lost
+        exd.run(exd.now_ns() + int(0.3e9))
+        return drv.ft_replies_lost > start
+    lo, hi = 100e-6, 2e-3
+    for _ in range(9):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if not lost(mid) else (mid, hi)
+    worst = sum(worst_case_bits(k) for k in A.READ_SG_EXCHANGE) / 1e6
+    nominal = sum(nominal_bits(k) for k in A.READ_SG_EXCHANGE) / 1e6
+    return {"back_to_back_hz": back_to_back, "driver_hz": 1 / hi, "limit_worst_hz": 1 / worst,
+            "limit_nominal_hz": 1 / nominal, "turnaround_us": board.turnaround_ns / 1e3}
+
+
+ARM_BENCH = (("ch3-free-rig", "nn_learning"), ("ch2-free-rig", "learning_regressor"),
+             ("ch5-circle-rig", "intention_impedance"), ("ch6-p2p-rig", "zero_force_p2p"))
+
+
+def arm_costs(seconds: float) -> list[dict]:
+    """Deterministic runs of the arm cases with each component's handlers timed (perf_counter around them)."""
+    from drivers.driver import Driver
+    from rig.assembly import run_deterministic
+    from rig.scenario import write_arm_scenario
+    from services.arm_controller import ArmControllerService
+    from sim.arm_world import ArmWorld
+    spent = {}
+
+    def timed(cls, name, key):
+        fn = getattr(cls, name)
+
+        def wrapper(self, *a, **kw):
+            t = time.perf_counter()
+            try:
+                return fn(self, *a, **kw)
+            finally:
+                spent[key] = spent.get(key, 0.0) + time.perf_counter() - t
+        setattr(cls, name, wrapper)
+        return fn
+    originals = [(ArmWorld, "tick", timed(ArmWorld, "tick", "sim")),
+                 (ArmControllerService, "_try_step", timed(ArmControllerService, "_try_step", "controller")),
+                 (Driver, "_cycle_start", timed(Driver, "_cycle_start", "driver")),
+                 (Driver, "on_frame", timed(Driver, "on_frame", "driver"))]
+    rows = []
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            for case, law in ARM_BENCH:
+                scn = write_arm_scenario(Path(d) / f"{case}.toml", case, [law], trials=1, trial_s=seconds)
+                spent.clear()
+                t = time.perf_counter()
+                ex = run_deterministic(scn, law, Path(d) / f"{case}.mcap")
+                wall = time.perf_counter() - t
+                driver = next(c for c in ex.components if c.name == "driver")
+                cycles = max(driver.cycle, 1)
+                rows.append(dict(case=case, law=law, speed=(scn.duration + 1.0) / wall,
+                                 per_cycle_us={k: v / cycles * 1e6 for k, v in spent.items()}, period_us=scn.period * 1e6))
+    finally:
+        for cls, name, fn in originals:
+            setattr(cls, name, fn)
+    return rows
+
+
+def main(quick: bool = False) -> int:
+    print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
+    speed = deterministic_speed(2.0 if quick else 6.0)
+    print(f"deterministic executor: {speed:.2f} x real time (point-to-point, zero-force, 1 kHz control, 1 kHz physics)")
+    for plant, with_law, plant_only in fast_path_speed(2.0 if quick else 5.0):
+        print(f"fast path {plant} at 1 kHz: {with_law:.1f} x real time with the law, {plant_only:.1f} x with the plant "
+              f"alone in the same loop (law and logging cost {plant_only / with_law:.2f} x)")
+    r = ft_rates(0.5 if quick else 2.0)
+    print(f"ATI Mini40 (NETCANOEM READ_SG, 1 Mbit/s): bus-time limit {r['limit_worst_hz']:.0f} Hz worst-case stuffing / "
+          f"{r['limit_nominal_hz']:.0f} Hz nominal (no device turnaround); back-to-back polling with the driver's host "
+          f"{r['back_to_back_hz']:.0f} Hz ({r['back_to_back_hz'] / r['limit_nominal_hz']:.2f} of nominal, {r['turnaround_us']:.0f} us "
+          f"board turnaround assumed); driver with one EPOS2 axis, no lost reply up to {r['driver_hz']:.0f} Hz")
+    import os
+    from rig.launcher import RT_PRIORITY_ENV
+    try:  # may this user run SCHED_FIFO? try it on this process and go back
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        fifo = True
+    except PermissionError:
+        fifo = False
+    normal = sync_rate_limits(quick)
+    rt = sync_rate_limits(quick, {RT_PRIORITY_ENV: "10"}) if fifo else None
+    for i, r in enumerate(normal):
+        print(f"SYNC rate with {r['nodes']} EPOS2 node(s) (RxPDO cw+set-point, TxPDO1 8 B, TxPDO2 5 B, 1 Mbit/s): "
+              f"bus-time limit {r['limit_worst_hz']:.0f} Hz worst-case stuffing / {r['limit_nominal_hz']:.0f} Hz nominal; "
+              f"modelled bus without missed cycles up to {r['modelled_bus_hz']:.0f} Hz "
+              f"({r['modelled_bus_hz'] / r['limit_nominal_hz']:.2f} of nominal)")
+        for label, row in (("normal priority", r), ("SCHED_FIFO 10", rt[i] if rt else None)):
+            if row is None:
+                print(f"  real-time executor, {label}: not measured (needs root or CAP_SYS_NICE)")
+                continue
+            print(f"  real-time executor, {label}: up to {row['rig_hz']:.0f} Hz ({row['rig_hz'] / r['limit_worst_hz']:.2f} of the "
+                  f"worst-case limit); missed/cycles per rung: " + ", ".join(f"{hz:.0f} Hz {m}/{c}" for hz, m, c in row["rig_rungs"]))
+    for r in arm_costs(2.0 if quick else 6.0):
+        cost = r["per_cycle_us"]
+        total = sum(cost.values())
+        print(f"arm {r['case']} ({r['law']}): deterministic executor {r['speed']:.2f} x real time; CPU per "
+              f"{r['period_us']:.0f} us period: " + ", ".join(f"{k} {v:.0f} us" for k, v in cost.items()) +
+              f" (sum {total / r['period_us']:.2f} of the period)")
+    for period in (0.001, 0.002):
+        r = rig_run(period, 4.0 if quick else 10.0)
+        print(f"real-time executor, {r['period_ms']:.0f} ms period: commands applied {r['command_rate_hz']:.0f} Hz = "
+              f"{r['command_rate_hz'] * r['period_ms'] / 1e3:.2f} of the SYNC rate; "
+              f"sensor-to-command latency p50 {r['latency_p50_ms']:.2f} ms, p99 {r['latency_p99_ms']:.2f} ms; "
+              f"SYNC period p50 {r['period_p50_ms']:.3f} ms, p99 {r['period_p99_ms']:.3f} ms; "
+              f"missed cycles {r['missed']}/{r['cycles']}; stale commands {r['stale']}; CAN load {r['bus_load']:.2f}")
+        print("  peak RSS MiB: " + ", ".join(f"{n} {v:.0f}" for n, v in r["rss_mib"].items()))
+    return 0

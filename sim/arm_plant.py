@@ -1,0 +1,125 @@
+"""MuJoCo plant of a named arm (plants/): joint torques in; state, end-effector pose and the F/T reading out.
+
+Used by the fast path (experiments/fastpath.py) and by the arm world of the rig (sim/arm_world.py).
+"""
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from plants import INITIAL_Q, mjcf_path
+from plants.arms import puma_joint_friction
+
+
+class ArmSim:
+    """MuJoCo plant of a named arm. Joint torques in; state, end-effector pose and the F/T reading out."""
+    COULOMB_WIDTH = 1e-3   # rad/s: tanh(q' / width) in place of sgn(q')
+
+    def __init__(self, name: str, dt: float = 1e-3, coulomb: bool = True):
+        self.name = name
+        self.model = mujoco.MjModel.from_xml_path(str(mjcf_path(name)))
+        self.model.opt.timestep = dt
+        self.data = mujoco.MjData(self.model)
+        self.dt = dt
+        self.nv = self.model.nv
+        self.q_init = np.array(INITIAL_Q[name], float)
+        site = "ft_sensor" if name == "wrist" else "ee"
+        self._site = self.model.site(site).id
+        self._handle = self.model.site_bodyid[self._site]
+        self._jp = np.zeros((3, self.nv))
+        self._jr = np.zeros((3, self.nv))
+        self._task = (0, 1) if name.startswith("planar2") else None
+        self._ft = (self.model.sensor("ft_force").adr[0], self.model.sensor("ft_torque").adr[0])
+        # Corke's asymmetric Coulomb friction (docs/reference/control.md §3.1), smoothed over COULOMB_WIDTH
+        self.k_v = np.zeros(self.model.nu)
+        self._coulomb = None
+        if name == "puma560" and coulomb:
+            _, _, tc_pos, tc_neg = puma_joint_friction()
+            self._coulomb = (tc_pos, tc_neg)
+        self.reset()
+
+    def reset(self, q=None, v=None) -> None:
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = self.q_init if q is None else q
+        self.data.qvel[:] = 0.0 if v is None else v
+        mujoco.mj_forward(self.model, self.data)
+        self.qacc = np.zeros(self.nv)
+
+    @property
+    def t(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos.copy()
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.data.qvel.copy()
+
+    def set_velocity_gain(self, k_v) -> None:
+        """The part -K_v q' of the torque a law commands is integrated implicitly (implicitfast treats the
+        actuators' velocity bias implicitly), so stiff velocity feedback that the thesis's continuous-time
+        studies use stays stable at 1 kHz; `step` subtracts K_v q' from ctrl, so the torque applied at the
+        sample instant is still exactly the law's."""
+        self.k_v = np.broadcast_to(np.asarray(k_v, float), (self.model.nu,)).copy()
+        self.model.actuator_biasprm[:, 2] = -self.k_v   # `step` adds the friction's slope where the plant has one
+
+    def prepare(self) -> None:
+        """Position- and velocity-dependent quantities for the current state (mj_step1; docs/reference/control.md §1.2)."""
+        mujoco.mj_step1(self.model, self.data)
+
+    def ee(self) -> tuple[np.ndarray, np.ndarray]:
+        """End-effector position and velocity (task rows for the planar arm: x, y)."""
+        mujoco.mj_jacSite(self.model, self.data, self._jp, self._jr, self._site)
+        p = self.data.site_xpos[self._site].copy()
+        pv = self._jp @ self.data.qvel
+        if self._task is not None:
+            return p[list(self._task)], pv[list(self._task)]
+        return p, pv
+
+    @property
+    def planar(self) -> bool:
+        return self._task is not None
+
+    def task_jacobian(self) -> np.ndarray:
+        """The handle's translational Jacobian in the task rows, as of the last `ee()`."""
+        return self._jp[list(self._task)] if self._task is not None else self._jp.copy()
+
+    def sensor_wrench(self) -> np.ndarray:
+        """The wrench the handle applies to its F/T sensor in the sensor frame (ATI convention: minus MuJoCo's
+        parent-on-child reading), as of the last step."""
+        f, t = self._ft
+        return -np.concatenate([self.data.sensordata[f:f + 3], self.data.sensordata[t:t + 3]])
+
+    def step(self, tau: np.ndarray, tau_env: np.ndarray | None = None, f_env: np.ndarray | None = None) -> None:
+        """Finish the step begun by `prepare` with motor torques `tau`; the environment acts by the joint torque `tau_env` (what it
+        exerts on the robot, i.e. -tau_e of (2.4)) or by the force `f_env` on the handle (task rows), which the
+        handle's F/T sensor sees (xfrc_applied; docs/reference/control.md §1.3)."""
+        d = self.data
+        if self._coulomb is None:
+            d.ctrl[:] = tau + self.k_v * d.qvel
+        else:
+            # the smoothed Coulomb friction's slope (up to 2.7e4 N m s/rad on joint 1) integrated implicitly with the
+            # law's K_v: explicitly, dt slope / M ~ 6 and the plant itself chattered near q' = 0 (torque TV in the
+            # ch. 4 contact 2.4e3 N m on joint 2, 12 vs 1.1 N m of force ripple on joint 1 without friction)
+            pos, neg = self._coulomb
+            s = np.tanh(d.qvel / self.COULOMB_WIDTH)
+            tc = np.where(s > 0, pos, neg)
+            friction = tc * s
+            k_v = self.k_v + tc * (1.0 - s * s) / self.COULOMB_WIDTH
+            self.model.actuator_biasprm[:, 2] = -k_v
+            d.ctrl[:] = tau + k_v * d.qvel - friction
+        d.qfrc_applied[:] = 0.0 if tau_env is None else tau_env
+        d.xfrc_applied[self._handle] = 0.0
+        if f_env is not None:
+            f3 = np.zeros(3)
+            if self._task is not None:
+                f3[list(self._task)] = f_env
+            else:
+                f3[:] = f_env[:3]
+            d.xfrc_applied[self._handle, :3] = f3
+        v_before = d.qvel.copy()
+        mujoco.mj_step2(self.model, d)
+        # the acceleration the step realised (qacc is the explicit one, before the implicit velocity terms)
+        self.qacc = (d.qvel - v_before) / self.dt
