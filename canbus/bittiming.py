@@ -1,4 +1,4 @@
-"""Bit timing of classical CAN frames (docs/reference/bus.md §4, from ISO 11898-1).
+"""Bit timing of classical CAN frames (docs/reference/epos2.md §4, from ISO 11898-1).
 
 `frame_bits` is the real bit length of one frame: 47 + 8n nominal bits (SOF..IFS, 11-bit id) plus the stuff bits
 of *this* frame's bit pattern, its CRC-15 computed; `worst_case_bits` the upper bound over all patterns.
@@ -117,7 +117,7 @@ def nominal_bits(dlc: int, extended: bool = False) -> int:
 
 
 def worst_case_bits(dlc: int) -> int:
-    """Upper bound for an 11-bit frame: 47 + 8n + floor((34 + 8n - 1)/4) (docs/reference/bus.md §4)."""
+    """Upper bound for an 11-bit frame: 47 + 8n + floor((34 + 8n - 1)/4) (docs/reference/epos2.md §4)."""
     return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
 
 

@@ -34,6 +34,7 @@ import math
 import numpy as np
 
 from control import model as cm
+from control.signals import smooth_sign
 
 
 def sat_sin(e: np.ndarray) -> np.ndarray:
@@ -121,7 +122,7 @@ class ImpedanceLearning:
             # the switching term's slope k_hat / eps acts as velocity feedback on the sampled loop: kept within
             # layer_mu x the bound 2 M / dt (M: the apparent inertia m_x), as control.learning's sgn does
             eps = np.maximum(eps, self.k_hat * dt / (self.layer_mu * 2.0 * self.m_x))
-        sg = np.tanh(y / eps) if self.sign_eps > 0 else np.sign(y)
+        sg = smooth_sign(y, eps)
         tau = self.k_p * sat_sin(e) + self.k_d * de - self.k_hat * sg + f
         # (4.28); with dead_zone > 0 the dead-zone modification: y sgn(y) >= 0 rectifies measurement noise
         y_l = np.sign(y) * np.maximum(np.abs(y) - self.dead_zone, 0.0)

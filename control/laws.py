@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from control.signals import low_pass, smooth_sign
+
 
 @dataclass
 class Observation:
@@ -80,10 +82,10 @@ class ImpedanceZeroStiffness:
     f' = f / (M_x s^2 + C_x s + G_x) (6.2); the drive's position loop tracks x_d (Fig. 1.1, Fig. 6.1).
     Defaults: M_x = 0.01, C_x = 0.8, G_x = 0 (ch. 5.5 and 6.5), rest position 0.
     """
-    M_x: float = 0.01
-    C_x: float = 0.8
-    G_x: float = 0.0
-    rest_position: float = 0.0
+    M_x: float = 0.01                    # N m s^2/rad, target inertia of (6.2)
+    C_x: float = 0.8                     # N m s/rad, target damping
+    G_x: float = 0.0                     # N m/rad, target stiffness (0: zero stiffness)
+    rest_position: float = 0.0           # rad, x_0
     name: str = "impedance"
 
     def __post_init__(self):
@@ -96,18 +98,6 @@ class ImpedanceZeroStiffness:
         f_prime = self.filter.step(obs.f, dt)
         x_d = self.rest_position - f_prime
         return Output(x_d=x_d, x_0=self.rest_position, impedance_error=x_d - obs.x, params={"f_prime": f_prime})
-
-
-def low_pass(y: float, u: float, hz: float, dt: float) -> float:
-    """One step of a first-order low-pass at `hz` (pass-through for hz <= 0)."""
-    if hz <= 0:
-        return u
-    return y + (1 - math.exp(-2 * math.pi * hz * dt)) * (u - y)
-
-
-def smooth_sign(v: float, eps: float) -> float:
-    """The smooth threshold function that Remark 29 asks for in place of sgn: tanh(v / eps)."""
-    return math.tanh(v / eps)
 
 
 class ConstantIntention:
@@ -202,20 +192,20 @@ class ZeroForceAdaptive:
     of §6.4, where K_h = 50 N/m makes the literal law fast enough, uses it).
     Initial x_h_hat = the first measured x (the thesis: "rest position is 0" with the wrist at 0).
     """
-    gamma: float = 0.06
-    M_x: float = 0.01
-    C_x: float = 0.8
-    G_x: float = 0.0
-    sign_eps: float = 0.05
-    adapt_deadband: float = 0.0
-    projection: bool = True
-    velocity_filter_hz: float = 5.0
-    cancel_impedance: bool = False
-    intention: str = "constant"
+    gamma: float = 0.06                  # adaptation gain of (6.5)-(6.8)
+    M_x: float = 0.01                    # N m s^2/rad, impedance model (6.2)
+    C_x: float = 0.8                     # N m s/rad
+    G_x: float = 0.0                     # N m/rad
+    sign_eps: float = 0.05               # smooth sgn of (6.5): tanh(v / sign_eps) (Remark 29)
+    adapt_deadband: float = 0.0          # N m: |f| below it does not adapt (0: off)
+    projection: bool = True              # keep C_h/K_h, b1/K_h, b2/K_h estimates >= 0
+    velocity_filter_hz: float = 5.0      # Hz, low-pass of x' in the regressor (0: off)
+    cancel_impedance: bool = False       # true: the letter of (6.4), f' cancels the filter
+    intention: str = "constant"          # constant (6.8), periodic (6.14) or rbf (6.24)
     period: float = 4.0          # s, T of (6.14)
     nodes: int = 10              # RBF (6.22)
-    rbf_center: float = 0.0
-    rbf_width: float = 20.0
+    rbf_center: float = 0.0              # rad, centre mu_i of every node (6.22)
+    rbf_width: float = 20.0              # width of the Gaussian nodes
     rbf_eps: float = 0.001       # epsilon of (6.24)
     name: str = "zero_force"
 
@@ -280,14 +270,14 @@ class IntentionImpedance:
     impedance model (4.1), and x_d = x_0 - f' (6.1)-(6.2) goes to the drive's position loop (Fig. 5.3 with the
     drive's own inner loop, as on Nancy). Defaults (§5.5): M_x = 0.01, C_x = 0.8, G_x = 0, p = 10, mu_i = 0,
     eta_i = 1, alpha = 0.01. Remark 26's dead-band switches the adaptation off for |f| < adapt_deadband."""
-    alpha: float = 0.01
-    M_x: float = 0.01
-    C_x: float = 0.8
-    G_x: float = 0.0
-    nodes: int = 10
-    rbf_center: float = 0.0
-    rbf_width: float = 1.0
-    adapt_deadband: float = 0.0
+    alpha: float = 0.01                  # learning rate of (5.9)
+    M_x: float = 0.01                    # N m s^2/rad, target impedance
+    C_x: float = 0.8                     # N m s/rad
+    G_x: float = 0.0                     # N m/rad
+    nodes: int = 10                      # RBF nodes of (5.5)
+    rbf_center: float = 0.0              # rad, centre of every node
+    rbf_width: float = 1.0               # width of the Gaussian nodes
+    adapt_deadband: float = 0.0          # N m: |f| below it does not adapt (0: off)
     velocity_filter_hz: float = 5.0   # as ZeroForceAdaptive: x' enters r, the drive's quadcount velocity is coarse
     name: str = "intention"
 

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from control import model as cm
+from control.signals import smooth_sign
+from core.conventions import CONTROL_PERIOD_S
 
 
 def split_impedance(m_d: float, c_d: float, g_d: float) -> tuple[float, float]:
@@ -105,7 +107,7 @@ class _IterativeImpedanceLaw:
         self.d = rm.data()
         self.err = ImpedanceErrorState(m_d, c_d, g_d, rm.nv)
         self.k_fb = k_fb
-        self.dt = 1e-3
+        self.dt = CONTROL_PERIOD_S
         self.log: dict = {}
         self.k = 0
         self._pending = None
@@ -133,12 +135,10 @@ class _IterativeImpedanceLaw:
         times the sampled-data bound 2 m_min / dt (a growing gain would otherwise turn it into chattering). That
         turns the high switching gain Remark 16 blames for law 2's chattering into a bounded linear one; with
         widen_layer False the layer stays sign_eps wide, the smooth threshold function as Remark 16 has it."""
-        if self.sign_eps <= 0:
-            return np.sign(z)
         eps = self.sign_eps
-        if self.widen_layer and self.m_min is not None and gain > 0:
+        if eps > 0 and self.widen_layer and self.m_min is not None and gain > 0:
             eps = max(eps, gain * self.dt / (self.mu * 2.0 * self.m_min))
-        return np.tanh(z / eps)
+        return smooth_sign(z, eps)
 
     @property
     def velocity_gain(self) -> float:

@@ -9,11 +9,13 @@ from control import model as cm
 
 
 def min_jerk(t, t_f: float = 1.0):
-    """s(t) = 6 s^5 - 15 s^4 + 10 s^3 with s = t / t_f, and its first two time derivatives (2.64), (3.30)."""
+    """The minimum-jerk profile p = 10 s^3 - 15 s^4 + 6 s^5, s = t / t_f clipped to [0, 1], and its first two time
+    derivatives: the thesis's rest trajectory (2.64), (3.30), and the usual model of a voluntary point-to-point
+    hand movement (Flash and Hogan 1985). Scalars or arrays."""
     s = np.clip(np.asarray(t, float) / t_f, 0.0, 1.0)
-    p = 6 * s ** 5 - 15 * s ** 4 + 10 * s ** 3
-    dp = (30 * s ** 4 - 60 * s ** 3 + 30 * s ** 2) / t_f
-    ddp = (120 * s ** 3 - 180 * s ** 2 + 60 * s) / t_f ** 2
+    p = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
+    dp = (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / t_f
+    ddp = (60 * s - 180 * s ** 2 + 120 * s ** 3) / t_f ** 2
     return p, dp, ddp
 
 

@@ -8,7 +8,14 @@
   environment* (the human), i.e. minus the push the human gives the robot.
   So with the sensor between wrist and plate: f = -(torque the human applies about the axis)
   = -Wrench.torque_z (quasi-static: the plate's own inertia is part of the reading, as on Nancy).
+
+Rates: the control period is CONTROL_PERIOD_S unless a scenario says otherwise.
 """
+
+# s: 1 kHz, the EPOS2's velocity and position loop rate (docs/reference/epos2.md §1.11) and the thesis's sample time
+CONTROL_PERIOD_S = 0.001
+# s: an arm on the rig (two EPOS2 nodes and the F/T board need 1033 us of a 1 Mbit/s bus, so 1 ms is refused)
+ARM_CONTROL_PERIOD_S = 0.00125
 
 
 def interaction_force(sensor_torque_z: float) -> float:

@@ -142,7 +142,7 @@ class FtBoard:
     calibration: str = "SI-40-2"         # the Mini40 range (rated loads for the overload flag)
     netft_short: bool = False            # Net F/T: 16-bit short data instead of 32-bit long
     counts_per_force: int = 1_000_000    # Net F/T: not readable over CAN
-    counts_per_torque: int = 1_000_000
+    counts_per_torque: int = 1_000_000   # Net F/T: counts per N m
 
     def __post_init__(self):
         if self.protocol not in ("netcanoem", "netft"):

@@ -309,6 +309,12 @@ RATING_70_10 = {
 }
 
 
+# Multi-entry objects whose entries all share one data type are ARRAYs (ObjectType 0x8) in maxon's EDS; the others
+# RECORDs (0x9) (docs/reference/epos2.md §1.7).
+ARRAYS = frozenset({0x1003, 0x1010, 0x1011, 0x1016, 0x607D, 0x6099})
+OBJECT_ARRAY, OBJECT_RECORD, OBJECT_VAR = 0x8, 0x9, 0x7
+
+
 def all_objects() -> list[Obj]:
     out = list(VARIABLES)
     for _, _, subs in RECORDS:
@@ -333,7 +339,7 @@ def _fmt(v):
 def eds_text() -> str:
     """The project's EDS for the emulated EPOS2 70/10, generated from OBJECTS (CiA 306 layout)."""
     lines = ["[FileInfo]", "FileName=epos2_70_10.eds", "FileVersion=1", "FileRevision=0",
-             "Description=EDS of the emulated maxon EPOS2 70/10 (nancy-rig), generated from rig/epos2.py",
+             "Description=EDS of the emulated maxon EPOS2 70/10 (nancy-rig), generated from devices/epos2.py",
              "EDSVersion=4.0", "CreatedBy=nancy-rig", "",
              "[DeviceInfo]", "VendorName=maxon motor ag", f"VendorNumber=0x{VENDOR_ID:08X}", "ProductName=EPOS2 70/10",
              f"ProductNumber=0x{PRODUCT_CODE:08X}", f"RevisionNumber=0x{REVISION:08X}", "OrderCode=375711",
@@ -357,7 +363,8 @@ def eds_text() -> str:
             lines += [f"[{idx:04X}]"] + _var_lines(by_index[idx]) + [""]
         else:
             _, name, subs = rec_by_index[idx]
-            lines += [f"[{idx:04X}]", f"SubNumber={len(subs)}", f"ParameterName={name}", "ObjectType=0x9", ""]
+            kind = OBJECT_ARRAY if idx in ARRAYS else OBJECT_RECORD
+            lines += [f"[{idx:04X}]", f"SubNumber={len(subs)}", f"ParameterName={name}", f"ObjectType=0x{kind:X}", ""]
             for o in subs:
                 lines += [f"[{idx:04X}sub{o.sub:X}]"] + _var_lines(o) + [""]
     return "\n".join(lines)
@@ -412,7 +419,8 @@ def _eds_value(text: str | None, dtype: int):
 
 
 def eds_entries(path: Path | str) -> dict[tuple[int, int], dict]:
-    """(index, sub) -> {DataType, AccessType, DefaultValue, LowLimit, HighLimit, PDOMapping} of an EDS file."""
+    """(index, sub) -> {ObjectType, DataType, AccessType, DefaultValue, LowLimit, HighLimit, PDOMapping} of an EDS
+    file; an ARRAY's or RECORD's own section is (index, -1) -> {ObjectType}."""
     import configparser
     cp = configparser.RawConfigParser(strict=False)
     cp.optionxform = str
@@ -423,11 +431,13 @@ def eds_entries(path: Path | str) -> dict[tuple[int, int], dict]:
         if len(head) != 4 or not all(c in "0123456789ABCDEFabcdef" for c in head):
             continue
         d = dict(cp.items(sec))
+        kind = int(d.get("ObjectType", "0x7"), 0)
         if "DataType" not in d:
-            continue  # a record's header
+            out[(int(head, 16), -1)] = {"ObjectType": kind}   # an ARRAY's or a RECORD's header
+            continue
         dtype = int(d["DataType"], 0)
         out[(int(head, 16), int(sub, 16) if sub else 0)] = {
-            "DataType": dtype, "AccessType": d.get("AccessType", "").lower(),
+            "ObjectType": kind, "DataType": dtype, "AccessType": d.get("AccessType", "").lower(),
             "DefaultValue": _eds_value(d.get("DefaultValue") or None, dtype),
             "LowLimit": _eds_value(d.get("LowLimit") or None, dtype),
             "HighLimit": _eds_value(d.get("HighLimit") or None, dtype),
@@ -435,10 +445,10 @@ def eds_entries(path: Path | str) -> dict[tuple[int, int], dict]:
     return out
 
 
-def eds_differences(ours: Path | str, reference: Path | str) -> list[tuple[int, int, str, object, object]]:
-    """Every difference of an EDS from a reference EDS, object by object over our objects:
+def eds_differences(ours: dict, reference: dict) -> list[tuple[int, int, str, object, object]]:
+    """Every difference of an EDS's entries (`eds_entries`) from a reference's, object by object over ours:
     (index, sub, field, our value, reference value); field "missing" when the reference lacks the entry."""
-    a, b = eds_entries(ours), eds_entries(reference)
+    a, b = ours, reference
     diffs = []
     for key in sorted(a):
         if key not in b:

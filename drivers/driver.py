@@ -23,7 +23,6 @@ import numpy as np
 
 from drivers.ati import AtiBoard, NetFtBox
 from drivers.ft import FtChain, FtConfig
-from core.msgs import CommandMode
 from drivers.epos2 import Axis, AxisConfig, cycle_bus_time
 from drivers.sequence import Sequence, Wait
 from devices import ati as A
@@ -32,28 +31,29 @@ from core import msgs, topics
 
 __all__ = ["AxisConfig", "BusLoadError", "Driver", "DriverConfig", "check_bus_load"]
 from core.component import Component
+from core.conventions import CONTROL_PERIOD_S
 
 
 @dataclass
 class DriverConfig:
     axes: list[AxisConfig] = field(default_factory=lambda: [AxisConfig()])
     channel: str = "can0"
-    period_s: float = 0.001
+    period_s: float = CONTROL_PERIOD_S
     bitrate: int = 1_000_000
     max_bus_load: float = 0.9         # refuse a cycle whose worst-case bus time exceeds this share of the period
     sensor: str | None = "wrist_ft"   # None: no ATI board on this bus
-    heartbeat_ms: int = 50
-    heartbeat_timeout_factor: float = 3.0
+    heartbeat_ms: int = 50               # producer heartbeat the driver sets on each node (0x1017)
+    heartbeat_timeout_factor: float = 3.0  # a node silent this many heartbeat periods is lost
     pdo_timeout_s: float = 0.1        # an axis whose TxPDO1 stays away this long (over >= 3 SYNCs) is lost
     command_timeout_s: float = 0.25   # once armed: no valid command for this long -> quick stop (this VM class
                                       # stalls processes for up to ~0.25 s: docs/reference/control.md §1.8)
     max_command_age_s: float = 0.02   # a command answering older state is stale and rejected
     arming_timeout_s: float = 10.0    # enabled but never commanded for this long -> disable
     recover: bool = True              # after a drive fault or a lost node: fault reset / re-boot, re-enable, ready
-    recovery_delay_s: float = 0.3
-    boot_timeout_s: float = 2.0
+    recovery_delay_s: float = 0.3        # s between the safe state and the fault reset
+    boot_timeout_s: float = 2.0          # s to wait for a node's boot-up frame
     sdo_timeout_s: float = 0.5        # per SDO exchange; > the ~0.25 s process stalls of this VM class (canopen: 0.3 s)
-    status_period_s: float = 0.5
+    status_period_s: float = 0.5         # s between driver/status messages
     eds: str | None = None            # EDS/DCF for every node without its own AxisConfig.eds
     ft: FtConfig = field(default_factory=FtConfig)  # the F/T sensor on this bus (when `sensor` is set)
 

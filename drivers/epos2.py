@@ -43,11 +43,11 @@ CW_NEW_SETPOINT = 0x10                # PPM new set-point / HMM start / IPM enab
 @dataclass
 class AxisConfig:
     """One EPOS2 axis: the device constants the driver needs to convert to SI, its limits and its tuning."""
-    joint: str = "wrist"
-    node_id: int = 1
+    joint: str = "wrist"                 # joint name in the topics
+    node_id: int = 1                     # CANopen node id 1..127
     mode: str = "position"            # a key of CYCLIC_MODES
-    gear_ratio: float = 111.0
-    gear_efficiency: float = 0.75
+    gear_ratio: float = 111.0            # motor turns per joint turn
+    gear_efficiency: float = 0.75        # torque efficiency of the gear
     torque_constant: float = 0.0259   # N m/A
     counts_per_turn: int = 512        # encoder counts (x4 = quadcounts) per motor turn
     max_current: float = 5.0          # A: commands beyond are clamped (0x6410:2 is set to this too)
@@ -67,8 +67,8 @@ class AxisConfig:
     homing_speeds: tuple[int, int] = (3000, 300)  # rpm, 0x6099:1 switch search, :2 zero search
     homing_acceleration: int = 20000  # rpm/s, 0x609A
     home_offset_qc: int = 0           # 0x607C: signed move from the reference found (stop, index) to home
-    expected_vendor: int = E.VENDOR_ID
-    expected_product: int = E.PRODUCT_CODE
+    expected_vendor: int = E.VENDOR_ID   # 0x1018:1 the node must report
+    expected_product: int = E.PRODUCT_CODE  # 0x1018:2 the node must report
     eds: str | None = None            # this node's EDS/DCF (None: DriverConfig.eds, else the project's 70/10 EDS)
 
     def __post_init__(self):

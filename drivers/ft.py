@@ -132,9 +132,9 @@ def make_filter(spec: dict, rate_hz: float):
 class FtConfig(A.FtBoard):
     """The [driver.ft] table: the board on the bus (devices.ati.FtBoard: product, base id, calibration) and the
     host's processing of its readings: bias, tool, frames and filters."""
-    bias_at_start: bool = True
-    bias_samples: int = 200
-    reply_timeout_s: float = 0.1
+    bias_at_start: bool = True           # take the host-side bias before the first published wrench
+    bias_samples: int = 200              # readings averaged into a bias
+    reply_timeout_s: float = 0.1         # s: a board that does not answer this long is lost
     tool_mass: float = 0.0               # kg: gravity compensation of what is mounted on the sensor
     tool_com: tuple = (0.0, 0.0, 0.0)    # m, in the sensor frame
     mount_rpy: tuple = (0.0, 0.0, 0.0)   # sensor frame in the world at joint angle 0 (for gravity)

@@ -27,6 +27,7 @@ from control import model as cm
 from plants import INITIAL_Q
 from control import trajectory
 from sim.environments import ConstantForce, FreeMotion, HumanLimb, MassDamperSpring, circle_intention
+from core.conventions import CONTROL_PERIOD_S
 
 # Ch. 2 (rig/studies.py explains the measured alternatives). (2.64) starts at x = 1 m, outside a 0.4 m arm; we
 # keep its profile and t_f = 1 s and move 0.1 m from the arm's start (0.273, 0.273) along -X.
@@ -219,7 +220,7 @@ def joint_out_and_back(case: ArmCase, dt: float):
     return q, dq, ddq
 
 
-def build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float = 1e-3):
+def build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float = CONTROL_PERIOD_S):
     """The law `law` with the case's chapter parameters on model `rm` at sample time dt."""
     obj = _build_law(case, law, rm, dt)
     for attr, value in case.tuning.items():

@@ -122,7 +122,7 @@ def puma560_mjcf() -> str:
                      f'armature="{arm[i]:.9g}" damping="{visc[i]:.9g}"/>')
         lines.append(f'{indent}  <inertial pos="{com[0]:.9g} {com[1]:.9g} {com[2]:.9g}" mass="{m:.9g}" fullinertia="{full}"/>')
         indent += "  "
-    d6, a6, alpha6 = PUMA560_LINKS[-1][0], PUMA560_LINKS[-1][1], PUMA560_LINKS[-1][2]
+    d6, a6 = PUMA560_LINKS[-1][0], PUMA560_LINKS[-1][1]
     lines.append(f'{indent}<body name="handle" pos="{a6:.9g} 0 {d6:.9g}">')
     lines.append(f'{indent}  <site name="ee"/>')
     lines.append(f"{indent}</body>")

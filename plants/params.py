@@ -24,14 +24,14 @@ class Motor:
 @dataclass(frozen=True)
 class Gear:
     """maxon GP 32 C planetary, 111:1, 3 stages [assumed]."""
-    ratio: float = 111.0
-    efficiency: float = 0.75
+    ratio: float = 111.0                 # motor turns per joint turn
+    efficiency: float = 0.75             # torque efficiency of the train
 
 
 @dataclass(frozen=True)
 class Encoder:
     """maxon MR encoder, 512 counts per turn -> 2048 quadcounts per motor turn [assumed]."""
-    counts_per_turn: int = 512
+    counts_per_turn: int = 512           # encoder counts per motor turn (x4 quadcounts)
 
     @property
     def quadcounts_per_rad_motor(self) -> float:
@@ -81,8 +81,8 @@ class PositionLoop:
 @dataclass(frozen=True)
 class CurrentLoop:
     """EPOS2 current regulator: PI at 10 kHz, tuned for ~1 kHz bandwidth on the winding's R-L (pole cancellation)."""
-    rate_hz: float = 10_000.0
-    bandwidth_hz: float = 1000.0
+    rate_hz: float = 10_000.0            # Hz, the PI regulator's sample rate
+    bandwidth_hz: float = 1000.0         # Hz, closed-loop bandwidth the gains are set for
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from drivers.ft import FtConfig
 from devices import epos2 as E
 from services.human import Intention
 from plants.params import ARM_DRIVE, WristParams, with_overrides
+from core.conventions import ARM_CONTROL_PERIOD_S, CONTROL_PERIOD_S
 
 
 SCENARIOS_DIR = Path(__file__).parent / "scenarios"   # the shipped scenarios (also ./scenarios in the repository)
@@ -41,7 +42,7 @@ def resolve(path_or_name: Path | str) -> Path:
 class BusConfig:
     interface: str = "rigcan"         # any python-can interface: rigcan, socketcan, pcan, kvaser, ...
     channel: str = "127.0.0.1:29536"  # rigcan: hub host:port; socketcan: vcan0 / can0
-    bitrate: int = 1_000_000
+    bitrate: int = 1_000_000             # bit/s
 
     def open(self):
         """The python-can bus this configuration names (every process opens its CAN port this way)."""
@@ -60,11 +61,11 @@ ARM_FT_BASE_ID = 0x02
 class ArmConfig:
     """The [arm] table: one of the thesis's arm cases (rig/arm_cases.py) on the rig, one EPOS2 per joint in
     current mode and the ATI sensor at the handle (sim/arm_world.py, services/arm_controller.py)."""
-    case: str
+    case: str                            # an arm case of experiments/cases.py, e.g. ch3-free-rig
     trials: int | None = None            # None: the case's
     trial_s: float | None = None         # T, s (None: the case's)
-    joints: list = field(default_factory=lambda: ["q1", "q2"])
-    node_ids: list = field(default_factory=lambda: [1, 2])
+    joints: list = field(default_factory=lambda: ["q1", "q2"])  # joint names, one per drive
+    node_ids: list = field(default_factory=lambda: [1, 2])  # CANopen node ids, one per joint
     velocity: str = "observer"           # "observer" (model-based, from the encoder angles) or "filter"
     velocity_bandwidth: float = 30.0     # observer: rad/s; filter: low-pass cut-off in Hz (0: the drives' own)
     max_current: float = 10.0            # A per drive (EPOS2 70/10: 10 A continuous)
@@ -119,11 +120,11 @@ def _known_laws(arm: ArmConfig | None) -> tuple[str, ...]:
 
 def write_arm_scenario(path: Path, case: str, laws, trials: int | None = None, trial_s: float | None = None,
                        seed: int = 0, name: str | None = None, extra: str = "") -> "Scenario":
-    """Write and load the scenario file of one arm case on the rig at 1.25 ms (rig studies, bench, tests);
+    """Write and load the scenario file of one arm case on the rig at ARM_CONTROL_PERIOD_S (rig studies, bench, tests);
     `extra`: more TOML appended as it is."""
     lines = [f'name = "{name or path.stem}"', 'rig_id = "arm"', f"seed = {seed}", "[arm]", f'case = "{case}"']
     lines += [f"trials = {trials}"] * (trials is not None) + [f"trial_s = {trial_s}"] * (trial_s is not None)
-    lines += ["[control]", "period = 0.00125", "[controller]", "laws = [" + ", ".join(f'"{law}"' for law in laws) + "]",
+    lines += ["[control]", f"period = {ARM_CONTROL_PERIOD_S}", "[controller]", "laws = [" + ", ".join(f'"{law}"' for law in laws) + "]",
               extra]
     path.write_text("\n".join(lines) + "\n")
     return load(path)
@@ -180,7 +181,7 @@ def load(path: Path | str) -> Scenario:
         plant = with_overrides(WristParams(), raw.get("plant", {}))
     except (KeyError, TypeError) as exc:
         raise ScenarioError(f"{path}: [plant] {exc.args[0] if exc.args else exc}") from None
-    period = float(raw.get("control", {}).get("period", 0.001 if arm is None else 0.00125))
+    period = float(raw.get("control", {}).get("period", CONTROL_PERIOD_S if arm is None else ARM_CONTROL_PERIOD_S))
     if not 0.0001 <= period <= 0.1:
         raise ScenarioError(f"{path}: [control] period {period} s is outside 0.1 ms .. 100 ms")
     human_tab = dict(raw.get("human", {}))

@@ -31,6 +31,7 @@ from core.msgs import CommandMode
 from core import msgs, topics
 from core.component import Component
 from control.interface import Obs
+from core.conventions import CONTROL_PERIOD_S
 
 
 class VelocityFilter:
@@ -108,7 +109,7 @@ class ArmControllerService(Component):
     name = "controller"
 
     def __init__(self, law, rm: cm.RobotModel, plan: ArmTrials, joints, sensor: str = "arm_ft",
-                 period_s: float = 0.001, velocity: str = "observer", velocity_bandwidth: float = 30.0):
+                 period_s: float = CONTROL_PERIOD_S, velocity: str = "observer", velocity_bandwidth: float = 30.0):
         """`law`: an arm law (control/interface.py ArmLaw) built for model `rm` at sample time `period_s`."""
         if plan.space not in ("joint", "task"):
             raise ValueError(f"arm controller: space {plan.space!r} is not 'joint' or 'task'")

@@ -9,12 +9,13 @@ from control.laws import Observation
 from core import conventions, msgs, topics
 from core.msgs import CommandMode
 from core.component import Component
+from core.conventions import CONTROL_PERIOD_S
 
 
 class ControllerService(Component):
     name = "controller"
 
-    def __init__(self, law, joint: str = "wrist", sensor: str = "wrist_ft", period_s: float = 0.001):
+    def __init__(self, law, joint: str = "wrist", sensor: str = "wrist_ft", period_s: float = CONTROL_PERIOD_S):
         self.law = law
         self.joint = joint
         self.sensor = sensor

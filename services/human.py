@@ -10,21 +10,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from control.trajectory import min_jerk
 from core import msgs, topics
 from core.component import Component
 
 
-def minimum_jerk(s: float) -> tuple[float, float]:
-    """Normalised position and rate (per unit duration) of a minimum-jerk move, s in [0, 1]."""
-    s = min(max(s, 0.0), 1.0)
-    return 10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4
-
-
 @dataclass
 class Intention:
-    profile: str = "point_to_point"
-    start: float = 0.0
-    targets: list = field(default_factory=lambda: [0.5])
+    profile: str = "point_to_point"      # point_to_point or forward_back
+    start: float = 0.0                   # rad, q_h before the first move
+    targets: list = field(default_factory=lambda: [0.5])  # rad, one (point_to_point) or two (forward_back) angles
     t_start: float = 1.0       # s after the robot is ready
     move_time: float = 2.0     # s per move
     hold_time: float = 2.0     # s between moves
@@ -48,8 +43,8 @@ class Intention:
             if t < t_move:
                 return q, 0.0
             if t < t_move + self.move_time:
-                p, v = minimum_jerk((t - t_move) / self.move_time)
-                return q + (target - q) * p, (target - q) * v / self.move_time
+                p, v, _ = min_jerk((t - t_move) / self.move_time)   # normalised: per unit of move_time
+                return float(q + (target - q) * p), float((target - q) * v / self.move_time)
             q = target
             t_move += self.move_time + self.hold_time
         return q, 0.0

@@ -9,13 +9,14 @@ import numpy as np
 
 from plants import INITIAL_Q, mjcf_path
 from plants.arms import puma_joint_friction
+from core.conventions import CONTROL_PERIOD_S
 
 
 class ArmSim:
     """MuJoCo plant of a named arm. Joint torques in; state, end-effector pose and the F/T reading out."""
     COULOMB_WIDTH = 1e-3   # rad/s: tanh(q' / width) in place of sgn(q')
 
-    def __init__(self, name: str, dt: float = 1e-3, coulomb: bool = True):
+    def __init__(self, name: str, dt: float = CONTROL_PERIOD_S, coulomb: bool = True):
         self.name = name
         self.model = mujoco.MjModel.from_xml_path(str(mjcf_path(name)))
         self.model.opt.timestep = dt

@@ -23,6 +23,7 @@ from sim.epos2 import Epos2Emulator
 from sim.arm_plant import ArmSim
 from plants.params import ARM_DRIVE, WristParams
 from sim.ati import emulated_board
+from core.conventions import CONTROL_PERIOD_S
 
 
 class ArmWorld(Component):
@@ -30,7 +31,7 @@ class ArmWorld(Component):
 
     def __init__(self, plant: str, environment, node_ids, joints, drive: WristParams = ARM_DRIVE,
                  channel: str = "can0", ft: FtBoard = FtBoard(), bus_bitrate: int = 1_000_000,
-                 control_period_s: float = 0.001, arm: str = "arm"):
+                 control_period_s: float = CONTROL_PERIOD_S, arm: str = "arm"):
         if len(node_ids) != len(joints):
             raise ValueError(f"arm world: {len(joints)} joints but {len(node_ids)} EPOS2 nodes")
         self.sim = ArmSim(plant, dt=drive.physics_dt)

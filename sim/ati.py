@@ -17,7 +17,7 @@ silent for 10 ms (KIT waits 10 ms), SET_BASEID / SET_BAUD stored and applied at 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import can
 import numpy as np

@@ -38,6 +38,14 @@ class ConstantForce:
         return np.full(self.n, self.value)
 
 
+def limb_force(x: float, x_dot: float, x_h: float, t: float, c_h: float, k_h: float, d_x: float, d_v: float) -> float:
+    """The human limb as the thesis's simulations write it (ch. 5-6): the force the robot exerts on the hand,
+    f = C_h x' + K_h (x - x_h) + delta, delta = (d_x x + d_v x') / (1 + x^2 + x'^2 + t^2). (5.2) prints
+    K_h (x_h - x), the opposite sign of the same model (core/conventions.py)."""
+    delta = (d_x * x + d_v * x_dot) / (1 + x * x + x_dot * x_dot + t * t)
+    return c_h * x_dot + k_h * (x - x_h) + delta
+
+
 @dataclass
 class HumanLimb:
     """The human limb of ch. 5 and ch. 6 acting at the handle: per task axis
@@ -58,9 +66,7 @@ class HumanLimb:
         x_h = np.asarray(self.intention(t), float)
         f = np.zeros(self.n)
         for ax in self.axes:
-            xi, vi = x[ax], x_dot[ax]
-            delta = -(self.b_x * xi - self.b_v * vi) / (1 + xi * xi + vi * vi + t * t)
-            f[ax] = self.c_h * vi + self.k_h * (xi - x_h[ax]) + delta
+            f[ax] = limb_force(x[ax], x_dot[ax], x_h[ax], t, self.c_h, self.k_h, -self.b_x, self.b_v)
         return f
 
 

@@ -10,6 +10,7 @@ from core import conventions, msgs, topics
 from core.component import Component
 from devices.ati import FtBoard
 from sim.ati import emulated_board
+from sim.environments import limb_force
 from sim.epos2 import Epos2Emulator
 from plants.params import WristParams
 from sim.plant import WristPlant
@@ -59,8 +60,7 @@ class SimWorld(Component):
         q, qd = self.plant.q, self.plant.q_dot
         q_h = it.intention + it.intention_rate * (now_ns - self._intent_t) / 1e9  # hold between CNS updates
         t = (now_ns - self.t0) / 1e9
-        delta = (lb.delta_q * q + lb.delta_q_dot * qd) / (1.0 + q * q + qd * qd + t * t)
-        f = it.damping * qd + it.stiffness * (q - q_h) + delta
+        f = limb_force(q, qd, q_h, t, it.damping, it.stiffness, lb.delta_q, lb.delta_q_dot)
         return conventions.human_torque(f), q_h
 
     def tick(self):

@@ -1,12 +1,10 @@
-import os
 import socket
-import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-SCENARIO = ROOT / "scenarios" / "wrist_point_to_point.toml"
+SCENARIO = ROOT / "rig" / "scenarios" / "wrist_point_to_point.toml"
 
 
 def free_port() -> int:
@@ -24,3 +22,12 @@ def rig_scenario(tmp_path):
     path = tmp_path / "scenario.toml"
     path.write_text(text)
     return path
+
+
+def pytest_collection_modifyitems(config, items):
+    """Everything under tests/system/ (processes, zenoh, the wall clock) carries the `system` marker:
+    `pytest -m "not system"` is the quick subset."""
+    system = Path(__file__).resolve().parent / "system"
+    for item in items:
+        if system in Path(str(item.fspath)).resolve().parents:
+            item.add_marker(pytest.mark.system)

@@ -8,7 +8,7 @@ import pytest
 
 from drivers.driver import BusLoadError, Driver, DriverConfig
 from core.msgs import CommandMode
-from drivers.epos2 import CYCLIC_MODES, AxisConfig
+from drivers.epos2 import CYCLIC_MODES
 from drivers.sequence import DeviceError
 from devices import epos2 as E
 from core import msgs, topics
@@ -253,22 +253,28 @@ def test_empty_gains_keep_the_drives_own():
     assert {0x60F6, 0x60FB} <= set(seen)
 
 
-# fault injection on node 2 of two -> (the driver's event, cycles from the injection to detection at most)
+# fault injection on node 2 of two -> (the driver's event, cycles from the injection to detection at most, the
+# state node 2 ends in: its own fault reaction, or the driver's quick stop and disable where it still listens)
 FAULTS = {
-    "overcurrent": (lambda d: d.overcurrent(), "drive_fault", 3),
-    "encoder_failure": (lambda d: d.encoder_failure(), "drive_fault", 3),
-    "bus_off_50ms": (lambda d: d.bus_off(recover_after_s=0.05), "drive_fault", 53),  # seen when it is back
-    "bus_off": (lambda d: d.bus_off(), "node_lost", 105),
+    "overcurrent": (lambda d: d.overcurrent(), "drive_fault", 3, E.SW_FAULT),
+    "encoder_failure": (lambda d: d.encoder_failure(), "drive_fault", 3, E.SW_FAULT),
+    "bus_off_50ms": (lambda d: d.bus_off(recover_after_s=0.05), "drive_fault", 53, E.SW_FAULT),  # seen when back
+    "bus_off": (lambda d: d.bus_off(), "node_lost", 105, E.SW_FAULT),
     "txpdos_dropped": (lambda d: d.drop_frames(lambda cob: cob & 0x7F == 2 and cob & 0xF80 in (0x180, 0x280)),
-                       "node_lost", 105),
-    "frames_delayed_0.2s": (lambda d: d.delay_frames(0.2), "node_lost", 105),
-    "stops_answering": (lambda d: d.stop_answering(), "node_lost", 105),
+                       "node_lost", 105, E.SW_SWITCH_ON_DISABLED),
+    "frames_delayed_0.2s": (lambda d: d.delay_frames(0.2), "node_lost", 105, E.SW_SWITCH_ON_DISABLED),
+    "stops_answering": (lambda d: d.stop_answering(), "node_lost", 105, E.SW_SWITCH_ON_DISABLED),
 }
+# A node that neither receives nor sends cannot be stopped over CAN; only the drive's own watch of its master
+# (a heartbeat consumer 0x1016 or life guarding, which the driver does not configure yet) would disable it.
+HUNG_NODE_STAYS_ENABLED = pytest.mark.xfail(strict=True, reason="the driver configures no heartbeat consumer on the "
+                                                                "drive: a hung node stays in operation enabled")
 
 
-@pytest.mark.parametrize("fault", FAULTS)
+@pytest.mark.parametrize("fault", [pytest.param(f, marks=HUNG_NODE_STAYS_ENABLED) if f == "stops_answering" else f
+                                   for f in FAULTS])
 def test_every_fault_injection_reaches_the_safe_state_within_bounded_cycles(fault):
-    inject, event, max_cycles = FAULTS[fault]
+    inject, event, max_cycles, node2_state = FAULTS[fault]
     t_fault = int(1.0e9)
     drive1 = []
 
@@ -282,5 +288,4 @@ def test_every_fault_injection_reaches_the_safe_state_within_bounded_cycles(faul
     t_stop = next(t for t, s in drive1 if t >= t_detect and s in (E.SW_QUICK_STOP_ACTIVE, E.SW_SWITCH_ON_DISABLED))
     assert (t_stop - t_detect) / 1e6 <= 3  # the healthy axis stops within 3 cycles of detection
     assert bench.drives[1].state == E.SW_SWITCH_ON_DISABLED  # and its power stage is off 0.2 s later
-    d2 = bench.drives[2]
-    assert d2.state in (E.SW_FAULT, E.SW_SWITCH_ON_DISABLED, E.SW_QUICK_STOP_ACTIVE) or d2.muted or d2._tx_delay_s
+    assert bench.drives[2].state == node2_state

@@ -1,7 +1,6 @@
 """EPOS2 emulator, ATI emulator and driver in the deterministic executor: behaviour, not just that it runs."""
 import math
 
-import can
 import numpy as np
 import pytest
 
@@ -66,8 +65,6 @@ def test_tpdo_position_matches_plant_at_sync():
 
     def hook(ex, comps):
         sim = comps["sim"]
-        seg = ex.segments["can0"]
-
         class SyncProbe(Component):
             name = "probe"
 
@@ -107,7 +104,6 @@ def test_gauge_to_wrench_round_trip_within_noise():
     assert seq.done and seq.error is None and host.serial == "FT40002"
     np.testing.assert_allclose(host.matrix, board.M, rtol=1e-6)
     # bias from the unloaded sensor, as the driver does at start
-    samples = []
     for k in range(400):
         ex.call_at(ex.now_ns() + k * 1_000_000, host.poll)
     got.clear()
@@ -130,7 +126,6 @@ def test_bad_commands_are_counted_and_reported_never_crash():
     keys = (topics.EVENTS,)
 
     def hook(ex, comps):
-        drv = comps["driver"]
         k = topics.key("wrist", topics.COMMAND, joint="wrist")
 
         def inject():
@@ -153,7 +148,6 @@ def test_bad_commands_are_counted_and_reported_never_crash():
 
 def test_position_step_limit_and_command_timeout_quick_stop():
     def hook(ex, comps):
-        drv = comps["driver"]
         k = topics.key("wrist", topics.COMMAND, joint="wrist")
         state = {"n": 0}
 
@@ -175,7 +169,6 @@ def test_position_step_limit_and_command_timeout_quick_stop():
 
 def test_missing_device_is_a_clear_error():
     from drivers.sequence import DeviceError
-    from rig.assembly import run_deterministic
     scn = load(SCENARIO)
     scn.driver.axis.node_id = 5  # nothing answers at node 5
     with pytest.raises(DeviceError, match="no boot-up frame from CANopen node 5"):

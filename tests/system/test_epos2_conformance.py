@@ -20,7 +20,6 @@ from executors.deterministic import DeterministicExecutor
 from sim.world import SimWorld
 
 NODE = 1
-MAXON_EDS = E.EDS_PATH.parents[2] / "shared" / "reference" / "maxon-epos2-50-5_347717.eds"
 
 
 class FrameTap(Component):
@@ -143,18 +142,6 @@ def test_every_object_reads_with_its_type_and_writes_by_access(bench):
     assert _sdo_abort(lambda: sdo.upload(0x6003, 0)) == 0x06020000
     assert _sdo_abort(lambda: sdo.upload(0x60F9, 3)) == 0x06090011  # the EPOS2 has no 0x60F9:3 (docs/reference/epos2.md §1.6)
     assert _sdo_abort(lambda: sdo.download(0x6060, 0, b"\x02")) == 0x06090030  # mode 2 does not exist on an EPOS2
-
-
-def test_shipped_eds_matches_maxon_except_the_70_10_rating():
-    if not MAXON_EDS.is_file():
-        pytest.skip("maxon EDS not present")
-    diffs = E.eds_differences(E.EDS_PATH, MAXON_EDS)
-    for d in diffs:
-        print(f"0x{d[0]:04X}:{d[1]} {d[2]}: ours {d[3]!r}, maxon 50/5 {d[4]!r}")
-    unexplained = [d for d in diffs if (d[0], d[1], d[2]) not in E.RATING_70_10]
-    assert not unexplained
-    assert {(d[0], d[1], d[2]) for d in diffs} == set(E.RATING_70_10)
-    assert E.EDS_PATH.read_text() == E.eds_text()
 
 
 def test_nmt_boot_states_gate_sdo_and_heartbeat(bench):

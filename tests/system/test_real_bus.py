@@ -18,7 +18,7 @@ from executors.realtime import RealtimeRunner
 from rig.scenario import BusConfig, load
 from core.transport import LocalTransport
 from sim.drives import AxisBench
-from tests.test_driver_nodes import P, Commander, axis, sine
+from tests.unit.drivers.test_driver_nodes import P, Commander, axis, sine
 
 
 def test_a_hardware_run_refuses_the_virtual_rig_bus(capsys, tmp_path):

@@ -2,11 +2,9 @@
 here is stopped by PID (RigProcesses.stop), also when the test fails."""
 import os
 import signal
-import threading
 import time
 
 import canopen
-import pytest
 
 from devices import epos2 as E
 from core import msgs, topics
