@@ -1,6 +1,7 @@
-"""Benchmarks (`rig bench`): numbers, measured in this run, as ratios where they compare.
+"""Benchmarks (`rig bench`, `--only deterministic,fastpath,...` for some): numbers measured in this run, as
+ratios where they compare.
 
-0. Fast path (sim.fast) speed at 1 kHz in multiples of real time for the 2-DOF arm and the PUMA560, against
+0. Fast path (experiments/fastpath.py) speed at 1 kHz in multiples of real time for the 2-DOF arm and the PUMA560, against
    the plant alone in the same loop.
 1. Deterministic executor speed as a multiple of real time (point-to-point scenario, zero-force law).
 2. SYNC rate limit with 1, 2 and 6 EPOS2 nodes: the computed bus-time limit of the PDO set (worst-case and
@@ -9,11 +10,11 @@
    SCHED_FIFO priority 10 ($RIG_RT_PRIORITY) where the user may.
 3. ATI wrench rate on the virtual bus at 1 Mbit/s (back-to-back polling, and the shortest driver cycle without
    a lost reply) against the READ_SG bus-time limit.
-4. Rig executor at a 1 ms and a 2 ms control period: achieved control rate (commands the driver applied per
+4. Real-time executor at a 1 ms and a 2 ms control period: achieved control rate (commands the driver applied per
    second, against the SYNC rate), sensor-to-command latency p50/p99 (driver publishes the sensor set of a
    cycle -> driver receives the command answering it), SYNC period p50/p99, missed cycles, CAN bus load,
    and the peak RSS (VmHWM) of every process.
-5. The thesis's arms on the rig (rig/arm_cases.py; two EPOS2 nodes and the ATI board, 1.25 ms period):
+5. The thesis's arms on the rig (experiments/cases.py; two EPOS2 nodes and the ATI board, 1.25 ms period):
    deterministic executor speed as a multiple of real time per case, and the CPU time each component spends per
    control period (the arm world's physics and drives, the driver, the arm controller) against the period:
    the budget that decides whether the one-process-per-component real-time executor keeps up in real time.
@@ -333,18 +334,26 @@ def arm_costs(seconds: float) -> list[dict]:
     return rows
 
 
-def main(quick: bool = False) -> int:
-    print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
+def _deterministic(quick: bool) -> None:
     speed = deterministic_speed(2.0 if quick else 6.0)
     print(f"deterministic executor: {speed:.2f} x real time (point-to-point, zero-force, 1 kHz control, 1 kHz physics)")
+
+
+def _fastpath(quick: bool) -> None:
     for plant, with_law, plant_only in fast_path_speed(2.0 if quick else 5.0):
         print(f"fast path {plant} at 1 kHz: {with_law:.1f} x real time with the law, {plant_only:.1f} x with the plant "
               f"alone in the same loop (law and logging cost {plant_only / with_law:.2f} x)")
+
+
+def _ati(quick: bool) -> None:
     r = ft_rates(0.5 if quick else 2.0)
     print(f"ATI Mini40 (NETCANOEM READ_SG, 1 Mbit/s): bus-time limit {r['limit_worst_hz']:.0f} Hz worst-case stuffing / "
           f"{r['limit_nominal_hz']:.0f} Hz nominal (no device turnaround); back-to-back polling with the driver's host "
           f"{r['back_to_back_hz']:.0f} Hz ({r['back_to_back_hz'] / r['limit_nominal_hz']:.2f} of nominal, {r['turnaround_us']:.0f} us "
           f"board turnaround assumed); driver with one EPOS2 axis, no lost reply up to {r['driver_hz']:.0f} Hz")
+
+
+def _sync(quick: bool) -> None:
     import os
     from rig.launcher import RT_PRIORITY_ENV
     try:  # may this user run SCHED_FIFO? try it on this process and go back
@@ -366,12 +375,18 @@ def main(quick: bool = False) -> int:
                 continue
             print(f"  real-time executor, {label}: up to {row['rig_hz']:.0f} Hz ({row['rig_hz'] / r['limit_worst_hz']:.2f} of the "
                   f"worst-case limit); missed/cycles per rung: " + ", ".join(f"{hz:.0f} Hz {m}/{c}" for hz, m, c in row["rig_rungs"]))
+
+
+def _arms(quick: bool) -> None:
     for r in arm_costs(2.0 if quick else 6.0):
         cost = r["per_cycle_us"]
         total = sum(cost.values())
         print(f"arm {r['case']} ({r['law']}): deterministic executor {r['speed']:.2f} x real time; CPU per "
               f"{r['period_us']:.0f} us period: " + ", ".join(f"{k} {v:.0f} us" for k, v in cost.items()) +
               f" (sum {total / r['period_us']:.2f} of the period)")
+
+
+def _realtime(quick: bool) -> None:
     for period in (0.001, 0.002):
         r = rig_run(period, 4.0 if quick else 10.0)
         print(f"real-time executor, {r['period_ms']:.0f} ms period: commands applied {r['command_rate_hz']:.0f} Hz = "
@@ -380,4 +395,19 @@ def main(quick: bool = False) -> int:
               f"SYNC period p50 {r['period_p50_ms']:.3f} ms, p99 {r['period_p99_ms']:.3f} ms; "
               f"missed cycles {r['missed']}/{r['cycles']}; stale commands {r['stale']}; CAN load {r['bus_load']:.2f}")
         print("  peak RSS MiB: " + ", ".join(f"{n} {v:.0f}" for n, v in r["rss_mib"].items()))
+
+
+# the parts in the order they run, quickest first
+PARTS = {"deterministic": _deterministic, "fastpath": _fastpath, "ati": _ati, "sync": _sync, "arms": _arms,
+         "realtime": _realtime}
+
+
+def main(quick: bool = False, only=()) -> int:
+    unknown = set(only) - set(PARTS)
+    if unknown:
+        raise ValueError(f"unknown benchmark {', '.join(sorted(unknown))} (known: {', '.join(PARTS)})")
+    print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
+    for name, part in PARTS.items():
+        if not only or name in only:
+            part(quick)
     return 0

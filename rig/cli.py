@@ -173,12 +173,16 @@ def cmd_devices(args) -> int:
         raise RigError(str(exc)) from None
     runner = RealtimeRunner(scn.rig_id, LocalTransport(), seed=scn.seed, can_factory=lambda _channel: scn.bus.open())
     hub = CanHub(listen=scn.bus.channel, bitrate=scn.bus.bitrate)
+    world = build(scn, "sim", scn.laws[0])
     try:
-        runner.add(hub, build(scn, "sim", scn.laws[0]))
+        runner.add(hub, world)
     except OSError as exc:
         raise RigError(f"cannot listen on {scn.bus.channel}: {exc.strerror or exc} (choose another with --can-port)") from None
     signal.signal(signal.SIGINT, lambda *a: runner.stop())
     signal.signal(signal.SIGTERM, lambda *a: runner.stop())
+    deadline = runner.now_ns() + 5_000_000_000
+    while any(d.nmt_state is None for d in world.epos2_nodes) and runner.now_ns() < deadline:
+        runner.run(until_ns=runner.now_ns() + 20_000_000)   # READY once every node has sent its boot-up frame
     nodes = ", ".join(str(a.node_id) for a in scn.driver.axes)
     ft = "" if not scn.driver.sensor else f", ATI {scn.driver.ft.protocol} base 0x{scn.driver.ft.base_id:02X}"
     print(f"READY devices on rigcan {scn.bus.channel} at {scn.bus.bitrate} bit/s: EPOS2 node(s) {nodes}{ft}; "
@@ -233,7 +237,10 @@ def cmd_eds(args) -> int:
 
 def cmd_bench(args) -> int:
     from rig.bench import main as bench_main
-    return bench_main(quick=args.quick)
+    try:
+        return bench_main(quick=args.quick, only=[n for n in (args.only or "").split(",") if n])
+    except ValueError as exc:
+        raise RigError(str(exc)) from None
 
 
 def cmd_studies(args) -> int:
@@ -322,7 +329,8 @@ def parser() -> argparse.ArgumentParser:
     st.add_argument("--out", default=None, help="figures and table.md (default figures, with --rig figures/rig)")
     st.set_defaults(fn=cmd_studies)
     b = sub.add_parser("bench", help="benchmarks: executor speed, control rate, latency, memory")
-    b.add_argument("--quick", action="store_true")
+    b.add_argument("--quick", action="store_true", help="shorter runs")
+    b.add_argument("--only", help="comma-separated parts: deterministic, fastpath, ati, sync, arms, realtime")
     b.set_defaults(fn=cmd_bench)
     return p
 

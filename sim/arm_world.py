@@ -53,6 +53,11 @@ class ArmWorld(Component):
         self.steps = 0
         self._wrench = np.zeros(6)
 
+    @property
+    def epos2_nodes(self) -> list:
+        """The emulated drives on this world's bus."""
+        return list(self.drives)
+
     def setup(self, ctx):
         self.ctx = ctx
         self.sim.reset()

@@ -21,6 +21,11 @@ class AxisBench(Component):
         self.plants = {n: WristPlant(params) for n in node_ids}
         self.drives = {n: Epos2Emulator(n, params, **epos_kwargs) for n in node_ids}
 
+    @property
+    def epos2_nodes(self) -> list:
+        """The emulated drives on this world's bus."""
+        return list(self.drives.values())
+
     def setup(self, ctx):
         self.ctx = ctx
         for n, drive in self.drives.items():

@@ -35,6 +35,11 @@ class SimWorld(Component):
         self.steps = 0
         self.t0 = None
 
+    @property
+    def epos2_nodes(self) -> list:
+        """The emulated drives on this world's bus."""
+        return [self.epos]
+
     def setup(self, ctx):
         self.ctx = ctx
         self.plant.reset()

@@ -80,3 +80,38 @@ def test_recorder_killed_with_sigkill_loses_at_most_the_last_flush(rig_scenario,
     lost_window_ns = int((scn.flush_interval + 0.15) * 1e9)  # one flush interval plus delivery slack
     must_have = [p for t, p in truth[start:] if t < t_kill - lost_window_ns]
     assert len(got) >= len(must_have) > 500
+
+
+def test_rig_devices_serves_an_outside_master_on_the_port_it_prints(tmp_path):
+    """`rig devices --can-port 0`: the emulated EPOS2 and ATI board alone on the virtual bus, no driver; the canopen
+    library as the master reads the identity, runs NMT and the CiA 402 state machine; SIGINT ends the process."""
+    import re
+    import subprocess
+    import sys
+    proc = subprocess.Popen([sys.executable, "-m", "rig", "devices", "--can-port", "0"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    try:
+        line = proc.stdout.readline()
+        m = re.search(r"READY devices on rigcan (127\.0\.0\.1:\d+) at 1000000 bit/s: EPOS2 node\(s\) 1, ATI netcanoem "
+                      r"base 0x7F; EDS (\S+)", line)
+        assert m, line
+        network = canopen.Network()
+        network.connect(interface="rigcan", channel=m.group(1))
+        try:
+            node = network.add_node(1, m.group(2))
+            assert node.sdo[0x1018][1].raw == E.VENDOR_ID and node.sdo[0x1000].raw == E.DEVICE_TYPE
+            assert E.sw_state(node.sdo[0x6041].raw) == E.SW_SWITCH_ON_DISABLED   # nobody enabled it
+            node.nmt.state = "OPERATIONAL"
+            for cw in (E.CW_SHUTDOWN, E.CW_SWITCH_ON):
+                node.sdo[0x6040].raw = cw
+            _wait(lambda: E.sw_state(node.sdo[0x6041].raw) == E.SW_SWITCHED_ON, 2.0, "switched on")
+            node.sdo[0x6040].raw = E.CW_DISABLE_VOLTAGE
+            _wait(lambda: E.sw_state(node.sdo[0x6041].raw) == E.SW_SWITCH_ON_DISABLED, 2.0, "disabled again")
+        finally:
+            network.disconnect()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)

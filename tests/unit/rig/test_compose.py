@@ -30,6 +30,14 @@ def test_compose_services_match_the_launcher():
         assert argv == want, name
 
 
+def test_dockerfile_copies_every_package_and_installs_it_plainly():
+    from tests.unit.test_layers import LAYERS
+    text = (ROOT / "Dockerfile").read_text()
+    copied = {line.split()[1] for line in text.splitlines() if line.startswith("COPY ")}
+    assert set(LAYERS) <= copied, f"packages the image lacks: {set(LAYERS) - copied}"
+    assert "pip install --no-cache-dir ." in text   # not editable: the package data must be in the wheel
+
+
 def test_dockerfile_entrypoint_exists():
     text = (ROOT / "Dockerfile").read_text()
     assert 'ENTRYPOINT ["rig"]' in text
