@@ -16,6 +16,7 @@ The same code runs against a real bus: the CAN channel is configuration (rigcan,
 """
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, field
 
@@ -23,7 +24,7 @@ import numpy as np
 
 from drivers.ati import AtiBoard, NetFtBox
 from drivers.ft import FtChain, FtConfig
-from drivers.epos2 import Axis, AxisConfig, cycle_bus_time
+from drivers.epos2 import Axis, AxisConfig, CycleInputs, cycle_bus_time
 from drivers.sequence import Sequence, Wait
 from devices import ati as A
 from devices import epos2 as E
@@ -32,6 +33,32 @@ from core import msgs, topics
 __all__ = ["AxisConfig", "BusLoadError", "Driver", "DriverConfig", "check_bus_load"]
 from core.component import Component
 from core.conventions import CONTROL_PERIOD_S
+
+
+class DriverState(str, enum.Enum):
+    """The driver's lifecycle (as ros2_control's explicit lifecycle): booting -> configuring -> enabling ->
+    [biasing] -> [homing] -> ready -> running; any fault -> safe -> [recovering -> ready]; failed is final.
+    A `str` enum: it compares equal to its name and travels as that text in DriverStatus."""
+    BOOTING = "booting"          # reset the nodes, wait for their boot-up frames
+    CONFIGURING = "configuring"  # identify, map the PDOs, write limits and gains, NMT start
+    ENABLING = "enabling"        # CiA 402 to operation enabled, holding the present position
+    BIASING = "biasing"          # the F/T sensor's bias from unloaded readings
+    HOMING = "homing"            # the homing method, when configured
+    READY = "ready"              # cycling and publishing; waiting for the controller's first command
+    RUNNING = "running"          # commands are applied
+    SAFE = "safe"                # quick stop, then disable: a fault, a lost node, a stale or missing command
+    RECOVERING = "recovering"    # fault reset, re-boot of a node, re-enable
+    FAILED = "failed"            # a device error the driver cannot recover from
+
+    def __str__(self) -> str:
+        return self.value
+
+
+PUBLISHING = frozenset({DriverState.READY, DriverState.RUNNING, DriverState.SAFE})   # sensor sets go out
+COMMANDABLE = frozenset({DriverState.READY, DriverState.RUNNING})                    # commands are taken
+WATCHED = frozenset({DriverState.READY, DriverState.RUNNING, DriverState.ENABLING, DriverState.BIASING,
+                     DriverState.HOMING})                                              # nodes are supervised
+SETTING_UP = frozenset({DriverState.BOOTING, DriverState.CONFIGURING, DriverState.FAILED})  # a boot-up is expected
 
 
 @dataclass
@@ -103,7 +130,7 @@ class Driver(Component):
                 abs(config.period_s * 1e3 - round(config.period_s * 1e3)) > 1e-9:
             raise ValueError("driver: the interpolated position mode needs a period of whole milliseconds")
         self.bus_load = check_bus_load(config)
-        self.state = "booting"
+        self.state = DriverState.BOOTING
         self.axes: list[Axis] = []
         self.cycle = 0
         self.missed_cycles = 0
@@ -127,6 +154,7 @@ class Driver(Component):
         self._last_sync_send = None
         self._seq = None
         self._cycling = False
+        self._published_this_cycle = False
         self._recovery_pending = False
         self.error: Exception | None = None
 
@@ -178,16 +206,16 @@ class Driver(Component):
 
     def _fatal(self, err: Exception):
         self.error = err
-        self.state = "failed"
+        self.state = DriverState.FAILED
         self.ctx.event(2, "device_error", str(err))
         self._safe_state("device error")
-        self.state = "failed"
+        self.state = DriverState.FAILED
 
     def _boot(self):
         for ax in self.axes:
             ax.master.nmt(E.NMT_RESET_NODE)
             ax.booted = False
-        self.state = "configuring"
+        self.state = DriverState.CONFIGURING
         for ax in self.axes:
             yield from self._configure(ax)
         if self.ati is not None:
@@ -195,13 +223,13 @@ class Driver(Component):
             self.ctx.event(0, "identified", self.ati.describe())
         for ax in self.axes:
             ax.master.nmt(E.NMT_START)
-        self.state = "enabling"
+        self.state = DriverState.ENABLING
         self.ctx.call_every(int(self.cfg.period_s * 1e9), self._cycle_start)
         self._cycling = True
         yield from self._enable_all()
         biased = self.ati is not None and self.cfg.ft.bias_at_start and self.ft_chain.bias_angle is None
         if biased:
-            self.state = "biasing"
+            self.state = DriverState.BIASING
             self._start_bias(self.cfg.ft.bias_samples)
             yield Wait(lambda msg: self._bias_want == 0, 5.0, "ATI: no gauge data for the bias")
         self._ready("drive" + "s" * (len(self.axes) > 1) + " enabled in " + ", ".join(f"{a.joint}: {a.mode}" for a in self.cfg.axes)
@@ -211,7 +239,7 @@ class Driver(Component):
     def on_bias_request(self, key, req):
         if self.ati is None or self._bias_want:
             return
-        if self.state not in ("ready", "running", "safe"):
+        if self.state not in PUBLISHING:
             self.ctx.event(1, "ft_bias_refused", f"F/T bias requested in driver state {self.state}: not taken")
             return
         self._start_bias(req.samples or self.cfg.ft.bias_samples)
@@ -242,11 +270,11 @@ class Driver(Component):
             yield from ax.enable_steps()
         for ax in self.axes:
             if ax.cfg.homing_method is not None and not ax.statusword & E.SW_HOMED:
-                self.state = "homing"
+                self.state = DriverState.HOMING
                 yield from ax.home()
 
     def _ready(self, text: str):
-        self.state = "ready"
+        self.state = DriverState.READY
         self.armed = False
         self.ready_ns = self.ctx.now_ns()
         self.ctx.event(0, "ready", text)
@@ -256,12 +284,12 @@ class Driver(Component):
         now = self.ctx.now_ns()
         if self._last_sync_send is not None:
             self._periods.append((now - self._last_sync_send) / 1e3)
-            if not self._complete() and self.state in ("ready", "running"):
+            if not self._complete() and self.state in COMMANDABLE:
                 self.missed_cycles += 1
                 if self.ati is not None and not self._sg:
                     self._ft_reply_lost()
         for ax in self.axes:
-            if "tp1" in ax.have:
+            if ax.got.tpdo1:
                 ax.silent_cycles = 0
                 ax.last_tpdo_ns = now
             else:
@@ -269,9 +297,10 @@ class Driver(Component):
         self._last_sync_send = now
         self._watchdogs(now)
         for ax in self.axes:
-            if not ax.have or "sent" not in ax.have:
+            if not ax.got.rpdo_sent:   # no command answered the last cycle: the axis holds its set-point
                 self._send_rpdo(ax)
-            ax.have = set()
+            ax.got = CycleInputs()
+        self._published_this_cycle = False
         self._sg = False
         self.cycle += 1
         self._sync_ns = now
@@ -282,28 +311,28 @@ class Driver(Component):
         self.master.send(E.COB_SYNC)
 
     def _drives_complete(self) -> bool:
-        return all({"tp1", "tp2"} <= ax.have for ax in self.axes)
+        return all(ax.got.complete for ax in self.axes)
 
     def _complete(self) -> bool:
         return self._drives_complete() and (self._sg or self.ati is None)
 
     def _publish_once(self, stale_wrench: bool = False):
         """Publish this cycle's sensor set, at most once per cycle."""
-        if "published" not in self.axes[0].have:
-            self.axes[0].have.add("published")
+        if not self._published_this_cycle:
+            self._published_this_cycle = True
             self._publish_sensors(stale_wrench)
 
     def _send_rpdo(self, ax: Axis):
         for msg in ax.rpdo_frames():
             msg.timestamp = self.ctx.now_ns() / 1e9
             self.port.send(msg)
-        ax.have.add("sent")
+        ax.got.rpdo_sent = True
 
     def on_frame(self, msg):
         cob = msg.arbitration_id
         ax = self._by_cob.get(cob)
         if ax is not None and ax.on_tpdo(msg):
-            if cob == ax.cob_tp1 and ax.in_fault and self.state in ("ready", "running"):
+            if cob == ax.cob_tp1 and ax.in_fault and self.state in COMMANDABLE:
                 self._drive_fault(ax)
         elif E.COB_HEARTBEAT < cob <= E.COB_HEARTBEAT + 127 and len(msg.data) == 1 and not msg.is_remote_frame:
             self._on_heartbeat(cob - E.COB_HEARTBEAT, msg.data[0])
@@ -331,7 +360,7 @@ class Driver(Component):
         ax.last_heartbeat_ns = self.ctx.now_ns()
         if state == E.NMT_STATE_BOOTUP:
             ax.booted = True
-            if self.state not in ("booting", "configuring", "failed"):  # a node came back after a reset or power loss
+            if self.state not in SETTING_UP:  # a node came back after a reset or power loss
                 ax.lost = ax.rebooted = True
                 self.ctx.event(2, "node_rebooted", f"EPOS2 node {node} ({ax.cfg.joint}) sent a boot-up frame while {self.state}")
                 self._safe_state(f"node {node} rebooted")
@@ -346,9 +375,9 @@ class Driver(Component):
         self.ctx.event(2 if code else 0, "emcy", f"EPOS2 node {node} EMCY 0x{code:04X} ({name}), error register 0x{msg.data[2]:02X}")
 
     def _publish_sensors(self, stale_wrench: bool = False):
-        if self.state not in ("ready", "running", "safe"):
+        if self.state not in PUBLISHING:
             return
-        flags = msgs.FLAG_SAFE_STATE if self.state == "safe" else 0
+        flags = msgs.FLAG_SAFE_STATE if self.state is DriverState.SAFE else 0
         for ax in self.axes:
             a = ax.cfg
             self.ctx.publish(self.k_state[a.joint], msgs.JointState(
@@ -394,7 +423,7 @@ class Driver(Component):
 
     def on_command(self, ax: Axis, cmd):
         now = self.ctx.now_ns()
-        if self.state not in ("ready", "running"):
+        if self.state not in COMMANDABLE:
             self._reject("rejected", f"command ignored in driver state {self.state}")
             return
         if cmd.mode != ax.command_mode:
@@ -415,14 +444,14 @@ class Driver(Component):
         if note:
             self._reject("limited", note)
         self.armed = True
-        self.state = "running"
+        self.state = DriverState.RUNNING
         self.last_command_ns = now
         self._send_rpdo(ax)
 
     # -- watchdogs and safe state ------------------------------------------------------------------
     def _watchdogs(self, now):
         c = self.cfg
-        if self.state in ("ready", "running", "enabling", "biasing", "homing"):
+        if self.state in WATCHED:
             for ax in self.axes:
                 silent_hb = ax.last_heartbeat_ns is not None and \
                     now - ax.last_heartbeat_ns > c.heartbeat_ms * c.heartbeat_timeout_factor * 1e6
@@ -436,10 +465,10 @@ class Driver(Component):
                     self._safe_state(f"node {ax.cfg.node_id} lost")
                     self._schedule_recovery()
                     return
-        if self.state == "running" and now - self.last_command_ns > c.command_timeout_s * 1e9:
+        if self.state is DriverState.RUNNING and now - self.last_command_ns > c.command_timeout_s * 1e9:
             self.ctx.event(2, "command_timeout", f"no valid command for {(now - self.last_command_ns) / 1e6:.0f} ms")
             self._safe_state("command timeout")
-        elif self.state == "ready" and now - self.ready_ns > c.arming_timeout_s * 1e9:
+        elif self.state is DriverState.READY and now - self.ready_ns > c.arming_timeout_s * 1e9:
             self.ctx.event(1, "arming_timeout", f"no command within {c.arming_timeout_s:.1f} s of enabling")
             self._safe_state("never armed")
 
@@ -452,9 +481,9 @@ class Driver(Component):
 
     def _safe_state(self, reason: str):
         """Every axis: quick stop now, disable the power stage once the quick-stop ramp is done (0.2 s later)."""
-        if self.state in ("safe", "recovering", "failed"):
+        if self.state in (DriverState.SAFE, DriverState.RECOVERING, DriverState.FAILED):
             return
-        self.state = "safe"
+        self.state = DriverState.SAFE
         self.safe_reason = reason
         self.safe_ns = self.ctx.now_ns()
         self._seq.cancel()  # a boot or enabling in progress must not go on commanding the drives
@@ -465,7 +494,7 @@ class Driver(Component):
                 self._send_rpdo(ax)
 
         def disable():
-            if self.state != "safe":
+            if self.state is not DriverState.SAFE:
                 return
             for ax in self.axes:
                 ax.cw = E.CW_DISABLE_VOLTAGE
@@ -474,18 +503,18 @@ class Driver(Component):
         self.ctx.call_at(self.ctx.now_ns() + 200_000_000, disable)
 
     def _schedule_recovery(self):
-        if self.cfg.recover and self.state == "safe" and not self._recovery_pending:
+        if self.cfg.recover and self.state is DriverState.SAFE and not self._recovery_pending:
             self._recovery_pending = True
             self.ctx.call_at(self.ctx.now_ns() + int(max(self.cfg.recovery_delay_s, 0.25) * 1e9),
                              lambda: self._run(self._recover()))
 
     def _recover(self):
         """Re-boot lost nodes (on their boot-up frame), fault-reset and re-enable every axis, then ready."""
-        self.state = "recovering"
+        self.state = DriverState.RECOVERING
         for ax in self.axes:
             if ax.lost:  # wait until it is heard again: a boot-up frame, a heartbeat or a TxPDO
                 t_lost = self.ctx.now_ns()
-                yield Wait(lambda msg, ax=ax: ax.rebooted or (ax.last_heartbeat_ns or 0) > t_lost or "tp1" in ax.have,
+                yield Wait(lambda msg, ax=ax: ax.rebooted or (ax.last_heartbeat_ns or 0) > t_lost or ax.got.tpdo1,
                            3600.0, f"node {ax.cfg.node_id} did not come back")
             if ax.rebooted:
                 ax.master.nmt(E.NMT_PREOP)  # PDO mapping needs pre-operational; a rebooted node is there already

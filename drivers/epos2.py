@@ -116,6 +116,18 @@ def cycle_bus_time(axes: list[AxisConfig], ft_exchange: tuple[int, ...], bitrate
     return bits / bitrate
 
 
+@dataclass
+class CycleInputs:
+    """One control cycle's progress on one axis: its TxPDOs arrived, its RxPDO went out."""
+    tpdo1: bool = False
+    tpdo2: bool = False
+    rpdo_sent: bool = False
+
+    @property
+    def complete(self) -> bool:
+        return self.tpdo1 and self.tpdo2
+
+
 class Axis:
     """The driver's view of one node: last TxPDO values, the set-point it sends, its boot and enable sequences."""
 
@@ -142,7 +154,7 @@ class Axis:
         self.silent_cycles = 0
         self._ppm_edge = False
         self._ppm_bit = False
-        self.have = set()
+        self.got = CycleInputs()      # what this cycle brought from and sent to the node
         self.cob_tp1 = E.COB_TPDO1 + cfg.node_id
         self.cob_tp2 = E.COB_TPDO2 + cfg.node_id
 
@@ -233,11 +245,11 @@ class Axis:
         cob = msg.arbitration_id
         if cob == self.cob_tp1 and len(msg.data) == _TP1.size:
             self.statusword, self.position_qc, self.current_ma = _TP1.unpack(bytes(msg.data))
-            self.have.add("tp1")
+            self.got.tpdo1 = True
             return True
         if cob == self.cob_tp2 and len(msg.data) == _TP2.size:
             self.velocity_rpm, self.mode_display = _TP2.unpack(bytes(msg.data))
-            self.have.add("tp2")
+            self.got.tpdo2 = True
             return True
         return False
 

@@ -3,6 +3,7 @@ and the shipped scenarios, builds without warnings, and the installed `rig` runs
 benchmark from a directory that is not the repository."""
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -20,7 +21,10 @@ def installed(tmp_path_factory):
     """The project's wheel installed into a fresh venv; its dependencies come from this interpreter's
     site-packages through a .pth file (not the editable install, whose finder lives in a .pth of its own)."""
     tmp = tmp_path_factory.mktemp("install")
-    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-w", str(tmp / "wheel"), str(ROOT)],
+    src = tmp / "src"   # pip builds in the source tree: build it from a copy, leaving the checkout as it is
+    shutil.copytree(ROOT, src, symlinks=True, ignore=shutil.ignore_patterns(
+        ".venv", ".git", "logs", "figures", "build", "*.egg-info", "__pycache__", ".pytest_cache"))
+    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-w", str(tmp / "wheel"), str(src)],
                            capture_output=True, text=True, timeout=300)
     assert build.returncode == 0, build.stderr[-2000:]
     (wheel,) = (tmp / "wheel").glob("nancy_rig-*.whl")

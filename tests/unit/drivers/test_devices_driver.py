@@ -126,6 +126,7 @@ def test_bad_commands_are_counted_and_reported_never_crash():
     keys = (topics.EVENTS,)
 
     def hook(ex, comps):
+        drv = comps["driver"]
         k = topics.key("wrist", topics.COMMAND, joint="wrist")
 
         def inject():

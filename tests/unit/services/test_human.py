@@ -1,0 +1,72 @@
+"""The human-operator emulator: the intention profiles against the minimum-jerk closed form, their validation,
+and the component's timing in the deterministic executor."""
+from __future__ import annotations
+
+import pytest
+
+from core import msgs, topics
+from core.component import Component
+from executors.deterministic import DeterministicExecutor
+from services.human import HumanOperator, Intention
+
+
+def test_point_to_point_is_a_minimum_jerk_move():
+    """q_h(t) = q_s + (q_t - q_s)(10 s^3 - 15 s^4 + 6 s^5), s = (t - t_start)/T: at the middle half way with the
+    peak rate 1.875 (q_t - q_s) / T; at rest before and after."""
+    it = Intention(start=0.1, targets=[0.5], t_start=1.0, move_time=2.0)
+    assert it.at(0.5) == (0.1, 0.0)
+    q, v = it.at(2.0)
+    assert q == pytest.approx(0.3, abs=1e-12) and v == pytest.approx(1.875 * 0.4 / 2.0, abs=1e-12)
+    q, v = it.at(1.5)   # s = 0.25: 10/64 - 15/256 + 6/1024
+    assert q == pytest.approx(0.1 + 0.4 * (10 / 64 - 15 / 256 + 6 / 1024), abs=1e-12)
+    assert it.at(3.0) == (pytest.approx(0.5), pytest.approx(0.0))
+    assert it.at(10.0) == (0.5, 0.0) and it.final_target == 0.5
+
+
+def test_forward_back_holds_between_the_moves():
+    it = Intention(profile="forward_back", start=0.0, targets=[0.6, -0.2], t_start=0.0, move_time=1.0, hold_time=2.0)
+    assert it.at(1.5) == (0.6, 0.0)          # holding at target 1
+    q, v = it.at(3.5)                         # half way back
+    assert q == pytest.approx(0.2) and v == pytest.approx(1.875 * -0.8)
+    assert it.at(5.0) == (-0.2, 0.0) and it.final_target == -0.2
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(profile="wave"), "unknown intention profile 'wave'"),
+    (dict(targets=[0.1, 0.2]), "point_to_point takes one target angle"),
+    (dict(profile="forward_back", targets=[0.1]), "forward_back takes two target angles"),
+    (dict(move_time=0.0), "move_time must be positive"),
+])
+def test_bad_intentions_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        Intention(**kwargs)
+
+
+class _Driver(Component):
+    """Publishes the wrist's joint state from t = 0.3 s on, as a driver that became ready then."""
+    name = "driver"
+
+    def setup(self, ctx):
+        self.ctx = ctx
+        ctx.call_at(300_000_000, lambda: ctx.call_every(1_000_000, self.tick))
+
+    def tick(self):
+        self.ctx.publish(self.ctx.key(topics.JOINT_STATE, joint="wrist"), msgs.JointState(name="wrist"))
+
+
+def test_the_script_clock_starts_when_the_hand_feels_the_robot():
+    ex = DeterministicExecutor("wrist", seed=0)
+    got = []
+    ex.subscribe(ex.key(topics.HUMAN_INTENT), lambda k, m: got.append((ex.now_ns(), m)))
+    human = HumanOperator(Intention(start=0.0, targets=[0.5], t_start=1.0, move_time=2.0))
+    ex.add(human, _Driver())
+    ex.run(3_400_000_000)
+    stamps = [t for t, _ in got]
+    assert all(b - a == 5_000_000 for a, b in zip(stamps, stamps[1:]))    # 200 Hz
+    assert human.t_ready == pytest.approx(300_000_000 + ex.msg_latency_ns, abs=1)
+    by_t = {t: m for t, m in got}
+    t_mid = human.t_ready + 2_000_000_000            # script time 2.0 s: the middle of the move
+    mid = min(by_t, key=lambda t: abs(t - t_mid - ex.msg_latency_ns))
+    assert by_t[mid].intention == pytest.approx(0.25, abs=0.01)
+    assert all(m.intention == 0.0 for t, m in got if t < human.t_ready + 1_000_000_000)
+    assert all(m.active and m.stiffness == 5.0 and m.damping == 0.1 for _, m in got)
