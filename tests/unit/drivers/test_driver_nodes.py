@@ -167,8 +167,8 @@ def test_rebooted_node_is_configured_again():
     assert _first(cmd, "node_rebooted") - t_reset < 0.3e9
     assert drv.state == "running" and drv.recoveries == 1
     d2 = bench.drives[2]
-    assert d2._value(0x1A00, 0) == 3 and d2._value(0x1800, 2) == 1  # its PDO configuration was written again
-    assert d2._value(0x60FB, 1) == axis(2).position_gains[0]
+    assert d2.od.value(0x1A00, 0) == 3 and d2.od.value(0x1800, 2) == 1  # its PDO configuration was written again
+    assert d2.od.value(0x60FB, 1) == axis(2).position_gains[0]
     assert cmd.states["j2"][-1][0] > ex.now_ns() - 5e6
 
 
@@ -244,8 +244,8 @@ def test_empty_gains_keep_the_drives_own():
 
     def spy(ex, bench, drv, cmd):
         d = bench.drives[1]
-        orig = d.local.sdo.on_request
-        d.local.sdo.on_request = lambda cob, data, ts: (seen.append(data[0] >> 5 == 1 and int.from_bytes(data[1:3], "little")), orig(cob, data, ts))
+        orig = d.sdo.on_request
+        d.sdo.on_request = lambda cob, data, ts: (seen.append(data[0] >> 5 == 1 and int.from_bytes(data[1:3], "little")), orig(cob, data, ts))
     run([axis(1, current_gains=[], velocity_gains=[], position_gains=[])], sine(), 0.5, hook=spy)
     assert seen and not {0x60F6, 0x60F9, 0x60FB} & set(seen)
     seen.clear()

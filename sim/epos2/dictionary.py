@@ -1,0 +1,97 @@
+"""The object dictionary of the emulated EPOS2 as canopen's SDO server sees it: `get_data` / `set_data` over the
+EDS's objects (devices/epos2.py), the stored values, the drive's live values, and the checks a write passes."""
+from __future__ import annotations
+
+from canopen.objectdictionary import NUMBER_TYPES, ODVariable
+from canopen.sdo.exceptions import SdoAbortedError
+
+from devices import epos2 as E
+
+PDO_COMM = frozenset(range(0x1400, 0x1404)) | frozenset(range(0x1800, 0x1804))
+PDO_MAP = frozenset(range(0x1600, 0x1604)) | frozenset(range(0x1A00, 0x1A04))
+
+
+class Dictionary:
+    """Constant model (the EDS's `object_dictionary`) apart from the node's data (`data_store`, bytes by index and
+    sub-index). `live` answers the objects whose value the drive computes; `on_write(index, sub, value)` gets every
+    accepted write after it is stored."""
+
+    def __init__(self, node_id: int, live, check_write, on_write):
+        self.object_dictionary = E.load_od(node_id)
+        self.data_store: dict[int, dict[int, bytes]] = {}
+        self._cache: dict = {}
+        self._live = live
+        self._check_write = check_write
+        self._on_write = on_write
+
+    def var(self, index: int, sub: int = 0) -> ODVariable:
+        obj = self.object_dictionary[index]
+        return obj if isinstance(obj, ODVariable) else obj[sub]
+
+    def value(self, index: int, sub: int = 0) -> int:
+        """The stored value of an object (its EDS default, or 0 for none). Cached: invalidated on writes."""
+        key = (index, sub)
+        v = self._cache.get(key)
+        if v is None:
+            obj = self.var(index, sub)
+            raw = self.data_store.get(index, {}).get(sub)
+            if raw is not None:
+                v = obj.decode_raw(raw)
+            else:
+                v = obj.default if isinstance(obj.default, int) else 0
+            self._cache[key] = v
+        return v
+
+    def store(self, index: int, sub: int, value) -> None:
+        """The drive sets an object itself (no checks, no side effects)."""
+        self.data_store.setdefault(index, {})[sub] = self.var(index, sub).encode_raw(value)
+        self._cache.pop((index, sub), None)
+
+    def clear(self, below: int | None = None) -> None:
+        """Forget the stored values: all of them (power-on), or the communication objects below `below`."""
+        for index in list(self.data_store):
+            if below is None or index < below:
+                del self.data_store[index]
+        self._cache.clear()
+
+    def _find(self, index: int, sub: int) -> ODVariable:
+        if index not in self.object_dictionary:
+            raise SdoAbortedError(0x06020000)
+        obj = self.object_dictionary[index]
+        if not isinstance(obj, ODVariable):
+            if sub not in obj:
+                raise SdoAbortedError(0x06090011)
+            obj = obj[sub]
+        return obj
+
+    def get_data(self, index: int, subindex: int, check_readable: bool = False) -> bytes:
+        obj = self._find(index, subindex)
+        if check_readable and not obj.readable:
+            raise SdoAbortedError(0x06010001)
+        value = self._live(index, subindex)
+        if value is not None:
+            return obj.encode_raw(value)
+        stored = self.data_store.get(index, {}).get(subindex)
+        if stored is not None:
+            return stored
+        for v in (obj.value, obj.default):
+            if v is not None:
+                return obj.encode_raw(v)
+        return obj.encode_raw("" if obj.data_type == E.VSTRING else 0)  # no EDS default: the power-on value is 0
+
+    def set_data(self, index: int, subindex: int, data: bytes, check_writable: bool = False) -> None:
+        obj = self._find(index, subindex)
+        if check_writable and not obj.writable:
+            raise SdoAbortedError(0x06010002)
+        if obj.data_type in NUMBER_TYPES and 8 * len(data) != len(obj):
+            raise SdoAbortedError(0x06070010)
+        value = obj.decode_raw(data)
+        if isinstance(value, int):
+            if obj.max is not None and value > obj.max:
+                raise SdoAbortedError(0x06090031)
+            if obj.min is not None and value < obj.min:
+                raise SdoAbortedError(0x06090032)
+        self._check_write(index, subindex, value)
+        self._cache.pop((index, subindex), None)
+        self.data_store.setdefault(index, {})[subindex] = bytes(data)
+        self._on_write(index, subindex, value)

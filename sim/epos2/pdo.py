@@ -1,0 +1,114 @@
+"""PDOs of the emulated EPOS2 (CiA 301): four RxPDOs and four TxPDOs as their communication and mapping records
+say: the COB-ID's valid bit, the transmission type (synchronous every n-th SYNC, acyclic synchronous 0, RTR-only
+252/253, event driven 254/255 with the inhibit time), the RTR-allowed bit; synchronous RxPDOs are applied at the
+next SYNC; a short RxPDO is a PDO length error (EMCY 0x8210)."""
+from __future__ import annotations
+
+from canopen.sdo.exceptions import SdoAbortedError
+
+
+class Pdo:
+    def __init__(self, dev):
+        self.dev = dev
+        self.reset()
+
+    def reset(self) -> None:
+        self.sync_count = 0
+        self._pending_rpdo: dict[int, bytes] = {}
+        self._tpdo_last: dict[int, bytes] = {}
+        self._tpdo_sent_ns: dict[int, int] = {}
+        self._tpdo_sampled: dict[int, bytes] = {}
+
+    def clear_pending(self) -> None:
+        self._pending_rpdo.clear()
+
+    def entering_operational(self) -> None:
+        self._tpdo_last.clear()  # event-driven TxPDOs are sent once on entering operational
+
+    def mapping(self, map_index: int) -> list[tuple[int, int, int]]:
+        v = self.dev.od.value
+        out = []
+        for i in range(1, v(map_index, 0) + 1):
+            entry = v(map_index, i)
+            out.append((entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF))
+        return out
+
+    def rpdo_number(self, cob: int) -> int | None:
+        """Which valid RxPDO listens on this COB-ID."""
+        for n in range(4):
+            cob_id = self.dev.od.value(0x1400 + n, 1)
+            if cob == cob_id & 0x7FF and not cob_id & 0x80000000:
+                return n
+        return None
+
+    def on_rpdo(self, n: int, data: bytes) -> None:
+        need = sum(bits for _, _, bits in self.mapping(0x1600 + n)) // 8
+        if len(data) < need:
+            self.dev.emcy.emergency(0x8210)  # PDO length error: the frame is not applied
+            return
+        if self.dev.od.value(0x1400 + n, 2) <= 240:
+            self._pending_rpdo[n] = data  # synchronous: applied at the next SYNC
+        else:
+            self._apply_rpdo(n, data)
+
+    def _apply_rpdo(self, n: int, data: bytes) -> None:
+        off = 0
+        for index, sub, bits in self.mapping(0x1600 + n):
+            size = bits // 8
+            try:
+                self.dev.od.set_data(index, sub, data[off:off + size])
+            except SdoAbortedError:
+                pass  # an out-of-range value by PDO is ignored, as it would be refused by SDO
+            off += size
+
+    def _tpdo_data(self, n: int) -> bytes:
+        return b"".join(self.dev.od.get_data(i, s) for i, s, _ in self.mapping(0x1A00 + n))
+
+    def on_sync(self) -> None:
+        v, send = self.dev.od.value, self.dev.send
+        self.sync_count += 1
+        for n, data in sorted(self._pending_rpdo.items()):
+            self._apply_rpdo(n, data)
+        self._pending_rpdo.clear()
+        for n in range(4):
+            cob = v(0x1800 + n, 1)
+            if cob & 0x80000000:
+                continue
+            trans = v(0x1800 + n, 2)
+            if 1 <= trans <= 240 and self.sync_count % trans == 0:
+                send(cob & 0x7FF, self._tpdo_data(n))
+            elif trans == 0:
+                data = self._tpdo_data(n)
+                if data != self._tpdo_last.get(n):
+                    self._tpdo_last[n] = data
+                    send(cob & 0x7FF, data)
+            elif trans == 252:
+                self._tpdo_sampled[n] = self._tpdo_data(n)
+
+    def on_remote(self, cob: int) -> None:
+        """A remote frame for a TxPDO whose RTR-allowed bit is clear: the sampled (252) or the present data."""
+        v = self.dev.od.value
+        for n in range(4):
+            cob_id = v(0x1800 + n, 1)
+            if cob == cob_id & 0x7FF and not cob_id & 0xC0000000:
+                trans = v(0x1800 + n, 2)
+                data = self._tpdo_sampled.get(n) if trans == 252 else None
+                self.dev.send(cob, data if data is not None else self._tpdo_data(n))
+
+    def event_tpdos(self) -> None:
+        """Event-driven TxPDOs (254/255): sent on a change of their data, not sooner than the inhibit time."""
+        v = self.dev.od.value
+        now = self.dev.ctx.now_ns()
+        for n in range(4):
+            cob = v(0x1800 + n, 1)
+            if cob & 0x80000000 or v(0x1800 + n, 2) < 254:
+                continue
+            data = self._tpdo_data(n)
+            if data == self._tpdo_last.get(n):
+                continue
+            inhibit_ns = v(0x1800 + n, 3) * 100_000
+            if now - self._tpdo_sent_ns.get(n, -inhibit_ns) < inhibit_ns:
+                continue
+            self._tpdo_last[n] = data
+            self._tpdo_sent_ns[n] = now
+            self.dev.send(cob & 0x7FF, data)
