@@ -142,7 +142,7 @@ class _IterativeImpedanceLaw:
 
     @property
     def velocity_gain(self) -> float:
-        """d tau / d q' of the feedback -K z_bar: a simulator may integrate it implicitly (sim.fast.ArmSim)."""
+        """d tau / d q' of the feedback -K z_bar: a simulator may integrate it implicitly (sim.arm_plant.ArmSim)."""
         return self.k_fb
 
     def learn_next(self, z_bar: np.ndarray, update) -> None:

@@ -213,7 +213,7 @@ Truth = MsgType("Truth", [
 TrialSample = MsgType("TrialSample", [
     ("trial", "uint32"), ("t", "float64"), ("q", "float64[]"), ("v", "float64[]"), ("x", "float64[]"),
     ("tau", "float64[]"), ("f", "float64[]"), ("f_meas", "float64[]"), ("law", "string"),
-], "One control sample of a fast-path trial (rig/studies.py): iteration k, s into the trial, joint angles [rad] and rates, task position [m], torque [N m], interaction force true and measured; stamp = (k - 1) T + t")
+], "One control sample of a fast-path trial (experiments/studies.py): iteration k, s into the trial, joint angles [rad] and rates, task position [m], torque [N m], interaction force true and measured; stamp = (k - 1) T + t")
 
 ArmTruth = MsgType("ArmTruth", [
     ("t_env", "float64"), ("q", "float64[]"), ("v", "float64[]"), ("x", "float64[]"), ("tau_motor", "float64[]"), ("f", "float64[]"),

@@ -1,5 +1,5 @@
 """The arm experiments of the thesis as named cases, one definition for both places they run: the fast path's
-simulation studies (rig/studies.py) and the rig (sim/arm_world.py + services/arm_controller.py through
+simulation studies (experiments/studies.py) and the rig (sim/arm_world.py + services/arm_controller.py through
 CAN, the emulated EPOS2 drives and the handle's F/T sensor).
 
 A case names the plant, the environment, the laws that may run on it (the chapter's law first, then its
@@ -29,7 +29,7 @@ from control import trajectory
 from sim.environments import ConstantForce, FreeMotion, HumanLimb, MassDamperSpring, circle_intention
 from core.conventions import CONTROL_PERIOD_S
 
-# Ch. 2 (rig/studies.py explains the measured alternatives). (2.64) starts at x = 1 m, outside a 0.4 m arm; we
+# Ch. 2 (experiments/studies.py explains the measured alternatives). (2.64) starts at x = 1 m, outside a 0.4 m arm; we
 # keep its profile and t_f = 1 s and move 0.1 m from the arm's start (0.273, 0.273) along -X.
 CH2_DX = -0.1
 CH2_LEARNING = dict(k_fb=5.0, s_inv=200.0, mu=0.5)
@@ -97,7 +97,7 @@ class ArmCase:
     chapter: str
     plant: str
     laws: tuple[str, ...]
-    environment: Callable[[], object]    # a sim.fast Environment
+    environment: Callable[[], object]    # a sim.environments Environment
     trial_s: float                       # T, s
     trials: int
     noise: float = 0.0                   # fast path: uniform measurement noise (Assumption 1); the rig's sensor has its own
@@ -165,7 +165,7 @@ CASES = {c.name: c for c in (
     ArmCase("ch6-nn", "6", "planar2_ch6", ("zero_force_nn", "zero_force_p2p"), _limb_ch6(_periodic_x_h), 4.0, 1,
             description="§6.4: one period of x_h as the non-periodic case, NN (6.24)"),
 )}
-# law 5's control: the same inner loop with the impedance fixed at C_x^0, G_x^0 (rig/studies.py ch. 4 says why)
+# law 5's control: the same inner loop with the impedance fixed at C_x^0, G_x^0 (experiments/studies.py ch. 4 says why)
 CASES["ch4-planar-fixed-rig"] = dataclasses.replace(
     CASES["ch4-planar-rig"], name="ch4-planar-fixed-rig", tuning=dict(RIG_IMPEDANCE_LEARNING, ab_c=0.0, ab_g=0.0),
     description="law 5's inner loop on the rig with the impedance fixed (alpha beta_C = alpha beta_G = 0)")

@@ -1,4 +1,4 @@
-"""The thesis's simulation studies, chapter by chapter, on the fast path (sim.fast): each returns the claims
+"""The thesis's simulation studies, chapter by chapter, on the fast path (experiments/fastpath.py): each returns the claims
 it checks (the thesis's claim, the measured value, whether it holds) and, given a directory, writes a figure
 set laid out like the chapter's figures. `rig studies` runs them and prints the table.
 """
@@ -85,7 +85,7 @@ def _plot_learning(trials, ref, md, cd, gd, ks, title, out, name):
 
 
 # Ch. 2 ------------------------------------------------------------------------------------------------------
-# The cases, their laws and parameters are defined once in rig/arm_cases.py (the rig runs the same ones).
+# The cases, their laws and parameters are defined once in experiments/cases.py (the rig runs the same ones).
 # Law 1's S (none in the thesis): S^-1 = 200, capped sample by sample at half the sampled-data bound
 # (control/learning.py rate_scale), so the rate is high where ||Y|| is small (the start of the move) and
 # bounded where it is large. K = 5: with (2.67)'s K = 50 the first trial's |w| is already near the floor of the
@@ -155,7 +155,7 @@ def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
 # Ch. 3 ------------------------------------------------------------------------------------------------------
 # The thesis's rates of §3.3, capped sample by sample at half the sampled-data bound (with the rates as printed
 # both laws diverge at 1 kHz: w 0.09 -> 1.7e3 N m by k = 30), and the same fixed smooth threshold for both laws'
-# sgn (Remark 16). rig/arm_cases.py gives the boundary layer and what other widths measured.
+# sgn (Remark 16). experiments/cases.py gives the boundary layer and what other widths measured.
 
 
 def _chatter_onset(tv: list[float]) -> int | None:

@@ -108,7 +108,7 @@ class _ZeroTorque:
 
 
 def fast_path_speed(seconds: float) -> list[tuple[str, float, float]]:
-    """Fast path at 1 kHz (sim.fast): simulated seconds per wall second for the 2-DOF arm with zero-force
+    """Fast path at 1 kHz (experiments/fastpath.py): simulated seconds per wall second for the 2-DOF arm with zero-force
     regulation (ch. 6) and the PUMA560 with impedance learning (ch. 4), and the plant alone in the same loop."""
     from control import model as cm
     from control.arm import PositionBasedArm

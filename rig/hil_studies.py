@@ -1,4 +1,4 @@
-"""The thesis's arm studies on the rig (`rig studies --rig`): each arm case of rig/arm_cases.py run through the
+"""The thesis's arm studies on the rig (`rig studies --rig`): each arm case of experiments/cases.py run through the
 whole rig in the deterministic executor (the MuJoCo arm with one emulated EPOS2 per joint and the ATI sensor on
 CAN, the driver, the arm controller service, the recorder), scored from its MCAP log against ground truth, with
 the fast path's value for the same case as the reference. Claims are the chapter's, stated for what the rig

@@ -59,7 +59,7 @@ ARM_FT_BASE_ID = 0x02
 
 @dataclass
 class ArmConfig:
-    """The [arm] table: one of the thesis's arm cases (rig/arm_cases.py) on the rig, one EPOS2 per joint in
+    """The [arm] table: one of the thesis's arm cases (experiments/cases.py) on the rig, one EPOS2 per joint in
     current mode and the ATI sensor at the handle (sim/arm_world.py, services/arm_controller.py)."""
     case: str                            # an arm case of experiments/cases.py, e.g. ch3-free-rig
     trials: int | None = None            # None: the case's
@@ -152,24 +152,21 @@ def axis_from_plant(p: WristParams, overrides: dict) -> AxisConfig:
     return AxisConfig(**base)
 
 
+TOP_LEVEL = frozenset({"name", "description", "duration", "seed", "rig_id", "control", "plant", "human", "controller",
+                       "driver", "bus", "recorder", "zenoh", "arm"})
+
+
 def load(path: Path | str) -> Scenario:
+    """Read and check a scenario file (or a shipped scenario by name); every error is one ScenarioError line."""
     path = resolve(path)
     try:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
-    top_known = {"name", "description", "duration", "seed", "rig_id", "control", "plant", "human", "controller",
-                 "driver", "bus", "recorder", "zenoh", "arm"}
-    bad = set(raw) - top_known
+    bad = set(raw) - TOP_LEVEL
     if bad:
         raise ScenarioError(f"{path}: unknown top-level key(s) {', '.join(sorted(bad))}")
-    arm = _take(raw["arm"], ArmConfig, "arm", path) if "arm" in raw else None
-    arm_drive = None
-    if arm is not None:
-        try:
-            arm_drive = with_overrides(ARM_DRIVE, arm.drive)
-        except (KeyError, TypeError) as exc:
-            raise ScenarioError(f"{path}: [arm.drive] {exc.args[0] if exc.args else exc}") from None
+    arm, arm_drive = _arm(raw, path)
     try:
         duration = float(raw.get("duration", 10.0))
         seed = int(raw.get("seed", 0))
@@ -177,10 +174,7 @@ def load(path: Path | str) -> Scenario:
         raise ScenarioError(f"{path}: duration/seed must be numbers ({exc})") from None
     if duration <= 0:
         raise ScenarioError(f"{path}: duration must be positive, got {duration}")
-    try:
-        plant = with_overrides(WristParams(), raw.get("plant", {}))
-    except (KeyError, TypeError) as exc:
-        raise ScenarioError(f"{path}: [plant] {exc.args[0] if exc.args else exc}") from None
+    plant = _overrides(WristParams(), raw.get("plant", {}), "plant", path)
     period = float(raw.get("control", {}).get("period", CONTROL_PERIOD_S if arm is None else ARM_CONTROL_PERIOD_S))
     if not 0.0001 <= period <= 0.1:
         raise ScenarioError(f"{path}: [control] period {period} s is outside 0.1 ms .. 100 ms")
@@ -188,23 +182,62 @@ def load(path: Path | str) -> Scenario:
     human_tab.setdefault("stiffness", plant.limb.stiffness)
     human_tab.setdefault("damping", plant.limb.damping)
     human = _take(human_tab, Intention, "human", path)
-    ctl = raw.get("controller", {})
+    laws, law_params = _controller(raw.get("controller", {}), arm, path)
+    bus = _take(raw.get("bus", {}), BusConfig, "bus", path)
+    drv_cfg = _driver(dict(raw.get("driver", {})), plant if arm is None else arm_drive, arm, period, bus, path)
+    if arm is not None and "duration" not in raw:
+        # every trial, after the F/T bias the driver takes before it is ready (counted from the first joint state)
+        ft = drv_cfg.ft
+        duration = arm.arm_case.trials * arm.arm_case.trial_s + (ft.bias_samples * period if ft.bias_at_start else 0) + 0.1
+    rec = raw.get("recorder", {})
+    return Scenario(name=str(raw.get("name", path.stem)), path=path, duration=duration, seed=seed,
+                    rig_id=str(raw.get("rig_id", "wrist")), laws=laws, law_params=law_params, plant=plant,
+                    human=human, driver=drv_cfg, bus=bus, period=period,
+                    flush_interval=float(rec.get("flush_interval", 0.25)),
+                    zenoh_endpoint=str(raw.get("zenoh", {}).get("endpoint", "tcp/127.0.0.1:7447")),
+                    description=str(raw.get("description", "")), raw=raw, arm=arm, arm_drive=arm_drive)
+
+
+def _overrides(base: WristParams, table: dict, where: str, path: Path) -> WristParams:
+    try:
+        return with_overrides(base, table)
+    except (KeyError, TypeError) as exc:
+        raise ScenarioError(f"{path}: [{where}] {exc.args[0] if exc.args else exc}") from None
+
+
+def _arm(raw: dict, path: Path) -> tuple[ArmConfig | None, WristParams | None]:
+    """The [arm] table and its drives (plants.params.ARM_DRIVE with [arm.drive]'s overrides)."""
+    if "arm" not in raw:
+        return None, None
+    arm = _take(raw["arm"], ArmConfig, "arm", path)
+    return arm, _overrides(ARM_DRIVE, arm.drive, "arm.drive", path)
+
+
+def _controller(ctl: dict, arm: ArmConfig | None, path: Path) -> tuple[list[str], dict]:
+    """[controller] laws (known to the wrist or to the arm case) and [controller.params.<law>] (checked by making
+    the law)."""
     known_laws = _known_laws(arm)
     laws = list(ctl.get("laws", ["impedance", "zero_force"] if arm is None else arm.arm_case.laws[:1]))
     for law in laws:
         if law not in known_laws:
             where = "" if arm is None else f" for arm case {arm.case}"
             raise ScenarioError(f"{path}: [controller] unknown law {law!r}{where} (known: {', '.join(known_laws)})")
-    law_params = {k: v for k, v in ctl.get("params", {}).items()}
+    law_params = dict(ctl.get("params", {}))
     if arm is not None and law_params:
         raise ScenarioError(f"{path}: [controller.params] do not apply to an arm case: its laws take the chapter's "
-                            f"parameters (rig/arm_cases.py)")
+                            f"parameters (experiments/cases.py)")
     for law, params in law_params.items():
         try:
             make_law(law, **params)
         except (ValueError, TypeError) as exc:
             raise ScenarioError(f"{path}: [controller.params.{law}] {exc}") from None
-    drv = dict(raw.get("driver", {}))
+    return laws, law_params
+
+
+def _driver(drv: dict, drive: WristParams, arm: ArmConfig | None, period: float, bus: BusConfig,
+            path: Path) -> DriverConfig:
+    """[driver], its axes ([driver.axis], [[driver.axes]], or one per arm joint) and [driver.ft]; refused when the
+    cycle does not fit the bus."""
     if "axis" in drv and "axes" in drv:
         raise ScenarioError(f"{path}: give either [driver.axis] (one node) or [[driver.axes]] (several), not both")
     if arm is not None:
@@ -222,7 +255,7 @@ def load(path: Path | str) -> Scenario:
     for i, tab in enumerate(axis_tabs):
         where = "[driver.axis]" if len(axis_tabs) == 1 else f"[[driver.axes]] #{i + 1}"
         try:
-            axes.append(axis_from_plant(plant if arm is None else arm_drive, tab))
+            axes.append(axis_from_plant(drive, tab))
         except (TypeError, ValueError) as exc:
             raise ScenarioError(f"{path}: {where} {exc}") from None
     ft_tab = dict(drv.pop("ft", {}))
@@ -232,21 +265,11 @@ def load(path: Path | str) -> Scenario:
         # it queues behind them and a cycle with one extra RxPDO per axis (the first command) lost its reading
         ft_tab.setdefault("base_id", ARM_FT_BASE_ID)
     ft = _take(ft_tab, FtConfig, "driver.ft", path)
-    drv_cfg = _take({**drv, "period_s": period, "axes": axes, "ft": ft}, DriverConfig, "driver", path)
-    drv_cfg.sensor = drv_cfg.sensor or None  # sensor = "": no F/T board on the bus
-    bus = _take(raw.get("bus", {}), BusConfig, "bus", path)
-    drv_cfg.bitrate = bus.bitrate
+    cfg = _take({**drv, "period_s": period, "axes": axes, "ft": ft}, DriverConfig, "driver", path)
+    cfg.sensor = cfg.sensor or None  # sensor = "": no F/T board on the bus
+    cfg.bitrate = bus.bitrate
     try:
-        check_bus_load(drv_cfg)
+        check_bus_load(cfg)
     except ValueError as exc:
         raise ScenarioError(f"{path}: {exc}") from None
-    if arm is not None and "duration" not in raw:
-        # every trial, after the F/T bias the driver takes before it is ready (counted from the first joint state)
-        duration = arm.arm_case.trials * arm.arm_case.trial_s + (ft.bias_samples * period if ft.bias_at_start else 0) + 0.1
-    rec = raw.get("recorder", {})
-    return Scenario(name=str(raw.get("name", path.stem)), path=path, duration=duration, seed=seed,
-                    rig_id=str(raw.get("rig_id", "wrist")), laws=laws, law_params=law_params, plant=plant,
-                    human=human, driver=drv_cfg, bus=bus, period=period,
-                    flush_interval=float(rec.get("flush_interval", 0.25)),
-                    zenoh_endpoint=str(raw.get("zenoh", {}).get("endpoint", "tcp/127.0.0.1:7447")),
-                    description=str(raw.get("description", "")), raw=raw, arm=arm, arm_drive=arm_drive)
+    return cfg

@@ -284,6 +284,7 @@ class AtiNetCanOem(_Board):
         self.reset_time_ns = int(reset_time_s * 1e9)
         self.pending_base_id = base_id
         self.pending_bitrate = bitrate
+        self._handlers = self._request_table()
 
     @property
     def cal(self) -> Calibration | None:
@@ -320,45 +321,73 @@ class AtiNetCanOem(_Board):
             return  # not for this board, or one of its own reply ids seen on the bus
         self.requests += 1
         self._cut_reply()
-        cid = lambda o: A.can_id(self.base_id, o)  # noqa: E731
-        cal = self.cal
-        if op == A.READ_SG and not data:
-            sg, status = self.gauges()
-            self._reply([(cid(A.READ_SG), A.SG_A.pack(status, sg[0], sg[2], sg[4])),
-                         (cid(A.READ_SG_B), A.SG_B.pack(sg[1], sg[3], sg[5]))])
-        elif op == A.READ_MATRIX and len(data) == 1 and data[0] < 6:
-            row = self.M[data[0]] if cal is not None else np.zeros(6)
-            self._reply([(cid(A.READ_MATRIX + k), A.MATRIX_FRAME.pack(row[2 * k], row[2 * k + 1])) for k in range(3)])
-        elif op == A.READ_SERIALNR and not data:
-            self._reply([(cid(A.READ_SERIALNR), self.serial.encode("ascii"))])
-        elif op == A.SET_CALIB and len(data) == 1 and data[0] < A.MAX_CALIBRATIONS:
-            self.active = data[0]
-            if cal := self.cal:
-                self.status &= ~A.ST_BAD_ACTIVE_CALIBRATION
-                self.transducer.select(cal)
-            else:
-                self.status |= A.ST_BAD_ACTIVE_CALIBRATION
-            self._reply([(cid(A.SET_CALIB), bytes([self.active]))])
-        elif op == A.READ_COUNTSPERU and not data:
-            counts = (cal.counts_per_force, cal.counts_per_torque) if cal else (0, 0)
-            self._reply([(cid(A.READ_COUNTSPERU), A.COUNTS.pack(*counts))])
-        elif op == A.READ_UNITCODE and not data:
-            units = (cal.force_unit, cal.torque_unit) if cal else (0, 0)
-            self._reply([(cid(A.READ_UNITCODE), bytes(units))])
-        elif op == A.READ_DIAGNOV and len(data) == 1 and data[0] < 6:
-            self._reply([(cid(A.READ_DIAGNOV), A.DIAG.pack(self.diag_counts(data[0])))])
-        elif op == A.RESET and not data:
-            self.status = 0
-            self.silent_until_ns = self.ctx.now_ns() + self.reset_time_ns
-        elif op == A.SET_BASEID and len(data) == 1 and data[0] <= 0x7F:
-            self.pending_base_id = data[0]
-            self._reply([(cid(A.SET_BASEID), bytes([data[0]]))])
-        elif op == A.SET_BAUD and len(data) == 1 and data[0] in A.BAUD_DIVISORS.values():
-            self.pending_bitrate = A.bitrate_of_divisor(data[0])
-            self._reply([(cid(A.SET_BAUD), bytes([data[0]]))])
-        elif op == A.READ_FIRMWARE and not data:
-            self._reply([(cid(A.READ_FIRMWARE), A.FIRMWARE.pack(*self.firmware))])
+        accepts, handler = self._handlers[op]
+        if accepts(data):
+            handler(data)
         # a request with the wrong length or an out-of-range argument is not answered (as the drivers expect)
+
+    def _request_table(self) -> dict:
+        """opcode -> (the request data it accepts, its handler), the message table of docs/reference/ati.md §1A."""
+        empty = lambda d: not d  # noqa: E731
+        def one_byte(ok):
+            return lambda d: len(d) == 1 and ok(d[0])
+        return {
+            A.READ_SG: (empty, self._read_sg),
+            A.READ_MATRIX: (one_byte(lambda b: b < 6), self._read_matrix),
+            A.READ_SERIALNR: (empty, lambda d: self._reply([(self._id(A.READ_SERIALNR), self.serial.encode("ascii"))])),
+            A.SET_CALIB: (one_byte(lambda b: b < A.MAX_CALIBRATIONS), self._set_calib),
+            A.READ_COUNTSPERU: (empty, self._read_counts),
+            A.READ_UNITCODE: (empty, self._read_units),
+            A.READ_DIAGNOV: (one_byte(lambda b: b < 6),
+                             lambda d: self._reply([(self._id(A.READ_DIAGNOV), A.DIAG.pack(self.diag_counts(d[0])))])),
+            A.RESET: (empty, self._reset),
+            A.SET_BASEID: (one_byte(lambda b: b <= 0x7F), self._set_base_id),
+            A.SET_BAUD: (one_byte(lambda b: b in A.BAUD_DIVISORS.values()), self._set_baud),
+            A.READ_FIRMWARE: (empty, lambda d: self._reply([(self._id(A.READ_FIRMWARE), A.FIRMWARE.pack(*self.firmware))])),
+        }
+
+    def _id(self, opcode: int) -> int:
+        return A.can_id(self.base_id, opcode)
+
+    def _read_sg(self, data: bytes) -> None:
+        sg, status = self.gauges()
+        self._reply([(self._id(A.READ_SG), A.SG_A.pack(status, sg[0], sg[2], sg[4])),
+                     (self._id(A.READ_SG_B), A.SG_B.pack(sg[1], sg[3], sg[5]))])
+
+    def _read_matrix(self, data: bytes) -> None:
+        row = self.M[data[0]] if self.cal is not None else np.zeros(6)
+        self._reply([(self._id(A.READ_MATRIX + k), A.MATRIX_FRAME.pack(row[2 * k], row[2 * k + 1])) for k in range(3)])
+
+    def _set_calib(self, data: bytes) -> None:
+        self.active = data[0]
+        if cal := self.cal:
+            self.status &= ~A.ST_BAD_ACTIVE_CALIBRATION
+            self.transducer.select(cal)
+        else:
+            self.status |= A.ST_BAD_ACTIVE_CALIBRATION
+        self._reply([(self._id(A.SET_CALIB), bytes([self.active]))])
+
+    def _read_counts(self, data: bytes) -> None:
+        cal = self.cal
+        counts = (cal.counts_per_force, cal.counts_per_torque) if cal else (0, 0)
+        self._reply([(self._id(A.READ_COUNTSPERU), A.COUNTS.pack(*counts))])
+
+    def _read_units(self, data: bytes) -> None:
+        cal = self.cal
+        units = (cal.force_unit, cal.torque_unit) if cal else (0, 0)
+        self._reply([(self._id(A.READ_UNITCODE), bytes(units))])
+
+    def _reset(self, data: bytes) -> None:
+        self.status = 0
+        self.silent_until_ns = self.ctx.now_ns() + self.reset_time_ns
+
+    def _set_base_id(self, data: bytes) -> None:
+        self.pending_base_id = data[0]
+        self._reply([(self._id(A.SET_BASEID), bytes([data[0]]))])
+
+    def _set_baud(self, data: bytes) -> None:
+        self.pending_bitrate = A.bitrate_of_divisor(data[0])
+        self._reply([(self._id(A.SET_BAUD), bytes([data[0]]))])
 
 
 class NetFtCan(_Board):

@@ -1,4 +1,4 @@
-"""Reproduction of the thesis's simulation studies (rig/studies.py) on the fast path: every claim the
+"""Reproduction of the thesis's simulation studies (experiments/studies.py) on the fast path: every claim the
 study checks, with the thesis's numbers and the measured ones."""
 import pytest
 

@@ -1,6 +1,6 @@
 """The thesis's arm laws on the rig (deterministic executor): the planar arm in MuJoCo, one emulated EPOS2 per
 joint in current mode and the ATI sensor at the handle on one CAN bus, the driver, the arm controller service.
-Scored from the MCAP log against ground truth (rig/arm_report.py)."""
+Scored from the MCAP log against ground truth (experiments/arm_report.py)."""
 import math
 
 import numpy as np
