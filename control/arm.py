@@ -17,7 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 from control import model as cm
-from control.laws import Observation, RBFIntention
+from control.interface import Observation
+from control.laws import RBFIntention
 from control.learning import split_impedance
 
 

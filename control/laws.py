@@ -1,5 +1,6 @@
 """Control laws of the thesis (Li, NUS 2013) as small objects: parameters (thesis values as defaults),
-learned state, and `step(obs, dt) -> Output`, independent of any transport (docs/architecture.md §7).
+learned state, and `step(obs, dt) -> Output` (control/interface.py OuterLaw), independent of any transport
+(docs/architecture.md §7).
 
 Sign convention (rig/conventions.py): x is the joint angle, f the torque the robot exerts on the human,
 f = -(sensor Tz). With the target impedance model (4.1)
@@ -9,27 +10,12 @@ a push of the human (f < 0) moves the robot forward.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
+from control.interface import Observation, Output
 from control.signals import low_pass, smooth_sign
-
-
-@dataclass
-class Observation:
-    t: float       # s
-    x: float       # rad
-    x_dot: float   # rad/s
-    f: float       # N m, robot on human (thesis sign)
-
-
-@dataclass
-class Output:
-    x_d: float                  # position demand for the inner loop, rad
-    x_0: float                  # rest position of the impedance model, rad
-    impedance_error: float      # x_d - x: inner-loop tracking error e_1 of (6.30)
-    params: dict = field(default_factory=dict)
 
 
 def _expm(a: np.ndarray) -> np.ndarray:

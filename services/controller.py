@@ -5,7 +5,7 @@ the law and publishes the position command (answering that stamp) and the contro
 """
 from __future__ import annotations
 
-from control.laws import Observation
+from control.interface import Observation
 from core import conventions, msgs, topics
 from core.msgs import CommandMode
 from core.component import Component

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from control.laws import ImpedanceFilter, ImpedanceZeroStiffness, IntentionImpedance, Observation, ZeroForceAdaptive, make_law
+from control.interface import Observation
+from control.laws import ImpedanceFilter, ImpedanceZeroStiffness, IntentionImpedance, ZeroForceAdaptive, make_law
 from control.signals import low_pass, smooth_sign
 
 
