@@ -8,11 +8,14 @@ import numpy as np
 
 def smooth_sign(v, eps):
     """The smooth threshold function in place of sgn(v) (Remarks 16, 29): tanh(v / eps); eps <= 0 gives sgn(v).
-    Scalars or arrays; eps may be an array of positive layer widths."""
-    if np.ndim(eps) == 0 and eps <= 0:
-        return np.sign(v) if np.ndim(v) else float(np.sign(v))
-    if np.ndim(v) == 0 and np.ndim(eps) == 0:
-        return math.tanh(v / eps)
+    Scalars or arrays; eps may be an array of positive layer widths. (Called every sample: type tests, not
+    np.ndim, keep the scalar case cheap.)"""
+    if isinstance(v, float) and isinstance(eps, float):
+        if eps > 0:
+            return math.tanh(v / eps)
+        return 1.0 if v > 0 else (-1.0 if v < 0 else 0.0)
+    if not isinstance(eps, np.ndarray) and eps <= 0:
+        return np.sign(v)
     return np.tanh(np.asarray(v) / eps)
 
 
