@@ -2,6 +2,8 @@
 study checks, with the thesis's numbers and the measured ones."""
 import pytest
 
+pytestmark = pytest.mark.slow   # every chapter's study, about 60 s
+
 from experiments import studies
 
 

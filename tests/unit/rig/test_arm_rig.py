@@ -6,6 +6,8 @@ import math
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow   # every arm law through the deterministic rig, about 90 s
+
 from control import model as cm
 from core import topics
 from experiments import arm_report
