@@ -12,23 +12,26 @@ The cycle's worst-case bus time is computed at construction and a cycle that doe
 every axis in the safe state (quick stop, then disable); with `recover`, the driver then fault-resets,
 re-boots the node when its boot-up frame comes, re-enables and waits for the controller to re-arm.
 
+The driver is the lifecycle (DriverState) and the wiring of its parts: the axes (drivers/epos2.py), the cycle's
+bookkeeping (drivers/cycle.py), the safety supervisor (drivers/supervisor.py: which commands pass, when to take the
+safe state, the safe state itself) and the F/T pipeline (drivers/ft_pipeline.py).
+
 The same code runs against a real bus: the CAN channel is configuration (rigcan, socketcan, pcan, ...).
 """
 from __future__ import annotations
 
 import enum
-import math
 from dataclasses import dataclass, field
 
-import numpy as np
 
-from drivers.ati import AtiBoard, NetFtBox
-from drivers.ft import FtChain, FtConfig
-from drivers.epos2 import Axis, AxisConfig, CycleInputs, cycle_bus_time
-from drivers.sequence import Sequence, Wait
-from devices import ati as A
-from devices import epos2 as E
 from core import msgs, topics
+from devices import epos2 as E
+from drivers.cycle import CycleClock
+from drivers.epos2 import Axis, AxisConfig, CycleInputs, cycle_bus_time
+from drivers.ft import FtConfig
+from drivers.ft_pipeline import FtPipeline
+from drivers.sequence import Sequence, Wait
+from drivers.supervisor import SafetySupervisor
 
 __all__ = ["AxisConfig", "BusLoadError", "Driver", "DriverConfig", "check_bus_load"]
 from core.component import Component
@@ -112,11 +115,6 @@ def check_bus_load(cfg: DriverConfig) -> float:
     return load
 
 
-FT_EVENTS = ((msgs.FLAG_FT_SATURATED, "ft_saturated", "a gauge is at the end of its ADC range: the wrench is not the load"),
-             (msgs.FLAG_FT_OVERLOAD, "ft_overload", "load beyond the calibration's rated range"),
-             (msgs.FLAG_FT_STATUS_ERROR, "ft_status", "the F/T board reports an error"))
-
-
 class Driver(Component):
     name = "driver"
 
@@ -132,31 +130,25 @@ class Driver(Component):
         self.bus_load = check_bus_load(config)
         self.state = DriverState.BOOTING
         self.axes: list[Axis] = []
-        self.cycle = 0
-        self.missed_cycles = 0
-        self.rejected = 0
-        self.limited = 0
-        self.stale = 0
+        self.clock = CycleClock()
+        self.ft: FtPipeline | None = None
+        self.supervisor: SafetySupervisor | None = None
         self.armed = False
         self.last_command_ns = None
         self.safe_reason = ""
         self.recoveries = 0
-        self._sg = False
-        self._gauges = None
-        self._bias_acc = []
-        self._bias_want = 0           # readings still wanted for a bias in progress
-        self._ft_flags = 0
-        self.ft_replies_lost = 0
-        self._sync_ns = 0
-        self._published = {}  # stamp -> time published
-        self._latencies: list[float] = []
-        self._periods: list[float] = []
-        self._last_sync_send = None
         self._seq = None
         self._cycling = False
-        self._published_this_cycle = False
         self._recovery_pending = False
         self.error: Exception | None = None
+
+    # what the rest of the rig reads
+    cycle = property(lambda self: self.clock.cycle)
+    missed_cycles = property(lambda self: self.clock.missed)
+    rejected = property(lambda self: self.supervisor.rejected)
+    limited = property(lambda self: self.supervisor.limited)
+    stale = property(lambda self: self.supervisor.stale)
+    ft_replies_lost = property(lambda self: self.ft.replies_lost if self.ft is not None else 0)
 
     # single-axis conveniences (the wrist rig)
     @property
@@ -181,8 +173,9 @@ class Driver(Component):
         for ax in self.axes:
             self._by_cob[ax.cob_tp1] = self._by_cob[ax.cob_tp2] = ax
         self.master = self.axes[0].master
-        self.ati = self._ft_host(ctx) if self.cfg.sensor else None
-        self.ft_chain = FtChain(self.cfg.ft, 1.0 / self.cfg.period_s) if self.cfg.sensor else None
+        self.supervisor = SafetySupervisor(self.cfg, ctx)
+        if self.cfg.sensor:
+            self.ft = FtPipeline(self.cfg.ft, self.cfg.sensor, self.port, ctx, 1.0 / self.cfg.period_s)
         self.port.on_frame(self.on_frame)
         self.k_state = {ax.cfg.joint: ctx.key(topics.JOINT_STATE, joint=ax.cfg.joint) for ax in self.axes}
         self.k_wrench = ctx.key(topics.WRENCH, sensor=self.cfg.sensor) if self.cfg.sensor else None
@@ -191,13 +184,6 @@ class Driver(Component):
             ctx.subscribe(ctx.key(topics.FT_BIAS, sensor=self.cfg.sensor), self.on_bias_request)
         self._run(self._boot())
         ctx.call_every(int(self.cfg.status_period_s * 1e9), self._publish_status)
-
-    def _ft_host(self, ctx):
-        ft = self.cfg.ft
-        if ft.protocol == "netft":
-            return NetFtBox(self.port, ft.base_id, ft.counts_per_force, ft.counts_per_torque, short=ft.netft_short,
-                            rated=tuple(ft.rated), timeout_s=ft.reply_timeout_s, now_ns=ctx.now_ns)
-        return AtiBoard(self.port, ft.base_id, ft.calibration_index, timeout_s=ft.reply_timeout_s, now_ns=ctx.now_ns)
 
     def _run(self, gen):
         if self._seq is not None:
@@ -218,43 +204,30 @@ class Driver(Component):
         self.state = DriverState.CONFIGURING
         for ax in self.axes:
             yield from self._configure(ax)
-        if self.ati is not None:
-            yield from self.ati.start()
-            self.ctx.event(0, "identified", self.ati.describe())
+        if self.ft is not None:
+            yield from self.ft.start()
         for ax in self.axes:
             ax.master.nmt(E.NMT_START)
         self.state = DriverState.ENABLING
         self.ctx.call_every(int(self.cfg.period_s * 1e9), self._cycle_start)
         self._cycling = True
         yield from self._enable_all()
-        biased = self.ati is not None and self.cfg.ft.bias_at_start and self.ft_chain.bias_angle is None
+        biased = self.ft is not None and self.cfg.ft.bias_at_start and not self.ft.biased
         if biased:
             self.state = DriverState.BIASING
-            self._start_bias(self.cfg.ft.bias_samples)
-            yield Wait(lambda msg: self._bias_want == 0, 5.0, "ATI: no gauge data for the bias")
+            self.ft.start_bias(self.cfg.ft.bias_samples)
+            yield Wait(lambda msg: self.ft.bias_wanted == 0, 5.0, "ATI: no gauge data for the bias")
         self._ready("drive" + "s" * (len(self.axes) > 1) + " enabled in " + ", ".join(f"{a.joint}: {a.mode}" for a in self.cfg.axes)
                     + (f"; F/T bias taken from {self.cfg.ft.bias_samples} readings" if biased else ""))
 
     # -- F/T bias ----------------------------------------------------------------------------------
     def on_bias_request(self, key, req):
-        if self.ati is None or self._bias_want:
+        if self.ft is None or self.ft.bias_wanted:
             return
         if self.state not in PUBLISHING:
             self.ctx.event(1, "ft_bias_refused", f"F/T bias requested in driver state {self.state}: not taken")
             return
-        self._start_bias(req.samples or self.cfg.ft.bias_samples)
-
-    def _start_bias(self, n: int):
-        self._bias_acc = []
-        self._bias_want = n
-
-    def _bias_reading(self, raw):
-        self._bias_acc.append(raw)
-        if len(self._bias_acc) >= self._bias_want:
-            self.ati.set_bias(np.mean(self._bias_acc, axis=0))
-            self.ft_chain.bias_angle = self.axes[0].angle
-            n, self._bias_acc, self._bias_want = len(self._bias_acc), [], 0
-            self.ctx.event(0, "ft_biased", f"F/T bias taken from {n} readings at joint angle {self.ft_chain.bias_angle:+.4f} rad")
+        self.ft.start_bias(req.samples or self.cfg.ft.bias_samples)
 
     def _configure(self, ax: Axis):
         device_type, product, revision = yield from ax.boot(self.cfg.heartbeat_ms, self.cfg.boot_timeout_s)
@@ -282,11 +255,10 @@ class Driver(Component):
     # -- cyclic ---------------------------------------------------------------------------------
     def _cycle_start(self):
         now = self.ctx.now_ns()
-        if self._last_sync_send is not None:
-            self._periods.append((now - self._last_sync_send) / 1e3)
+        if self.clock.begin(now):
             if not self._complete() and self.state in COMMANDABLE:
-                self.missed_cycles += 1
-                if self.ati is not None and not self._sg:
+                self.clock.missed += 1
+                if self.ft is not None and not self.ft.fresh:
                     self._ft_reply_lost()
         for ax in self.axes:
             if ax.got.tpdo1:
@@ -294,32 +266,28 @@ class Driver(Component):
                 ax.last_tpdo_ns = now
             else:
                 ax.silent_cycles += 1
-        self._last_sync_send = now
         self._watchdogs(now)
         for ax in self.axes:
             if not ax.got.rpdo_sent:   # no command answered the last cycle: the axis holds its set-point
                 self._send_rpdo(ax)
             ax.got = CycleInputs()
-        self._published_this_cycle = False
-        self._sg = False
-        self.cycle += 1
-        self._sync_ns = now
+        self.clock.started(now)
         # the F/T request first: its turnaround then overlaps the SYNC and the TxPDOs (it would otherwise wait
         # behind them by arbitration and end the cycle late)
-        if self.ati is not None:
-            self.ati.poll()
+        if self.ft is not None:
+            self.ft.new_cycle()
         self.master.send(E.COB_SYNC)
 
     def _drives_complete(self) -> bool:
         return all(ax.got.complete for ax in self.axes)
 
     def _complete(self) -> bool:
-        return self._drives_complete() and (self._sg or self.ati is None)
+        return self._drives_complete() and (self.ft is None or self.ft.fresh)
 
     def _publish_once(self, stale_wrench: bool = False):
         """Publish this cycle's sensor set, at most once per cycle."""
-        if not self._published_this_cycle:
-            self._published_this_cycle = True
+        if not self.clock.published_this_cycle:
+            self.clock.published_this_cycle = True
             self._publish_sensors(stale_wrench)
 
     def _send_rpdo(self, ax: Axis):
@@ -338,13 +306,8 @@ class Driver(Component):
             self._on_heartbeat(cob - E.COB_HEARTBEAT, msg.data[0])
         elif E.COB_EMCY < cob <= E.COB_EMCY + 127 and len(msg.data) == 8:
             self._on_emcy(cob - E.COB_EMCY, msg)
-        elif self.ati is not None:
-            raw = self.ati.on_frame(msg)
-            if raw is not None:
-                self._gauges = raw
-                self._sg = True
-                if self._bias_want:
-                    self._bias_reading(raw)
+        elif self.ft is not None:
+            self.ft.on_frame(msg, lambda: self.axes[0].angle)
         if self._cycling and self._complete():
             self._publish_once()
         if not self._seq.done:
@@ -381,94 +344,50 @@ class Driver(Component):
         for ax in self.axes:
             a = ax.cfg
             self.ctx.publish(self.k_state[a.joint], msgs.JointState(
-                stamp_ns=self._sync_ns, name=a.joint, position=ax.angle,
+                stamp_ns=self.clock.sync_ns, name=a.joint, position=ax.angle,
                 velocity=ax.velocity_rpm / a.rpm_per_rad_s, effort=ax.current_ma / 1000.0 * a.torque_per_amp,
                 current=ax.current_ma / 1000.0, statusword=ax.statusword, mode=ax.mode_display, flags=flags))
-        if self.ati is not None:
-            self._publish_wrench(flags, stale_wrench)
-        self._published[self._sync_ns] = self.ctx.now_ns()
-        if len(self._published) > 64:  # stamps arrive in order: drop the oldest (dicts keep insertion order)
-            del self._published[next(iter(self._published))]
-
-    def _publish_wrench(self, flags: int, stale: bool = False):
-        raw = self._gauges
-        w_sensor = self.ati.wrench(raw)
-        ft_flags = self.ft_chain.flags(w_sensor, self.ati.saturated(raw), self.ati.last_status)
-        w = self.ft_chain(w_sensor, self.axes[0].angle)
-        for bit, code, text in FT_EVENTS:
-            if ft_flags & bit and not self._ft_flags & bit:
-                status = ", ".join(A.status_names(self.ati.last_status)) or "none"
-                self.ctx.event(2, code, f"{text}: wrench {np.array2string(w_sensor, precision=3)}, status 0x{self.ati.last_status:04X} ({status})")
-        self._ft_flags = ft_flags
-        self.ctx.publish(self.k_wrench, msgs.Wrench(
-            stamp_ns=self._sync_ns, frame_id=self.cfg.ft.control_frame or self.cfg.sensor,
-            force_x=w[0], force_y=w[1], force_z=w[2], torque_x=w[3], torque_y=w[4], torque_z=w[5],
-            status=self.ati.last_status, flags=flags | ft_flags | (msgs.FLAG_STALE_SENSOR if stale else 0)))
+        if self.ft is not None:
+            self.ctx.publish(self.k_wrench, self.ft.wrench(self.clock.sync_ns, flags, self.axes[0].angle, stale_wrench))
+        self.clock.published(self.ctx.now_ns())
 
     def _ft_reply_lost(self):
         """The F/T reply of the cycle that just ended did not come: count, tell, publish the last reading flagged."""
-        self.ft_replies_lost += 1
-        n = self.ft_replies_lost
-        if n <= 5 or n % 100 == 0:
-            self.ctx.event(1, "ft_reply_lost", f"no F/T reading in cycle {self.cycle} (total {n})")
-        if self._gauges is not None and self._drives_complete():
+        self.ft.reply_lost(self.clock.cycle)
+        if self.ft.gauges is not None and self._drives_complete():
             self._publish_once(stale_wrench=True)
 
-    # -- commands and limits -----------------------------------------------------------------------
-    def _reject(self, counter: str, text: str):
-        setattr(self, counter, getattr(self, counter) + 1)
-        n = getattr(self, counter)
-        if n <= 5 or n % 100 == 0:
-            self.ctx.event(1, f"command_{counter}", f"{text} (total {n})")
-
+    # -- commands and supervision ------------------------------------------------------------------
     def on_command(self, ax: Axis, cmd):
         now = self.ctx.now_ns()
-        if self.state not in COMMANDABLE:
-            self._reject("rejected", f"command ignored in driver state {self.state}")
+        value = self.supervisor.admit(ax, cmd, now, self.state in COMMANDABLE, self.state)
+        if value is None:
             return
-        if cmd.mode != ax.command_mode:
-            self._reject("rejected", f"{ax.cfg.joint}: command mode {cmd.mode} but the axis runs {ax.cfg.mode} "
-                                     f"(command mode {ax.command_mode})")
-            return
-        value = getattr(cmd, ax.command_mode.field)
-        if not math.isfinite(value):
-            self._reject("rejected", f"non-finite command value {value!r}")
-            return
-        if now - cmd.source_stamp_ns > self.cfg.max_command_age_s * 1e9 or cmd.source_stamp_ns > now:
-            self._reject("stale", f"stale command: answers state of {(now - cmd.source_stamp_ns) / 1e6:.1f} ms ago")
-            return
-        published = self._published.get(cmd.source_stamp_ns)
-        if published is not None and ax is self.axes[0]:
-            self._latencies.append((now - published) / 1e3)
+        if ax is self.axes[0]:
+            self.clock.command_answers(cmd.source_stamp_ns, now)
         note = ax.apply_command(value, self.cfg.period_s)
         if note:
-            self._reject("limited", note)
+            self.supervisor.reject("limited", note)
         self.armed = True
         self.state = DriverState.RUNNING
         self.last_command_ns = now
         self._send_rpdo(ax)
 
-    # -- watchdogs and safe state ------------------------------------------------------------------
     def _watchdogs(self, now):
-        c = self.cfg
+        sup, c = self.supervisor, self.cfg
         if self.state in WATCHED:
-            for ax in self.axes:
-                silent_hb = ax.last_heartbeat_ns is not None and \
-                    now - ax.last_heartbeat_ns > c.heartbeat_ms * c.heartbeat_timeout_factor * 1e6
-                silent_pdo = ax.silent_cycles >= 3 and ax.last_tpdo_ns is not None and \
-                    now - ax.last_tpdo_ns > c.pdo_timeout_s * 1e9
-                if silent_hb or silent_pdo:
-                    why = (f"no heartbeat for {(now - ax.last_heartbeat_ns) / 1e6:.0f} ms" if silent_hb
-                           else f"no TxPDO for {ax.silent_cycles} cycles")
-                    self.ctx.event(2, "node_lost", f"EPOS2 node {ax.cfg.node_id} ({ax.cfg.joint}): {why}")
-                    ax.lost = True
-                    self._safe_state(f"node {ax.cfg.node_id} lost")
-                    self._schedule_recovery()
-                    return
-        if self.state is DriverState.RUNNING and now - self.last_command_ns > c.command_timeout_s * 1e9:
+            lost = sup.lost_node(self.axes, now)
+            if lost is not None:
+                ax, why = lost
+                self.ctx.event(2, "node_lost", f"EPOS2 node {ax.cfg.node_id} ({ax.cfg.joint}): {why}")
+                ax.lost = True
+                self._safe_state(f"node {ax.cfg.node_id} lost")
+                self._schedule_recovery()
+                return
+        if self.state is DriverState.RUNNING and sup.command_timeout(now, self.last_command_ns):
             self.ctx.event(2, "command_timeout", f"no valid command for {(now - self.last_command_ns) / 1e6:.0f} ms")
             self._safe_state("command timeout")
-        elif self.state is DriverState.READY and now - self.ready_ns > c.arming_timeout_s * 1e9:
+        elif self.state is DriverState.READY and sup.arming_timeout(now, self.ready_ns):
             self.ctx.event(1, "arming_timeout", f"no command within {c.arming_timeout_s:.1f} s of enabling")
             self._safe_state("never armed")
 
@@ -487,20 +406,7 @@ class Driver(Component):
         self.safe_reason = reason
         self.safe_ns = self.ctx.now_ns()
         self._seq.cancel()  # a boot or enabling in progress must not go on commanding the drives
-        for ax in self.axes:
-            ax.cw = E.CW_QUICK_STOP
-            ax.hold()
-            if not ax.lost:
-                self._send_rpdo(ax)
-
-        def disable():
-            if self.state is not DriverState.SAFE:
-                return
-            for ax in self.axes:
-                ax.cw = E.CW_DISABLE_VOLTAGE
-                if not ax.lost:
-                    self._send_rpdo(ax)
-        self.ctx.call_at(self.ctx.now_ns() + 200_000_000, disable)
+        self.supervisor.stop(self.axes, self._send_rpdo, lambda: self.state is DriverState.SAFE)
 
     def _schedule_recovery(self):
         if self.cfg.recover and self.state is DriverState.SAFE and not self._recovery_pending:
@@ -529,15 +435,5 @@ class Driver(Component):
         self._ready(f"recovered from: {self.safe_reason}")
 
     def _publish_status(self):
-        lat = np.array(self._latencies) if self._latencies else np.zeros(1)
-        per = np.array(self._periods) if self._periods else np.zeros(1)
-        self.ctx.publish(self.k_status, msgs.DriverStatus(
-            cycles=self.cycle, missed_cycles=self.missed_cycles, rejected_commands=self.rejected,
-            limited_commands=self.limited, stale_commands=self.stale,
-            latency_p50_us=float(np.percentile(lat, 50)), latency_p99_us=float(np.percentile(lat, 99)),
-            period_p50_us=float(np.percentile(per, 50)), period_p99_us=float(np.percentile(per, 99)),
-            latency_samples=len(self._latencies), state=self.state))
-        if len(self._latencies) > 200_000:
-            self._latencies = self._latencies[-100_000:]
-        if len(self._periods) > 200_000:
-            self._periods = self._periods[-100_000:]
+        sup = self.supervisor
+        self.ctx.publish(self.k_status, self.clock.status(self.state, sup.rejected, sup.limited, sup.stale))

@@ -1,0 +1,61 @@
+"""The driver's cycle scheduler's bookkeeping: the SYNC's cadence and count, which cycles missed their sensor set,
+the SYNC periods and the sensor-to-command latencies (for DriverStatus), and which sensor sets were published when
+(so a command's age and latency are known by the stamp it answers)."""
+from __future__ import annotations
+
+import numpy as np
+
+from core import msgs
+
+PUBLISHED_KEPT = 64   # stamps remembered for latency: commands answer one of the last few cycles
+
+
+class CycleClock:
+    def __init__(self):
+        self.cycle = 0
+        self.missed = 0
+        self.sync_ns = 0              # the stamp of this cycle's sensor set
+        self.published_this_cycle = False
+        self._last_sync = None
+        self._published: dict[int, int] = {}   # stamp -> time published
+        self._latencies: list[float] = []
+        self._periods: list[float] = []
+
+    def begin(self, now: int) -> bool:
+        """A SYNC is due at `now`; True when a cycle came before it (whose completeness can be judged)."""
+        had = self._last_sync is not None
+        if had:
+            self._periods.append((now - self._last_sync) / 1e3)
+        self._last_sync = now
+        return had
+
+    def started(self, now: int) -> None:
+        self.published_this_cycle = False
+        self.cycle += 1
+        self.sync_ns = now
+
+    def published(self, now: int) -> None:
+        self._published[self.sync_ns] = now
+        if len(self._published) > PUBLISHED_KEPT:  # stamps arrive in order: drop the oldest (dicts keep insertion order)
+            del self._published[next(iter(self._published))]
+
+    def command_answers(self, stamp_ns: int, now: int) -> None:
+        """A command answering the sensor set of `stamp_ns` arrived at `now`: its latency, if that set is known."""
+        published = self._published.get(stamp_ns)
+        if published is not None:
+            self._latencies.append((now - published) / 1e3)
+
+    def status(self, state, rejected: int, limited: int, stale: int) -> msgs.DriverStatus:
+        lat = np.array(self._latencies) if self._latencies else np.zeros(1)
+        per = np.array(self._periods) if self._periods else np.zeros(1)
+        out = msgs.DriverStatus(
+            cycles=self.cycle, missed_cycles=self.missed, rejected_commands=rejected,
+            limited_commands=limited, stale_commands=stale,
+            latency_p50_us=float(np.percentile(lat, 50)), latency_p99_us=float(np.percentile(lat, 99)),
+            period_p50_us=float(np.percentile(per, 50)), period_p99_us=float(np.percentile(per, 99)),
+            latency_samples=len(self._latencies), state=state)
+        if len(self._latencies) > 200_000:
+            self._latencies = self._latencies[-100_000:]
+        if len(self._periods) > 200_000:
+            self._periods = self._periods[-100_000:]
+        return out
