@@ -20,10 +20,13 @@ def _sections(doc: Path) -> set[str]:
     return out
 
 
+# the workspace's folder beside the repository and its design brief (spelled so that this file does not match)
+OUTSIDE = re.compile("shared" + "/" + "|" + "DESIGN" + r"\.md")
+
+
 def test_no_code_cites_a_path_outside_the_repository():
-    here = Path(__file__).resolve()
-    bad = [f"{p.relative_to(ROOT)}:{i}" for p in SOURCES if p.resolve() != here
-           for i, line in enumerate(p.read_text().splitlines(), 1) if "shared/" in line or "DESIGN.md" in line]
+    bad = [f"{p.relative_to(ROOT)}:{i}" for p in SOURCES
+           for i, line in enumerate(p.read_text().splitlines(), 1) if OUTSIDE.search(line)]
     assert not bad, f"citations of files outside the repository: {bad}"
 
 
