@@ -14,6 +14,8 @@ of e and f, which we convert here.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from control import model as cm
@@ -40,6 +42,16 @@ class DerivativeFilter:
         return self.x.copy(), self.v.copy(), a
 
 
+@dataclass
+class PositionBasedData:
+    """What the position-based arm changes while it runs: the inner loop's estimates theta_hat, q_d and its
+    derivative filter, the held coordinates of the axes without an outer law (the outer laws keep their own data)."""
+    theta: np.ndarray
+    q_d: np.ndarray | None = None
+    x_hold: np.ndarray | None = None
+    qf: DerivativeFilter = field(default_factory=DerivativeFilter)
+
+
 class PositionBasedArm:
     """Fig. 6.1 on an arm: outer 1-D laws per task axis -> x_d -> q_d -> adaptive inner loop (6.28)-(6.30).
 
@@ -52,7 +64,7 @@ class PositionBasedArm:
         self.outer = outer
         self.lam, self.k_d, self.gamma = lam, k_d, gamma
         self.name = name or "position_based_" + "_".join(getattr(law, "name", "law") for law in outer.values())
-        self.theta = np.zeros(rm.n_params)
+        self.data = PositionBasedData(np.zeros(rm.n_params))
         self.desired_regressor = False  # Y on q_d, q_d', q_d'' (Sadegh and Horowitz's desired compensation)
         self.leakage = 0.0     # 1/s: sigma-modification theta' = -Gamma Y^T s - leakage theta (0: none)
         self.log = {}
@@ -63,22 +75,20 @@ class PositionBasedArm:
 
     def start_trial(self, k, n_steps, dt):
         self.dt = dt
-        self.q_d = None
-        self.x_hold = None
-        self.qf = DerivativeFilter()
+        self.data = PositionBasedData(np.zeros(self.rm.n_params))
         for law in self.outer.values():
             law.reset()
-        self.theta[:] = 0.0
 
     def end_trial(self):
         pass
 
     def step(self, obs):
+        st = self.data
         x_d = np.array(obs.x, float)
-        if self.x_hold is None:
-            self.x_hold = x_d.copy()
-            self.q_d = obs.q.copy()
-        x_d[:] = self.x_hold
+        if st.x_hold is None:
+            st.x_hold = x_d.copy()
+            st.q_d = obs.q.copy()
+        x_d[:] = st.x_hold
         outs = {}
         for axis, law in self.outer.items():
             out = law.step(Observation(t=obs.t, x=float(obs.x[axis]), x_dot=float(obs.x_dot[axis]),
@@ -86,9 +96,9 @@ class PositionBasedArm:
             x_d[axis] = out.x_d
             outs[axis] = out
         # q_d: one Gauss-Newton step of the inverse kinematics per sample (the integral of J^-1 x_d' of §6.3)
-        J = cm.jacobian(self.rm, self.d, self.q_d)
-        self.q_d = self.q_d + np.linalg.solve(J, x_d - cm.ee_position(self.rm, self.d, self.q_d))
-        q_d, dq_d, ddq_d = self.qf.step(self.q_d, self.dt)
+        J = cm.jacobian(self.rm, self.d, st.q_d)
+        st.q_d = st.q_d + np.linalg.solve(J, x_d - cm.ee_position(self.rm, self.d, st.q_d))
+        q_d, dq_d, ddq_d = st.qf.step(st.q_d, self.dt)
         e = obs.q - q_d
         v_r = dq_d - self.lam * e
         a_r = ddq_d - self.lam * (obs.v - dq_d)
@@ -99,13 +109,25 @@ class PositionBasedArm:
             Y = cm.slotine_li_regressor(self.rm, self.d, q_d, dq_d, dq_d, ddq_d)
         else:
             Y = cm.slotine_li_regressor(self.rm, self.d, obs.q, obs.v, v_r, a_r)
-        tau = Y @ self.theta - self.k_d * s
-        self.theta -= (self.gamma * (Y.T @ s) + self.leakage * self.theta) * self.dt
+        tau = Y @ st.theta - self.k_d * s
+        st.theta -= (self.gamma * (Y.T @ s) + self.leakage * st.theta) * self.dt
         first = next(iter(outs.values()), None)
         self.log = {"x_d": x_d.copy(), "e_1": (x_d - obs.x).copy(), "q_err": e,
-                    "theta_norm": float(np.linalg.norm(self.theta)),
+                    "theta_norm": float(np.linalg.norm(st.theta)),
                     **({k: v for k, v in first.params.items()} if first is not None else {})}
         return tau
+
+
+@dataclass
+class AdaptiveImpedanceData:
+    """What the adaptive impedance law changes while it runs: k_hat of (5.14), f_l of (5.12), the start pose, the
+    intention estimators, the rest position's derivative filter and the last Jacobian."""
+    k_hat: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    f_l: np.ndarray | None = None
+    x_start: np.ndarray | None = None
+    est: list | None = None
+    x0f: DerivativeFilter = field(default_factory=DerivativeFilter)
+    J_prev: np.ndarray | None = None
 
 
 class AdaptiveImpedanceArm:
@@ -133,39 +155,35 @@ class AdaptiveImpedanceArm:
 
     def start_trial(self, k, n_steps, dt):
         self.dt = dt
-        self.k_hat = np.zeros(3)
-        self.f_l = None
-        self.x_start = None
-        self.est = None
-        self.x0f = DerivativeFilter()
-        self.J_prev = None
+        self.data = AdaptiveImpedanceData()
 
     def end_trial(self):
         pass
 
     def step(self, obs):
+        st = self.data
         x, xd, f = np.asarray(obs.x, float), np.asarray(obs.x_dot, float), np.asarray(obs.f, float)
         n = len(x)
-        if self.x_start is None:
-            self.x_start = x.copy()
-            self.f_l = np.zeros(n)
-            self.est = [RBFIntention(self.alpha, x[a], self.nodes, self.rbf_center, self.rbf_width) for a in range(n)]
+        if st.x_start is None:
+            st.x_start = x.copy()
+            st.f_l = np.zeros(n)
+            st.est = [RBFIntention(self.alpha, x[a], self.nodes, self.rbf_center, self.rbf_width) for a in range(n)]
         if self.intention:
             r = [np.array([f[a], x[a], xd[a]]) for a in range(n)]
-            x_h = np.array([self.est[a].value(obs.t, r[a]) for a in range(n)])
+            x_h = np.array([st.est[a].value(obs.t, r[a]) for a in range(n)])
             for a in range(n):
-                self.est[a].update(obs.t, r[a], f[a], self.alpha, self.dt)
+                st.est[a].update(obs.t, r[a], f[a], self.alpha, self.dt)
         else:
-            x_h = self.x_start
-        x0, dx0, ddx0 = self.x0f.step(x_h, self.dt)
+            x_h = st.x_start
+        x0, dx0, ddx0 = st.x0f.step(x_h, self.dt)
         e, de = x - x0, xd - dx0
-        dfl = self.k_f * f - self.gam * self.f_l
-        v_r = dx0 - self.lam * e - self.f_l
+        dfl = self.k_f * f - self.gam * st.f_l
+        v_r = dx0 - self.lam * e - st.f_l
         a_r = ddx0 - self.lam * de - dfl
         z = xd - v_r
         J = cm.jacobian(self.rm, self.d, obs.q)
-        J_dot = np.zeros_like(J) if self.J_prev is None else (J - self.J_prev) / self.dt
-        self.J_prev = J
+        J_dot = np.zeros_like(J) if st.J_prev is None else (J - st.J_prev) / self.dt
+        st.J_prev = J
         Ji = np.linalg.inv(J)
         nJi, nJit = np.linalg.norm(Ji, 2), np.linalg.norm(Ji.T, 2)
         phi = np.array([nJit * nJi * (np.linalg.norm(a_r) + nJi * np.linalg.norm(J_dot, 2) * np.linalg.norm(v_r)),
@@ -173,11 +191,11 @@ class AdaptiveImpedanceArm:
         a_j = 1.0 / (obs.t + 10.0) ** 2
         sigma = max(a_j, self.sigma_min)
         nz = float(np.linalg.norm(z))
-        robust = sum(self.k_hat[j] * phi[j] ** 2 / (phi[j] * nz + sigma) for j in range(3)) * z
+        robust = sum(st.k_hat[j] * phi[j] ** 2 / (phi[j] * nz + sigma) for j in range(3)) * z
         u = -self.k_x * z - robust + f
-        self.k_hat += self.dt * (-a_j * self.k_hat + self.b * phi ** 2 * nz ** 2 / (phi * nz + sigma))
-        self.f_l = self.f_l + self.dt * dfl
-        self.log = {"x_0": x0.copy(), "z": z.copy(), "k_hat": self.k_hat.copy()}
+        st.k_hat += self.dt * (-a_j * st.k_hat + self.b * phi ** 2 * nz ** 2 / (phi * nz + sigma))
+        st.f_l = st.f_l + self.dt * dfl
+        self.log = {"x_0": x0.copy(), "z": z.copy(), "k_hat": st.k_hat.copy()}
         return J.T @ u
 
     @property

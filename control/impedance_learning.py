@@ -30,6 +30,7 @@ S_1 = diag[0.2, 0.02, 0.04, 0.2, 0.2, 0.2], C_x^0 = G_x^0 = 10, alpha beta_C = a
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,8 +53,23 @@ def puma_task_trajectory(n: int, dt: float, t_f: float = 5.0, nv: int = 6):
     return (np.repeat(q[:, None], nv, 1), np.repeat(dq[:, None], nv, 1), np.repeat(ddq[:, None], nv, 1))
 
 
+@dataclass
+class ImpedanceLearningData:
+    """What law 5 learns and integrates while it runs: the impedance tables C_x^k(t), G_x^k(t) of (4.25), the inner
+    loop's gains k_hat of (4.28) (both carried from trial to trial), and this trial's q_d, q_d', the force
+    integral and the cost."""
+    C: np.ndarray | None = None
+    G: np.ndarray | None = None
+    k_hat: np.ndarray | None = None
+    q_d: np.ndarray | None = None
+    dq_d: np.ndarray | None = None
+    f_int: np.ndarray | None = None
+    cost: np.ndarray | None = None
+
+
 class ImpedanceLearning:
-    """Law 5: impedance learning (4.25) with the adaptive PD-like inner loop (4.26)-(4.28), Fig. 4.1."""
+    """Law 5: impedance learning (4.25) with the adaptive PD-like inner loop (4.26)-(4.28), Fig. 4.1. Its attributes
+    are its parameters; what it learns is in `data` (ImpedanceLearningData)."""
     name = "impedance_learning"
 
     def __init__(self, rm: cm.RobotModel, q0, dq0, ddq0, cost=(50.0, 0.0, 1.0), f_d: float = 0.0,
@@ -76,8 +92,12 @@ class ImpedanceLearning:
         d = rm.data()
         q_start = np.zeros(rm.nv) if q_start is None else np.asarray(q_start, float)
         self.m_x = np.diag(cm.mass_matrix(rm, d, q_start)).copy()
-        self.C = self.G = None
+        self.data = ImpedanceLearningData()
         self.log = {}
+
+    def reset(self, data: ImpedanceLearningData | None = None) -> None:
+        """Forget everything learned (or start from `data`, a snapshot)."""
+        self.data = ImpedanceLearningData() if data is None else data
 
     @property
     def velocity_gain(self):
@@ -87,50 +107,52 @@ class ImpedanceLearning:
         nv = self.rm.nv
         if n_steps > len(self.q0):
             raise ValueError(f"{self.name}: {n_steps} samples but the task trajectory has {len(self.q0)}")
-        if self.C is None:
-            self.C = np.full((n_steps, nv), self.c_init)
-            self.G = np.full((n_steps, nv), self.g_init)
-            self.k_hat = np.zeros(nv)   # the inner loop's adaptive gains carry over from trial to trial
+        d = self.data
+        if d.C is None:
+            d.C = np.full((n_steps, nv), self.c_init)
+            d.G = np.full((n_steps, nv), self.g_init)
+            d.k_hat = np.zeros(nv)   # the inner loop's adaptive gains carry over from trial to trial
         self.dt = dt
-        self.q_d = self.q0[0].copy()
-        self.dq_d = self.dq0[0].copy()
-        self.f_int = np.zeros(nv)
-        self.cost = np.zeros(n_steps)
+        d.q_d = self.q0[0].copy()
+        d.dq_d = self.dq0[0].copy()
+        d.f_int = np.zeros(nv)
+        d.cost = np.zeros(n_steps)
 
     def end_trial(self):
         pass
 
     def step(self, obs):
+        d = self.data
         i, dt = obs.i, self.dt
         q0, dq0, ddq0 = self.q0[i], self.dq0[i], self.ddq0[i]
         f = obs.f
         # learning (4.25) at this sample from (4.1)'s own error (module docstring); the cost on the measured motion
-        e_x, de_x = q0 - self.q_d, dq0 - self.dq_d
+        e_x, de_x = q0 - d.q_d, dq0 - d.dq_d
         do = self.tracking_sign * self.c[0] * de_x + self.c[2] * (f - self.f_d)
-        self.f_int += (f - self.f_d) * dt
-        self.cost[i] = float(np.linalg.norm(-self.c[0] * (q0 - obs.q) - self.c[1] * (dq0 - obs.v) + self.c[2] * self.f_int))
-        C, G = self.C[i], self.G[i]
+        d.f_int += (f - self.f_d) * dt
+        d.cost[i] = float(np.linalg.norm(-self.c[0] * (q0 - obs.q) - self.c[1] * (dq0 - obs.v) + self.c[2] * d.f_int))
+        C, G = d.C[i], d.G[i]
         # outer loop: integrate the impedance model (4.1) for q_d with this trial's C_x^k(t), G_x^k(t)
-        dd_qd = ddq0 + (C * (dq0 - self.dq_d) + G * (q0 - self.q_d) - f) / self.m_x
-        self.dq_d = self.dq_d + dt * dd_qd
-        self.q_d = self.q_d + dt * self.dq_d
+        dd_qd = ddq0 + (C * (dq0 - d.dq_d) + G * (q0 - d.q_d) - f) / self.m_x
+        d.dq_d = d.dq_d + dt * dd_qd
+        d.q_d = d.q_d + dt * d.dq_d
         # inner loop (4.26)-(4.28)
-        e, de = self.q_d - obs.q, self.dq_d - obs.v
+        e, de = d.q_d - obs.q, d.dq_d - obs.v
         y = -de - self.mu * sat_sin(e)
         eps = self.sign_eps
         if self.layer_mu is not None and eps > 0:
             # the switching term's slope k_hat / eps acts as velocity feedback on the sampled loop: kept within
             # layer_mu x the bound 2 M / dt (M: the apparent inertia m_x), as control.learning's sgn does
-            eps = np.maximum(eps, self.k_hat * dt / (self.layer_mu * 2.0 * self.m_x))
+            eps = np.maximum(eps, d.k_hat * dt / (self.layer_mu * 2.0 * self.m_x))
         sg = smooth_sign(y, eps)
-        tau = self.k_p * sat_sin(e) + self.k_d * de - self.k_hat * sg + f
+        tau = self.k_p * sat_sin(e) + self.k_d * de - d.k_hat * sg + f
         # (4.28); with dead_zone > 0 the dead-zone modification: y sgn(y) >= 0 rectifies measurement noise
         y_l = np.sign(y) * np.maximum(np.abs(y) - self.dead_zone, 0.0)
-        self.k_hat += dt * self.s_inv * (y_l * sg)
+        d.k_hat += dt * self.s_inv * (y_l * sg)
         # the table update for the next iteration
         C -= self.ab_c * de_x * do
         G -= self.ab_g * e_x * do
         np.maximum(C, 0.0, out=C)
         np.maximum(G, 0.0, out=G)
-        self.log = {"C_x": C.copy(), "G_x": G.copy(), "cost": self.cost[i], "q_d": self.q_d.copy()}
+        self.log = {"C_x": C.copy(), "G_x": G.copy(), "cost": d.cost[i], "q_d": d.q_d.copy()}
         return tau

@@ -8,8 +8,11 @@
   state kept across trials (reset or aligned by the runner, Remark 11).
 
 Both are transport-free: the services (services/controller.py, services/arm_controller.py) and the fast path
-(experiments/fastpath.py) feed them. Parameters are fields with the thesis's values as defaults; what a law
-learns is state apart from them (`reset()` / `start_trial` clear it).
+(experiments/fastpath.py) feed them. As Pinocchio keeps a constant Model apart from its mutable Data, a law's
+attributes are its parameters (the thesis's values as defaults; a tuning sets them before a run, nothing changes
+them during one) and everything it learns, integrates or filters while it runs is in `law.data`, a small dataclass
+per law (`new_data()` makes a fresh one and `reset()` installs it; `copy.deepcopy(law.data)` snapshots a learned
+state and `reset(snapshot)` puts it back). The outer laws are frozen dataclasses.
 """
 from __future__ import annotations
 
@@ -40,7 +43,7 @@ class Output:
 class OuterLaw(Protocol):
     name: str
 
-    def reset(self) -> None: ...
+    def reset(self, data=None) -> None: ...
     def step(self, obs: Observation, dt: float) -> Output: ...
 
 

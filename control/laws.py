@@ -61,6 +61,12 @@ class ImpedanceFilter:
 
 
 @dataclass
+class FilterData:
+    """What an impedance-control law changes while it runs: the impedance model's state."""
+    filter: ImpedanceFilter
+
+
+@dataclass(frozen=True)
 class ImpedanceZeroStiffness:
     """Position-based impedance control with zero stiffness: the thesis's baseline (ch. 5.5, 6.5).
 
@@ -75,13 +81,18 @@ class ImpedanceZeroStiffness:
     name: str = "impedance"
 
     def __post_init__(self):
-        self.filter = ImpedanceFilter(self.M_x, self.C_x, self.G_x)
+        ImpedanceFilter(self.M_x, self.C_x, self.G_x)   # refuse a model that is not passive here, at construction
+        self.reset()
 
-    def reset(self):
-        self.filter.reset()
+    def new_data(self) -> FilterData:
+        return FilterData(ImpedanceFilter(self.M_x, self.C_x, self.G_x))
+
+    def reset(self, data=None):
+        """Start afresh (or from `data`, a snapshot of this law's data)."""
+        object.__setattr__(self, "data", self.new_data() if data is None else data)
 
     def step(self, obs: Observation, dt: float) -> Output:
-        f_prime = self.filter.step(obs.f, dt)
+        f_prime = self.data.filter.step(obs.f, dt)
         x_d = self.rest_position - f_prime
         return Output(x_d=x_d, x_0=self.rest_position, impedance_error=x_d - obs.x, params={"f_prime": f_prime})
 
@@ -160,6 +171,17 @@ INTENTIONS = ("constant", "periodic", "rbf")
 
 
 @dataclass
+class ZeroForceData:
+    """What zero-force regulation learns and filters while it runs."""
+    filter: ImpedanceFilter
+    estimator: object = None             # the intention estimate x_h_hat (made at the first sample)
+    C_h_hat: float = 0.0
+    b1_hat: float = 0.0
+    b2_hat: float = 0.0
+    x_dot_f: float = 0.0                 # the regressor's low-passed x'
+
+
+@dataclass(frozen=True)
 class ZeroForceAdaptive:
     """Zero-force regulation (ch. 6): rest position (6.4) x_0 = f' + x_h_hat - C_h_hat x' + x_delta with
     x_delta = b1 sgn(x f) x + b2 sgn(x' f) x' (6.5) and C_h_hat' = -g x' f, b1' = -g sgn(x f) x f,
@@ -200,16 +222,15 @@ class ZeroForceAdaptive:
             raise ValueError(f"gamma must be positive (6.8), got {self.gamma}")
         if self.intention not in INTENTIONS:
             raise ValueError(f"intention must be one of {', '.join(INTENTIONS)}, got {self.intention!r}")
-        self.filter = ImpedanceFilter(self.M_x, self.C_x, self.G_x)
+        ImpedanceFilter(self.M_x, self.C_x, self.G_x)
         self.reset()
 
-    def reset(self):
-        self.filter.reset()
-        self.estimator = None
-        self.C_h_hat = 0.0
-        self.b1_hat = 0.0
-        self.b2_hat = 0.0
-        self.x_dot_f = 0.0
+    def new_data(self) -> ZeroForceData:
+        return ZeroForceData(ImpedanceFilter(self.M_x, self.C_x, self.G_x))
+
+    def reset(self, data=None):
+        """Start afresh (or from `data`, a snapshot of this law's data)."""
+        object.__setattr__(self, "data", self.new_data() if data is None else data)
 
     def _make_estimator(self, x: float, dt: float):
         if self.intention == "periodic":
@@ -219,37 +240,46 @@ class ZeroForceAdaptive:
         return ConstantIntention(self.gamma, x)
 
     def step(self, obs: Observation, dt: float) -> Output:
+        d = self.data
         # x' enters x_0 directly; the drive's quadcount velocity is coarse and one cycle late, so the regressor
         # uses it low-passed (without the filter the velocity feed-through destabilises the inner loop)
-        self.x_dot_f = low_pass(self.x_dot_f, obs.x_dot, self.velocity_filter_hz, dt)
-        x, xd, f, g = obs.x, self.x_dot_f, obs.f, self.gamma
-        if self.estimator is None:
-            self.estimator = self._make_estimator(x, dt)
+        d.x_dot_f = low_pass(d.x_dot_f, obs.x_dot, self.velocity_filter_hz, dt)
+        x, xd, f, g = obs.x, d.x_dot_f, obs.f, self.gamma
+        if d.estimator is None:
+            d.estimator = self._make_estimator(x, dt)
         r = np.array([f, x, xd])
-        x_h_hat = self.estimator.value(obs.t, r)
+        x_h_hat = d.estimator.value(obs.t, r)
         s1 = smooth_sign(x * f, self.sign_eps)
         s2 = smooth_sign(xd * f, self.sign_eps)
-        f_prime = self.filter.step(f, dt)
-        x_delta = self.b1_hat * s1 * x + self.b2_hat * s2 * xd                       # (6.5)
-        x_0 = x_h_hat - self.C_h_hat * xd + x_delta + (f_prime if self.cancel_impedance else 0.0)  # (6.4)
+        f_prime = d.filter.step(f, dt)
+        x_delta = d.b1_hat * s1 * x + d.b2_hat * s2 * xd                       # (6.5)
+        x_0 = x_h_hat - d.C_h_hat * xd + x_delta + (f_prime if self.cancel_impedance else 0.0)  # (6.4)
         x_d = x_0 - f_prime                                                           # (6.29)
         if abs(f) < self.adapt_deadband:  # Remark 26: adaptation off once the force is small
             g = 0.0
         # (6.8), explicit Euler at the control period
-        self.estimator.update(obs.t, r, f, g, dt)
-        self.C_h_hat += -g * xd * f * dt
-        self.b1_hat += -g * s1 * x * f * dt
-        self.b2_hat += -g * s2 * xd * f * dt
+        d.estimator.update(obs.t, r, f, g, dt)
+        d.C_h_hat += -g * xd * f * dt
+        d.b1_hat += -g * s1 * x * f * dt
+        d.b2_hat += -g * s2 * xd * f * dt
         if self.projection:  # C_h/K_h, b1/K_h, b2/K_h are positive (Property 7): project the estimates there
-            self.C_h_hat = max(self.C_h_hat, 0.0)
-            self.b1_hat = max(self.b1_hat, 0.0)
-            self.b2_hat = max(self.b2_hat, 0.0)
+            d.C_h_hat = max(d.C_h_hat, 0.0)
+            d.b1_hat = max(d.b1_hat, 0.0)
+            d.b2_hat = max(d.b2_hat, 0.0)
         return Output(x_d=x_d, x_0=x_0, impedance_error=x_d - x,
-                      params={"x_h_hat": x_h_hat, "C_h_hat": self.C_h_hat, "b1_hat": self.b1_hat,
-                              "b2_hat": self.b2_hat, "f_prime": f_prime})
+                      params={"x_h_hat": x_h_hat, "C_h_hat": d.C_h_hat, "b1_hat": d.b1_hat,
+                              "b2_hat": d.b2_hat, "f_prime": f_prime})
 
 
 @dataclass
+class IntentionData:
+    """What the intention law learns and filters while it runs."""
+    filter: ImpedanceFilter
+    estimator: object = None             # the RBF estimate of x_h (made at the first sample)
+    x_dot_f: float = 0.0
+
+
+@dataclass(frozen=True)
 class IntentionImpedance:
     """Motion-intention estimation (ch. 5) on position-based impedance control: the RBF estimate (5.3)-(5.9)
     x_h_hat = sum w_i s_i(r), w_i' = -alpha s_i f, r = [f, x, x'], is the rest position x_0 of the target
@@ -270,23 +300,26 @@ class IntentionImpedance:
     def __post_init__(self):
         if self.alpha <= 0:
             raise ValueError(f"alpha must be positive (5.8), got {self.alpha}")
-        self.filter = ImpedanceFilter(self.M_x, self.C_x, self.G_x)
+        ImpedanceFilter(self.M_x, self.C_x, self.G_x)
         self.reset()
 
-    def reset(self):
-        self.filter.reset()
-        self.estimator = None
-        self.x_dot_f = 0.0
+    def new_data(self) -> IntentionData:
+        return IntentionData(ImpedanceFilter(self.M_x, self.C_x, self.G_x))
+
+    def reset(self, data=None):
+        """Start afresh (or from `data`, a snapshot of this law's data)."""
+        object.__setattr__(self, "data", self.new_data() if data is None else data)
 
     def step(self, obs: Observation, dt: float) -> Output:
-        self.x_dot_f = low_pass(self.x_dot_f, obs.x_dot, self.velocity_filter_hz, dt)
-        r = np.array([obs.f, obs.x, self.x_dot_f])
-        if self.estimator is None:
-            self.estimator = RBFIntention(self.alpha, obs.x, self.nodes, self.rbf_center, self.rbf_width)
-        x_0 = self.estimator.value(obs.t, r)
-        f_prime = self.filter.step(obs.f, dt)
+        d = self.data
+        d.x_dot_f = low_pass(d.x_dot_f, obs.x_dot, self.velocity_filter_hz, dt)
+        r = np.array([obs.f, obs.x, d.x_dot_f])
+        if d.estimator is None:
+            d.estimator = RBFIntention(self.alpha, obs.x, self.nodes, self.rbf_center, self.rbf_width)
+        x_0 = d.estimator.value(obs.t, r)
+        f_prime = d.filter.step(obs.f, dt)
         x_d = x_0 - f_prime
-        self.estimator.update(obs.t, r, obs.f, 0.0 if abs(obs.f) < self.adapt_deadband else self.alpha, dt)
+        d.estimator.update(obs.t, r, obs.f, 0.0 if abs(obs.f) < self.adapt_deadband else self.alpha, dt)
         return Output(x_d=x_d, x_0=x_0, impedance_error=x_d - obs.x, params={"x_h_hat": x_0, "f_prime": f_prime})
 
 

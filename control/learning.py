@@ -23,7 +23,7 @@ theta_hat^k = theta_hat^{k-1} - S^-1 Y^T z_bar.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -97,26 +97,51 @@ def impedance_error(trial, ref: Reference, m_d: float, c_d: float, g_d: float) -
     return m_d * dde + c_d * de + g_d * e + trial.f
 
 
+@dataclass
+class IterativeData:
+    """What an iterative law changes while it runs: the impedance-error filter tau_l (2.21), the learned tables
+    (one row per sample of the trial), and the table update that waits for the next sample's z_bar."""
+    err: ImpedanceErrorState
+    tables: dict = field(default_factory=dict)
+    pending: object = None
+
+
 class _IterativeImpedanceLaw:
-    """Common part: reference, impedance-error state, feedback K z_bar (2.22), and the learned table."""
+    """Common part: reference, impedance-error state, feedback K z_bar (2.22), and the learned table. The law's
+    attributes are its parameters; everything it learns or filters is in `data` (IterativeData), as Pinocchio
+    keeps a Model apart from its Data."""
     name = "learning"
 
     def __init__(self, rm: cm.RobotModel, ref: Reference, m_d: float, c_d: float, g_d: float, k_fb: float,
                  m_min: float | None = None, mu: float = 0.5):
         self.rm, self.ref = rm, ref
         self.d = rm.data()
-        self.err = ImpedanceErrorState(m_d, c_d, g_d, rm.nv)
+        self.impedance = (m_d, c_d, g_d)
+        self.data = self.new_data()
         self.k_fb = k_fb
         self.dt = CONTROL_PERIOD_S
         self.log: dict = {}
         self.k = 0
-        self._pending = None
         self.sign_eps = 0.0
         self.m_min, self.mu = m_min, mu  # the sampled-data cap of rate_scale / sgn (None: off)
         self.dead_zone = 0.0             # rad/s: see learn_next
         self.q_filter_hz = 0.0           # Hz: see end_trial
         self.alignment = False           # trials follow one another without a reset: see start_trial
         self.widen_layer = True          # see sgn
+
+    def new_data(self) -> IterativeData:
+        return IterativeData(ImpedanceErrorState(*self.impedance, self.rm.nv))
+
+    def reset(self, data: IterativeData | None = None) -> None:
+        """Forget everything learned, the tables and the filter (or start from `data`, a snapshot)."""
+        self.data = self.new_data() if data is None else data
+
+    def table(self, key: str, shape: tuple) -> np.ndarray:
+        """The learned table `key`, made (zeros) for a trial of shape[0] samples when missing or too short."""
+        tab = self.data.tables.get(key)
+        if tab is None or len(tab) < shape[0]:
+            tab = self.data.tables[key] = np.zeros(shape)
+        return tab
 
     def rate_scale(self, loop_gain: float) -> float:
         """Scale for the learning rates where the sampled loop needs it. One sample after the torque, z_bar moves
@@ -152,23 +177,24 @@ class _IterativeImpedanceLaw:
         modification of robust adaptive control (Ioannou and Sun, §8.5). The thesis's laws have none; with
         measured velocities their pointwise updates integrate the noise in z_bar over the iterations, and
         B_hat, whose update s_B L^T z_bar >= 0 only grows, then chatters the switching term."""
-        if self._pending is not None:
+        d = self.data
+        if d.pending is not None:
             if self.dead_zone > 0:
                 norm = float(np.linalg.norm(z_bar))
                 z_bar = z_bar * (max(0.0, 1.0 - self.dead_zone / norm) if norm > 0 else 0.0)
-            self._pending(z_bar)
-        self._pending = update
+            d.pending(z_bar)
+        d.pending = update
 
     def start_trial(self, k: int, n_steps: int, dt: float) -> None:
         """Under the alignment condition (`alignment`, set by the runner) the impedance-error filter tau_l carries
         over from the last trial, as z_bar^k(0) = z_bar^{k-1}(t_f) in the proof of Lemma 1 needs; a reset would
         make z_bar jump by tau_l at every trial start (on the rig in contact: peak w 0.17 -> 5 N m by trial 3)."""
-        self._pending = None
+        self.data.pending = None
         if n_steps > len(self.ref.q):
             raise ValueError(f"{self.name}: the trial has {n_steps} samples but the rest trajectory only {len(self.ref.q)}")
         self.k, self.dt = k, dt
         if not self.alignment or k == 1:
-            self.err.reset()
+            self.data.err.reset()
         self._allocate(n_steps)
 
     def _allocate(self, n_steps: int) -> None:
@@ -176,7 +202,7 @@ class _IterativeImpedanceLaw:
 
     def learned(self) -> list[np.ndarray]:
         """The tables learned along the trial (first axis: the sample index)."""
-        return []
+        return list(self.data.tables.values())
 
     def end_trial(self) -> None:
         """With q_filter_hz > 0 every learned table is low-passed along the trial, forwards and backwards (zero
@@ -207,19 +233,14 @@ class LearningImpedanceRegressor(_IterativeImpedanceLaw):
     def __init__(self, rm, ref, m_d=0.1, c_d=8.0, g_d=0.1, k_fb=50.0, s_inv=20.0, b_f=0.01, m_min=None, mu=0.5):
         super().__init__(rm, ref, m_d, c_d, g_d, k_fb, m_min, mu)
         self.s_inv, self.b_f = s_inv, b_f
-        self.theta = None
 
     def _allocate(self, n_steps):
-        if self.theta is None or len(self.theta) < n_steps:
-            self.theta = np.zeros((n_steps, self.rm.n_params))
-
-    def learned(self):
-        return [self.theta]
+        self.table("theta", (n_steps, self.rm.n_params))
 
     def step(self, obs):
-        z, v_r, a_r = self.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
+        z, v_r, a_r = self.data.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
         Y = cm.slotine_li_regressor(self.rm, self.d, obs.q, obs.v, v_r, a_r)
-        theta = self.theta[obs.i]
+        theta = self.data.tables["theta"][obs.i]
         tau = Y @ theta - self.k_fb * z - self.b_f * self.sgn(z) + obs.f
 
         gain = self.s_inv * self.rate_scale(self.s_inv * np.linalg.norm(Y, 2) ** 2)
@@ -243,18 +264,13 @@ class LearningImpedanceBound(_IterativeImpedanceLaw):
         if s0 <= 0:
             raise ValueError(f"S_0 must be positive definite, got {s0}")
         self.s_inv = 1.0 / s0
-        self.theta = None
 
     def _allocate(self, n_steps):
-        if self.theta is None or len(self.theta) < n_steps:
-            self.theta = np.zeros((n_steps, 3))
-
-    def learned(self):
-        return [self.theta]
+        self.table("theta", (n_steps, 3))
 
     def step(self, obs):
-        z, v_r, a_r = self.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
-        theta = self.theta[obs.i]
+        z, v_r, a_r = self.data.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
+        theta = self.data.tables["theta"][obs.i]
         scale = np.array([np.linalg.norm(a_r), np.linalg.norm(obs.v) * np.linalg.norm(v_r), 1.0])
         sg = self.sgn(z, float(np.abs(theta) @ scale))
         Y0 = np.column_stack([scale[0] * sg, scale[1] * sg, sg])
@@ -264,7 +280,7 @@ class LearningImpedanceBound(_IterativeImpedanceLaw):
         def update(z_next, theta=theta, Y0=Y0):
             theta += gain * (Y0.T @ z_next)
         self.learn_next(z, update)
-        self.log = {"z_bar": z, "theta_hat": self.theta[obs.i].copy()}
+        self.log = {"z_bar": z, "theta_hat": self.data.tables["theta"][obs.i].copy()}
         return tau
 
 
@@ -281,7 +297,7 @@ class HighGainImpedance(_IterativeImpedanceLaw):
         self.k_1, self.k_2, self.k_3 = k_1, k_2, k_3
 
     def step(self, obs):
-        z, v_r, a_r = self.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
+        z, v_r, a_r = self.data.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
         gain = self.k_1 * np.linalg.norm(a_r) + self.k_2 * np.linalg.norm(obs.v) * np.linalg.norm(v_r) + self.k_3
         self.log = {"z_bar": z}
         return -gain * self.sgn(z, gain) - self.k_fb * z + obs.f
@@ -374,22 +390,19 @@ class NNLearningImpedance(_IterativeImpedanceLaw):
         self.xi_g = self.xi_m
         self.s_m, self.s_c, self.s_g, self.s_b = (1.0 / s for s in (s_m, s_c, s_g, s_b))
         self.nodes = nodes
-        self.tables = None
 
     def _allocate(self, n_steps):
         n, p = self.rm.nv, self.nodes
-        if self.tables is None or len(self.tables["M"]) < n_steps:
-            self.tables = {"M": np.zeros((n_steps, n, n, p)), "C": np.zeros((n_steps, n, n, p)),
-                           "G": np.zeros((n_steps, n, p)), "B": np.zeros((n_steps, 3))}
-
-    def learned(self):
-        return list(self.tables.values())
+        tables = self.data.tables
+        if not tables or len(tables["M"]) < n_steps:
+            self.data.tables = {"M": np.zeros((n_steps, n, n, p)), "C": np.zeros((n_steps, n, n, p)),
+                                "G": np.zeros((n_steps, n, p)), "B": np.zeros((n_steps, 3))}
 
     def step(self, obs):
-        z, v_r, a_r = self.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
+        z, v_r, a_r = self.data.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
         xm = self.xi_m(obs.q)
         xc = self.xi_c(np.concatenate([obs.q, obs.v]))
-        tm, tc, tg, tb = (self.tables[key][obs.i] for key in ("M", "C", "G", "B"))
+        tm, tc, tg, tb = (self.data.tables[key][obs.i] for key in ("M", "C", "G", "B"))
         sg = self.sgn(z, float(np.abs(tb) @ [1.0, np.linalg.norm(a_r), np.linalg.norm(v_r)]))
         L = np.column_stack([sg, sg * np.linalg.norm(a_r), sg * np.linalg.norm(v_r)])
         m_hat, c_hat, g_hat = tm @ xm, tc @ xc, tg @ xm

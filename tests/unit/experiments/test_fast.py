@@ -139,7 +139,7 @@ def test_impedance_learning_learns_from_its_impedance_model_not_the_inner_loop_e
         for i in range(n):
             f = np.full(2, force * math.sin(math.pi * t[i] / t[-1]))
             law.step(Obs(i, t[i], q0[i] - lag, dq0[i], np.zeros(2), np.zeros(2), f))
-        return law.C.copy(), law.G.copy()
+        return law.data.C.copy(), law.data.G.copy()
 
     c_a, g_a = learn((50.0, 0.0, 1.0), 0.5, 0.0)
     c_b, g_b = learn((50.0, 0.0, 1.0), 0.5, 0.03)
