@@ -14,7 +14,7 @@ Rates: the control period is CONTROL_PERIOD_S unless a scenario says otherwise.
 
 # s: 1 kHz, the EPOS2's velocity and position loop rate (docs/reference/epos2.md §1.11) and the thesis's sample time
 CONTROL_PERIOD_S = 0.001
-# s: an arm on the rig (two EPOS2 nodes and the F/T board need 1033 us of a 1 Mbit/s bus, so 1 ms is refused)
+# s: an arm on the rig (two EPOS2 nodes and the F/T board need 1034 us of a 1 Mbit/s bus, so 1 ms is refused)
 ARM_CONTROL_PERIOD_S = 0.00125
 
 

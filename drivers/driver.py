@@ -72,7 +72,9 @@ class DriverConfig:
     bitrate: int = 1_000_000
     max_bus_load: float = 0.9         # refuse a cycle whose worst-case bus time exceeds this share of the period
     sensor: str | None = "wrist_ft"   # None: no ATI board on this bus
-    heartbeat_ms: int = 50               # producer heartbeat the driver sets on each node (0x1017)
+    heartbeat_ms: int = 50               # producer heartbeat the driver sets on each node (0x1017), and its own
+    master_node_id: int = 127            # the driver's heartbeat (0x700 + id) every drive watches (0x1016): a
+                                         # driver that dies, hangs or ends leaves the drives to fault and disable
     heartbeat_timeout_factor: float = 3.0  # a node silent this many heartbeat periods is lost
     pdo_timeout_s: float = 0.1        # an axis whose TxPDO1 stays away this long (over >= 3 SYNCs) is lost
     command_timeout_s: float = 0.25   # once armed: no valid command for this long -> quick stop (this VM class
@@ -127,6 +129,9 @@ class Driver(Component):
         if any(a.mode == "interpolated_position" for a in config.axes) and \
                 abs(config.period_s * 1e3 - round(config.period_s * 1e3)) > 1e-9:
             raise ValueError("driver: the interpolated position mode needs a period of whole milliseconds")
+        if not 1 <= config.master_node_id <= 127 or config.master_node_id in nodes:
+            raise ValueError(f"driver: master_node_id {config.master_node_id} must be 1..127 and not a drive's "
+                             f"node id {nodes}")
         self.bus_load = check_bus_load(config)
         self.state = DriverState.BOOTING
         self.axes: list[Axis] = []
@@ -184,6 +189,25 @@ class Driver(Component):
             ctx.subscribe(ctx.key(topics.FT_BIAS, sensor=self.cfg.sensor), self.on_bias_request)
         self._run(self._boot())
         ctx.call_every(int(self.cfg.status_period_s * 1e9), self._publish_status)
+        ctx.call_every(int(self.cfg.heartbeat_ms * 1e6), self._heartbeat)
+
+    @property
+    def master_timeout_ms(self) -> int:
+        """How long a drive waits for the driver's heartbeat before it faults (EMCY 0x8130)."""
+        return int(round(self.cfg.heartbeat_ms * self.cfg.heartbeat_timeout_factor))
+
+    def _heartbeat(self):
+        """The driver's own heartbeat: while it comes, the drives trust their master."""
+        self.master.send(E.COB_HEARTBEAT + self.cfg.master_node_id, bytes([E.NMT_STATE_OPERATIONAL]))
+
+    def finish(self):
+        """The driver ends (a normal end, a signal): every reachable drive quick-stops now; its heartbeat stops with
+        the driver, so the drives' consumer (0x1016) faults them and their fault reaction disables them."""
+        if self.state not in SETTING_UP:   # past configuring, the drives may be enabled
+            for ax in self.axes:
+                if not ax.lost:   # by SDO: a synchronous RxPDO would wait for a SYNC that no longer comes
+                    cw = E.CW_QUICK_STOP.to_bytes(2, "little")
+                    self.master.send(E.COB_SDO_RX + ax.cfg.node_id, bytes([0x2B, 0x40, 0x60, 0x00]) + cw + b"\x00\x00")
 
     def _run(self, gen):
         if self._seq is not None:
@@ -230,7 +254,8 @@ class Driver(Component):
         self.ft.start_bias(req.samples or self.cfg.ft.bias_samples)
 
     def _configure(self, ax: Axis):
-        device_type, product, revision = yield from ax.boot(self.cfg.heartbeat_ms, self.cfg.boot_timeout_s)
+        device_type, product, revision = yield from ax.boot(self.cfg.heartbeat_ms, self.cfg.boot_timeout_s,
+                                                            self.cfg.master_node_id, self.master_timeout_ms)
         ax.lost = False
         ax.last_heartbeat_ns = self.ctx.now_ns()
         self.ctx.event(0, "identified", f"EPOS2 node {ax.cfg.node_id} ({ax.cfg.joint}): device type 0x{device_type:08X}, "

@@ -109,10 +109,11 @@ def cycle_frames(axes: list[AxisConfig], ft_exchange: tuple[int, ...] = ()) -> l
 
 def cycle_bus_time(axes: list[AxisConfig], ft_exchange: tuple[int, ...], bitrate: int, heartbeat_ms: int,
                    period_s: float) -> float:
-    """Worst-case (full bit stuffing) bus time of one cycle in s, heartbeats amortised over the cycle."""
+    """Worst-case (full bit stuffing) bus time of one cycle in s, heartbeats (every node's and the driver's own)
+    amortised over the cycle."""
     bits = sum(worst_case_bits(n) for n in cycle_frames(axes, ft_exchange))
     if heartbeat_ms:
-        bits += len(axes) * worst_case_bits(1) * period_s / (heartbeat_ms / 1e3)
+        bits += (len(axes) + 1) * worst_case_bits(1) * period_s / (heartbeat_ms / 1e3)
     return bits / bitrate
 
 
@@ -172,8 +173,9 @@ class Axis:
         return self.state in (E.SW_FAULT, E.SW_FAULT_REACTION_ENABLED, E.SW_FAULT_REACTION_DISABLED)
 
     # -- boot -------------------------------------------------------------------------------------
-    def boot(self, heartbeat_ms: int, boot_timeout_s: float):
-        """Identify and configure the node (pre-operational); raises DeviceError on a mismatch or silence."""
+    def boot(self, heartbeat_ms: int, boot_timeout_s: float, master_id: int = 0, master_timeout_ms: int = 0):
+        """Identify and configure the node (pre-operational); raises DeviceError on a mismatch or silence. With a
+        master id, the node's heartbeat consumer 1 (0x1016:1) watches the master's heartbeat."""
         a, m = self.cfg, self.master
         if not self.booted:
             yield from m.wait_bootup(boot_timeout_s)
@@ -227,6 +229,8 @@ class Axis:
             yield from m.download(0x6099, 2, a.homing_speeds[1])
             yield from m.download(0x609A, 0, a.homing_acceleration)
         yield from m.download(0x1017, 0, heartbeat_ms)
+        if master_id:
+            yield from m.download(0x1016, 1, (master_id & 0x7F) << 16 | (master_timeout_ms & 0xFFFF))
         return device_type, product, revision
 
     def _map_pdo(self, comm, mapping, cob, entries):

@@ -263,16 +263,13 @@ FAULTS = {
     "txpdos_dropped": (lambda d: d.drop_frames(lambda cob: cob & 0x7F == 2 and cob & 0xF80 in (0x180, 0x280)),
                        "node_lost", 105, E.SW_SWITCH_ON_DISABLED),
     "frames_delayed_0.2s": (lambda d: d.delay_frames(0.2), "node_lost", 105, E.SW_SWITCH_ON_DISABLED),
-    "stops_answering": (lambda d: d.stop_answering(), "node_lost", 105, E.SW_SWITCH_ON_DISABLED),
+    # a hung node hears nothing, not the driver's quick stop either: its own heartbeat consumer (0x1016, the
+    # driver's heartbeat) faults it, and the fault reaction takes its power stage off
+    "stops_answering": (lambda d: d.stop_answering(), "node_lost", 105, E.SW_FAULT),
 }
-# A node that neither receives nor sends cannot be stopped over CAN; only the drive's own watch of its master
-# (a heartbeat consumer 0x1016 or life guarding, which the driver does not configure yet) would disable it.
-HUNG_NODE_STAYS_ENABLED = pytest.mark.xfail(strict=True, reason="the driver configures no heartbeat consumer on the "
-                                                                "drive: a hung node stays in operation enabled")
 
 
-@pytest.mark.parametrize("fault", [pytest.param(f, marks=HUNG_NODE_STAYS_ENABLED) if f == "stops_answering" else f
-                                   for f in FAULTS])
+@pytest.mark.parametrize("fault", FAULTS)
 def test_every_fault_injection_reaches_the_safe_state_within_bounded_cycles(fault):
     inject, event, max_cycles, node2_state = FAULTS[fault]
     t_fault = int(1.0e9)
@@ -289,3 +286,40 @@ def test_every_fault_injection_reaches_the_safe_state_within_bounded_cycles(faul
     assert (t_stop - t_detect) / 1e6 <= 3  # the healthy axis stops within 3 cycles of detection
     assert bench.drives[1].state == E.SW_SWITCH_ON_DISABLED  # and its power stage is off 0.2 s later
     assert bench.drives[2].state == node2_state
+
+
+def _states(ex, bench, trace):
+    ex.call_every(1_000_000, lambda: trace.append((ex.now_ns(), {n: d.state for n, d in bench.drives.items()},
+                                                   {n: d.current for n, d in bench.drives.items()})))
+
+
+@pytest.mark.parametrize("how", ["dies", "ends"])
+def test_a_driver_that_dies_or_ends_leaves_every_drive_disabled(how):
+    """The driver killed (its frames stop: no heartbeat, no PDO) or ending normally (finish: quick stop now, then its
+    heartbeat stops): once the drives' consumer timeout (3 heartbeat periods, 150 ms after the driver's last
+    heartbeat, which came at most one period before the end) has passed and the fault reaction has ramped down,
+    every drive is in Fault with its power stage off (EMCY 0x8130), and it stays so; a drive that had kept its last
+    command would hold current."""
+    t_end = int(1.0e9)
+    trace = []
+
+    def hook(ex, bench, drv, cmd):
+        def end():
+            if how == "ends":
+                drv.finish()
+            drv.port.send = lambda msg: None   # the process is gone: nothing it sends reaches the bus
+        ex.call_at(t_end, end)
+        _states(ex, bench, trace)
+    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 1.8, hook=hook, recover=False)
+    before = [s for t, s, _ in trace if t < t_end]
+    assert before and all(v == E.SW_OPERATION_ENABLED for v in before[-1].values())   # running when it ended
+    after = [(t, s, i) for t, s, i in trace if t >= t_end]
+    if how == "ends":   # the quick stop went out with the finish: both axes quick-stop within a cycle or two
+        t_qs = next(t for t, s, _ in after if all(v in (E.SW_QUICK_STOP_ACTIVE, E.SW_FAULT_REACTION_ENABLED,
+                                                         E.SW_FAULT) for v in s.values()))
+        assert (t_qs - t_end) / 1e6 <= 3
+    t_off = next(t for t, s, _ in after if all(v == E.SW_FAULT for v in s.values()))
+    assert 100 <= (t_off - t_end) / 1e6 <= 150 + 250   # the consumer's 150 ms from the last heartbeat, the ramp
+    assert all(all(v == E.SW_FAULT for v in s.values()) and all(c == 0.0 for c in i.values())
+               for t, s, i in after if t >= t_off)
+    assert [bench.drives[n].error_history[0] for n in (1, 2)] == [0x8130, 0x8130]   # CAN life guard: the master is gone

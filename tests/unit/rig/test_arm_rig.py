@@ -138,7 +138,7 @@ def test_arm_scenario_errors_name_the_key(tmp_path):
         _scenario(tmp_path, "ch3-free-rig", ["nn_learning"], extra="[[driver.axes]]\nnode_id = 1")
     path = tmp_path / "fast.toml"
     path.write_text('[arm]\ncase = "ch3-free-rig"\n[control]\nperiod = 0.001\n')
-    with pytest.raises(ScenarioError, match="2 EPOS2 nodes and the ATI board needs 1033 us"):
+    with pytest.raises(ScenarioError, match="2 EPOS2 nodes and the ATI board needs 1034 us"):
         load(path)
 
 
