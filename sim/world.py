@@ -16,6 +16,10 @@ from plants.params import WristParams
 from sim.plant import WristPlant
 
 
+INTENT_EXTRAPOLATE_S = 0.05  # the hand follows the last intention rate at most this long (the CNS sends every 5 ms)
+INTENT_LOST_S = 0.5          # no intention for this long: the person has let go (the emulator died or hangs)
+
+
 class SimWorld(Component):
     name = "sim"
 
@@ -32,6 +36,7 @@ class SimWorld(Component):
         self.clock_period_s = clock_period_s
         self.intent = None
         self._intent_t = 0
+        self.hand_lost = False
         self.steps = 0
         self.t0 = None
 
@@ -55,15 +60,23 @@ class SimWorld(Component):
     def on_intent(self, key, msg):
         self.intent = msg
         self._intent_t = self.ctx.now_ns()
+        self.hand_lost = False
 
     def human_torque(self, now_ns: int) -> tuple[float, float]:
         """(torque the hand applies about the axis, intention q_h) from the limb model (5.2)."""
         it = self.intent
         if it is None or not it.active:
             return 0.0, 0.0
+        age_ns = now_ns - self._intent_t
+        # between CNS updates the intention moves on at its last rate, for a bounded time only
+        q_h = it.intention + it.intention_rate * min(age_ns, int(INTENT_EXTRAPOLATE_S * 1e9)) / 1e9
+        if age_ns > INTENT_LOST_S * 1e9:
+            if not self.hand_lost:
+                self.hand_lost = True
+                self.ctx.event(2, "human_lost", f"no intention for {age_ns / 1e9:.2f} s: the hand lets go of the wrist")
+            return 0.0, q_h
         lb = self.params.limb
         q, qd = self.plant.q, self.plant.q_dot
-        q_h = it.intention + it.intention_rate * (now_ns - self._intent_t) / 1e9  # hold between CNS updates
         t = (now_ns - self.t0) / 1e9
         f = limb_force(q, qd, q_h, t, it.damping, it.stiffness, lb.delta_q, lb.delta_q_dot)
         return conventions.human_torque(f), q_h
