@@ -82,3 +82,41 @@ def plot(logs: dict[str, Path], scn, out: Path) -> Path:
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
+
+
+@dataclass
+class SafeStateReport:
+    """How much of a run the driver spent in its safe state (joint states flagged FLAG_SAFE_STATE), and why."""
+    seconds: float
+    of_seconds: float
+    reasons: list
+
+    def line(self, law: str) -> str:
+        why = "; ".join(self.reasons[:3]) or "no event"
+        return (f"{law}: the driver was in its safe state for {self.seconds:.2f} of {self.of_seconds:.2f} s of the "
+                f"experiment ({why}): these numbers are not the law's")
+
+
+def safe_state_time(log: Path, scn) -> SafeStateReport:
+    """Seconds of the experiment window (from the first joint state, scn.duration long; an arm run's ends with its
+    last trial) with the driver in its safe state, counted on the first joint's published states, and the driver's
+    error events in that window."""
+    from core import msgs
+    messages, _ = read_log(log)
+    joint = scn.driver.axes[0].joint
+    k_s = topics.key(scn.rig_id, topics.JOINT_STATE, joint=joint)
+    k_e = topics.key(scn.rig_id, topics.EVENTS, source="driver")
+    states = [m.decode() for m in messages if m.topic == k_s]
+    if not states:
+        return SafeStateReport(0.0, 0.0, [])
+    t0 = states[0].stamp_ns
+    t1 = t0 + int(scn.duration * 1e9)
+    k_trial = topics.key(scn.rig_id, topics.TRIAL)
+    trials = [m.decode() for m in messages if m.topic == k_trial]
+    if trials:   # an arm run ends with its last trial: the controller then releases the arm on purpose
+        t1 = min(t1, trials[-1].start_stamp_ns + int(trials[-1].duration * 1e9))
+    window = [s for s in states if s.stamp_ns <= t1]
+    safe = sum(1 for s in window if s.flags & msgs.FLAG_SAFE_STATE)
+    reasons = [f"{e.code}: {e.text}" for e in (m.decode() for m in messages if m.topic == k_e)
+               if e.level >= 2 and t0 <= e.stamp_ns <= t1]
+    return SafeStateReport(safe * scn.period, len(window) * scn.period, reasons)

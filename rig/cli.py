@@ -22,7 +22,6 @@ def _scenario(path):
 
 
 def cmd_run(args) -> int:
-    from experiments.wrist_report import Metrics, plot, score
     from rig.assembly import log_path_for, run_deterministic
     scn = _scenario(args.scenario)
     laws = args.law or scn.laws
@@ -58,8 +57,19 @@ def cmd_run(args) -> int:
             run_realtime(scn, law, log, progress=not args.quiet, services=services or services_for(scn))
         logs[law] = log
         print(f"  {law}: {log} ({time.perf_counter() - t:.1f} s wall)", file=sys.stderr)
+    from experiments.wrist_report import safe_state_time
+    unsafe = [r.line(law) for law, r in ((law, safe_state_time(log, scn)) for law, log in logs.items()) if r.seconds > 0]
     if scn.arm is not None:
-        return _arm_results(scn, logs, args, out)
+        rc = _arm_results(scn, logs, args, out)
+    else:
+        rc = _wrist_results(scn, logs, args, out)
+    for line in unsafe:
+        print(f"error: {line}", file=sys.stderr)
+    return 1 if unsafe else rc
+
+
+def _wrist_results(scn, logs: dict, args, out: Path) -> int:
+    from experiments.wrist_report import Metrics, plot, score
     metrics = [score(log, scn, law) for law, log in logs.items()]
     print(f"\n{scn.name} ({args.executor} executor, {scn.duration:.1f} s, target {scn.human.final_target} rad)")
     print(Metrics.header())
