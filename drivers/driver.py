@@ -325,8 +325,11 @@ class Driver(Component):
         cob = msg.arbitration_id
         ax = self._by_cob.get(cob)
         if ax is not None and ax.on_tpdo(msg):
-            if cob == ax.cob_tp1 and ax.in_fault and self.state in COMMANDABLE:
-                self._drive_fault(ax)
+            if cob == ax.cob_tp1 and self.state in COMMANDABLE:
+                if ax.in_fault:
+                    self._drive_fault(ax)
+                elif ax.state != E.SW_OPERATION_ENABLED:
+                    self._drive_left_operation(ax)
         elif E.COB_HEARTBEAT < cob <= E.COB_HEARTBEAT + 127 and len(msg.data) == 1 and not msg.is_remote_frame:
             self._on_heartbeat(cob - E.COB_HEARTBEAT, msg.data[0])
         elif E.COB_EMCY < cob <= E.COB_EMCY + 127 and len(msg.data) == 8:
@@ -422,6 +425,13 @@ class Driver(Component):
                                          f"0x{ax.statusword:04X}, {code}")
         self._safe_state(f"node {ax.cfg.node_id} fault")
         self._schedule_recovery()
+
+    def _drive_left_operation(self, ax: Axis):
+        """A drive that left operation enabled without the driver asking (another node's controlword, an NMT command
+        from elsewhere, a local stop): nothing the driver sends is applied as it believes, so it takes its safe state."""
+        self.ctx.event(2, "drive_state", f"EPOS2 node {ax.cfg.node_id} ({ax.cfg.joint}) left operation enabled: "
+                                         f"statusword 0x{ax.statusword:04X} while the driver is {self.state}")
+        self._safe_state(f"node {ax.cfg.node_id} left operation enabled")
 
     def _safe_state(self, reason: str):
         """Every axis: quick stop now, disable the power stage once the quick-stop ramp is done (0.2 s later)."""

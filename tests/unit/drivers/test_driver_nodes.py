@@ -323,3 +323,23 @@ def test_a_driver_that_dies_or_ends_leaves_every_drive_disabled(how):
     assert all(all(v == E.SW_FAULT for v in s.values()) and all(c == 0.0 for c in i.values())
                for t, s, i in after if t >= t_off)
     assert [bench.drives[n].error_history[0] for n in (1, 2)] == [0x8130, 0x8130]   # CAN life guard: the master is gone
+
+
+def test_a_drive_switched_off_by_another_node_puts_the_driver_in_its_safe_state():
+    """Another node on the bus sends node 1's RxPDO1 with controlword 0x0000 (disable voltage): the drive leaves
+    operation enabled without the driver asking; the driver sees it in the next TxPDO1, says so (drive_state) and
+    takes its safe state instead of reporting 'running' to a drive that no longer obeys."""
+    import can
+    t_spoof = int(1.5e9)
+
+    def hook(ex, bench, drv, cmd):
+        port = ex.can("can0", node="stranger")
+        for k in range(10):   # a few cycles, late in each, so that it lands after the driver's own RxPDO
+            ex.call_at(t_spoof + k * 1_000_000 + 900_000, lambda: port.send(
+                can.Message(arbitration_id=0x201, data=b"\x00\x00" + (0).to_bytes(4, "little", signed=True),
+                            is_extended_id=False)))
+    ex, bench, drv, cmd = run([axis(1)], sine(0.1, 0.5, 0.3), 2.0, hook=hook, recover=False)
+    t_event = _first(cmd, "drive_state", t_spoof)
+    assert (t_event - t_spoof) / 1e6 <= 13
+    assert drv.state == "safe" and "left operation enabled" in drv.safe_reason
+    assert bench.drives[1].state == E.SW_SWITCH_ON_DISABLED
