@@ -56,13 +56,18 @@ class CanopenMaster:
             raise SdoAbort(self.node_id, index, sub, struct.unpack_from("<I", data, 4)[0])
         return data
 
-    def download(self, index: int, sub: int, value) -> None:
-        """Write a value (encoded by the OD's type) with an expedited download (objects of <= 4 bytes)."""
+    def request_download(self, index: int, sub: int, value) -> None:
+        """Send an expedited download request (the value encoded by the OD's type, objects of <= 4 bytes) and do
+        not wait for the reply: what `download` waits on, and all a driver that is ending can still do."""
         raw = self.var(index, sub).encode_raw(value)
         if len(raw) > 4:
             raise DeviceError(f"0x{index:04X}:{sub:02X}: segmented download is not needed by the driver")
         cs = 0x23 | ((4 - len(raw)) << 2)
         self.send(E.COB_SDO_RX + self.node_id, struct.pack("<BHB", cs, index, sub) + raw.ljust(4, b"\x00"))
+
+    def download(self, index: int, sub: int, value) -> None:
+        """Write a value (encoded by the OD's type) with an expedited download (objects of <= 4 bytes)."""
+        self.request_download(index, sub, value)
         reply = yield from self._sdo_reply(index, sub)
         if reply[0] != 0x60:
             raise DeviceError(f"node {self.node_id}: unexpected SDO reply {reply.hex()} to a download of 0x{index:04X}:{sub:02X}")

@@ -206,8 +206,7 @@ class Driver(Component):
         if self.state not in SETTING_UP:   # past configuring, the drives may be enabled
             for ax in self.axes:
                 if not ax.lost:   # by SDO: a synchronous RxPDO would wait for a SYNC that no longer comes
-                    cw = E.CW_QUICK_STOP.to_bytes(2, "little")
-                    self.master.send(E.COB_SDO_RX + ax.cfg.node_id, bytes([0x2B, 0x40, 0x60, 0x00]) + cw + b"\x00\x00")
+                    ax.master.request_download(0x6040, 0, E.CW_QUICK_STOP)
 
     def _run(self, gen):
         if self._seq is not None:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from core import topics
+from core import msgs, topics
 from core.mcaplog import read_log
 
 
@@ -101,7 +101,6 @@ def safe_state_time(log: Path, scn) -> SafeStateReport:
     """Seconds of the experiment window (from the first joint state, scn.duration long; an arm run's ends with its
     last trial) with the driver in its safe state, counted on the first joint's published states, and the driver's
     error events in that window."""
-    from core import msgs
     messages, _ = read_log(log)
     joint = scn.driver.axes[0].joint
     k_s = topics.key(scn.rig_id, topics.JOINT_STATE, joint=joint)

@@ -1,16 +1,11 @@
-import socket
 from pathlib import Path
 
 import pytest
 
+from rig.launcher import free_port
+
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "rig" / "scenarios" / "wrist_point_to_point.toml"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture
