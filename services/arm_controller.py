@@ -124,9 +124,7 @@ class ArmControllerService(Component):
             raise ValueError(f"arm controller: {rm.name} has {self.rm.nv} joints, the scenario names {len(self.joints)}")
         self.sensor = sensor
         self.period_s = period_s
-        self.trials = plan.trials
         self.n = int(round(plan.trial_s / period_s))
-        self.space = plan.space
         if velocity not in VELOCITY_ESTIMATES:
             raise ValueError(f"arm controller: velocity {velocity!r} is not one of {', '.join(VELOCITY_ESTIMATES)}")
         # observer: bandwidth in rad/s; filter: cut-off in Hz (0 = the drives' velocity as it comes)
@@ -181,8 +179,8 @@ class ArmControllerService(Component):
         self.i = 0
         self.law.start_trial(self.k, self.n, self.period_s)
         self.ctx.publish(self.k_trial, msgs.TrialStart(trial=self.k, start_stamp_ns=stamp_ns, duration=self.plan.trial_s,
-                                                       trials=self.trials, condition="align"))
-        self.ctx.event(0, "trial", f"{self.law.name}: trial {self.k}/{self.trials} ({self.plan.name})")
+                                                       trials=self.plan.trials, condition="align"))
+        self.ctx.event(0, "trial", f"{self.law.name}: trial {self.k}/{self.plan.trials} ({self.plan.name})")
 
     def _release(self, stamp_ns: int):
         """Zero torque on every joint once: the drives would otherwise hold the last torque until the driver's
@@ -198,10 +196,10 @@ class ArmControllerService(Component):
         if self.k == 0 or self.i >= self.n:
             if self.k:
                 self.law.end_trial()
-            if self.k >= self.trials:
+            if self.k >= self.plan.trials:
                 self.done = True
                 self._release(stamp_ns)
-                self.ctx.event(0, "experiment_done", f"{self.law.name}: {self.trials} trial(s) of {self.plan.trial_s} s "
+                self.ctx.event(0, "experiment_done", f"{self.law.name}: {self.plan.trials} trial(s) of {self.plan.trial_s} s "
                                                      f"done; torques released")
                 return
             self._start_trial(stamp_ns)
@@ -212,7 +210,7 @@ class ArmControllerService(Component):
         J = cm.jacobian(self.rm, self.d, q)
         f_task = self.interaction_force(R, wr)
         tau_e = J.T @ f_task
-        f = f_task if self.space == "task" else tau_e   # what the law measures: task force or tau_e of (2.4)
+        f = f_task if self.plan.space == "task" else tau_e   # what the law measures: task force or tau_e of (2.4)
         v = self.vel.step(q, np.array([s.velocity for s in states]), np.array([s.effort for s in states]), tau_e,
                           self.period_s)
         x_dot = J @ v
