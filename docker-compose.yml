@@ -1,8 +1,10 @@
-# The real-time executor's processes (the same commands as rig/launcher.py: tests/test_compose.py checks it).
+# The real-time executor's processes in the fast-loop placement (rig/placement.py), the commands of rig/launcher.py
+# `plan` (tests/unit/rig/test_compose.py checks it): sim, controller and driver in one process, the recorder and the
+# human emulator beside it on batched messages. One process per component: docker compose -f compose.split.yml up.
 # `docker compose up` brings up the Nancy wrist rig with zero-force regulation; logs land in ./logs. Another
 # scenario and law: RIG_SCENARIO=scenarios/arm_ch6_zero_force.toml RIG_LAW=zero_force_p2p docker compose up
 # (an arm scenario's human service has nothing to do: its limb is physics in sim).
-# For a real CAN bus, give sim no role (remove it) and point [bus] at socketcan/can0 with network_mode: host.
+# For a real CAN bus: remove sim from the fast-loop command and point [bus] at socketcan/can0 with network_mode: host.
 x-rig: &rig
   build: .
   image: nancy-rig:latest
@@ -11,30 +13,20 @@ x-rig: &rig
   environment:
     - RIG_RT_PRIORITY=${RIG_RT_PRIORITY:-}   # e.g. RIG_RT_PRIORITY=10 docker compose up: SCHED_FIFO processes
   cap_add: [SYS_NICE]
-  depends_on: [zenoh, canbus]
 
 services:
   zenoh:
     image: eclipse/zenoh:1.10.2
     command: ["--no-multicast-scouting", "--listen", "tcp/0.0.0.0:7447"]
-  canbus:
-    build: .
-    image: nancy-rig:latest
-    depends_on: [zenoh]
-    command: ["service", "canbus", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536", "--listen", "0.0.0.0:29536"]
   recorder:
     <<: *rig
+    depends_on: [zenoh]
     command: ["service", "recorder", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
-  sim:
-    <<: *rig
-    command: ["service", "sim", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
-  controller:
-    <<: *rig
-    command: ["service", "controller", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
   human:
     <<: *rig
+    depends_on: [zenoh, recorder]
     command: ["service", "human", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
-  driver:
+  sim-controller-driver:
     <<: *rig
-    depends_on: [zenoh, canbus, sim, controller, recorder]
-    command: ["service", "driver", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536"]
+    depends_on: [zenoh, recorder, human]
+    command: ["service", "sim,controller,driver", "--scenario", "${RIG_SCENARIO:-scenarios/wrist_point_to_point.toml}", "--law", "${RIG_LAW:-zero_force}", "--log", "logs/compose.mcap", "--zenoh", "tcp/zenoh:7447", "--can-channel", "canbus:29536", "--batch", "0.02"]

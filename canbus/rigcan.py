@@ -138,13 +138,13 @@ class CanHub(Component):
 
     def _serve(self, conn: socket.socket):
         mode = conn.recv(1)
-        inbox = self.ctx._base._inbox
+        post = self.ctx.post
         holder = {}
 
         def attach():
             holder["id"] = self.segment.attach(lambda m, c=conn: self._send_to(c, m), receive_own=(mode == b"R"))
 
-        inbox.put(("can", (lambda _m: attach(), None)))
+        post(attach)
         buf = bytearray()
         try:
             while self._running:
@@ -155,11 +155,11 @@ class CanHub(Component):
                 while len(buf) >= REC_SIZE:
                     _, msg = _unpack(bytes(buf[:REC_SIZE]), self.segment.name)
                     del buf[:REC_SIZE]
-                    inbox.put(("can", (lambda m: self.segment.submit(holder["id"], m), msg)))
+                    post(lambda m=msg: self.segment.submit(holder["id"], m))
         except OSError:
             pass
         finally:
-            inbox.put(("can", (lambda _m: self.segment.detach(holder.get("id", -1)), None)))
+            post(lambda: self.segment.detach(holder.get("id", -1)))
             conn.close()
 
     def _send_to(self, conn: socket.socket, msg: can.Message):

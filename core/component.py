@@ -21,6 +21,7 @@ class Component:
     """Base class: a named state machine that reacts to inputs at times given by its context."""
 
     name = "component"
+    sink = False   # True: its message handlers never publish, arm timers or send frames (the lockstep need not wait)
 
     def setup(self, ctx: "Context") -> None:
         raise NotImplementedError(f"{type(self).__name__} must define setup(ctx)")
@@ -78,6 +79,10 @@ class Context:
 
     def call_at(self, t_ns: int, fn: Callable[[], None]) -> Timer:
         raise NotImplementedError
+
+    def post(self, fn: Callable, *args) -> None:
+        """From a library's own thread (a socket reader): run `fn(*args)` on the executor's thread, at its now."""
+        self.call_at(self.now_ns(), fn, *args)
 
     def call_every(self, period_ns: int, fn: Callable[[], None], start_ns: int | None = None) -> Timer:
         """Call `fn` at start, start+period, ...; the grid does not drift, and slots already missed

@@ -29,9 +29,10 @@ STUDY = Topic("study/{study}/{case}", msgs.TrialSample)
 ARM_TRUTH = Topic("truth/{arm}/state", msgs.ArmTruth)
 ARM_CONTROLLER = Topic("controller/arm", msgs.ArmControllerState)
 TRIAL = Topic("experiment/trial", msgs.TrialStart)
+EXECUTOR = Topic("executor/{process}", msgs.ExecutorStats)
 
 ALL = (JOINT_STATE, WRENCH, FT_BIAS, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, TRUTH, EVENTS, DRIVER_STATUS, CAN_STATS, CLOCK, STUDY,
-       ARM_TRUTH, ARM_CONTROLLER, TRIAL)
+       ARM_TRUTH, ARM_CONTROLLER, TRIAL, EXECUTOR)
 
 
 def key(rig_id: str, topic: Topic, **names: str) -> str:
@@ -43,8 +44,21 @@ def everything(rig_id: str) -> str:
     return f"{ROOT}/{rig_id}/**"
 
 
+_MSGTYPE_CACHE: dict[str, msgs.MsgType] = {}
+
+
 def msgtype_for_key(keyexpr: str) -> msgs.MsgType:
     """The message type carried on a concrete key (raises KeyError for a key outside the rig's tree)."""
+    hit = _MSGTYPE_CACHE.get(keyexpr)
+    if hit is not None:
+        return hit
+    t = _msgtype_for_key(keyexpr)
+    if len(_MSGTYPE_CACHE) < 4096:   # keys come from the rig's own few topics; a flood of strangers' keys is not kept
+        _MSGTYPE_CACHE[keyexpr] = t
+    return t
+
+
+def _msgtype_for_key(keyexpr: str) -> msgs.MsgType:
     parts = keyexpr.split("/")
     if len(parts) < 3 or parts[0] != ROOT:
         raise KeyError(keyexpr)
@@ -54,3 +68,13 @@ def msgtype_for_key(keyexpr: str) -> msgs.MsgType:
         if len(pattern) == len(rest) and all(p.startswith("{") or p == r for p, r in zip(pattern, rest)):
             return t.msgtype
     raise KeyError(keyexpr)
+
+
+def batch_key(rig_id: str, process: str) -> str:
+    """Where a process publishes its batched messages (core/transport.py `encode_batch`). The `@batch` chunk is
+    verbatim in zenoh: `nancy/<rig_id>/**` does not match it, so per-message subscribers never see batches."""
+    return f"{ROOT}/{rig_id}/@batch/{process}"
+
+
+def batches(rig_id: str) -> str:
+    return f"{ROOT}/{rig_id}/@batch/*"

@@ -6,10 +6,12 @@ zenoh router image under Docker); publishers are `express` (not batched) at real
 from __future__ import annotations
 
 import json
+import struct
 
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DECIMATED = b"decimated"   # attachment of the latest-value copy a batching process publishes per key
 
 
 def config(mode: str, endpoint: str, lease_ms: int = 2000) -> zenoh.Config:
@@ -27,6 +29,9 @@ def config(mode: str, endpoint: str, lease_ms: int = 2000) -> zenoh.Config:
 
 
 class ZenohTransport:
+    """One zenoh session of a process. Its publications go to other processes only and its subscriptions hear other
+    processes only (zenoh `Locality.REMOTE`): within a process the executor delivers itself."""
+
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, mode: str = "client", service: str | None = None,
                  rig_id: str | None = None):
         self.session = zenoh.open(config(mode, endpoint))
@@ -36,19 +41,25 @@ class ZenohTransport:
         if service and rig_id:
             self._token = self.session.liveliness().declare_token(f"nancy/{rig_id}/alive/{service}")
 
-    def put(self, key: str, payload: bytes, msgtype) -> None:
+    def put(self, key: str, payload: bytes, msgtype=None, attachment: bytes | None = None) -> None:
         pub = self._pubs.get(key)
         if pub is None:
+            encoding = zenoh.Encoding("application/cdr").with_schema(msgtype.name) if msgtype is not None \
+                else zenoh.Encoding("application/octet-stream")
             pub = self.session.declare_publisher(
-                key, encoding=zenoh.Encoding("application/cdr").with_schema(msgtype.name),
-                express=True, priority=zenoh.Priority.REAL_TIME, congestion_control=zenoh.CongestionControl.BLOCK)
+                key, encoding=encoding, express=True, priority=zenoh.Priority.REAL_TIME,
+                congestion_control=zenoh.CongestionControl.BLOCK, allowed_destination=zenoh.Locality.REMOTE)
             self._pubs[key] = pub
-        pub.put(payload)
+        pub.put(payload, attachment=attachment)
 
-    def subscribe(self, pattern: str, callback) -> None:
+    def subscribe(self, pattern: str, callback, decimated: bool = False) -> None:
+        """`callback(key, payload)` for samples from other processes; a process's decimated copies of its batched
+        messages (attachment DECIMATED, for outside viewers) only with `decimated=True`."""
         def on_sample(sample):
+            if sample.attachment is not None and not decimated and sample.attachment.to_bytes() == DECIMATED:
+                return
             callback(str(sample.key_expr), sample.payload.to_bytes())
-        self._subs.append(self.session.declare_subscriber(pattern, on_sample))
+        self._subs.append(self.session.declare_subscriber(pattern, on_sample, allowed_origin=zenoh.Locality.REMOTE))
 
     def close(self) -> None:
         for s in self._subs:
@@ -60,21 +71,44 @@ class ZenohTransport:
         self.session.close()
 
 
-class LocalTransport:
-    """The same interface within one process (several components in one `RealtimeRunner`): a put reaches every
-    subscriber whose pattern matches, on the putting thread."""
+# --- batches: many messages of one process in one zenoh sample (side consumers of the fast loop) --------------------
+_ENTRY = struct.Struct("<HqI")   # key length, delivery time [ns], payload length
+MAX_BATCH_BYTES = 64 << 20
 
-    def __init__(self):
-        self._subs: list = []
 
-    def put(self, key: str, payload: bytes, msgtype) -> None:
-        from core.component import key_matches
-        for pattern, callback in list(self._subs):
-            if key_matches(pattern, key):
-                callback(key, payload)
+class BatchError(ValueError):
+    """A batch payload that does not parse."""
 
-    def subscribe(self, pattern: str, callback) -> None:
-        self._subs.append((pattern, callback))
 
-    def close(self) -> None:
-        self._subs.clear()
+def encode_batch(entries) -> bytes:
+    """(key, t_ns, payload) triples -> one payload: per entry a `<HqI` head, the UTF-8 key, the payload bytes."""
+    out = bytearray()
+    for key, t_ns, payload in entries:
+        k = key.encode()
+        out += _ENTRY.pack(len(k), t_ns, len(payload))
+        out += k
+        out += payload
+    return bytes(out)
+
+
+def decode_batch(data: bytes) -> list[tuple[str, int, bytes]]:
+    """The inverse of `encode_batch`; raises BatchError on a truncated or malformed batch (nothing half-delivered)."""
+    if len(data) > MAX_BATCH_BYTES:
+        raise BatchError(f"batch of {len(data)} bytes exceeds {MAX_BATCH_BYTES}")
+    out, off, n = [], 0, len(data)
+    mv = memoryview(data)
+    while off < n:
+        if off + _ENTRY.size > n:
+            raise BatchError(f"truncated entry head at byte {off}")
+        klen, t_ns, plen = _ENTRY.unpack_from(data, off)
+        off += _ENTRY.size
+        if off + klen + plen > n:
+            raise BatchError(f"entry at byte {off} runs past the end ({klen} + {plen} bytes)")
+        try:
+            key = bytes(mv[off:off + klen]).decode()
+        except UnicodeDecodeError:
+            raise BatchError(f"entry key at byte {off} is not UTF-8") from None
+        off += klen
+        out.append((key, t_ns, bytes(mv[off:off + plen])))
+        off += plen
+    return out

@@ -3,9 +3,8 @@ the SYNC periods and the sensor-to-command latencies (for DriverStatus), and whi
 (so a command's age and latency are known by the stamp it answers)."""
 from __future__ import annotations
 
-import numpy as np
-
 from core import msgs
+from core.histogram import DurationHistogram
 
 PUBLISHED_KEPT = 64   # stamps remembered for latency: commands answer one of the last few cycles
 
@@ -18,14 +17,14 @@ class CycleClock:
         self.published_this_cycle = False
         self._last_sync = None
         self._published: dict[int, int] = {}   # stamp -> time published
-        self._latencies: list[float] = []
-        self._periods: list[float] = []
+        self._latencies = DurationHistogram()
+        self._periods = DurationHistogram()
 
     def begin(self, now: int) -> bool:
         """A SYNC is due at `now`; True when a cycle came before it (whose completeness can be judged)."""
         had = self._last_sync is not None
         if had:
-            self._periods.append((now - self._last_sync) / 1e3)
+            self._periods.add(now - self._last_sync)
         self._last_sync = now
         return had
 
@@ -43,19 +42,13 @@ class CycleClock:
         """A command answering the sensor set of `stamp_ns` arrived at `now`: its latency, if that set is known."""
         published = self._published.get(stamp_ns)
         if published is not None:
-            self._latencies.append((now - published) / 1e3)
+            self._latencies.add(now - published)
 
     def status(self, state, rejected: int, limited: int, stale: int) -> msgs.DriverStatus:
-        lat = np.array(self._latencies) if self._latencies else np.zeros(1)
-        per = np.array(self._periods) if self._periods else np.zeros(1)
-        out = msgs.DriverStatus(
+        lat, per = self._latencies, self._periods
+        return msgs.DriverStatus(
             cycles=self.cycle, missed_cycles=self.missed, rejected_commands=rejected,
             limited_commands=limited, stale_commands=stale,
-            latency_p50_us=float(np.percentile(lat, 50)), latency_p99_us=float(np.percentile(lat, 99)),
-            period_p50_us=float(np.percentile(per, 50)), period_p99_us=float(np.percentile(per, 99)),
-            latency_samples=len(self._latencies), state=state)
-        if len(self._latencies) > 200_000:
-            self._latencies = self._latencies[-100_000:]
-        if len(self._periods) > 200_000:
-            self._periods = self._periods[-100_000:]
-        return out
+            latency_p50_us=lat.percentile_us(50), latency_p99_us=lat.percentile_us(99),
+            period_p50_us=per.percentile_us(50), period_p99_us=per.percentile_us(99),
+            latency_samples=lat.n, state=state)

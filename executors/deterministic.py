@@ -41,14 +41,18 @@ class DeterministicExecutor(Context):
         heapq.heappush(self._heap, (max(t_ns, self._t), next(self._order), timer, fn, args))
         return timer
 
-    def _transmit(self, keyexpr, payload, msgtype):
-        self.messages += 1
+    def _route(self, keyexpr: str) -> list:
+        """The handlers subscribed to a concrete key, in subscription order."""
         handlers = self._route_cache.get(keyexpr)
         if handlers is None:
             handlers = [h for p, h in self._subs if key_matches(p, keyexpr)]
             self._route_cache[keyexpr] = handlers
+        return handlers
+
+    def _transmit(self, keyexpr, payload, msgtype):
+        self.messages += 1
         t = self._t + self.msg_latency_ns
-        for h in handlers:
+        for h in self._route(keyexpr):
             self.call_at(t, _deliver, h, keyexpr, payload, t)
 
     def _listen(self, pattern, handler):

@@ -1,110 +1,240 @@
-"""The real-time executor: components in wall-clock time (docs/architecture.md §3).
+"""The real-time executor: the deterministic executor's event heap, paced by the wall clock (docs/architecture.md §3).
 
-A timer heap plus one input queue; library threads (zenoh callbacks, CAN readers) only feed the queue, and
-every component reacts on the runner's thread.
+Every event keeps its model time: a component sees `now_ns()` = the time its timer, message or frame was due, never
+the moment a late wake-up got to it, so a plant, a drive's loops and a sensor advance exactly as in the
+deterministic executor and never skip a step. What the host changes is only when, in wall-clock time, an event runs:
+its lateness is measured, and a control cycle holding an event later than `overrun_ns` is a missed cycle
+(`ExecutorStats`, published every `stats_period_s` and in the log; `rig run` marks a run past the scenario's
+threshold invalid).
+
+Components of one process exchange messages and CAN frames in-process (the same heap, the modelled latency, the
+CAN segment model of canbus/segment.py). Messages to and from other processes go over the transport (zenoh),
+each at once (`batch_s = 0`) or collected into one sample every `batch_s` for the other runners (side consumers of
+the fast loop: recorder, human emulator), with each key's latest message beside it for outside viewers (a plain
+zenoh subscriber then sees every key at 1 / batch_s). A real CAN bus (`can_factory`) is read by a thread that only feeds the inbox.
 """
 from __future__ import annotations
 
 import heapq
-import itertools
 import queue
 import threading
+import time
 import traceback
 from typing import Callable
 
-from core.component import Component, ComponentContext, Context, Timer, WallClock
+from core import msgs, topics
+from core.component import WallClock
+from core.histogram import DurationHistogram
+from core.transport import DECIMATED, BatchError, decode_batch, encode_batch
+from executors.deterministic import DeterministicExecutor
+
+class Lateness:
+    """Lateness of events (wall time run - model time due) and the control cycles that held a late one."""
+
+    def __init__(self, cycle_ns: int, overrun_ns: int):
+        self.cycle_ns = cycle_ns
+        self.overrun_ns = overrun_ns
+        self.hist = DurationHistogram()
+        self.events = 0
+        self.late_events = 0
+        self.cycles = 0
+        self.missed = 0
+        self._cycle = None
+        self._cycle_late = False
+
+    def add(self, t_ns: int, late_ns: int) -> None:
+        self.events += 1
+        if late_ns < 0:
+            late_ns = 0
+        self.hist.add(late_ns)
+        k = t_ns // self.cycle_ns
+        if k != self._cycle:
+            if self._cycle is not None:
+                self.cycles += k - self._cycle
+                self.missed += self._cycle_late
+            self._cycle, self._cycle_late = k, False
+        if late_ns > self.overrun_ns:
+            self.late_events += 1
+            self._cycle_late = True
+
+    @property
+    def max_ns(self) -> int:
+        return self.hist.max_ns
+
+    def percentile_us(self, q: float) -> float:
+        return self.hist.percentile_us(q)
 
 
-class RealtimeRunner(Context):
-    """Runs components in wall-clock time: a timer heap plus one input queue fed by library threads."""
+class RealtimeRunner(DeterministicExecutor):
+    """Components in wall-clock time; `process` names this process (its stats key and its batches)."""
 
-    def __init__(self, rig_id: str, transport, seed: int = 0, can_factory: Callable[[str], object] | None = None,
-                 clock=WallClock):
-        super().__init__(rig_id, seed)
+    def __init__(self, rig_id: str, transport=None, seed: int = 0, can_factory: Callable[[str], object] | None = None,
+                 clock=WallClock, process: str = "rig", batch_s: float = 0.0, lead_s: float = 0.0,
+                 cycle_s: float = 0.001, overrun_s: float | None = None, stats_period_s: float = 0.5,
+                 msg_latency_ns: int = 100_000, bitrate: int = 1_000_000):
+        super().__init__(rig_id, seed, msg_latency_ns=msg_latency_ns, bitrate=bitrate)
         self.transport = transport
         self.clock = clock
-        self._heap: list = []
-        self._order = itertools.count()
+        self.process = process
+        self.batch_s = batch_s
+        self.lead_ns = int(lead_s * 1e9)
+        self.lateness = Lateness(int(cycle_s * 1e9), int((cycle_s if overrun_s is None else overrun_s) * 1e9))
+        self.stats_period_s = stats_period_s
+        self._t = clock.now_ns()
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._can_factory = can_factory
         self._can_ports: dict = {}
-        self.components: list[Component] = []
         self._stop = threading.Event()
+        self._outbox: list = []
+        self._latest: dict = {}
+        self._batch_key = topics.batch_key(rig_id, process)
+        self._importing_batches = False
+        self._stats_armed = False
+        self._cpu0 = time.process_time()
+        self.bad_batches = 0
 
-    def now_ns(self) -> int:
-        return self.clock.now_ns()
-
-    def call_at(self, t_ns, fn, *args) -> Timer:
-        timer = Timer()
+    # -- time: model time, paced -----------------------------------------------------------------
+    def call_at(self, t_ns, fn, *args):
         if threading.current_thread() is threading.main_thread():
-            heapq.heappush(self._heap, (t_ns, next(self._order), timer, fn, args))
-        else:
-            self._inbox.put(("timer", (t_ns, timer, fn, args)))
+            return super().call_at(t_ns, fn, *args)
+        from core.component import Timer
+        timer = Timer()
+        self._inbox.put(("timer", (t_ns, timer, fn, args)))
         return timer
 
+    def post(self, fn, *args) -> None:
+        self._inbox.put(("call", (fn, args, self.clock.now_ns())))
+
+    def lag_ns(self) -> int:
+        """How far the model clock is behind the wall clock now (negative: ahead, by at most the lead)."""
+        return self.clock.now_ns() - self._t
+
+    # -- messages: in-process delivery, export to other processes --------------------------------
     def _transmit(self, keyexpr, payload, msgtype):
-        self.transport.put(keyexpr, payload, msgtype)
+        super()._transmit(keyexpr, payload, msgtype)
+        if self.transport is None:
+            return
+        if self.batch_s > 0:
+            self._outbox.append((keyexpr, self._t, payload))
+            self._latest[keyexpr] = (payload, msgtype)
+        else:
+            self.transport.put(keyexpr, payload, msgtype)
 
     def _listen(self, pattern, handler):
-        def on_sample(key, payload):  # zenoh thread: hand over to the main loop
-            self._inbox.put(("msg", (handler, key, payload, self.clock.now_ns())))
-        self.transport.subscribe(pattern, on_sample)
+        super()._listen(pattern, handler)
+        if self.transport is None:
+            return
+        inbox, clock = self._inbox, self.clock
 
+        def on_sample(key, payload):  # zenoh thread: hand over to the runner
+            inbox.put(("msg", (handler, key, payload, clock.now_ns())))
+        self.transport.subscribe(pattern, on_sample)
+        if not self._importing_batches:
+            self._importing_batches = True
+            self.transport.subscribe(topics.batches(self.rig_id),
+                                     lambda key, payload: inbox.put(("batch", (key, payload, clock.now_ns()))))
+
+    def _flush_batch(self):
+        """The batch for the other runners, and each key's latest message, decimated, for outside viewers."""
+        if self._outbox:
+            data, self._outbox = encode_batch(self._outbox), []
+            self.transport.put(self._batch_key, data)
+        latest, self._latest = self._latest, {}
+        for key, (payload, msgtype) in latest.items():
+            self.transport.put(key, payload, msgtype, attachment=DECIMATED)
+
+    def _publish_stats(self):
+        lt = self.lateness
+        self.publish(self.key(topics.EXECUTOR, process=self.process), msgs.ExecutorStats(
+            events=lt.events, late_events=lt.late_events, cycles=lt.cycles, missed_cycles=lt.missed,
+            lateness_p50_us=lt.percentile_us(50), lateness_p99_us=lt.percentile_us(99),
+            lateness_max_us=lt.max_ns / 1e3, lag_us=self.lag_ns() / 1e3, cpu_s=time.process_time() - self._cpu0,
+            process=self.process, components=[c.name for c in self.components]))
+
+    # -- CAN: in-process segments, or a real bus through python-can --------------------------------
     def can(self, channel: str, node: str | None = None):
+        if self._can_factory is None:
+            return super().can(channel, node)
         if (channel, node) not in self._can_ports:
-            if self._can_factory is None:
-                raise RuntimeError(f"no CAN bus configured for channel {channel!r}")
-            self._can_ports[(channel, node)] = BusPort(self._can_factory(channel), self._inbox)
+            self._can_ports[(channel, node)] = BusPort(self._can_factory(channel), self._inbox, self.clock)
         return self._can_ports[(channel, node)]
 
     def add(self, *components):
-        for c in components:
-            self.components.append(c)
-            c.setup(ComponentContext(self, c.name))
+        self._t = max(self._t, self.clock.now_ns())
+        super().add(*components)
 
     def stop(self):
         self._stop.set()
         self._inbox.put(("wake", None))
 
     def run(self, until_ns: int | None = None):
+        """Run due events until `until_ns` (wall clock) or `stop()`."""
         for port in self._can_ports.values():
             port.start()
-        heap = self._heap
+        if not self._stats_armed:
+            self._stats_armed = True
+            self.call_every(int(self.stats_period_s * 1e9), self._publish_stats)
+            if self.transport is not None and self.batch_s > 0:
+                self.call_every(int(self.batch_s * 1e9), self._flush_batch)
+        heap, clock, lateness, inbox = self._heap, self.clock, self.lateness, self._inbox
+        pop = heapq.heappop
         while not self._stop.is_set():
-            now = self.clock.now_ns()
+            now = clock.now_ns()
             if until_ns is not None and now >= until_ns:
                 break
-            while heap and heap[0][0] <= now:
-                t, _, timer, fn, args = heapq.heappop(heap)
-                if not timer.cancelled:
-                    fn(*args)
-                now = self.clock.now_ns()
-            deadline = heap[0][0] if heap else now + 50_000_000
+            horizon = now + self.lead_ns
+            end = until_ns if until_ns is not None else 1 << 62
+            while heap and heap[0][0] <= horizon and now < end:   # a runner behind the clock still stops in time
+                t, _, timer, fn, args = pop(heap)
+                if timer.cancelled:
+                    continue
+                self._t = t
+                lateness.add(t, now - t)
+                fn(*args)
+                now = clock.now_ns()
+                horizon = now + self.lead_ns
+            wake = (heap[0][0] - self.lead_ns) if heap else now + 50_000_000
             if until_ns is not None:
-                deadline = min(deadline, until_ns)
-            timeout = max(0.0, (deadline - self.clock.now_ns()) / 1e9)
+                wake = min(wake, until_ns)
+            timeout = (wake - clock.now_ns()) / 1e9
             try:
-                kind, item = self._inbox.get(timeout=timeout) if timeout > 0 else self._inbox.get_nowait()
+                kind, item = inbox.get(timeout=timeout) if timeout > 0 else inbox.get_nowait()
             except queue.Empty:
                 continue
             self._handle(kind, item)
-            while True:  # drain what arrived meanwhile before looking at timers again
+            while True:  # take in what arrived meanwhile before looking at the heap again
                 try:
-                    kind, item = self._inbox.get_nowait()
+                    kind, item = inbox.get_nowait()
                 except queue.Empty:
                     break
                 self._handle(kind, item)
 
     def _handle(self, kind, item):
+        """An input from a library thread becomes an event at its arrival time (never before the model's now)."""
         if kind == "msg":
             handler, key, payload, t = item
-            handler(key, payload, t)
+            self.call_at(max(t, self._t), handler, key, payload, max(t, self._t))
         elif kind == "can":
-            handler, frame = item
-            handler(frame)
+            handler, frame, t = item
+            self.call_at(max(t, self._t), handler, frame)
+        elif kind == "batch":
+            key, payload, t = item
+            try:
+                entries = decode_batch(payload)
+            except BatchError as exc:
+                self.bad_batches += 1
+                self.event(1, "bad_batch", f"dropped batch on {key}: {exc} (total {self.bad_batches})", source=self.process)
+                return
+            at = max(t, self._t)
+            for ekey, t_msg, epayload in entries:
+                for h in self._route(ekey):
+                    self.call_at(at, h, ekey, epayload, t_msg)
+        elif kind == "call":
+            fn, args, t = item
+            self.call_at(max(t, self._t), fn, *args)
         elif kind == "timer":
             t_ns, timer, fn, args = item
-            heapq.heappush(self._heap, (t_ns, next(self._order), timer, fn, args))
+            heapq.heappush(self._heap, (max(t_ns, self._t), next(self._order), timer, fn, args))
 
     def finish(self):
         for c in self.components:
@@ -112,16 +242,22 @@ class RealtimeRunner(Context):
                 c.finish()
             except Exception:  # a failing finish must not hide the others
                 traceback.print_exc()
+        if self.transport is not None and self.batch_s > 0:
+            try:
+                self._flush_batch()
+            except Exception:
+                traceback.print_exc()
         for port in self._can_ports.values():
             port.stop()
 
 
 class BusPort:
-    """A python-can bus seen as a component port: a reader thread feeds the runner's queue."""
+    """A python-can bus seen as a component port: a reader thread feeds the runner's inbox."""
 
-    def __init__(self, bus, inbox):
+    def __init__(self, bus, inbox, clock=WallClock):
         self.bus = bus
         self._inbox = inbox
+        self._clock = clock
         self._handlers: list = []
         self._thread = None
         self._running = False
@@ -148,8 +284,9 @@ class BusPort:
                     return
                 raise
             if msg is not None:
+                t = self._clock.now_ns()
                 for h in self._handlers:
-                    self._inbox.put(("can", (h, msg)))
+                    self._inbox.put(("can", (h, msg, t)))
 
     def stop(self):
         self._running = False

@@ -9,6 +9,8 @@ from executors.deterministic import DeterministicExecutor
 from rig.scenario import Scenario
 
 SERVICES = ("sim", "driver", "controller", "human", "recorder")
+DETERMINISTIC_ORDER = ("recorder", "sim", "controller", "human", "driver")   # the order of setup (lockstep: the same)
+boot_margin_s = 1.0   # simulated s beyond the experiment: the driver boots in ~0.6 s before the human starts
 
 
 def build(scn: Scenario, name: str, law: str, log_path: Path | None = None):
@@ -64,11 +66,10 @@ def run_deterministic(scn: Scenario, law: str, log_path: Path, progress: bool = 
     """All components in one process, simulated time; returns the executor (for its counters)."""
     ex = DeterministicExecutor(scn.rig_id, seed=scn.seed, bitrate=scn.bus.bitrate)
     from rig.launcher import services_for
-    comps = [build(scn, n, law, log_path) for n in ("recorder", "sim", "controller", "human", "driver")
-             if n in services_for(scn)]
+    comps = [build(scn, n, law, log_path) for n in DETERMINISTIC_ORDER if n in services_for(scn)]
     ex.add(*comps, *extra)
     driver = comps[-1]
-    t_total = scn.duration + 1.0  # the driver boots in ~0.6 s of simulated time before the human starts
+    t_total = scn.duration + boot_margin_s
 
     def show(t_ns):
         print(f"\r  [{law}] simulated {t_ns / 1e9:5.1f} / {t_total:.1f} s  driver {driver.state}", end="", file=sys.stderr, flush=True)

@@ -7,9 +7,11 @@ import sys
 import time
 from pathlib import Path
 
+from rig.placement import PLACEMENTS
 from rig.scenario import DEFAULT_SCENARIO
 
 LOGS = Path("logs")   # relative to where the command runs
+EXECUTORS = ("deterministic", "lockstep", "realtime")
 
 
 class RigError(RuntimeError):
@@ -52,20 +54,52 @@ def cmd_run(args) -> int:
         t = time.perf_counter()
         if args.executor == "deterministic":
             run_deterministic(scn, law, log, progress=not args.quiet)
+        elif args.executor == "lockstep":
+            from rig.launcher import run_lockstep
+            run_lockstep(scn, law, log, progress=not args.quiet, placement=getattr(args, "placement", None) or "split")
         else:
-            from rig.launcher import run_realtime, services_for
-            run_realtime(scn, law, log, progress=not args.quiet, services=services or services_for(scn))
+            from rig.launcher import run_realtime
+            run_realtime(scn, law, log, progress=not args.quiet, components=services,
+                         placement=getattr(args, "placement", None))
         logs[law] = log
         print(f"  {law}: {log} ({time.perf_counter() - t:.1f} s wall)", file=sys.stderr)
     from experiments.wrist_report import safe_state_time
     unsafe = [r.line(law) for law, r in ((law, safe_state_time(log, scn)) for law, log in logs.items()) if r.seconds > 0]
+    invalid = _timing_results(scn, logs) if args.executor == "realtime" else []
+    if invalid and not getattr(args, "hardware", False):
+        for law in invalid:
+            print(f"error: the {law} run is invalid: the real-time loop did not keep up (above); its metrics are "
+                  f"not shown. The deterministic executor's do not depend on the host: --executor deterministic",
+                  file=sys.stderr)
+        return 1
     if scn.arm is not None:
         rc = _arm_results(scn, logs, args, out)
     else:
         rc = _wrist_results(scn, logs, args, out)
     for line in unsafe:
         print(f"error: {line}", file=sys.stderr)
-    return 1 if unsafe else rc
+    return 1 if unsafe or invalid else rc
+
+
+def _timing_results(scn, logs: dict) -> list[str]:
+    """Print each real-time run's timing per process; return the laws whose run is invalid."""
+    from experiments.timing import ProcessTiming, timing
+    invalid = []
+    for law, log in logs.items():
+        t = timing(log, scn)
+        print(f"\ntiming of the {law} run (experiment window; a cycle is missed when an event ran more than "
+              f"{scn.overrun_s * 1e3:g} ms late)")
+        if t is None:
+            print("  no executor timing in the log")
+            invalid.append(law)
+            continue
+        print(ProcessTiming.header())
+        for p in t.processes:
+            print(p.row())
+        print(t.verdict())
+        if not t.valid:
+            invalid.append(law)
+    return invalid
 
 
 def _wrist_results(scn, logs: dict, args, out: Path) -> int:
@@ -141,34 +175,70 @@ def cmd_service(args) -> int:
         return 0
     from executors.realtime import RealtimeRunner
     from core.transport import ZenohTransport
-    transport = ZenohTransport(scn.zenoh_endpoint, service=args.name, rig_id=scn.rig_id)
-
-    runner = RealtimeRunner(scn.rig_id, transport, seed=scn.seed, can_factory=lambda _channel: scn.bus.open())
+    from rig.launcher import COMPONENTS
+    from rig.placement import Process
+    names = ("canbus",) if args.name == "canbus" else tuple(n for n in args.name.split(",") if n)
+    unknown = [n for n in names if n not in COMPONENTS + ("canbus",)]
+    if unknown or not names or len(set(names)) != len(names):
+        raise RigError(f"service {args.name!r}: router, canbus, or components from {', '.join(COMPONENTS)} "
+                       f"separated by commas, each once")
+    proc = Process(names, batch_s=args.batch)
+    if args.lockstep:
+        return _serve_lockstep(scn, args, names, proc.name)
+    in_process_can = proc.in_process_can and scn.bus.interface == "rigcan"
+    transport = ZenohTransport(scn.zenoh_endpoint, service=proc.name, rig_id=scn.rig_id)
+    real_bus = not in_process_can and {"sim", "driver"} & set(names) and scn.bus.interface != "rigcan"
+    runner = RealtimeRunner(scn.rig_id, transport, seed=scn.seed, process=proc.name, batch_s=proc.batch_s,
+                            can_factory=None if in_process_can else (lambda _channel: scn.bus.open()),
+                            lead_s=0.0 if real_bus or "canbus" in names or not in_process_can else scn.realtime.lead,
+                            cycle_s=scn.period, overrun_s=scn.overrun_s, bitrate=scn.bus.bitrate)
     if args.name == "canbus":
         from canbus.rigcan import CanHub
-        comp = CanHub(listen=args.listen or scn.bus.channel, bitrate=scn.bus.bitrate)
+        comps = [CanHub(listen=args.listen or scn.bus.channel, bitrate=scn.bus.bitrate)]
     else:
         from rig.assembly import build
-        comp = build(scn, args.name, args.law, Path(args.log))
+        comps = [build(scn, n, args.law, Path(args.log)) for n in names]
     signal.signal(signal.SIGINT, lambda *a: runner.stop())
     signal.signal(signal.SIGTERM, lambda *a: runner.stop())
+    import gc
+    gc.collect()
+    gc.freeze()                        # what the build made (models, tables) is never scanned again
+    gc.set_threshold(50_000, 50, 100)  # young collections ~20x rarer: fewer pauses in the loop
     try:
-        runner.add(comp)
-        print(f"READY {args.name}", flush=True)
+        runner.add(*comps)
+        print(f"READY {proc.name}", flush=True)
         while not runner._stop.is_set():
-            runner.run(until_ns=runner.now_ns() + 200_000_000)
-            if getattr(comp, "error", None) is not None:
-                raise comp.error
+            runner.run(until_ns=runner.clock.now_ns() + 200_000_000)
+            for comp in comps:
+                if getattr(comp, "error", None) is not None:
+                    raise comp.error
     finally:
         runner.finish()
         transport.close()
     return 0
 
 
+def _serve_lockstep(scn, args, names, process: str) -> int:
+    """One process of the lockstep executor: its components, run when the coordinator says (executors/lockstep.py)."""
+    from executors.lockstep import LockstepHost
+    from rig.assembly import build
+    if "canbus" in names:
+        raise RigError("the lockstep executor models the CAN segment itself: no canbus process")
+    comps = [build(scn, n, args.law, Path(args.log)) for n in names]
+    host = LockstepHost(args.lockstep, scn.rig_id, seed=scn.seed, process=process)
+    host.add(*comps)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the coordinator ends the run (Ctrl-C reaches it too)
+    host.serve()
+    errors = [f"{c.name}: {c.error}" for c in comps if getattr(c, "error", None) is not None]
+    if errors:
+        print("; ".join(errors), flush=True)
+        return 1
+    return 0
+
+
 def cmd_devices(args) -> int:
     """The emulated devices alone (world, EPOS2, ATI board, the CAN hub; no driver) for an outside CANopen master."""
     from canbus.rigcan import CanHub
-    from core.transport import LocalTransport
     from executors.realtime import RealtimeRunner
     from devices import epos2
     from rig.assembly import build
@@ -181,7 +251,8 @@ def cmd_devices(args) -> int:
         choose_ports(scn, can_port=args.can_port)
     except ValueError as exc:
         raise RigError(str(exc)) from None
-    runner = RealtimeRunner(scn.rig_id, LocalTransport(), seed=scn.seed, can_factory=lambda _channel: scn.bus.open())
+    runner = RealtimeRunner(scn.rig_id, None, seed=scn.seed, can_factory=lambda _channel: scn.bus.open(),
+                            process="devices", cycle_s=scn.period)
     hub = CanHub(listen=scn.bus.channel, bitrate=scn.bus.bitrate)
     world = build(scn, "sim", scn.laws[0])
     try:
@@ -286,19 +357,24 @@ def parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a scenario file with each of its laws and print the metrics table")
     r.add_argument("scenario")
-    r.add_argument("--executor", choices=("deterministic", "realtime"), default="deterministic")
+    r.add_argument("--executor", choices=EXECUTORS, default="deterministic",
+                   help="deterministic: one process, simulated time; lockstep: one process per component on one "
+                        "virtual clock (the same payloads); realtime: wall-clock time, --placement")
     r.add_argument("--law", action="append", help="law to run (repeatable; default: the scenario's laws)")
     r.add_argument("--rt-priority", type=int, metavar="N",
                    help="run every rig process at SCHED_FIFO priority N (1-99; needs root or CAP_SYS_NICE)")
     r.add_argument("--hardware", action="store_true",
                    help="real drive and sensor on the scenario's [bus]: router, recorder, controller, driver only")
+    r.add_argument("--placement", choices=PLACEMENTS, help="real-time executor: which components share a process "
+                   "(fastloop: sim, controller, driver in one; split: one per component); default: the scenario's [realtime]")
     r.add_argument("--out", default=str(LOGS))
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.add_argument("--no-plot", action="store_true")
     _port_options(r)
     r.set_defaults(fn=cmd_run)
     d = sub.add_parser("demo", help="the point-to-point wrist experiment, both laws, through all rig processes")
-    d.add_argument("--executor", choices=("deterministic", "realtime"), default="realtime")
+    d.add_argument("--executor", choices=EXECUTORS, default="deterministic")
+    d.add_argument("--placement", choices=PLACEMENTS)
     d.add_argument("--out", default=str(LOGS))
     d.add_argument("--quiet", action="store_true")
     d.add_argument("--no-plot", action="store_true")
@@ -311,7 +387,11 @@ def parser() -> argparse.ArgumentParser:
                                                                  "the scenario's [bus] channel")
     dv.set_defaults(fn=cmd_devices)
     s = sub.add_parser("service", help="run one process of the real-time executor (used by the launcher and docker compose)")
-    s.add_argument("name", choices=("router", "canbus", "sim", "driver", "controller", "human", "recorder"))
+    s.add_argument("name", help="router, canbus, or the components the process hosts, comma-separated "
+                                "(sim, driver, controller, human, recorder; e.g. sim,controller,driver)")
+    s.add_argument("--lockstep", metavar="SOCKET", help="lockstep executor: serve the coordinator on this Unix socket")
+    s.add_argument("--batch", type=float, default=0.0, metavar="S",
+                   help="send this process's messages to the others in one zenoh sample every S s (0: each at once)")
     s.add_argument("--scenario", required=True)
     s.add_argument("--law", default="zero_force")
     s.add_argument("--log", default=str(LOGS / "rig.mcap"))

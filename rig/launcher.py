@@ -1,4 +1,4 @@
-"""The real-time executor's processes: one OS process per component (docs/architecture.md §3), started and stopped by PID.
+"""The real-time executor's processes, as the placement groups the components (rig/placement.py), started and stopped by PID.
 
 `service_argv` is the one definition of each process's command line; docker-compose.yml runs the same
 commands (tests/test_compose.py checks it).
@@ -16,8 +16,8 @@ from pathlib import Path
 from core import topics
 from rig.scenario import Scenario
 
-# start order: transport first, then the recorder so it sees everything, the world, the services, the driver last
-SERVICES = ("router", "canbus", "recorder", "sim", "controller", "human", "driver")
+COMPONENTS = ("recorder", "sim", "controller", "human", "driver")   # start order; the driver last
+HARDWARE_COMPONENTS = ("recorder", "controller", "driver")
 READY_TIMEOUT_S = 30.0
 RT_PRIORITY_ENV = "RIG_RT_PRIORITY"
 
@@ -64,7 +64,9 @@ def choose_ports(scn: Scenario, zenoh_port: int | None = None, can_port: int | N
 
 
 def service_argv(name: str, scenario: str, law: str, log: str, zenoh: str | None = None,
-                 can_channel: str | None = None, listen: str | None = None, program=("rig",)) -> list[str]:
+                 can_channel: str | None = None, listen: str | None = None, batch_s: float = 0.0,
+                 lockstep: str | None = None, program=("rig",)) -> list[str]:
+    """The command line of one process: `name` is router, canbus or the comma-separated components it hosts."""
     argv = [*program, "service", name, "--scenario", scenario, "--law", law, "--log", log]
     if zenoh:
         argv += ["--zenoh", zenoh]
@@ -72,17 +74,38 @@ def service_argv(name: str, scenario: str, law: str, log: str, zenoh: str | None
         argv += ["--can-channel", can_channel]
     if listen:
         argv += ["--listen", listen]
+    if batch_s:
+        argv += ["--batch", f"{batch_s:g}"]
+    if lockstep:
+        argv += ["--lockstep", lockstep]
     return argv
+
+
+def compose_service_name(process: str) -> str:
+    """The docker compose service of a process of `plan` (compose names take no commas)."""
+    return process.replace(",", "-")
+
+
+def plan(scn: Scenario, components: tuple[str, ...] | None = None, placement: str | None = None) -> list[tuple[str, float]]:
+    """The processes of a run in start order, as (service name for `rig service`, batch period): the router, the CAN
+    hub when the placement splits the virtual bus, then the component processes (rig/placement.py)."""
+    from rig.placement import needs_hub, processes
+    procs = processes(components or services_for(scn), scn.realtime, placement)
+    out = [("router", 0.0)]
+    if scn.bus.interface == "rigcan" and needs_hub(procs):
+        out.append(("canbus", 0.0))
+    return out + [(",".join(p.components), p.batch_s) for p in procs]
 
 
 class RigProcesses:
     """Starts the services in order (each reports READY on stdout), stops them in reverse, always."""
 
-    def __init__(self, scn: Scenario, law: str, log: Path, services=SERVICES, env=None):
+    def __init__(self, scn: Scenario, law: str, log: Path, components: tuple[str, ...] | None = None,
+                 placement: str | None = None, env=None):
         self.scn = scn
         self.law = law
         self.log = log
-        self.services = services
+        self.plan = plan(scn, components, placement)
         self.procs: dict[str, subprocess.Popen] = {}
         self.outputs: dict[str, list[str]] = {}
         self.env = dict(os.environ, **(env or {}))
@@ -90,8 +113,8 @@ class RigProcesses:
 
     def __enter__(self):
         try:
-            for name in self.services:
-                self._start(name)
+            for name, batch_s in self.plan:
+                self._start(name, batch_s)
         except BaseException:
             self.stop()
             raise
@@ -100,9 +123,9 @@ class RigProcesses:
     def __exit__(self, *exc):
         self.stop()
 
-    def _start(self, name: str):
+    def _start(self, name: str, batch_s: float = 0.0):
         argv = service_argv(name, str(self.scn.path), self.law, str(self.log), zenoh=self.scn.zenoh_endpoint,
-                            can_channel=self.scn.bus.channel, program=(sys.executable, "-m", "rig"))
+                            can_channel=self.scn.bus.channel, batch_s=batch_s, program=(sys.executable, "-m", "rig"))
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=self.env)
         self.procs[name] = proc
         lines: list[str] = []
@@ -120,6 +143,10 @@ class RigProcesses:
             tail = " | ".join(lines[-3:])
             raise RuntimeError(f"service {name} did not start (exit {proc.poll()}): {tail}")
 
+    def process_of(self, component: str) -> str:
+        """The name of the process that hosts `component`."""
+        return next(n for n in self.procs if component in n.split(","))
+
     def alive(self) -> dict[str, bool]:
         return {n: p.poll() is None for n, p in self.procs.items()}
 
@@ -136,31 +163,29 @@ class RigProcesses:
 
 
 def services_for(scn: Scenario) -> tuple[str, ...]:
-    """The processes of a scenario on the simulated bus, in start order; an arm case has no human emulator (its
+    """The components of a scenario on the simulated bus, in start order; an arm case has no human emulator (its
     limb and intention are the case's environment, inside sim). The deterministic executor runs the same set."""
-    return tuple(n for n in SERVICES if not (scn.arm is not None and n == "human"))
-
-
-HARDWARE_SERVICES = ("router", "recorder", "controller", "driver")
+    return tuple(n for n in COMPONENTS if not (scn.arm is not None and n == "human"))
 
 
 def hardware_services(scn: Scenario) -> tuple[str, ...]:
-    """The processes for a real bus: no CAN hub, no simulated world, no human emulator (the human is real)."""
+    """The components for a real bus: no simulated world, no human emulator (the human is real)."""
     if scn.bus.interface == "rigcan":
         raise ValueError(f"{scn.path}: a run on hardware needs a real CAN interface in [bus] (socketcan, pcan, "
                          f"kvaser, ...), not the rig's virtual 'rigcan'")
-    return HARDWARE_SERVICES
+    return HARDWARE_COMPONENTS
 
 
-def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, services=SERVICES) -> dict:
+def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, components=None, placement=None) -> dict:
     """Bring the rig up, run the experiment for scn.duration from the first joint state, bring it down."""
     from core.transport import ZenohTransport
     first_state = threading.Event()
-    with RigProcesses(scn, law, log, services=services) as rig:
+    with RigProcesses(scn, law, log, components=components, placement=placement) as rig:
         watcher = ZenohTransport(scn.zenoh_endpoint)
         try:
             watcher.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axis.joint),
                               lambda k, p: first_state.set())
+            watcher.subscribe(topics.batches(scn.rig_id), lambda k, p: first_state.set() if _has_state(p, scn) else None)
             deadline = time.monotonic() + 30
             while not first_state.wait(0.2):
                 dead = [n for n, up in rig.alive().items() if not up]
@@ -180,3 +205,57 @@ def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, serv
         finally:
             watcher.close()
     return {n: o for n, o in rig.outputs.items()}
+
+
+def _has_state(batch: bytes, scn: Scenario) -> bool:
+    from core.transport import decode_batch
+    key = topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axis.joint)
+    return any(k == key for k, _, _ in decode_batch(batch))
+
+
+def run_lockstep(scn: Scenario, law: str, log: Path, progress: bool = True, placement: str = "split"):
+    """The components in their own processes (one per component by default), advanced by this process on one
+    virtual clock (executors/lockstep.py); the schedule and the payloads are the deterministic executor's."""
+    import shutil
+    import tempfile
+    from executors.lockstep import LockstepCoordinator
+    from rig.assembly import DETERMINISTIC_ORDER, boot_margin_s
+    from rig.placement import processes
+    components = services_for(scn)
+    tmp = tempfile.mkdtemp(prefix="rig-lockstep-")   # mode 0700: only this user reaches the socket
+    path = str(Path(tmp) / "clock.sock")
+    co = LockstepCoordinator(path, scn.rig_id, seed=scn.seed, bitrate=scn.bus.bitrate)
+    procs: list[tuple[str, subprocess.Popen]] = []
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    try:
+        for p in processes(components, scn.realtime, placement):
+            argv = service_argv(",".join(p.components), str(scn.path), law, str(log), lockstep=path,
+                                program=(sys.executable, "-m", "rig"))
+            procs.append((p.name, subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                                   env=env)))
+        co.accept(len(procs), timeout_s=READY_TIMEOUT_S)
+        co.setup([n for n in DETERMINISTIC_ORDER if n in components])
+        t_total = scn.duration + boot_margin_s
+
+        def show(t_ns):
+            print(f"\r  [{law}] lockstep {t_ns / 1e9:5.1f} / {t_total:.1f} s simulated", end="", file=sys.stderr, flush=True)
+        co.run(int(t_total * 1e9), progress=show if progress else None)
+        if progress:
+            print(file=sys.stderr)
+    finally:
+        try:
+            co.finish()
+        finally:
+            failed = []
+            for name, proc in procs:
+                try:
+                    out, _ = proc.communicate(timeout=20)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    out, _ = proc.communicate(timeout=5)
+                if proc.returncode not in (0, None):
+                    failed.append(f"{name} (exit {proc.returncode}): {' | '.join(out.strip().splitlines()[-3:])}")
+            shutil.rmtree(tmp, ignore_errors=True)
+    if failed:
+        raise RuntimeError(f"lockstep process(es) failed: {'; '.join(failed)}")
+    return co

@@ -10,6 +10,7 @@ from core.component import Component
 
 class Recorder(Component):
     name = "recorder"
+    sink = True
 
     def __init__(self, path: Path | str, flush_interval_s: float = 0.25, metadata: dict | None = None):
         self.path = Path(path)

@@ -13,10 +13,9 @@ import pytest
 
 from drivers.driver import Driver, DriverConfig
 from rig.cli import DEFAULT_SCENARIO, main
-from rig.launcher import HARDWARE_SERVICES, RT_PRIORITY_ENV, apply_rt_priority, hardware_services
+from rig.launcher import HARDWARE_COMPONENTS, RT_PRIORITY_ENV, apply_rt_priority, hardware_services, plan
 from executors.realtime import RealtimeRunner
 from rig.scenario import BusConfig, load
-from core.transport import LocalTransport
 from sim.drives import AxisBench
 from tests.unit.drivers.test_driver_nodes import P, Commander, axis, sine
 
@@ -30,12 +29,15 @@ def test_a_hardware_run_refuses_the_virtual_rig_bus(capsys, tmp_path):
                     .replace('channel = "127.0.0.1:29536"', 'channel = "can0"'))
     scn = load(real)
     assert (scn.bus.interface, scn.bus.channel) == ("socketcan", "can0")
-    assert hardware_services(scn) == HARDWARE_SERVICES and "sim" not in HARDWARE_SERVICES
+    assert hardware_services(scn) == HARDWARE_COMPONENTS and "sim" not in HARDWARE_COMPONENTS
+    # the fast-loop placement on hardware: controller and driver in one process on the real bus, no CAN hub
+    assert [name for name, _ in plan(scn, hardware_services(scn))] == ["router", "recorder", "controller,driver"]
+    assert [name for name, _ in plan(scn, hardware_services(scn), "split")] == ["router", "recorder", "controller", "driver"]
 
 
 def test_driver_and_two_drives_on_python_cans_virtual_backend():
     bus = BusConfig(interface="virtual", channel=f"test-{uuid.uuid4().hex[:8]}")
-    runner = RealtimeRunner("rig", LocalTransport(), seed=3, can_factory=lambda _channel: bus.open())
+    runner = RealtimeRunner("rig", None, seed=3, can_factory=lambda _channel: bus.open())
     axes = [axis(1), axis(2)]
     drv = Driver(DriverConfig(axes=axes, period_s=0.002, sensor=None))
     bench = AxisBench([1, 2], P)

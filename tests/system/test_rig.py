@@ -24,7 +24,7 @@ def _wait(pred, timeout, what):
 
 def test_outside_canopen_master_and_zenoh_subscriber_join_a_running_rig(rig_scenario, tmp_path):
     scn = load(rig_scenario)
-    with RigProcesses(scn, "impedance", tmp_path / "rig.mcap") as rig:
+    with RigProcesses(scn, "impedance", tmp_path / "rig.mcap", placement="split") as rig:
         sub = ZenohTransport(scn.zenoh_endpoint)
         states = []
         sub.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint="wrist"), lambda k, p: states.append(p))
@@ -55,7 +55,7 @@ def test_outside_canopen_master_and_zenoh_subscriber_join_a_running_rig(rig_scen
 def test_recorder_killed_with_sigkill_loses_at_most_the_last_flush(rig_scenario, tmp_path):
     scn = load(rig_scenario)
     log = tmp_path / "killed.mcap"
-    with RigProcesses(scn, "impedance", log, services=("router", "canbus", "recorder", "sim")) as rig:
+    with RigProcesses(scn, "impedance", log, components=("recorder", "sim"), placement="split") as rig:
         sub = ZenohTransport(scn.zenoh_endpoint)
         truth = []
         sub.subscribe(topics.key(scn.rig_id, topics.TRUTH, joint="wrist"),

@@ -13,21 +13,29 @@ def _interpolate(text: str) -> str:
     return re.sub(r"\$\{[A-Z_]+:-([^}]*)\}", r"\1", text)
 
 
-def test_compose_services_match_the_launcher():
-    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+import pytest
+
+
+@pytest.mark.parametrize("placement, path", [("fastloop", "docker-compose.yml"), ("split", "compose.split.yml")])
+def test_compose_services_match_the_launchers_plan(placement, path):
+    from rig.scenario import load
+    compose = yaml.safe_load((ROOT / path).read_text())
     services = compose["services"]
     assert "zenoh" in services and services["zenoh"]["image"].startswith("eclipse/zenoh")
-    rig_services = set(launcher.SERVICES) - {"router"}
-    assert set(services) - {"zenoh"} == rig_services
-    for name in rig_services:
-        cmd = services[name]["command"]
+    plan = [(n, b) for n, b in launcher.plan(load(ROOT / "scenarios/wrist_point_to_point.toml"), placement=placement)
+            if n != "router"]
+    assert set(services) - {"zenoh"} == {launcher.compose_service_name(n) for n, _ in plan}
+    for name, batch_s in plan:
+        cmd = services[launcher.compose_service_name(name)]["command"]
         argv = shlex.split(cmd) if isinstance(cmd, str) else list(cmd)
         argv = [_interpolate(a) for a in argv]   # as compose does with the variables unset
         want = launcher.service_argv(name, "scenarios/wrist_point_to_point.toml", "zero_force", "logs/compose.mcap",
                                      zenoh="tcp/zenoh:7447", can_channel="canbus:29536",
-                                     listen="0.0.0.0:29536" if name == "canbus" else None,
+                                     listen="0.0.0.0:29536" if name == "canbus" else None, batch_s=batch_s,
                                      program=())  # the image's ENTRYPOINT is `rig`
         assert argv == want, name
+    if placement == "fastloop":   # the default placement holds the 1 kHz loop in one process, no CAN hub
+        assert "sim,controller,driver" in dict(plan) and "canbus" not in dict(plan)
 
 
 def test_dockerfile_copies_every_package_and_installs_it_plainly():

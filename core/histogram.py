@@ -1,0 +1,50 @@
+"""A constant-memory histogram of durations with percentiles: the latency, period and lateness figures of long runs."""
+from __future__ import annotations
+
+from bisect import bisect_left
+from itertools import accumulate
+
+_FINE, _MID, _COARSE = 2000, 1800, 980   # 1 us bins to 2 ms, 10 us to 20 ms, 1 ms to 1 s; one bin beyond
+N_BINS = _FINE + _MID + _COARSE + 1
+
+
+def _bin(ns: int) -> int:
+    us = ns // 1000
+    if us < 2000:
+        return us if us > 0 else 0
+    if us < 20_000:
+        return _FINE + (us - 2000) // 10
+    if us < 1_000_000:
+        return _FINE + _MID + (us - 20_000) // 1000
+    return N_BINS - 1
+
+
+def _middle_us(b: int) -> float:
+    if b < _FINE:
+        return b + 0.5
+    if b < _FINE + _MID:
+        return 2000 + (b - _FINE) * 10 + 5
+    return 20_000 + (b - _FINE - _MID) * 1000 + 500
+
+
+class DurationHistogram:
+    """Durations in ns; `percentile_us(q)` to the bin's resolution (1 us below 2 ms), never above the maximum."""
+
+    __slots__ = ("counts", "n", "max_ns")
+
+    def __init__(self):
+        self.counts = [0] * N_BINS
+        self.n = 0
+        self.max_ns = 0
+
+    def add(self, ns: int) -> None:
+        self.counts[_bin(ns)] += 1
+        self.n += 1
+        if ns > self.max_ns:
+            self.max_ns = ns
+
+    def percentile_us(self, q: float) -> float:
+        if not self.n:
+            return 0.0
+        b = bisect_left(list(accumulate(self.counts)), q / 100 * self.n)
+        return min(_middle_us(min(b, N_BINS - 1)), self.max_ns / 1e3)

@@ -1,0 +1,76 @@
+"""Placement: which components share an OS process in the real-time executor (docs/architecture.md §3).
+
+The component code is the same in every placement; a process hosts any set of them in one `RealtimeRunner`
+(in-process messages and CAN frames, no sockets, no copies) and talks to the other processes over zenoh.
+
+* `fastloop` (default): sim, controller and driver, the 1 kHz loop, in one process with the CAN segment model
+  in-process; the recorder and the human emulator run beside it and get its messages in batches every
+  `batch` s (one zenoh sample instead of ~5 per millisecond). On hardware: controller and driver in one
+  process on the real bus.
+* `split`: one process per component and the CAN hub between sim and driver: the design card's picture, the one
+  for components across hosts or containers, and the one whose every message and frame crosses a socket
+  (on 2 cores it does not keep 1 kHz: `./run bench`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+PLACEMENTS = ("fastloop", "split")
+FAST_LOOP = ("sim", "controller", "driver")
+
+
+@dataclass
+class RealtimeConfig:
+    """`[realtime]` of a scenario: the placement and the bounds that make a real-time run valid."""
+    placement: str = "fastloop"
+    batch: float = 0.02              # s: side consumers get the fast loop's messages this often
+    lead: float = 0.001              # s an in-process event may run before its time (no real bus in the process)
+    overrun: float | None = None     # s of lateness that makes a control cycle missed (default: one control period)
+    max_missed: float = 0.01         # fraction of missed control cycles above which the run is invalid
+
+    def __post_init__(self):
+        if self.placement not in PLACEMENTS:
+            raise ValueError(f"placement {self.placement!r} is not one of {', '.join(PLACEMENTS)}")
+        if not 0 <= self.batch <= 1.0:
+            raise ValueError(f"batch {self.batch} s is outside 0 .. 1 s")
+        if not 0 <= self.lead <= 0.005:
+            raise ValueError(f"lead {self.lead} s is outside 0 .. 5 ms")
+        if self.overrun is not None and not 0 < self.overrun <= 1.0:
+            raise ValueError(f"overrun {self.overrun} s is outside 0 .. 1 s")
+        if not 0 <= self.max_missed < 1:
+            raise ValueError(f"max_missed {self.max_missed} is a fraction in 0 .. 1")
+
+
+@dataclass(frozen=True)
+class Process:
+    """One OS process of a placement: its components (in start order) and how it exports messages."""
+    components: tuple[str, ...]
+    batch_s: float = 0.0
+
+    @property
+    def name(self) -> str:
+        return "+".join(self.components)
+
+    @property
+    def in_process_can(self) -> bool:
+        """The world and the driver share the process: the CAN segment is modelled in it (no hub)."""
+        return "sim" in self.components and "driver" in self.components
+
+
+def processes(components: tuple[str, ...], cfg: RealtimeConfig, placement: str | None = None) -> list[Process]:
+    """The processes of a run, in start order (the recorder first, the driver's last), for the scenario's set of
+    components (rig/launcher.py `services_for` or `hardware_services`)."""
+    placement = placement or cfg.placement
+    if placement not in PLACEMENTS:
+        raise ValueError(f"unknown placement {placement!r} (known: {', '.join(PLACEMENTS)})")
+    if placement == "split":
+        return [Process((c,)) for c in components]
+    fast = tuple(c for c in components if c in FAST_LOOP)
+    side = [Process((c,)) for c in components if c not in FAST_LOOP]
+    return side + [Process(fast, batch_s=cfg.batch)]
+
+
+def needs_hub(procs: list[Process]) -> bool:
+    """A CAN hub process is needed when a process on the virtual bus does not hold the whole bus."""
+    on_bus = [p for p in procs if {"sim", "driver"} & set(p.components)]
+    return bool(on_bus) and not any(p.in_process_can for p in on_bus)
