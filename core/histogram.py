@@ -20,6 +20,8 @@ def _bin(ns: int) -> int:
 
 
 def _middle_us(b: int) -> float:
+    if b == N_BINS - 1:
+        return float("inf")    # beyond 1 s: the maximum stands for the bin
     if b < _FINE:
         return b + 0.5
     if b < _FINE + _MID:

@@ -21,6 +21,7 @@ import os
 import pickle
 import socket
 import struct
+import time
 import traceback
 
 import can
@@ -41,7 +42,19 @@ def _send(sock: socket.socket, obj) -> None:
     sock.sendall(_LEN.pack(len(data)) + data)
 
 
-def _recv(sock: socket.socket, buf: bytearray):
+def _recv(sock: socket.socket, buf: bytearray, spin_s: float = 0.0):
+    """One message; with `spin_s`, poll that long before sleeping in recv (a reply comes in tens of us, and a
+    sleep and wake-up cost about as much again)."""
+    if spin_s and len(buf) < 4:
+        deadline = time.perf_counter() + spin_s
+        while len(buf) < 4 and time.perf_counter() < deadline:
+            try:
+                chunk = sock.recv(1 << 16, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                continue
+            if not chunk:
+                raise EOFError("lockstep peer closed the connection")
+            buf += chunk
     while len(buf) < 4:
         chunk = sock.recv(1 << 16)
         if not chunk:
@@ -84,9 +97,10 @@ class _HostPort:
 class LockstepHost(Context):
     """Hosts components for a coordinator: runs what it is sent at the time it is told, reports what they did."""
 
-    def __init__(self, path: str, rig_id: str, seed: int = 0, process: str = "host"):
+    def __init__(self, path: str, rig_id: str, seed: int = 0, process: str = "host", spin_s: float = 0.0):
         super().__init__(rig_id, seed)
         self.process = process
+        self.spin_s = spin_s
         self._t = 0
         self._effects: list = []
         self._timers: dict[int, tuple] = {}
@@ -133,7 +147,7 @@ class LockstepHost(Context):
         _send(self._sock, ("hello", [c.name for c in self.components], [c.sink for c in self.components]))
         try:
             while True:
-                req = _recv(self._sock, self._buf)
+                req = _recv(self._sock, self._buf, self.spin_s)
                 kind = req[0]
                 if kind == "finish":
                     self._finish()
@@ -234,7 +248,7 @@ class LockstepCoordinator(DeterministicExecutor):
     """A deterministic executor whose components live in other processes (`LockstepHost`s connected to `path`)."""
 
     def __init__(self, path: str, rig_id: str = "sim", seed: int = 0, msg_latency_ns: int = 100_000,
-                 bitrate: int = 1_000_000):
+                 bitrate: int = 1_000_000, spin_s: float = 0.0005):
         super().__init__(rig_id, seed, msg_latency_ns=msg_latency_ns, bitrate=bitrate)
         self.path = path
         self._server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -246,6 +260,7 @@ class LockstepCoordinator(DeterministicExecutor):
         self._gathering = False
         self._queue: list[tuple[_Remote, tuple]] = []
         self.round_trips = 0
+        self.spin_s = spin_s
 
     def accept(self, n: int, timeout_s: float = 30.0) -> None:
         """Wait for `n` hosts to connect and name their components."""
@@ -307,7 +322,7 @@ class LockstepCoordinator(DeterministicExecutor):
             self._apply(r, [eff])
 
     def _reply(self, r: _Remote):
-        msg = _recv(r.conn, r.buf)
+        msg = _recv(r.conn, r.buf, self.spin_s)
         if msg[0] == "error":
             raise LockstepError(f"component in {'+'.join(r.names)} failed:\n{msg[1]}")
         if msg[0] != "effects":

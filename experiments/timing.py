@@ -84,7 +84,8 @@ def timing(log: Path, scn) -> RunTiming | None:
     for process, stats in series.items():
         stats.sort(key=lambda s: s.stamp_ns)
         before = [s for s in stats if t0 is not None and s.stamp_ns <= t0]
-        first, last = (before[-1] if before else None), stats[-1]
+        after = [s for s in stats if t0 is not None and s.stamp_ns >= t0 + int(scn.duration * 1e9)]
+        first, last = (before[-1] if before else None), (after[0] if after else stats[-1])
         cycles = last.cycles - (first.cycles if first else 0)
         cpu = last.cpu_s - (first.cpu_s if first else 0.0)
         out.append(ProcessTiming(

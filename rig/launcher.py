@@ -239,7 +239,9 @@ def run_lockstep(scn: Scenario, law: str, log: Path, progress: bool = True, plac
 
         def show(t_ns):
             print(f"\r  [{law}] lockstep {t_ns / 1e9:5.1f} / {t_total:.1f} s simulated", end="", file=sys.stderr, flush=True)
+        wall = time.perf_counter()
         co.run(int(t_total * 1e9), progress=show if progress else None)
+        co.wall_s = time.perf_counter() - wall
         if progress:
             print(file=sys.stderr)
     finally:

@@ -4,7 +4,8 @@ impedance (5.2); the limb's mechanics act inside the plant.
 Profiles (ch. 5.5 / 6.5 experiments, Fig. 5.16): `point_to_point` moves the intention from the start angle to a
 target angle; `forward_back` moves it to target 1 and back to target 2. Each move is a minimum-jerk profile
 (Flash & Hogan 1985), the usual model of a voluntary point-to-point hand movement. The script's clock starts
-when the hand first feels the robot hold the wrist (the first joint state the driver publishes).
+when the hand first feels the robot hold the wrist: the stamp of the driver's `ready` event (the drive enabled,
+holding the wrist), so the script starts at the same instant however late that event reaches the emulator.
 """
 from __future__ import annotations
 
@@ -66,12 +67,12 @@ class HumanOperator(Component):
     def setup(self, ctx):
         self.ctx = ctx
         self.k_intent = ctx.key(topics.HUMAN_INTENT)
-        ctx.subscribe(ctx.key(topics.JOINT_STATE, joint=self.joint), self.on_state)
+        ctx.subscribe(ctx.key(topics.EVENTS, source="driver"), self.on_driver_event)
         ctx.call_every(int(self.period_s * 1e9), self.tick)
 
-    def on_state(self, key, msg):
-        if self.t_ready is None:
-            self.t_ready = self.ctx.now_ns()
+    def on_driver_event(self, key, msg):
+        if self.t_ready is None and msg.code == "ready":
+            self.t_ready = msg.stamp_ns
 
     def script_time(self) -> float | None:
         return None if self.t_ready is None else (self.ctx.now_ns() - self.t_ready) / 1e9

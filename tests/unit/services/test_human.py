@@ -43,15 +43,18 @@ def test_bad_intentions_are_refused(kwargs, message):
 
 
 class _Driver(Component):
-    """Publishes the wrist's joint state from t = 0.3 s on, as a driver that became ready then."""
+    """Says `ready` at t = 0.3 s (another event before it), as a driver that enabled the drive then; the event
+    reaches the emulator 0.2 s late, as a batch of the fast-loop placement might."""
     name = "driver"
 
     def setup(self, ctx):
         self.ctx = ctx
-        ctx.call_at(300_000_000, lambda: ctx.call_every(1_000_000, self.tick))
+        ctx.call_at(100_000_000, lambda: ctx.event(0, "identified", "EPOS2 node 1"))
+        ctx.call_at(500_000_000, self.ready)
 
-    def tick(self):
-        self.ctx.publish(self.ctx.key(topics.JOINT_STATE, joint="wrist"), msgs.JointState(name="wrist"))
+    def ready(self):   # sent at 0.5 s, stamped 0.3 s
+        self.ctx.publish(self.ctx.key(topics.EVENTS, source="driver"), msgs.Event(
+            stamp_ns=300_000_000, level=0, source="driver", code="ready", text="ready"))
 
 
 def test_the_script_clock_starts_when_the_hand_feels_the_robot():
@@ -63,7 +66,7 @@ def test_the_script_clock_starts_when_the_hand_feels_the_robot():
     ex.run(3_400_000_000)
     stamps = [t for t, _ in got]
     assert all(b - a == 5_000_000 for a, b in zip(stamps, stamps[1:]))    # 200 Hz
-    assert human.t_ready == pytest.approx(300_000_000 + ex.msg_latency_ns, abs=1)
+    assert human.t_ready == 300_000_000     # the event's stamp, not when it arrived
     by_t = {t: m for t, m in got}
     t_mid = human.t_ready + 2_000_000_000            # script time 2.0 s: the middle of the move
     mid = min(by_t, key=lambda t: abs(t - t_mid - ex.msg_latency_ns))

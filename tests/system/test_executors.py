@@ -1,0 +1,82 @@
+"""The executors against each other: lockstep across processes gives the deterministic executor's payloads; the
+real-time fast-loop placement records every cycle and every physics step; an overloaded real-time run is
+reported invalid with its missed cycles, never as a result. Processes are stopped by PID, also on failure."""
+import subprocess
+import sys
+import time
+
+from mcap.reader import make_reader
+
+from core import msgs, topics
+from core.transport import ZenohTransport
+from rig.assembly import run_deterministic
+from rig.launcher import RigProcesses, run_lockstep
+from rig.scenario import load
+
+
+def _messages(path):
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
+def test_lockstep_with_one_process_per_component_gives_the_deterministic_payloads(rig_scenario, tmp_path):
+    scn = load(rig_scenario)
+    scn.duration = 1.0
+    run_deterministic(scn, "zero_force", tmp_path / "det.mcap")
+    co = run_lockstep(scn, "zero_force", tmp_path / "lockstep.mcap", progress=False)
+    det, ls = _messages(tmp_path / "det.mcap"), _messages(tmp_path / "lockstep.mcap")
+    assert len(co.remotes) == 5 and co.round_trips > 10_000      # five processes, stepped event by event
+    topics_seen = {t for t, *_ in det}
+    assert {f"nancy/wrist/joint/wrist/state", "nancy/wrist/truth/wrist", "nancy/wrist/human/intent"} <= topics_seen
+    assert len(det) > 5000 and ls == det       # every message: topic, log and publish time, sequence, payload bytes
+
+
+def test_fastloop_run_records_every_cycle_and_step_and_outside_viewers_get_decimated_keys(rig_scenario, tmp_path):
+    scn = load(rig_scenario)
+    log = tmp_path / "fast.mcap"
+    seen = []
+    with RigProcesses(scn, "impedance", log) as rig:     # the scenario's placement: fastloop
+        assert list(rig.procs) == ["router", "recorder", "human", "sim,controller,driver"]
+        viewer = ZenohTransport(scn.zenoh_endpoint)
+        try:
+            viewer.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint="wrist"),
+                             lambda k, p: seen.append(time.monotonic()), decimated=True)   # as a plain zenoh subscriber
+            deadline = time.monotonic() + 30
+            while len(seen) < 5 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            t0, n0 = time.monotonic(), len(seen)
+            time.sleep(2.0)
+            rate = (len(seen) - n0) / (time.monotonic() - t0)
+        finally:
+            viewer.close()
+        assert all(rig.alive().values())
+    assert 20 <= rate <= 60      # one decimated copy per key and batch (every 20 ms), not 1 kHz
+    by = {}
+    for t, _, _, _, data in _messages(log):
+        by.setdefault(t, []).append(data)
+    states = [msgs.JointState.decode(p) for p in by["nancy/wrist/joint/wrist/state"]]
+    seqs = sorted(s.seq for s in states)
+    assert len(states) > 2000 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))   # no cycle lost on the way
+    truth = sorted(msgs.Truth.decode(p).stamp_ns for p in by["nancy/wrist/truth/wrist"])
+    assert {b - a for a, b in zip(truth, truth[1:])} == {1_000_000}     # every physics step, 1 ms apart, none skipped
+    stats = {msgs.ExecutorStats.decode(p).process for t, ps in by.items() if "/executor/" in t for p in ps}
+    assert stats == {"recorder", "human", "sim+controller+driver"}
+    intents = [msgs.HumanIntent.decode(p) for p in by["nancy/wrist/human/intent"]]
+    assert max(i.intention for i in intents) > 0.05     # the human's script started from the driver's ready event
+
+
+def test_an_overloaded_realtime_run_is_reported_invalid_with_its_missed_cycles(rig_scenario, tmp_path):
+    text = rig_scenario.read_text().replace("duration = 7.0", "duration = 1.5")
+    overloaded = tmp_path / "overloaded.toml"
+    overloaded.write_text(text + "\n[plant]\nphysics_dt = 0.0001\n")   # 10 kHz physics: ~10x the loop's work
+    out = subprocess.run([sys.executable, "-m", "rig", "run", str(overloaded), "--executor", "realtime", "--law",
+                          "impedance", "--no-plot", "--quiet", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1, out.stdout + out.stderr
+    verdict = next(line for line in out.stdout.splitlines() if line.startswith(("INVALID", "valid")))
+    assert verdict.startswith("INVALID: sim+controller+driver missed "), verdict
+    missed, cycles = (int(x) for x in verdict.split("missed ")[1].split(" control")[0].split(" of "))
+    assert 1000 <= cycles <= 2200 and missed > 0.1 * cycles
+    assert "the impedance run is invalid" in out.stderr
+    assert "RMS T Nm" not in out.stdout        # no metrics table for an invalid run

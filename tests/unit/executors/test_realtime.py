@@ -1,0 +1,82 @@
+"""The real-time executor keeps model time per event (a stalled host makes events late, never skips or stretches
+a step) and counts the lateness; batches and the lateness histogram are exact where they can be."""
+import time
+
+import pytest
+
+from core import msgs, topics
+from core.component import Component
+from core.histogram import DurationHistogram
+from core.transport import BatchError, decode_batch, encode_batch
+from executors.realtime import RealtimeRunner
+
+
+class _Plant(Component):
+    """Steps every 1 ms; at step 20 the host stalls for 4 ms (a busy wait: the process does not get the CPU back)."""
+    name = "sim"
+
+    def __init__(self):
+        self.times = []
+
+    def setup(self, ctx):
+        self.ctx = ctx
+        ctx.call_every(1_000_000, self.tick)
+
+    def tick(self):
+        self.times.append(self.ctx.now_ns())
+        if len(self.times) == 20:
+            end = time.perf_counter() + 0.004
+            while time.perf_counter() < end:
+                pass
+
+
+def test_a_stalled_host_makes_steps_late_never_skipped_and_the_late_cycles_are_counted():
+    runner = RealtimeRunner("t", None, process="sim", cycle_s=0.001, lead_s=0.0)
+    plant = _Plant()
+    runner.add(plant)
+    runner.run(until_ns=runner.clock.now_ns() + 150_000_000)
+    steps = [b - a for a, b in zip(plant.times, plant.times[1:])]
+    assert len(plant.times) >= 100 and set(steps) == {1_000_000}   # every step, 1 ms of model time each
+    lt = runner.lateness
+    assert lt.max_ns >= 2_500_000            # the steps after the stall ran > 2.5 ms late ...
+    assert 2 <= lt.missed <= 60 and lt.missed < lt.cycles   # ... those cycles are missed, not the whole run
+    assert 100 <= lt.cycles <= 160
+
+
+def test_the_runner_publishes_its_timing_as_executor_stats():
+    got = []
+    runner = RealtimeRunner("t", None, process="sim+driver", cycle_s=0.001, stats_period_s=0.02)
+    runner.subscribe(runner.key(topics.EXECUTOR, process="sim+driver"), lambda k, m: got.append(m))
+    runner.add(_Plant())
+    runner.run(until_ns=runner.clock.now_ns() + 100_000_000)
+    assert len(got) >= 3
+    last = got[-1]
+    assert last.process == "sim+driver" and last.components == ["sim"]
+    assert last.events > 50 and 0 <= last.missed_cycles <= last.cycles
+    assert 0 <= last.lateness_p50_us <= last.lateness_p99_us <= last.lateness_max_us
+
+
+def test_batches_round_trip_and_a_malformed_one_is_refused_whole():
+    entries = [(topics.key("w", topics.JOINT_STATE, joint="wrist"), 123_456_789, msgs.JointState.encode(msgs.JointState(name="wrist"))),
+               ("nancy/w/clock", -5, b""), ("nancy/w/é", 2**62, bytes(range(256)))]
+    data = encode_batch(entries)
+    assert decode_batch(data) == entries
+    assert decode_batch(b"") == []
+    for bad in (data[:-1], data[:5], data + b"\x01", b"\xff\xff" + data[2:]):
+        with pytest.raises(BatchError):
+            decode_batch(bad)
+
+
+def test_duration_histogram_percentiles_to_its_resolution():
+    h = DurationHistogram()
+    for _ in range(990):
+        h.add(1_000_000)     # 1 ms
+    for _ in range(10):
+        h.add(7_350_000)     # 7.35 ms
+    assert h.percentile_us(50) == pytest.approx(1000.5)      # 1 us bins below 2 ms
+    assert h.percentile_us(99) == pytest.approx(1000.5)
+    assert 7340 <= h.percentile_us(99.5) <= 7350              # 10 us bins to 20 ms, never above the maximum
+    assert h.max_ns == 7_350_000 and h.n == 1000
+    h.add(5_000_000_000)
+    assert h.percentile_us(100) == 5_000_000.0                 # beyond 1 s: the maximum itself
+    assert DurationHistogram().percentile_us(99) == 0.0
