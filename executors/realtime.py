@@ -39,6 +39,8 @@ class Lateness:
         self.late_events = 0
         self.cycles = 0
         self.missed = 0
+        self.longest_burst = 0
+        self._burst = 0
         self._cycle = None
         self._cycle_late = False
 
@@ -51,7 +53,12 @@ class Lateness:
         if k != self._cycle:
             if self._cycle is not None:
                 self.cycles += k - self._cycle
-                self.missed += self._cycle_late
+                if self._cycle_late:
+                    self.missed += 1
+                    self._burst += 1
+                    self.longest_burst = max(self.longest_burst, self._burst)
+                else:
+                    self._burst = 0
             self._cycle, self._cycle_late = k, False
         if late_ns > self.overrun_ns:
             self.late_events += 1
@@ -147,6 +154,7 @@ class RealtimeRunner(DeterministicExecutor):
         lt = self.lateness
         self.publish(self.key(topics.EXECUTOR, process=self.process), msgs.ExecutorStats(
             events=lt.events, late_events=lt.late_events, cycles=lt.cycles, missed_cycles=lt.missed,
+            longest_burst=lt.longest_burst,
             lateness_p50_us=lt.percentile_us(50), lateness_p99_us=lt.percentile_us(99),
             lateness_max_us=lt.max_ns / 1e3, lag_us=self.lag_ns() / 1e3, cpu_s=time.process_time() - self._cpu0,
             process=self.process, components=[c.name for c in self.components]))

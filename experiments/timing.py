@@ -22,6 +22,7 @@ class ProcessTiming:
     cycles: int
     missed: int
     late_events: int
+    longest_burst: int
     lateness_p50_us: float
     lateness_p99_us: float
     lateness_max_us: float
@@ -90,7 +91,7 @@ def timing(log: Path, scn) -> RunTiming | None:
         cpu = last.cpu_s - (first.cpu_s if first else 0.0)
         out.append(ProcessTiming(
             process=process, cycles=cycles, missed=last.missed_cycles - (first.missed_cycles if first else 0),
-            late_events=last.late_events - (first.late_events if first else 0),
+            late_events=last.late_events - (first.late_events if first else 0), longest_burst=last.longest_burst,
             lateness_p50_us=last.lateness_p50_us, lateness_p99_us=last.lateness_p99_us,
             lateness_max_us=last.lateness_max_us, cpu_per_cycle_us=1e6 * cpu / cycles if cycles else 0.0,
             in_loop=bool(LOOP_COMPONENTS & set(last.components))))

@@ -65,7 +65,7 @@ def log_path_for(scn: Scenario, law: str, executor: str, out_dir: Path) -> Path:
 def run_deterministic(scn: Scenario, law: str, log_path: Path, progress: bool = False, extra=()) -> DeterministicExecutor:
     """All components in one process, simulated time; returns the executor (for its counters)."""
     ex = DeterministicExecutor(scn.rig_id, seed=scn.seed, bitrate=scn.bus.bitrate)
-    from rig.launcher import services_for
+    from rig.placement import services_for
     comps = [build(scn, n, law, log_path) for n in DETERMINISTIC_ORDER if n in services_for(scn)]
     ex.add(*comps, *extra)
     driver = comps[-1]

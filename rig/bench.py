@@ -33,13 +33,6 @@ from rig.scenario import DEFAULT_SCENARIO
 from core.mcaplog import read_log
 
 
-def _vmhwm_kib(pid: int) -> int:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1])
-    return -1
-
-
 def deterministic_speed(seconds: float) -> float:
     from rig.assembly import run_deterministic
     from rig.scenario import load
@@ -52,42 +45,91 @@ def deterministic_speed(seconds: float) -> float:
     return (seconds + 1.0) / wall
 
 
-def rig_run(period_s: float, seconds: float) -> dict:
-    from rig.launcher import RigProcesses
-    from rig.scenario import load
+def _cpu_s(pid: int) -> float:
+    """utime + stime of a process, s."""
+    import os
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _rss_kib(pid: int, field: str = "VmRSS:") -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith(field):
+            return int(line.split()[1])
+    return -1
+
+
+def _bench_scenario(d: Path, period_s: float, arm: bool):
+    from rig.scenario import load, write_arm_scenario
+    if arm:
+        return write_arm_scenario(d / "bench.toml", "ch6-p2p-rig", ["zero_force_p2p"], trials=1, trial_s=600.0,
+                                  extra=f'[zenoh]\nendpoint = "tcp/127.0.0.1:{_free()}"')
+    text = DEFAULT_SCENARIO.read_text().replace("period = 0.001", f"period = {period_s}")
+    text = text.replace('channel = "127.0.0.1:29536"', f'channel = "127.0.0.1:{_free()}"')
+    text += f'\n[zenoh]\nendpoint = "tcp/127.0.0.1:{_free()}"\n'
+    (d / "bench.toml").write_text(text)
+    return load(d / "bench.toml")
+
+
+def _free() -> int:
+    from rig.launcher import free_port
+    return free_port()
+
+
+def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: bool = False, env=None,
+            soak_marks_s: tuple = ()) -> dict:
+    """The real-time executor for `seconds` of steady state (from 1 s after the first joint state): the executors'
+    timing per process (ExecutorStats), the driver's view (commands per SYNC, sensor-to-command latency, SYNC
+    period), physics steps skipped, CPU per cycle per process from /proc, RSS."""
     from core.transport import ZenohTransport
-    scn = load(DEFAULT_SCENARIO)
-    scn.period = scn.driver.period_s = period_s
+    from experiments.timing import timing
+    from rig.launcher import RigProcesses
+    law = "zero_force_p2p" if arm else "zero_force"
     with tempfile.TemporaryDirectory() as d:
-        text = DEFAULT_SCENARIO.read_text().replace("period = 0.001", f"period = {period_s}")
-        path = Path(d) / "bench.toml"
-        path.write_text(text)
-        scn.path = path
+        scn = _bench_scenario(Path(d), period_s, arm)
         log = Path(d) / "bench.mcap"
-        with RigProcesses(scn, "zero_force", log) as rig:
+        with RigProcesses(scn, law, log, placement=placement, env=env) as rig:
             watch = ZenohTransport(scn.zenoh_endpoint)
             seen = []
-            watch.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint="wrist"), lambda k, p: seen.append(1))
+            watch.subscribe(topics.key(scn.rig_id, topics.DRIVER_STATUS), lambda k, p: seen.append(1), decimated=True)
             deadline = time.monotonic() + 30
             while not seen and time.monotonic() < deadline:
                 time.sleep(0.05)
-            time.sleep(seconds)
+            time.sleep(1.0)
+            pids = {name: p.pid for name, p in rig.procs.items()}
+            cpu0 = {n: _cpu_s(pid) for n, pid in pids.items()}
+            t0 = time.monotonic()
+            rss_marks = {}
+            for mark in soak_marks_s:
+                time.sleep(max(0.0, t0 + mark - time.monotonic()))
+                rss_marks[mark] = {n: _rss_kib(pid) for n, pid in pids.items()}
+                print(f"  soak: {mark:.0f} s", flush=True)
+            time.sleep(max(0.0, t0 + seconds - time.monotonic()))
+            wall = time.monotonic() - t0
+            cpu = {n: (_cpu_s(pid) - cpu0[n]) / (wall / period_s) * 1e6 for n, pid in pids.items()}
+            rss = {n: _rss_kib(pid, "VmHWM:") / 1024 for n, pid in pids.items()}
             watch.close()
-            rss = {name: _vmhwm_kib(p.pid) / 1024 for name, p in rig.procs.items()}
         messages, _ = read_log(log)
+        scn.duration = seconds + 1.0
+        run_timing = timing(log, scn)
     k_status = topics.key(scn.rig_id, topics.DRIVER_STATUS)
-    k_cmd = topics.key(scn.rig_id, topics.COMMAND, joint="wrist")
-    k_can = topics.key(scn.rig_id, topics.CAN_STATS)
-    status = [m.decode() for m in messages if m.topic == k_status][-1]
+    k_cmd = [topics.key(scn.rig_id, topics.COMMAND, joint=a.joint) for a in scn.driver.axes][0]
+    truth_topic = topics.key(scn.rig_id, topics.ARM_TRUTH, arm="arm") if arm else topics.key(scn.rig_id, topics.TRUTH, joint="wrist")
+    status = [m.decode() for m in messages if m.topic == k_status]
     cmds = [m.log_time for m in messages if m.topic == k_cmd]
-    can = [m.decode() for m in messages if m.topic == k_can]
+    truth = sorted(m.decode().stamp_ns for m in messages if m.topic == truth_topic)
+    step_ns = int((scn.arm_drive.physics_dt if arm else scn.plant.physics_dt) * 1e9) * (1 if not arm else 1)
+    gaps = [b - a for a, b in zip(truth, truth[1:])]
+    truth_every = round(min(gaps) / step_ns) if gaps else 1
+    skipped = sum(round(g / (step_ns * truth_every)) - 1 for g in gaps)
+    first, last = status[0], status[-1]
     span = (cmds[-1] - cmds[0]) / 1e9 if len(cmds) > 1 else float("nan")
-    return {"period_ms": period_s * 1e3, "command_rate_hz": (len(cmds) - 1) / span if span else 0.0,
-            "sync_rate_hz": 1e6 / status.period_p50_us if status.period_p50_us else 0.0,
-            "latency_p50_ms": status.latency_p50_us / 1e3, "latency_p99_ms": status.latency_p99_us / 1e3,
-            "period_p50_ms": status.period_p50_us / 1e3, "period_p99_ms": status.period_p99_us / 1e3,
-            "missed": status.missed_cycles, "cycles": status.cycles, "stale": status.stale_commands,
-            "bus_load": can[-1].load if can else float("nan"), "rss_mib": rss}
+    return {"period_ms": period_s * 1e3, "placement": placement, "arm": arm,
+            "commands_per_sync": (len(cmds) - 1) / span * period_s if span else 0.0,
+            "latency_p50_us": last.latency_p50_us, "latency_p99_us": last.latency_p99_us,
+            "period_p50_us": last.period_p50_us, "period_p99_us": last.period_p99_us,
+            "driver_missed": last.missed_cycles - first.missed_cycles, "driver_cycles": last.cycles - first.cycles,
+            "steps_skipped": skipped, "timing": run_timing, "cpu_us": cpu, "rss_mib": rss, "rss_marks": rss_marks}
 
 
 class _ZeroTorque:
@@ -354,14 +396,8 @@ def _ati(quick: bool) -> None:
 
 
 def _sync(quick: bool) -> None:
-    import os
     from rig.launcher import RT_PRIORITY_ENV
-    try:  # may this user run SCHED_FIFO? try it on this process and go back
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        fifo = True
-    except PermissionError:
-        fifo = False
+    fifo = _may_fifo()
     normal = sync_rate_limits(quick)
     rt = sync_rate_limits(quick, {RT_PRIORITY_ENV: "10"}) if fifo else None
     for i, r in enumerate(normal):
@@ -386,27 +422,126 @@ def _arms(quick: bool) -> None:
               f" (sum {total / r['period_us']:.2f} of the period)")
 
 
+def _print_rig(r: dict) -> None:
+    what = "arm ch6 (2 EPOS2 + ATI)" if r["arm"] else "wrist (EPOS2 + ATI)"
+    t = r["timing"]
+    print(f"real-time executor, {what}, {r['period_ms']:g} ms period, placement {r['placement']}:")
+    for p in (t.processes if t else []):
+        print(f"  {p.process:<22} missed cycles {p.missed}/{p.cycles} ({100 * p.missed_fraction:.2f} %), longest "
+              f"burst {p.longest_burst}, lateness p50 {p.lateness_p50_us:.0f} us p99 {p.lateness_p99_us:.0f} us "
+              f"max {p.lateness_max_us:.0f} us")
+    print(f"  driver (model time): commands applied per SYNC {r['commands_per_sync']:.3f}, sensor-to-command p50 "
+          f"{r['latency_p50_us']:.0f} us p99 {r['latency_p99_us']:.0f} us; SYNC period p50 {r['period_p50_us']:.1f} us "
+          f"p99 {r['period_p99_us']:.1f} us; cycles without their sensor set {r['driver_missed']}/{r['driver_cycles']}; "
+          f"plant steps skipped {r['steps_skipped']}")
+    print("  CPU per cycle (us, /proc): " + ", ".join(f"{n} {v:.0f}" for n, v in r["cpu_us"].items()) +
+          f"; total {sum(r['cpu_us'].values()):.0f} of the {2 * r['period_ms'] * 1e3:.0f} two cores give")
+    print("  peak RSS MiB: " + ", ".join(f"{n} {v:.0f}" for n, v in r["rss_mib"].items()))
+
+
+def lockstep_speed(seconds: float) -> tuple[float, bool]:
+    """The wrist scenario through the lockstep executor, one process per component: simulated s per wall s of the
+    run (start-up excluded), and whether its payloads equal the deterministic executor's."""
+    from rig.assembly import run_deterministic
+    from rig.launcher import run_lockstep
+    from rig.scenario import load
+    scn = load(DEFAULT_SCENARIO)
+    scn.duration = seconds
+    with tempfile.TemporaryDirectory() as d:
+        run_deterministic(scn, "zero_force", Path(d) / "det.mcap")
+        co = run_lockstep(scn, "zero_force", Path(d) / "ls.mcap", progress=False)
+        same = _payloads(Path(d) / "det.mcap") == _payloads(Path(d) / "ls.mcap")
+    return (seconds + 1.0) / co.wall_s, same
+
+
+def _payloads(path: Path) -> list:
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
 def _realtime(quick: bool) -> None:
-    for period in (0.001, 0.002):
-        r = rig_run(period, 4.0 if quick else 10.0)
-        print(f"real-time executor, {r['period_ms']:.0f} ms period: commands applied {r['command_rate_hz']:.0f} Hz = "
-              f"{r['command_rate_hz'] * r['period_ms'] / 1e3:.2f} of the SYNC rate; "
-              f"sensor-to-command latency p50 {r['latency_p50_ms']:.2f} ms, p99 {r['latency_p99_ms']:.2f} ms; "
-              f"SYNC period p50 {r['period_p50_ms']:.3f} ms, p99 {r['period_p99_ms']:.3f} ms; "
-              f"missed cycles {r['missed']}/{r['cycles']}; stale commands {r['stale']}; CAN load {r['bus_load']:.2f}")
-        print("  peak RSS MiB: " + ", ".join(f"{n} {v:.0f}" for n, v in r["rss_mib"].items()))
+    seconds = 4.0 if quick else 10.0
+    for period, placement, arm in ((0.001, "fastloop", False), (0.002, "fastloop", False), (0.00125, "fastloop", True),
+                                   (0.001, "split", False)):
+        _print_rig(rig_run(period, seconds, placement, arm))
+
+
+def _lockstep(quick: bool) -> None:
+    speed, same = lockstep_speed(1.0 if quick else 4.0)
+    print(f"lockstep executor, wrist at 1 kHz, one process per component: {speed:.2f} x real time; payloads "
+          f"{'identical to' if same else 'DIFFERENT from'} the deterministic executor's")
+
+
+class CpuHog:
+    """One bounded busy loop per core, as other work on the host (processes of our own, stopped by PID)."""
+
+    def __init__(self, seconds: float = 900.0):
+        import os
+        import subprocess
+        import sys
+        code = f"import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end: pass\n"
+        self.procs = [subprocess.Popen([sys.executable, "-c", code]) for _ in range(os.cpu_count() or 1)]
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        for p in self.procs:
+            p.kill()
+            p.wait(5)
+
+
+def _hog(quick: bool) -> None:
+    from rig.launcher import RT_PRIORITY_ENV
+    seconds = 4.0 if quick else 10.0
+    with CpuHog():
+        print(f"with a CPU hog on each of the machine's cores:")
+        _print_rig(rig_run(0.001, seconds, "fastloop"))
+        if _may_fifo():
+            print("  at SCHED_FIFO 10:")
+            _print_rig(rig_run(0.001, seconds, "fastloop", env={RT_PRIORITY_ENV: "10"}))
+        else:
+            print("  SCHED_FIFO: not measured (needs root or CAP_SYS_NICE)")
+        _lockstep(quick)
+
+
+def soak(seconds: float = 600.0) -> None:
+    """The real-time fast-loop placement for `seconds`: missed cycles, the longest burst, RSS growth from 60 s on."""
+    marks = (60.0,) if seconds > 90 else ()
+    r = rig_run(0.001, seconds, "fastloop", soak_marks_s=marks)
+    _print_rig(r)
+    if marks:
+        base = r["rss_marks"][60.0]
+        end = {n: v * 1024 for n, v in r["rss_mib"].items()}
+        print("  RSS growth from 60 s to the end (peak): " + ", ".join(
+            f"{n} {100 * (end[n] - base[n]) / base[n]:+.1f} %" for n in base))
+
+
+def _may_fifo() -> bool:
+    import os
+    try:  # may this user run SCHED_FIFO? try it on this process and go back
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        return True
+    except PermissionError:
+        return False
 
 
 # the parts in the order they run, quickest first
 PARTS = {"deterministic": _deterministic, "fastpath": _fastpath, "ati": _ati, "sync": _sync, "arms": _arms,
-         "realtime": _realtime}
+         "lockstep": _lockstep, "realtime": _realtime, "hog": _hog}
 
 
-def main(quick: bool = False, only=()) -> int:
+def main(quick: bool = False, only=(), soak_s: float | None = None) -> int:
     unknown = set(only) - set(PARTS)
     if unknown:
         raise ValueError(f"unknown benchmark {', '.join(sorted(unknown))} (known: {', '.join(PARTS)})")
     print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
+    if soak_s is not None:
+        soak(soak_s)
+        return 0
     for name, part in PARTS.items():
         if not only or name in only:
             part(quick)

@@ -36,7 +36,7 @@ def cmd_run(args) -> int:
         raise RigError(str(exc)) from None
     services = None
     if getattr(args, "hardware", False):
-        from rig.launcher import hardware_services
+        from rig.placement import hardware_services
         try:
             services = hardware_services(scn)
         except ValueError as exc:
@@ -175,7 +175,7 @@ def cmd_service(args) -> int:
         return 0
     from executors.realtime import RealtimeRunner
     from core.transport import ZenohTransport
-    from rig.launcher import COMPONENTS
+    from rig.placement import COMPONENTS
     from rig.placement import Process
     names = ("canbus",) if args.name == "canbus" else tuple(n for n in args.name.split(",") if n)
     unknown = [n for n in names if n not in COMPONENTS + ("canbus",)]
@@ -319,7 +319,7 @@ def cmd_eds(args) -> int:
 def cmd_bench(args) -> int:
     from rig.bench import main as bench_main
     try:
-        return bench_main(quick=args.quick, only=[n for n in (args.only or "").split(",") if n])
+        return bench_main(quick=args.quick, only=[n for n in (args.only or "").split(",") if n], soak_s=args.soak)
     except ValueError as exc:
         raise RigError(str(exc)) from None
 
@@ -420,7 +420,10 @@ def parser() -> argparse.ArgumentParser:
     st.set_defaults(fn=cmd_studies)
     b = sub.add_parser("bench", help="benchmarks: executor speed, control rate, latency, memory")
     b.add_argument("--quick", action="store_true", help="shorter runs")
-    b.add_argument("--only", help="comma-separated parts: deterministic, fastpath, ati, sync, arms, realtime")
+    b.add_argument("--only", help="comma-separated parts: deterministic, fastpath, ati, sync, arms, lockstep, realtime, "
+                                  "hog (the real-time and lockstep runs beside a CPU hog on every core)")
+    b.add_argument("--soak", type=float, metavar="S", help="only the real-time soak: S s of the fast loop (600: the "
+                   "10-minute soak), missed-cycle bursts and RSS growth")
     b.set_defaults(fn=cmd_bench)
     return p
 

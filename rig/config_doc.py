@@ -16,6 +16,7 @@ from drivers.driver import DriverConfig
 from drivers.epos2 import AxisConfig
 from drivers.ft import FtConfig
 from plants.params import WristParams
+from rig.placement import RealtimeConfig
 from rig.scenario import ArmConfig, BusConfig
 from services.human import Intention
 
@@ -118,6 +119,8 @@ def markdown() -> str:
     parts.append(_table("driver.ft", FtConfig, note=f"The F/T board on the bus (`devices.ati.FtBoard`: "
                         f"{', '.join(f.name for f in dataclasses.fields(FtBoard))}) and the host's processing."))
     parts.append(_table("bus", BusConfig))
+    parts.append(_table("realtime", RealtimeConfig, note="The real-time executor (`rig/placement.py`): where the "
+                        "components run and what makes a run valid; the deterministic and lockstep executors ignore it."))
     parts.append(_table("arm", ArmConfig, note="One of the thesis's arm cases on the rig (experiments/cases.py); "
                         "`[arm.drive]` overrides `plants.params.ARM_DRIVE` group by group like `[plant.*]`."))
     return BEGIN + "\n\n" + "\n".join(parts) + "\n" + END

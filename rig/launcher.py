@@ -14,10 +14,9 @@ import time
 from pathlib import Path
 
 from core import topics
+from rig.placement import COMPONENTS, services_for
 from rig.scenario import Scenario
 
-COMPONENTS = ("recorder", "sim", "controller", "human", "driver")   # start order; the driver last
-HARDWARE_COMPONENTS = ("recorder", "controller", "driver")
 READY_TIMEOUT_S = 30.0
 RT_PRIORITY_ENV = "RIG_RT_PRIORITY"
 
@@ -160,20 +159,6 @@ class RigProcesses:
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait(5)
-
-
-def services_for(scn: Scenario) -> tuple[str, ...]:
-    """The components of a scenario on the simulated bus, in start order; an arm case has no human emulator (its
-    limb and intention are the case's environment, inside sim). The deterministic executor runs the same set."""
-    return tuple(n for n in COMPONENTS if not (scn.arm is not None and n == "human"))
-
-
-def hardware_services(scn: Scenario) -> tuple[str, ...]:
-    """The components for a real bus: no simulated world, no human emulator (the human is real)."""
-    if scn.bus.interface == "rigcan":
-        raise ValueError(f"{scn.path}: a run on hardware needs a real CAN interface in [bus] (socketcan, pcan, "
-                         f"kvaser, ...), not the rig's virtual 'rigcan'")
-    return HARDWARE_COMPONENTS
 
 
 def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, components=None, placement=None) -> dict:

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+COMPONENTS = ("recorder", "sim", "controller", "human", "driver")   # start order; the driver last
+HARDWARE_COMPONENTS = ("recorder", "controller", "driver")
 PLACEMENTS = ("fastloop", "split")
 FAST_LOOP = ("sim", "controller", "driver")
 
@@ -22,7 +24,7 @@ FAST_LOOP = ("sim", "controller", "driver")
 @dataclass
 class RealtimeConfig:
     """`[realtime]` of a scenario: the placement and the bounds that make a real-time run valid."""
-    placement: str = "fastloop"
+    placement: str = "fastloop"      # fastloop (sim, controller, driver in one process) or split (one per component)
     batch: float = 0.02              # s: side consumers get the fast loop's messages this often
     lead: float = 0.001              # s an in-process event may run before its time (no real bus in the process)
     overrun: float | None = None     # s of lateness that makes a control cycle missed (default: one control period)
@@ -74,3 +76,17 @@ def needs_hub(procs: list[Process]) -> bool:
     """A CAN hub process is needed when a process on the virtual bus does not hold the whole bus."""
     on_bus = [p for p in procs if {"sim", "driver"} & set(p.components)]
     return bool(on_bus) and not any(p.in_process_can for p in on_bus)
+
+
+def services_for(scn) -> tuple[str, ...]:
+    """The components of a scenario on the simulated bus, in start order; an arm case has no human emulator (its
+    limb and intention are the case's environment, inside sim). The deterministic executor runs the same set."""
+    return tuple(n for n in COMPONENTS if not (scn.arm is not None and n == "human"))
+
+
+def hardware_services(scn) -> tuple[str, ...]:
+    """The components for a real bus: no simulated world, no human emulator (the human is real)."""
+    if scn.bus.interface == "rigcan":
+        raise ValueError(f"{scn.path}: a run on hardware needs a real CAN interface in [bus] (socketcan, pcan, "
+                         f"kvaser, ...), not the rig's virtual 'rigcan'")
+    return HARDWARE_COMPONENTS

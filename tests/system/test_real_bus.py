@@ -13,7 +13,8 @@ import pytest
 
 from drivers.driver import Driver, DriverConfig
 from rig.cli import DEFAULT_SCENARIO, main
-from rig.launcher import HARDWARE_COMPONENTS, RT_PRIORITY_ENV, apply_rt_priority, hardware_services, plan
+from rig.launcher import RT_PRIORITY_ENV, apply_rt_priority, plan
+from rig.placement import HARDWARE_COMPONENTS, hardware_services
 from executors.realtime import RealtimeRunner
 from rig.scenario import BusConfig, load
 from sim.drives import AxisBench

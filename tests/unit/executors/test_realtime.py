@@ -40,6 +40,7 @@ def test_a_stalled_host_makes_steps_late_never_skipped_and_the_late_cycles_are_c
     lt = runner.lateness
     assert lt.max_ns >= 2_500_000            # the steps after the stall ran > 2.5 ms late ...
     assert 2 <= lt.missed <= 60 and lt.missed < lt.cycles   # ... those cycles are missed, not the whole run
+    assert 2 <= lt.longest_burst <= lt.missed               # in a row
     assert 100 <= lt.cycles <= 160
 
 

@@ -13,7 +13,7 @@ from core import topics
 from experiments import arm_report
 from experiments import cases as arm_cases
 from rig.assembly import run_deterministic
-from rig.launcher import services_for
+from rig.placement import services_for
 from core.mcaplog import read_log
 from rig.scenario import ScenarioError, load, write_arm_scenario
 

@@ -1,7 +1,8 @@
 """Placement is configuration: the processes each placement makes of a scenario's components."""
 import pytest
 
-from rig.launcher import plan, services_for
+from rig.launcher import plan
+from rig.placement import services_for
 from rig.placement import Process, RealtimeConfig, needs_hub, processes
 from rig.scenario import DEFAULT_SCENARIO, ScenarioError, load
 
