@@ -77,7 +77,7 @@ class RealtimeRunner(DeterministicExecutor):
 
     def __init__(self, rig_id: str, transport=None, seed: int = 0, can_factory: Callable[[str], object] | None = None,
                  clock=WallClock, process: str = "rig", batch_s: float = 0.0, lead_s: float = 0.0,
-                 cycle_s: float = 0.001, overrun_s: float | None = None, stats_period_s: float = 0.5,
+                 cycle_s: float = 0.001, overrun_s: float | None = None, stats_period_s: float = 0.1,
                  msg_latency_ns: int = 100_000, bitrate: int = 1_000_000):
         super().__init__(rig_id, seed, msg_latency_ns=msg_latency_ns, bitrate=bitrate)
         self.transport = transport
@@ -201,7 +201,8 @@ class RealtimeRunner(DeterministicExecutor):
                 fn(*args)
                 now = clock.now_ns()
                 horizon = now + self.lead_ns
-            wake = (heap[0][0] - self.lead_ns) if heap else now + 50_000_000
+            # with a lead, sleep until half of it is due at once: a batch of events per wake-up, not one
+            wake = (heap[0][0] - self.lead_ns // 2) if heap else now + 50_000_000
             if until_ns is not None:
                 wake = min(wake, until_ns)
             timeout = (wake - clock.now_ns()) / 1e9

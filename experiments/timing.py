@@ -69,7 +69,8 @@ class RunTiming:
 
 def timing(log: Path, scn) -> RunTiming | None:
     """Each process's timing over the experiment window (from the first joint state, scn.duration long): the
-    difference of its stats just before the window and its last; None for a log without any (deterministic)."""
+    difference of its first report in the window (they come every 0.1 s) and its first after it; None for a log
+    without any (deterministic)."""
     messages, _ = read_log(log)
     prefix = topics.key(scn.rig_id, topics.EXECUTOR, process="")
     k_s = topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axes[0].joint)
@@ -84,9 +85,9 @@ def timing(log: Path, scn) -> RunTiming | None:
     out = []
     for process, stats in series.items():
         stats.sort(key=lambda s: s.stamp_ns)
-        before = [s for s in stats if t0 is not None and s.stamp_ns <= t0]
+        begun = [s for s in stats if t0 is not None and s.stamp_ns >= t0]
         after = [s for s in stats if t0 is not None and s.stamp_ns >= t0 + int(scn.duration * 1e9)]
-        first, last = (before[-1] if before else None), (after[0] if after else stats[-1])
+        first, last = (begun[0] if begun else None), (after[0] if after else stats[-1])
         cycles = last.cycles - (first.cycles if first else 0)
         cpu = last.cpu_s - (first.cpu_s if first else 0.0)
         out.append(ProcessTiming(

@@ -60,7 +60,7 @@ def cmd_run(args) -> int:
         else:
             from rig.launcher import run_realtime
             run_realtime(scn, law, log, progress=not args.quiet, components=services,
-                         placement=getattr(args, "placement", None))
+                         placement=getattr(args, "placement", None), pin=getattr(args, "pin", False))
         logs[law] = log
         print(f"  {law}: {log} ({time.perf_counter() - t:.1f} s wall)", file=sys.stderr)
     from experiments.wrist_report import safe_state_time
@@ -154,12 +154,12 @@ def cmd_service(args) -> int:
     if args.can_channel:
         scn.bus.channel = args.can_channel
     stop = {"flag": False}
-    from rig.launcher import apply_rt_priority
+    from rig.launcher import apply_cpu_affinity, apply_rt_priority
     try:
-        note = apply_rt_priority()
+        notes = [apply_cpu_affinity(), apply_rt_priority()]
     except ValueError as exc:
         raise RigError(str(exc)) from None
-    if note:
+    for note in filter(None, notes):
         print(f"{args.name}: {note}", file=sys.stderr, flush=True)
     if args.name == "router":
         import zenoh
@@ -363,6 +363,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--law", action="append", help="law to run (repeatable; default: the scenario's laws)")
     r.add_argument("--rt-priority", type=int, metavar="N",
                    help="run every rig process at SCHED_FIFO priority N (1-99; needs root or CAP_SYS_NICE)")
+    r.add_argument("--pin", action="store_true", help="real-time executor: the control loop's process alone on the "
+                   "last CPU, the other processes on the rest ($RIG_CPUS per process)")
     r.add_argument("--hardware", action="store_true",
                    help="real drive and sensor on the scenario's [bus]: router, recorder, controller, driver only")
     r.add_argument("--placement", choices=PLACEMENTS, help="real-time executor: which components share a process "

@@ -40,6 +40,35 @@ def apply_rt_priority(env=os.environ) -> str:
     return f"running at SCHED_FIFO priority {prio}"
 
 
+CPUS_ENV = "RIG_CPUS"
+
+
+def apply_cpu_affinity(env=os.environ) -> str:
+    """Pin this process to the CPUs in $RIG_CPUS ("1" or "0,2-3"; call first). Returns a note."""
+    value = env.get(CPUS_ENV, "").strip()
+    if not value:
+        return ""
+    cpus = set()
+    try:
+        for part in value.split(","):
+            lo, _, hi = part.partition("-")
+            cpus.update(range(int(lo), int(hi or lo) + 1))
+        os.sched_setaffinity(0, cpus)
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"{CPUS_ENV}={value!r}: CPUs as 0,2-3 of the {os.cpu_count()} here ({exc})") from None
+    return f"pinned to CPU(s) {sorted(cpus)}"
+
+
+def pinning(plan_names: list[str]) -> dict[str, str]:
+    """`--pin`: the control loop's process (the one with the driver) alone on the last CPU, the others on the rest."""
+    n = os.cpu_count() or 1
+    if n < 2:
+        return {}
+    loop = next((p for p in plan_names if "driver" in p.split(",")), None)
+    rest = f"0-{n - 2}" if n > 2 else "0"
+    return {p: (str(n - 1) if p == loop else rest) for p in plan_names}
+
+
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port nobody listens on now (the OS picks it)."""
     import socket
@@ -100,11 +129,12 @@ class RigProcesses:
     """Starts the services in order (each reports READY on stdout), stops them in reverse, always."""
 
     def __init__(self, scn: Scenario, law: str, log: Path, components: tuple[str, ...] | None = None,
-                 placement: str | None = None, env=None):
+                 placement: str | None = None, env=None, pin: bool = False):
         self.scn = scn
         self.law = law
         self.log = log
         self.plan = plan(scn, components, placement)
+        self.cpus = pinning([n for n, _ in self.plan]) if pin else {}
         self.procs: dict[str, subprocess.Popen] = {}
         self.outputs: dict[str, list[str]] = {}
         self.env = dict(os.environ, **(env or {}))
@@ -125,7 +155,8 @@ class RigProcesses:
     def _start(self, name: str, batch_s: float = 0.0):
         argv = service_argv(name, str(self.scn.path), self.law, str(self.log), zenoh=self.scn.zenoh_endpoint,
                             can_channel=self.scn.bus.channel, batch_s=batch_s, program=(sys.executable, "-m", "rig"))
-        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=self.env)
+        env = dict(self.env, **({CPUS_ENV: self.cpus[name]} if name in self.cpus else {}))
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         self.procs[name] = proc
         lines: list[str] = []
         self.outputs[name] = lines
@@ -161,11 +192,12 @@ class RigProcesses:
                     p.wait(5)
 
 
-def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, components=None, placement=None) -> dict:
+def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, components=None, placement=None,
+                 pin: bool = False) -> dict:
     """Bring the rig up, run the experiment for scn.duration from the first joint state, bring it down."""
     from core.transport import ZenohTransport
     first_state = threading.Event()
-    with RigProcesses(scn, law, log, components=components, placement=placement) as rig:
+    with RigProcesses(scn, law, log, components=components, placement=placement, pin=pin) as rig:
         watcher = ZenohTransport(scn.zenoh_endpoint)
         try:
             watcher.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axis.joint),

@@ -20,6 +20,7 @@ class Dictionary:
         self.object_dictionary = E.load_od(node_id)
         self.data_store: dict[int, dict[int, bytes]] = {}
         self._cache: dict = {}
+        self.comm_generation = 0   # changes with every write to a communication object (< 0x2000): PDO tables
         self._live = live
         self._check_write = check_write
         self._on_write = on_write
@@ -46,6 +47,8 @@ class Dictionary:
         """The drive sets an object itself (no checks, no side effects)."""
         self.data_store.setdefault(index, {})[sub] = self.var(index, sub).encode_raw(value)
         self._cache.pop((index, sub), None)
+        if index < 0x2000:
+            self.comm_generation += 1
 
     def clear(self, below: int | None = None) -> None:
         """Forget the stored values: all of them (power-on), or the communication objects below `below`."""
@@ -53,6 +56,7 @@ class Dictionary:
             if below is None or index < below:
                 del self.data_store[index]
         self._cache.clear()
+        self.comm_generation += 1
 
     def _find(self, index: int, sub: int) -> ODVariable:
         if index not in self.object_dictionary:
@@ -94,4 +98,6 @@ class Dictionary:
         self._check_write(index, subindex, value)
         self._cache.pop((index, subindex), None)
         self.data_store.setdefault(index, {})[subindex] = bytes(data)
+        if index < 0x2000:
+            self.comm_generation += 1
         self._on_write(index, subindex, value)

@@ -10,6 +10,8 @@ from canopen.sdo.exceptions import SdoAbortedError
 class Pdo:
     def __init__(self, dev):
         self.dev = dev
+        self._tables_gen = -1
+        self._tables_cache: dict = {}
         self.reset()
 
     def reset(self) -> None:
@@ -25,21 +27,34 @@ class Pdo:
     def entering_operational(self) -> None:
         self._tpdo_last.clear()  # event-driven TxPDOs are sent once on entering operational
 
+    def _tables(self) -> dict:
+        """Mappings and RxPDO COB-IDs as the communication objects say now (rebuilt after any write to them)."""
+        od = self.dev.od
+        if self._tables_gen != od.comm_generation:
+            self._tables_cache = {}
+            self._tables_gen = od.comm_generation
+        return self._tables_cache
+
     def mapping(self, map_index: int) -> list[tuple[int, int, int]]:
-        v = self.dev.od.value
-        out = []
-        for i in range(1, v(map_index, 0) + 1):
-            entry = v(map_index, i)
-            out.append((entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF))
-        return out
+        tables = self._tables()
+        hit = tables.get(map_index)
+        if hit is None:
+            v = self.dev.od.value
+            hit = tables[map_index] = [((e := v(map_index, i)) >> 16, (e >> 8) & 0xFF, e & 0xFF)
+                                       for i in range(1, v(map_index, 0) + 1)]
+        return hit
 
     def rpdo_number(self, cob: int) -> int | None:
         """Which valid RxPDO listens on this COB-ID."""
-        for n in range(4):
-            cob_id = self.dev.od.value(0x1400 + n, 1)
-            if cob == cob_id & 0x7FF and not cob_id & 0x80000000:
-                return n
-        return None
+        tables = self._tables()
+        cobs = tables.get("rpdo")
+        if cobs is None:
+            cobs = tables["rpdo"] = {}
+            for n in reversed(range(4)):   # the lowest-numbered RxPDO wins a shared COB-ID
+                cob_id = self.dev.od.value(0x1400 + n, 1)
+                if not cob_id & 0x80000000:
+                    cobs[cob_id & 0x7FF] = n
+        return cobs.get(cob)
 
     def on_rpdo(self, n: int, data: bytes) -> None:
         need = sum(bits for _, _, bits in self.mapping(0x1600 + n)) // 8
