@@ -77,7 +77,7 @@ def _free() -> int:
 
 
 def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: bool = False, env=None,
-            soak_marks_s: tuple = ()) -> dict:
+            soak_marks_s: tuple = (), pin: bool = False) -> dict:
     """The real-time executor for `seconds` of steady state (from 1 s after the first joint state): the executors'
     timing per process (ExecutorStats), the driver's view (commands per SYNC, sensor-to-command latency, SYNC
     period), physics steps skipped, CPU per cycle per process from /proc, RSS."""
@@ -88,7 +88,7 @@ def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: b
     with tempfile.TemporaryDirectory() as d:
         scn = _bench_scenario(Path(d), period_s, arm)
         log = Path(d) / "bench.mcap"
-        with RigProcesses(scn, law, log, placement=placement, env=env) as rig:
+        with RigProcesses(scn, law, log, placement=placement, env=env, pin=pin) as rig:
             watch = ZenohTransport(scn.zenoh_endpoint)
             seen = []
             watch.subscribe(topics.key(scn.rig_id, topics.DRIVER_STATUS), lambda k, p: seen.append(1), decimated=True)
@@ -117,14 +117,16 @@ def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: b
     truth_topic = topics.key(scn.rig_id, topics.ARM_TRUTH, arm="arm") if arm else topics.key(scn.rig_id, topics.TRUTH, joint="wrist")
     status = [m.decode() for m in messages if m.topic == k_status]
     cmds = [m.log_time for m in messages if m.topic == k_cmd]
-    truth = sorted(m.decode().stamp_ns for m in messages if m.topic == truth_topic)
-    step_ns = int((scn.arm_drive.physics_dt if arm else scn.plant.physics_dt) * 1e9) * (1 if not arm else 1)
+    # the wrist publishes its truth every physics step, an arm on its trial's sample grid (t_env >= 0)
+    truth = sorted(t.stamp_ns for t in (m.decode() for m in messages if m.topic == truth_topic)
+                   if not arm or t.t_env >= 0)
+    step_ns = int((scn.arm_drive.physics_dt if arm else scn.plant.physics_dt) * 1e9)
     gaps = [b - a for a, b in zip(truth, truth[1:])]
     truth_every = round(min(gaps) / step_ns) if gaps else 1
     skipped = sum(round(g / (step_ns * truth_every)) - 1 for g in gaps)
     first, last = status[0], status[-1]
     span = (cmds[-1] - cmds[0]) / 1e9 if len(cmds) > 1 else float("nan")
-    return {"period_ms": period_s * 1e3, "placement": placement, "arm": arm,
+    return {"period_ms": period_s * 1e3, "placement": placement, "arm": arm, "pin": pin, "fifo": bool(env),
             "commands_per_sync": (len(cmds) - 1) / span * period_s if span else 0.0,
             "latency_p50_us": last.latency_p50_us, "latency_p99_us": last.latency_p99_us,
             "period_p50_us": last.period_p50_us, "period_p99_us": last.period_p99_us,
@@ -425,7 +427,8 @@ def _arms(quick: bool) -> None:
 def _print_rig(r: dict) -> None:
     what = "arm ch6 (2 EPOS2 + ATI)" if r["arm"] else "wrist (EPOS2 + ATI)"
     t = r["timing"]
-    print(f"real-time executor, {what}, {r['period_ms']:g} ms period, placement {r['placement']}:")
+    how = ", ".join(x for x, on in (("SCHED_FIFO 10", r["fifo"]), ("pinned", r["pin"])) if on) or "normal priority"
+    print(f"real-time executor, {what}, {r['period_ms']:g} ms period, placement {r['placement']}, {how}:")
     for p in (t.processes if t else []):
         print(f"  {p.process:<22} missed cycles {p.missed}/{p.cycles} ({100 * p.missed_fraction:.2f} %), longest "
               f"burst {p.longest_burst}, lateness p50 {p.lateness_p50_us:.0f} us p99 {p.lateness_p99_us:.0f} us "
@@ -462,10 +465,15 @@ def _payloads(path: Path) -> list:
 
 
 def _realtime(quick: bool) -> None:
+    from rig.launcher import RT_PRIORITY_ENV
     seconds = 4.0 if quick else 10.0
-    for period, placement, arm in ((0.001, "fastloop", False), (0.002, "fastloop", False), (0.00125, "fastloop", True),
-                                   (0.001, "split", False)):
-        _print_rig(rig_run(period, seconds, placement, arm))
+    fifo = {RT_PRIORITY_ENV: "10"} if _may_fifo() else None
+    for period, placement, arm, env, pin in ((0.001, "fastloop", False, None, False), (0.001, "fastloop", False, fifo, True),
+                                             (0.002, "fastloop", False, None, False), (0.00125, "fastloop", True, None, False),
+                                             (0.00125, "fastloop", True, fifo, True), (0.001, "split", False, None, False)):
+        if env is None and pin:
+            continue
+        _print_rig(rig_run(period, seconds, placement, arm, env=env, pin=pin))
 
 
 def _lockstep(quick: bool) -> None:
@@ -500,8 +508,7 @@ def _hog(quick: bool) -> None:
         print(f"with a CPU hog on each of the machine's cores:")
         _print_rig(rig_run(0.001, seconds, "fastloop"))
         if _may_fifo():
-            print("  at SCHED_FIFO 10:")
-            _print_rig(rig_run(0.001, seconds, "fastloop", env={RT_PRIORITY_ENV: "10"}))
+            _print_rig(rig_run(0.001, seconds, "fastloop", env={RT_PRIORITY_ENV: "10"}, pin=True))
         else:
             print("  SCHED_FIFO: not measured (needs root or CAP_SYS_NICE)")
         _lockstep(quick)
