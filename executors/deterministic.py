@@ -17,11 +17,18 @@ class DeterministicExecutor(Context):
     """All components in one process, simulated time, one event heap, a fixed order of delivery.
 
     msg_latency_ns models one pub/sub hop (default 100 us, the zenoh one-way figure of
-    docs/reference/bus.md §2 on this machine kind).
+    docs/reference/bus.md §2 on this machine kind); `latency` (core/latency.py), when given, replaces it with a
+    distribution: one draw per publication from a generator seeded by the scenario, never overtaking the key's
+    previous message (zenoh keeps a publisher's order).
     """
 
-    def __init__(self, rig_id: str = "sim", seed: int = 0, msg_latency_ns: int = 100_000, bitrate: int = 1_000_000):
+    def __init__(self, rig_id: str = "sim", seed: int = 0, msg_latency_ns: int = 100_000, bitrate: int = 1_000_000,
+                 latency=None):
         super().__init__(rig_id, seed)
+        if latency is not None:
+            msg_latency_ns = int(latency.median_s * 1e9)
+        self._hop = None if latency is None or latency.constant else latency.sampler(self.rng("latency/message"))
+        self._last_delivery: dict[str, int] = {}
         self._t = 0
         self._heap: list = []
         self._order = itertools.count()
@@ -51,7 +58,11 @@ class DeterministicExecutor(Context):
 
     def _transmit(self, keyexpr, payload, msgtype):
         self.messages += 1
-        t = self._t + self.msg_latency_ns
+        if self._hop is None:
+            t = self._t + self.msg_latency_ns
+        else:
+            t = max(self._t + self._hop(), self._last_delivery.get(keyexpr, 0))
+            self._last_delivery[keyexpr] = t
         for h in self._route(keyexpr):
             self.call_at(t, _deliver, h, keyexpr, payload, t)
 

@@ -248,8 +248,8 @@ class LockstepCoordinator(DeterministicExecutor):
     """A deterministic executor whose components live in other processes (`LockstepHost`s connected to `path`)."""
 
     def __init__(self, path: str, rig_id: str = "sim", seed: int = 0, msg_latency_ns: int = 100_000,
-                 bitrate: int = 1_000_000, spin_s: float = 0.0005):
-        super().__init__(rig_id, seed, msg_latency_ns=msg_latency_ns, bitrate=bitrate)
+                 bitrate: int = 1_000_000, spin_s: float = 0.0005, latency=None):
+        super().__init__(rig_id, seed, msg_latency_ns=msg_latency_ns, bitrate=bitrate, latency=latency)
         self.path = path
         self._server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._server.bind(path)

@@ -78,8 +78,8 @@ class RealtimeRunner(DeterministicExecutor):
     def __init__(self, rig_id: str, transport=None, seed: int = 0, can_factory: Callable[[str], object] | None = None,
                  clock=WallClock, process: str = "rig", batch_s: float = 0.0, lead_s: float = 0.0,
                  cycle_s: float = 0.001, overrun_s: float | None = None, stats_period_s: float = 0.1,
-                 msg_latency_ns: int = 100_000, bitrate: int = 1_000_000):
-        super().__init__(rig_id, seed, msg_latency_ns=msg_latency_ns, bitrate=bitrate)
+                 msg_latency_ns: int = 100_000, bitrate: int = 1_000_000, latency=None):
+        super().__init__(rig_id, seed, msg_latency_ns=msg_latency_ns, bitrate=bitrate, latency=latency)
         self.transport = transport
         self.clock = clock
         self.process = process

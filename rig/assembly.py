@@ -31,7 +31,7 @@ def build(scn: Scenario, name: str, law: str, log_path: Path | None = None):
     if name == "controller":
         from services.controller import ControllerService
         return ControllerService(scn.make_law(law), joint=scn.driver.axis.joint, sensor=scn.driver.sensor,
-                                 period_s=scn.period)
+                                 period_s=scn.period, compute=scn.latency.controller)
     if name == "human":
         from services.human import HumanOperator
         return HumanOperator(scn.human, joint=scn.driver.axis.joint)
@@ -64,7 +64,7 @@ def log_path_for(scn: Scenario, law: str, executor: str, out_dir: Path) -> Path:
 
 def run_deterministic(scn: Scenario, law: str, log_path: Path, progress: bool = False, extra=()) -> DeterministicExecutor:
     """All components in one process, simulated time; returns the executor (for its counters)."""
-    ex = DeterministicExecutor(scn.rig_id, seed=scn.seed, bitrate=scn.bus.bitrate)
+    ex = DeterministicExecutor(scn.rig_id, seed=scn.seed, bitrate=scn.bus.bitrate, latency=scn.latency.message)
     from rig.placement import services_for
     comps = [build(scn, n, law, log_path) for n in DETERMINISTIC_ORDER if n in services_for(scn)]
     ex.add(*comps, *extra)

@@ -516,8 +516,10 @@ def _hog(quick: bool) -> None:
 
 def soak(seconds: float = 600.0) -> None:
     """The real-time fast-loop placement for `seconds`: missed cycles, the longest burst, RSS growth from 60 s on."""
+    from rig.launcher import RT_PRIORITY_ENV
     marks = (60.0,) if seconds > 90 else ()
-    r = rig_run(0.001, seconds, "fastloop", soak_marks_s=marks)
+    fifo = _may_fifo()   # the documented real-time set-up where the user may: SCHED_FIFO 10, the loop on its own CPU
+    r = rig_run(0.001, seconds, "fastloop", soak_marks_s=marks, env={RT_PRIORITY_ENV: "10"} if fifo else None, pin=fifo)
     _print_rig(r)
     if marks:
         base = r["rss_marks"][60.0]

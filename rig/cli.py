@@ -191,7 +191,8 @@ def cmd_service(args) -> int:
     runner = RealtimeRunner(scn.rig_id, transport, seed=scn.seed, process=proc.name, batch_s=proc.batch_s,
                             can_factory=None if in_process_can else (lambda _channel: scn.bus.open()),
                             lead_s=0.0 if real_bus or "canbus" in names or not in_process_can else scn.realtime.lead,
-                            cycle_s=scn.period, overrun_s=scn.overrun_s, bitrate=scn.bus.bitrate)
+                            cycle_s=scn.period, overrun_s=scn.overrun_s, bitrate=scn.bus.bitrate,
+                            latency=scn.latency.message)
     if args.name == "canbus":
         from canbus.rigcan import CanHub
         comps = [CanHub(listen=args.listen or scn.bus.channel, bitrate=scn.bus.bitrate)]

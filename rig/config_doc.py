@@ -11,6 +11,7 @@ import tokenize
 
 from control.laws import LAWS
 from core.conventions import ARM_CONTROL_PERIOD_S, CONTROL_PERIOD_S
+from core.latency import LatencyConfig
 from devices.ati import FtBoard
 from drivers.driver import DriverConfig
 from drivers.epos2 import AxisConfig
@@ -119,6 +120,8 @@ def markdown() -> str:
     parts.append(_table("driver.ft", FtConfig, note=f"The F/T board on the bus (`devices.ati.FtBoard`: "
                         f"{', '.join(f.name for f in dataclasses.fields(FtBoard))}) and the host's processing."))
     parts.append(_table("bus", BusConfig))
+    parts.append(_table("latency", LatencyConfig, note="Modelled latencies (`core/latency.py`), the same in every "
+                        "executor; a median below its p99 makes the hop lognormal, drawn from the scenario's seed."))
     parts.append(_table("realtime", RealtimeConfig, note="The real-time executor (`rig/placement.py`): where the "
                         "components run and what makes a run valid; the deterministic and lockstep executors ignore it."))
     parts.append(_table("arm", ArmConfig, note="One of the thesis's arm cases on the rig (experiments/cases.py); "

@@ -241,7 +241,7 @@ def run_lockstep(scn: Scenario, law: str, log: Path, progress: bool = True, plac
     components = services_for(scn)
     tmp = tempfile.mkdtemp(prefix="rig-lockstep-")   # mode 0700: only this user reaches the socket
     path = str(Path(tmp) / "clock.sock")
-    co = LockstepCoordinator(path, scn.rig_id, seed=scn.seed, bitrate=scn.bus.bitrate)
+    co = LockstepCoordinator(path, scn.rig_id, seed=scn.seed, bitrate=scn.bus.bitrate, latency=scn.latency.message)
     procs: list[tuple[str, subprocess.Popen]] = []
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     try:

@@ -15,6 +15,7 @@ from drivers.ft import FtConfig
 from devices import epos2 as E
 from services.human import Intention
 from plants.params import ARM_DRIVE, WristParams, with_overrides
+from core.latency import LatencyConfig
 from rig.placement import RealtimeConfig
 from core.conventions import ARM_CONTROL_PERIOD_S, CONTROL_PERIOD_S
 
@@ -106,6 +107,7 @@ class Scenario:
     arm: ArmConfig | None = None
     arm_drive: WristParams | None = None   # the arm joints' motor, gear, encoder (sim.params.ARM_DRIVE + overrides)
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
+    latency: LatencyConfig = field(default_factory=LatencyConfig)
 
     @property
     def overrun_s(self) -> float:
@@ -160,7 +162,7 @@ def axis_from_plant(p: WristParams, overrides: dict) -> AxisConfig:
 
 
 TOP_LEVEL = frozenset({"name", "description", "duration", "seed", "rig_id", "control", "plant", "human", "controller",
-                       "driver", "bus", "recorder", "zenoh", "arm", "realtime"})
+                       "driver", "bus", "recorder", "zenoh", "arm", "realtime", "latency"})
 
 
 def load(path: Path | str) -> Scenario:
@@ -198,13 +200,14 @@ def load(path: Path | str) -> Scenario:
         duration = arm.arm_case.trials * arm.arm_case.trial_s + (ft.bias_samples * period if ft.bias_at_start else 0) + 0.1
     rec = raw.get("recorder", {})
     realtime = _take(raw.get("realtime", {}), RealtimeConfig, "realtime", path)
+    latency = _take(raw.get("latency", {}), LatencyConfig, "latency", path)
     return Scenario(name=str(raw.get("name", path.stem)), path=path, duration=duration, seed=seed,
                     rig_id=str(raw.get("rig_id", "wrist")), laws=laws, law_params=law_params, plant=plant,
                     human=human, driver=drv_cfg, bus=bus, period=period,
                     flush_interval=float(rec.get("flush_interval", 0.25)),
                     zenoh_endpoint=str(raw.get("zenoh", {}).get("endpoint", "tcp/127.0.0.1:7447")),
                     description=str(raw.get("description", "")), raw=raw, arm=arm, arm_drive=arm_drive,
-                    realtime=realtime)
+                    realtime=realtime, latency=latency)
 
 
 def _overrides(base: WristParams, table: dict, where: str, path: Path) -> WristParams:

@@ -10,13 +10,16 @@ from core import conventions, msgs, topics
 from core.msgs import CommandMode
 from core.component import Component
 from core.conventions import CONTROL_PERIOD_S
+from core.latency import Latency
 
 
 class ControllerService(Component):
     name = "controller"
 
-    def __init__(self, law, joint: str = "wrist", sensor: str = "wrist_ft", period_s: float = CONTROL_PERIOD_S):
+    def __init__(self, law, joint: str = "wrist", sensor: str = "wrist_ft", period_s: float = CONTROL_PERIOD_S,
+                 compute: Latency | None = None):
         self.law = law
+        self.compute = compute   # modelled compute time before the command goes out (core/latency.py)
         self.joint = joint
         self.sensor = sensor
         self.period_s = period_s
@@ -31,6 +34,8 @@ class ControllerService(Component):
         ctx.subscribe(ctx.key(topics.WRENCH, sensor=self.sensor), self.on_wrench)
         self.k_cmd = ctx.key(topics.COMMAND, joint=self.joint)
         self.k_state = ctx.key(topics.CONTROLLER_STATE)
+        self._compute = None if self.compute is None or self.compute.median_s == 0 else \
+            self.compute.sampler(ctx.rng("controller/compute"))
 
     def on_state(self, key, msg):
         self._state = msg
@@ -52,8 +57,11 @@ class ControllerService(Component):
                           f=conventions.interaction_force(wr.torque_z))
         out = self.law.step(obs, dt)
         self.steps += 1
-        self.ctx.publish(self.k_cmd, msgs.JointCommand(mode=CommandMode.POSITION, position=out.x_d, source_stamp_ns=js.stamp_ns,
-                                                      name=self.joint))
+        cmd = msgs.JointCommand(mode=CommandMode.POSITION, position=out.x_d, source_stamp_ns=js.stamp_ns, name=self.joint)
+        if self._compute is None:
+            self.ctx.publish(self.k_cmd, cmd)
+        else:
+            self.ctx.call_at(self.ctx.now_ns() + self._compute(), self.ctx.publish, self.k_cmd, cmd)
         self.ctx.publish(self.k_state, msgs.ControllerState(
             x=obs.x, x_dot=obs.x_dot, x_d=out.x_d, x_0=out.x_0, f=obs.f, impedance_error=out.impedance_error,
             law=self.law.name, param_names=list(out.params), params=[float(v) for v in out.params.values()]))
