@@ -47,26 +47,62 @@ _BITS_CACHE: dict = {}
 TRAILER_BITS = 13  # CRC delimiter 1, ACK slot + delimiter 2, EOF 7, IFS 3: never stuffed
 
 
-def _crc15(bits: int, length: int) -> int:
-    crc = 0
-    head = length % 8
-    for i in range(length - 1, length - 1 - head, -1):
-        b = (bits >> i) & 1
-        top = ((crc >> 14) & 1) ^ b
-        crc = (crc << 1) & 0x7FFF
-        if top:
-            crc ^= _CRC_POLY
-    for i in range((length - head) // 8 - 1, -1, -1):
-        byte = (bits >> (8 * i)) & 0xFF
-        crc = ((crc << 8) & 0x7FFF) ^ _CRC_TABLE[((crc >> 7) ^ byte) & 0xFF]
-    return crc
+def _bit(crc: int, v: int, n: int, s: int, b: int) -> tuple[int, int, int, int]:
+    """One bit through the CRC-15 register and the stuffing state (last level, run length, stuff bits so far)."""
+    top = ((crc >> 14) & 1) ^ b
+    crc = (crc << 1) & 0x7FFF
+    if top:
+        crc ^= _CRC_POLY
+    if b == v:
+        n += 1
+    else:
+        v, n = b, 1
+    if n == 5:
+        s += 1
+        v, n = 1 - v, 1
+    return crc, v, n, s
 
 
-def _stuff_bits(bits: int, length: int) -> int:
-    v, n, s = 1, 0, 0
-    head = length % 8
-    for i in range(length - 1, length - 1 - head, -1):
-        b = (bits >> i) & 1
+_HEAD_CACHE: dict = {}
+
+
+def _head(arbitration_id: int, dlc: int, extended: bool, remote: bool) -> tuple[int, int, int, int, int]:
+    """CRC register, stuffing state and length after SOF .. DLC of a frame (the part its data does not change)."""
+    if extended:
+        # SOF(0) + 11 id + SRR + IDE + 18 id + RTR + r1 + r0 + DLC
+        bits = ((arbitration_id >> 18) & 0x7FF) << 20 | 1 << 19 | 1 << 18 | (arbitration_id & 0x3FFFF)
+        length = 1 + 11 + 1 + 1 + 18
+    else:
+        bits, length = arbitration_id & 0x7FF, 1 + 11  # the leading SOF 0 is implicit in the length
+    bits = (bits << 3) | (int(remote) << 2)            # RTR, then IDE/r1 and r0 dominant
+    bits = (bits << 4) | (dlc & 0xF)
+    length += 7
+    crc, v, n, s = 0, 1, 0, 0                          # the bus idles recessive before SOF
+    for i in range(length - 1, -1, -1):
+        crc, v, n, s = _bit(crc, v, n, s, (bits >> i) & 1)
+    return crc, v, n, s, length
+
+
+def frame_bits(arbitration_id: int, dlc: int, data: bytes = b"", extended: bool = False, remote: bool = False) -> int:
+    """Bits on the wire for one classical CAN frame, stuff bits of this exact frame included: SOF .. data and the
+    CRC-15 over them, bit-stuffed, then the 13 unstuffed trailer bits."""
+    payload = b"" if remote else bytes(data[:dlc])
+    cache_key = (arbitration_id, dlc, payload, extended, remote)
+    hit = _BITS_CACHE.get(cache_key)
+    if hit is not None:
+        return hit
+    hk = cache_key[:2] + cache_key[3:]
+    head = _HEAD_CACHE.get(hk)
+    if head is None:
+        head = _HEAD_CACHE[hk] = _head(arbitration_id, dlc, extended, remote)
+    crc, v, n, s, length = head
+    table, stuff = _CRC_TABLE, _STUFF_TABLE
+    for byte in payload:
+        crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ byte) & 0xFF]
+        v, n, ds = stuff[(v, n, byte)]
+        s += ds
+    for i in range(14, 7, -1):            # the CRC field is stuffed too: its top 7 bits, then its low byte
+        b = (crc >> i) & 1
         if b == v:
             n += 1
         else:
@@ -74,38 +110,8 @@ def _stuff_bits(bits: int, length: int) -> int:
         if n == 5:
             s += 1
             v, n = 1 - v, 1
-    for i in range((length - head) // 8 - 1, -1, -1):
-        v, n, ds = _STUFF_TABLE[(v, n, (bits >> (8 * i)) & 0xFF)]
-        s += ds
-    return s
-
-
-def frame_bits(arbitration_id: int, dlc: int, data: bytes = b"", extended: bool = False, remote: bool = False) -> int:
-    """Bits on the wire for one classical CAN frame, stuff bits of this exact frame included."""
-    cache_key = (arbitration_id, dlc, bytes(data), extended, remote)
-    hit = _BITS_CACHE.get(cache_key)
-    if hit is not None:
-        return hit
-    payload = b"" if remote else bytes(data[:dlc])
-    if extended:
-        head = ((arbitration_id >> 18) & 0x7FF) << 20 | 1 << 19 | 1 << 18 | (arbitration_id & 0x3FFFF)
-        # SOF(0) + 11 id + SRR + IDE + 18 id + RTR + r1 + r0 + DLC
-        bits, length = head, 1 + 11 + 1 + 1 + 18
-        bits = (bits << 3) | (int(remote) << 2)
-        length += 3
-    else:
-        bits, length = arbitration_id & 0x7FF, 1 + 11  # leading SOF 0 is implicit in the length
-        bits = (bits << 3) | (int(remote) << 2)  # RTR, IDE=0, r0=0
-        length += 3
-    bits = (bits << 4) | (dlc & 0xF)
-    length += 4
-    for byte in payload:
-        bits = (bits << 8) | byte
-        length += 8
-    crc = _crc15(bits, length)
-    bits = (bits << 15) | crc
-    length += 15
-    total = length + _stuff_bits(bits, length) + TRAILER_BITS
+    v, n, ds = stuff[(v, n, crc & 0xFF)]
+    total = length + 8 * len(payload) + 15 + s + ds + TRAILER_BITS
     if len(_BITS_CACHE) > 50_000:
         _BITS_CACHE.clear()
     _BITS_CACHE[cache_key] = total

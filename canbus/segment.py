@@ -58,7 +58,7 @@ class CanSegment:
 
     def detach(self, node_id: int) -> None:
         self._nodes.pop(node_id, None)
-        self._pending = [p for p in self._pending if p[3] != node_id]
+        self._pending[:] = [p for p in self._pending if p[3] != node_id]
 
     def submit(self, node_id: int, msg: can.Message) -> None:
         if node_id in self.faults.bus_off_nodes:
@@ -78,15 +78,24 @@ class CanSegment:
         and frames whose end is already past are delivered at once (the hub catches up instead of starving
         low-priority identifiers)."""
         now = self.ctx.now_ns()
-        while self._pending:
-            start = max(self._busy_until, min(p[2] for p in self._pending))
-            if start > now:
-                self.ctx.call_at(start, self._arbitrate)
-                return
-            ready = [p for p in self._pending if p[2] <= start]
-            winner = min(ready)
-            self.arbitrations_lost += len(ready) - 1
-            self._pending.remove(winner)
+        pending = self._pending
+        while pending:
+            if len(pending) == 1:   # the usual case: one frame waiting, no arbitration to decide
+                winner = pending[0]
+                start = max(self._busy_until, winner[2])
+                if start > now:
+                    self.ctx.call_at(start, self._arbitrate)
+                    return
+                pending.clear()
+            else:
+                start = max(self._busy_until, min(p[2] for p in pending))
+                if start > now:
+                    self.ctx.call_at(start, self._arbitrate)
+                    return
+                ready = [p for p in pending if p[2] <= start]
+                winner = min(ready)
+                self.arbitrations_lost += len(ready) - 1
+                pending.remove(winner)
             msg, node_id = winner[4], winner[3]
             nbits = msg_bits(msg)
             if msg.arbitration_id in self.faults.corrupt_ids:

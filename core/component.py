@@ -165,6 +165,8 @@ class ComponentContext:
     def __init__(self, base: Context, owner: str):
         self._base = base
         self._owner = owner
+        for name in ("now_ns", "call_at", "call_every", "post", "publish", "subscribe", "key", "can", "rng"):
+            setattr(self, name, getattr(base, name))   # bound once: the hot calls skip __getattr__
 
     def __getattr__(self, item):
         return getattr(self._base, item)

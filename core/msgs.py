@@ -108,23 +108,40 @@ def _align(buf: bytearray, size: int) -> None:
     buf.extend(b"\x00" * ((-len(buf)) % size))
 
 
+_TEXT_CACHE: dict = {}   # (type, alignment, value) -> encoded bytes: names and labels repeat every message
+
+
 def _put(buf: bytearray, ftype: str, value) -> None:
+    if ftype == "string" or ftype == "string[]":
+        pad = len(buf) & 3
+        key = (ftype, pad, value if ftype == "string" else tuple(value))
+        hit = _TEXT_CACHE.get(key)
+        if hit is None:
+            tmp = bytearray(pad)   # the same alignment as in `buf`
+            _put_text(tmp, ftype, value)
+            hit = bytes(tmp[pad:])
+            if len(_TEXT_CACHE) < 4096:   # texts that vary (event texts) stop being cached when it is full
+                _TEXT_CACHE[key] = hit
+        buf.extend(hit)
+        return
+    code, size = _PRIM[ftype[:-2]]
+    _align(buf, 4)
+    buf.extend(struct.pack("<I", len(value)))
+    if value:
+        _align(buf, size)
+        buf.extend(struct.pack(f"<{len(value)}{code}", *value))
+
+
+def _put_text(buf: bytearray, ftype: str, value) -> None:
     if ftype == "string":
         raw = value.encode("utf-8") + b"\x00"
         _align(buf, 4)
         buf.extend(struct.pack("<I", len(raw)) + raw)
-    elif ftype == "string[]":
+    else:
         _align(buf, 4)
         buf.extend(struct.pack("<I", len(value)))
         for item in value:
-            _put(buf, "string", item)
-    else:
-        code, size = _PRIM[ftype[:-2]]
-        _align(buf, 4)
-        buf.extend(struct.pack("<I", len(value)))
-        if value:
-            _align(buf, size)
-            buf.extend(struct.pack(f"<{len(value)}{code}", *value))
+            _put_text(buf, "string", item)
 
 
 def _get(body, off: int, ftype: str):

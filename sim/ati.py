@@ -75,6 +75,7 @@ class Transducer:
         self.coupling = q                      # orthogonal: every axis loads every gauge
         self.a = math.exp(-2 * math.pi * params.filter_cutoff_hz / params.adc_rate_hz)
         self.rng = np.random.default_rng(params.seed + 1)
+        self._normals, self._k = np.empty((0, 6)), 0
         self.offsets = np.zeros(6)
         self.temp_coeff = np.zeros(6)
         self.state = None
@@ -90,6 +91,15 @@ class Transducer:
         self.offsets = rng.integers(-self.p.offset_range, self.p.offset_range, size=6).astype(float)
         self.temp_coeff = rng.uniform(-1, 1, size=6) * self.p.temp_coeff_counts_per_K
         self.state = None
+        self._normals = np.empty((0, 6))
+        self._k = 0
+
+    def _normal6(self) -> np.ndarray:
+        """Six standard normals: the generator's stream drawn a block at a time (the same numbers, in order)."""
+        if self._k >= len(self._normals):
+            self._normals, self._k = self.rng.normal(size=(512, 6)), 0
+        self._k += 1
+        return self._normals[self._k - 1]
 
     def _gain(self, calibration: Calibration) -> np.ndarray:
         """Gauges per SI unit under one calibration: its rated range maps to gauge_counts_at_rated."""
@@ -124,13 +134,13 @@ class Transducer:
         n = max(int((t_ns - self.t_ns) * self.p.adc_rate_hz / 1e9), 0)
         if n and self.p.drift_counts_per_sqrt_s:
             dt = n / self.p.adc_rate_hz
-            self.offsets = self.offsets + self.rng.normal(size=6) * self.p.drift_counts_per_sqrt_s * math.sqrt(dt)
+            self.offsets = self.offsets + self._normal6() * self.p.drift_counts_per_sqrt_s * math.sqrt(dt)
         if n or self.state is None:
             self.t_ns += int(n * 1e9 / self.p.adc_rate_hz)
             u = self._target(t_ns, wrench)
             decay = 0.0 if self.state is None else self.a ** n
             fresh = math.sqrt(1 - decay ** 2)  # the filtered noise's share renewed over n samples
-            noise = self.gain @ (self.rng.normal(size=6) * self.cal.noise * fresh)
+            noise = self.gain @ (self._normal6() * self.cal.noise * fresh)
             base = u if self.state is None else decay * self.state + (1 - decay) * u
             self.state = base + noise
         raw = self.state.copy()

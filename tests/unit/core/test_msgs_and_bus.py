@@ -39,10 +39,17 @@ def test_every_topic_maps_to_its_type():
         topics.msgtype_for_key("nancy/r/nothing/here")
 
 
-def _bits_by_hand(arb_id: int, data: bytes) -> int:
-    """Independent bit-level oracle: build the frame bit by bit, CRC-15 bitwise, count stuff bits."""
-    bits = [0] + [(arb_id >> i) & 1 for i in range(10, -1, -1)] + [0, 0, 0]
-    bits += [(len(data) >> i) & 1 for i in range(3, -1, -1)]
+def _bits_by_hand(arb_id: int, data: bytes, extended: bool = False, remote: bool = False, dlc: int | None = None) -> int:
+    """Independent bit-level oracle: build the frame bit by bit (ISO 11898-1 field order), CRC-15 bitwise, count
+    stuff bits."""
+    dlc = len(data) if dlc is None else dlc
+    if extended:
+        bits = [0] + [(arb_id >> i) & 1 for i in range(28, 17, -1)] + [1, 1] + [(arb_id >> i) & 1 for i in range(17, -1, -1)]
+        bits += [int(remote), 0, 0]          # RTR, r1, r0
+    else:
+        bits = [0] + [(arb_id >> i) & 1 for i in range(10, -1, -1)] + [int(remote), 0, 0]   # RTR, IDE, r0
+    bits += [(dlc >> i) & 1 for i in range(3, -1, -1)]
+    data = b"" if remote else data
     for byte in data:
         bits += [(byte >> i) & 1 for i in range(7, -1, -1)]
     crc = 0
@@ -69,6 +76,18 @@ def test_frame_bits_match_bit_level_oracle_and_bounds(arb_id, data):
     assert n == _bits_by_hand(arb_id, data)
     assert nominal_bits(len(data)) <= n <= worst_case_bits(len(data))
     assert nominal_bits(8) == 111 and worst_case_bits(8) == 135 and worst_case_bits(0) == 55  # docs/reference/epos2.md §4
+
+
+def test_frame_bits_match_the_oracle_on_random_frames_of_every_kind():
+    import random
+    rnd = random.Random(7)
+    for _ in range(3000):
+        extended, remote = rnd.random() < 0.3, rnd.random() < 0.1
+        arb = rnd.randrange(1 << 29) if extended else rnd.randrange(1 << 11)
+        dlc = rnd.randrange(9)
+        data = bytes(rnd.choice((0, 0xFF, rnd.randrange(256))) for _ in range(dlc))   # runs of equal bits too
+        assert frame_bits(arb, dlc, data, extended, remote) == _bits_by_hand(arb, data, extended, remote, dlc), \
+            (hex(arb), data.hex(), extended, remote)
 
 
 def test_segment_arbitration_order_timing_and_load():
