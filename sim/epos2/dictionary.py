@@ -20,6 +20,7 @@ class Dictionary:
         self.object_dictionary = E.load_od(node_id)
         self.data_store: dict[int, dict[int, bytes]] = {}
         self._cache: dict = {}
+        self._vars: dict = {}
         self.comm_generation = 0   # changes with every write to a communication object (< 0x2000): PDO tables
         self._live = live
         self._check_write = check_write
@@ -59,6 +60,12 @@ class Dictionary:
         self.comm_generation += 1
 
     def _find(self, index: int, sub: int) -> ODVariable:
+        obj = self._vars.get((index, sub))
+        if obj is None:
+            obj = self._vars[(index, sub)] = self._lookup(index, sub)   # the model is constant: found once
+        return obj
+
+    def _lookup(self, index: int, sub: int) -> ODVariable:
         if index not in self.object_dictionary:
             raise SdoAbortedError(0x06020000)
         obj = self.object_dictionary[index]
