@@ -235,7 +235,8 @@ def test_pdo_configuration_transmission_types_rtr_and_errors(bench):
     assert len(b.tap.since(t, 0x380 + NODE)) == 1  # the event TxPDO's first transmission on entering operational
     t = b.now()
     b.cw(E.CW_SHUTDOWN)
-    b.cw(E.CW_SWITCH_ON)  # two statusword changes within the 5 ms inhibit time
+    b.wait(lambda: False, 0.002)  # the change goes out at the drive's next 1 ms tick ...
+    b.cw(E.CW_SWITCH_ON)          # ... and a second change within the 5 ms inhibit time waits for it
     b.wait(lambda: False, 0.01)
     sent = b.tap.since(t, 0x380 + NODE)
     assert len(sent) == 2 and sent[1][0] - sent[0][0] >= 5e6
@@ -412,6 +413,8 @@ def test_profile_velocity_reaches_speed_and_halts(bench):
     b.node.sdo[0x606E].raw = 10
     b.node.sdo[0x6083].raw = 10000
     b.node.sdo[0x60FF].raw = -1500
+    # first the drive takes the new target (its target-reached bit, set at rest, drops), then it reaches it
+    assert b.wait(lambda: b.epos.velocity_rpm < -100, 1.0)
     assert b.wait(lambda: b.epos.statusword & E.SW_TARGET_REACHED, 1.0)
     assert abs(b.node.sdo[0x606C].raw + 1500) < 100
     b.cw(0x0F | 0x100)  # halt
