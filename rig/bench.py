@@ -202,7 +202,7 @@ def _no_missed_deterministic(n: int, period_s: float, seconds: float = 0.4) -> b
 
 
 def _no_missed_rig(n: int, period_s: float, seconds: float, env=None) -> tuple[bool, int, int]:
-    """Rig executor (router, canbus, sim, driver as processes): `seconds` of cycles from 1 s after the
+    """Real-time executor, split placement (router, canbus, sim, driver as processes): `seconds` of cycles from 1 s after the
     driver's first `ready` status; (no cycle missed, missed, cycles)."""
     import re
     import threading
@@ -224,7 +224,7 @@ def _no_missed_rig(n: int, period_s: float, seconds: float, env=None) -> tuple[b
         path = Path(d) / "bench.toml"
         path.write_text(text)
         scn = load(path)
-        with RigProcesses(scn, "impedance", Path(d) / "bench.mcap", services=("router", "canbus", "sim", "driver"),
+        with RigProcesses(scn, "impedance", Path(d) / "bench.mcap", components=("sim", "driver"), placement="split",
                           env=env) as rig:
             watcher = ZenohTransport(scn.zenoh_endpoint)
             try:
@@ -411,7 +411,7 @@ def _sync(quick: bool) -> None:
             if row is None:
                 print(f"  real-time executor, {label}: not measured (needs root or CAP_SYS_NICE)")
                 continue
-            print(f"  real-time executor, {label}: up to {row['rig_hz']:.0f} Hz ({row['rig_hz'] / r['limit_worst_hz']:.2f} of the "
+            print(f"  real-time executor, split placement, {label}: up to {row['rig_hz']:.0f} Hz ({row['rig_hz'] / r['limit_worst_hz']:.2f} of the "
                   f"worst-case limit); missed/cycles per rung: " + ", ".join(f"{hz:.0f} Hz {m}/{c}" for hz, m, c in row["rig_rungs"]))
 
 

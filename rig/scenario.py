@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -139,15 +140,71 @@ def write_arm_scenario(path: Path, case: str, laws, trials: int | None = None, t
     return load(path)
 
 
+def _number_ok(value, kind: str) -> bool:
+    if isinstance(value, bool):
+        return kind == "bool"
+    if kind == "int":
+        return isinstance(value, int)
+    if kind == "float":
+        return isinstance(value, (int, float)) and math.isfinite(value)
+    return True
+
+
+def _field_problem(value, annotation: str) -> str | None:
+    """What is wrong with a value for a field annotated `annotation` (None: nothing): the type, a NaN or an infinity."""
+    kinds = [k.strip() for k in annotation.split("|")]
+    if value is None:
+        return None if "None" in kinds else "must be given (not none)"
+    base = next((k for k in kinds if k != "None"), "")
+    scalar = base.split("[")[0]
+    if scalar in ("float", "int", "bool"):
+        return None if _number_ok(value, scalar) else f"must be a finite {'number' if scalar == 'float' else scalar}, got {value!r}"
+    if scalar == "str":
+        return None if isinstance(value, str) else f"must be a string, got {value!r}"
+    if scalar in ("list", "tuple") and isinstance(value, (list, tuple)):
+        inner = base[len(scalar) + 1:-1].split(",")[0].strip() if "[" in base else ""
+        for item in value:
+            if isinstance(item, (int, float)) and (isinstance(item, bool) or not math.isfinite(item)) \
+                    or inner in ("float", "int") and not _number_ok(item, inner):
+                return f"holds {item!r}: every element must be a finite number"
+    return None
+
+
+def check_fields(obj, where: str, path: Path) -> None:
+    """Every field of a configuration dataclass (and of those nested in it) has its declared type and, if a number,
+    is finite: no NaN or infinity reaches a watchdog or a limit, no `true` stands for 1 (one ScenarioError line)."""
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            check_fields(value, f"{where}.{f.name}", path)
+            continue
+        if isinstance(value, list) and value and dataclasses.is_dataclass(value[0]):
+            for item in value:
+                check_fields(item, where, path)
+            continue
+        problem = _field_problem(value, str(f.type))
+        if problem:
+            raise ScenarioError(f"{path}: [{where}] {f.name} {problem}")
+
+
+def _positive(path: Path, where: str, **values) -> None:
+    """Values a safety function or a loop needs above zero (0, negative: the function is off or the loop hangs)."""
+    for key, v in values.items():
+        if not v > 0:
+            raise ScenarioError(f"{path}: [{where}] {key} must be positive, got {v!r}")
+
+
 def _take(table: dict, cls, where: str, path: Path):
     known = {f.name for f in fields(cls)}
     bad = set(table) - known
     if bad:
         raise ScenarioError(f"{path}: unknown key(s) {', '.join(sorted(bad))} in [{where}] (known: {', '.join(sorted(known))})")
     try:
-        return cls(**table)
+        obj = cls(**table)
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"{path}: [{where}] {exc}") from None
+    check_fields(obj, where, path)
+    return obj
 
 
 def axis_from_plant(p: WristParams, overrides: dict) -> AxisConfig:
@@ -176,35 +233,44 @@ def load(path: Path | str) -> Scenario:
     if bad:
         raise ScenarioError(f"{path}: unknown top-level key(s) {', '.join(sorted(bad))}")
     arm, arm_drive = _arm(raw, path)
-    try:
-        duration = float(raw.get("duration", 10.0))
-        seed = int(raw.get("seed", 0))
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(f"{path}: duration/seed must be numbers ({exc})") from None
+    for key, kind in (("duration", "float"), ("seed", "int")):
+        if key in raw and not _number_ok(raw[key], kind):
+            raise ScenarioError(f"{path}: {key} must be a finite {'number' if kind == 'float' else 'integer'}, "
+                                f"got {raw[key]!r}")
+    duration, seed = float(raw.get("duration", 10.0)), int(raw.get("seed", 0))
     if duration <= 0:
         raise ScenarioError(f"{path}: duration must be positive, got {duration}")
     plant = _overrides(WristParams(), raw.get("plant", {}), "plant", path)
-    period = float(raw.get("control", {}).get("period", CONTROL_PERIOD_S if arm is None else ARM_CONTROL_PERIOD_S))
+    period = raw.get("control", {}).get("period", CONTROL_PERIOD_S if arm is None else ARM_CONTROL_PERIOD_S)
+    if not _number_ok(period, "float"):
+        raise ScenarioError(f"{path}: [control] period must be a finite number of seconds, got {period!r}")
     if not 0.0001 <= period <= 0.1:
         raise ScenarioError(f"{path}: [control] period {period} s is outside 0.1 ms .. 100 ms")
     human_tab = dict(raw.get("human", {}))
     human_tab.setdefault("stiffness", plant.limb.stiffness)
     human_tab.setdefault("damping", plant.limb.damping)
     human = _take(human_tab, Intention, "human", path)
+    if human.stiffness < 0 or human.damping < 0 or human.hold_time < 0 or human.t_start < 0:
+        raise ScenarioError(f"{path}: [human] stiffness, damping, hold_time and t_start must not be negative")
     laws, law_params = _controller(raw.get("controller", {}), arm, path)
     bus = _take(raw.get("bus", {}), BusConfig, "bus", path)
+    if not 10_000 <= bus.bitrate <= 1_000_000:
+        raise ScenarioError(f"{path}: [bus] bitrate {bus.bitrate} is outside classical CAN's 10 kbit/s .. 1 Mbit/s")
     drv_cfg = _driver(dict(raw.get("driver", {})), plant if arm is None else arm_drive, arm, period, bus, path)
     if arm is not None and "duration" not in raw:
         # every trial, after the F/T bias the driver takes before it is ready (counted from the first joint state)
         ft = drv_cfg.ft
         duration = arm.arm_case.trials * arm.arm_case.trial_s + (ft.bias_samples * period if ft.bias_at_start else 0) + 0.1
     rec = raw.get("recorder", {})
+    flush_interval = rec.get("flush_interval", 0.25)
+    if not _number_ok(flush_interval, "float") or not 0.01 <= flush_interval <= 60:
+        raise ScenarioError(f"{path}: [recorder] flush_interval must be 0.01 .. 60 s, got {flush_interval!r}")
     realtime = _take(raw.get("realtime", {}), RealtimeConfig, "realtime", path)
     latency = _take(raw.get("latency", {}), LatencyConfig, "latency", path)
     return Scenario(name=str(raw.get("name", path.stem)), path=path, duration=duration, seed=seed,
                     rig_id=str(raw.get("rig_id", "wrist")), laws=laws, law_params=law_params, plant=plant,
                     human=human, driver=drv_cfg, bus=bus, period=period,
-                    flush_interval=float(rec.get("flush_interval", 0.25)),
+                    flush_interval=float(flush_interval),
                     zenoh_endpoint=str(raw.get("zenoh", {}).get("endpoint", "tcp/127.0.0.1:7447")),
                     description=str(raw.get("description", "")), raw=raw, arm=arm, arm_drive=arm_drive,
                     realtime=realtime, latency=latency)
@@ -212,9 +278,12 @@ def load(path: Path | str) -> Scenario:
 
 def _overrides(base: WristParams, table: dict, where: str, path: Path) -> WristParams:
     try:
-        return with_overrides(base, table)
-    except (KeyError, TypeError) as exc:
+        params = with_overrides(base, table)
+    except (KeyError, TypeError, ValueError) as exc:
         raise ScenarioError(f"{path}: [{where}] {exc.args[0] if exc.args else exc}") from None
+    check_fields(params, where, path)
+    _positive(path, where, physics_dt=params.physics_dt)
+    return params
 
 
 def _arm(raw: dict, path: Path) -> tuple[ArmConfig | None, WristParams | None]:
@@ -240,9 +309,11 @@ def _controller(ctl: dict, arm: ArmConfig | None, path: Path) -> tuple[list[str]
                             f"parameters (experiments/cases.py)")
     for law, params in law_params.items():
         try:
-            make_law(law, **params)
+            made = make_law(law, **params)
         except (ValueError, TypeError) as exc:
             raise ScenarioError(f"{path}: [controller.params.{law}] {exc}") from None
+        if dataclasses.is_dataclass(made):
+            check_fields(made, f"controller.params.{law}", path)
     return laws, law_params
 
 
@@ -267,9 +338,18 @@ def _driver(drv: dict, drive: WristParams, arm: ArmConfig | None, period: float,
     for i, tab in enumerate(axis_tabs):
         where = "[driver.axis]" if len(axis_tabs) == 1 else f"[[driver.axes]] #{i + 1}"
         try:
-            axes.append(axis_from_plant(drive, tab))
+            ax = axis_from_plant(drive, tab)
         except (TypeError, ValueError) as exc:
             raise ScenarioError(f"{path}: {where} {exc}") from None
+        check_fields(ax, where.strip("[]#0123456789 "), path)
+        _positive(path, where.strip("[]"), max_current=ax.max_current, continuous_current=ax.continuous_current,
+                  max_position_step=ax.max_position_step, max_velocity=ax.max_velocity,
+                  max_following_error=ax.max_following_error, gear_ratio=ax.gear_ratio,
+                  torque_constant=ax.torque_constant, counts_per_turn=ax.counts_per_turn)
+        if not ax.position_min < ax.position_max:
+            raise ScenarioError(f"{path}: {where} position_min {ax.position_min} must be below position_max "
+                                f"{ax.position_max}")
+        axes.append(ax)
     ft_tab = dict(drv.pop("ft", {}))
     if arm is not None:
         # the arm's F/T board at base id 0x02 (CAN ids 0x020-0x02F, free in CANopen's predefined set): its
@@ -278,6 +358,13 @@ def _driver(drv: dict, drive: WristParams, arm: ArmConfig | None, period: float,
         ft_tab.setdefault("base_id", ARM_FT_BASE_ID)
     ft = _take(ft_tab, FtConfig, "driver.ft", path)
     cfg = _take({**drv, "period_s": period, "axes": axes, "ft": ft}, DriverConfig, "driver", path)
+    _positive(path, "driver", heartbeat_ms=cfg.heartbeat_ms, pdo_timeout_s=cfg.pdo_timeout_s,
+              command_timeout_s=cfg.command_timeout_s, max_command_age_s=cfg.max_command_age_s,
+              arming_timeout_s=cfg.arming_timeout_s, boot_timeout_s=cfg.boot_timeout_s,
+              sdo_timeout_s=cfg.sdo_timeout_s, status_period_s=cfg.status_period_s, max_bus_load=cfg.max_bus_load)
+    if cfg.heartbeat_timeout_factor < 1 or cfg.recovery_delay_s < 0 or cfg.max_bus_load > 1 or cfg.heartbeat_ms > 65535:
+        raise ScenarioError(f"{path}: [driver] heartbeat_timeout_factor must be >= 1, recovery_delay_s >= 0, "
+                            f"max_bus_load <= 1 and heartbeat_ms <= 65535")
     cfg.sensor = cfg.sensor or None  # sensor = "": no F/T board on the bus
     cfg.bitrate = bus.bitrate
     try:

@@ -1,0 +1,51 @@
+"""Every scenario value a safety function or a loop depends on is checked at load: type, finiteness, sign, order.
+Each bad value is one ScenarioError line naming the file, the section and the key; nothing is accepted silently."""
+import pytest
+
+from rig.scenario import DEFAULT_SCENARIO, ScenarioError, load
+
+BASE = DEFAULT_SCENARIO.read_text()
+DRIVER = '[driver]\nchannel = "can0"'
+
+CASES = [
+    ("duration = 7.0", "duration = nan", r"duration must be a finite number, got nan"),
+    ("duration = 7.0", "duration = inf", r"duration must be a finite number, got inf"),
+    ("duration = 7.0", "duration = true", r"duration must be a finite number, got True"),
+    ("seed = 1", "seed = 1.9", r"seed must be a finite integer, got 1.9"),
+    ("period = 0.001 ", 'period = "fast" ', r"\[control\] period must be a finite number of seconds"),
+    ("period = 0.001 ", "period = [1] ", r"\[control\] period must be a finite number of seconds"),
+    ("bitrate = 1000000", "bitrate = 0", r"\[bus\] bitrate 0 is outside"),
+    ("flush_interval = 0.25", "flush_interval = 0", r"\[recorder\] flush_interval must be 0.01 .. 60 s"),
+    ("flush_interval = 0.25", "flush_interval = nan", r"\[recorder\] flush_interval must be 0.01 .. 60 s"),
+    ("flush_interval = 0.25", "flush_interval = -1", r"\[recorder\] flush_interval must be 0.01 .. 60 s"),
+    (DRIVER, DRIVER + "\nheartbeat_ms = -50", r"\[driver\] heartbeat_ms must be positive, got -50"),
+    (DRIVER, DRIVER + "\ncommand_timeout_s = nan", r"\[driver\] command_timeout_s must be a finite number"),
+    (DRIVER, DRIVER + "\ncommand_timeout_s = 0", r"\[driver\] command_timeout_s must be positive"),
+    ("max_current = 5.0", "max_current = -5", r"\[driver.axis\] max_current must be positive, got -5"),
+    ("max_current = 5.0", 'max_current = "5"', r"\[driver.axis\] max_current must be a finite number, got '5'"),
+    ("max_position_step = 0.005", "max_position_step = nan", r"\[driver.axis\] max_position_step must be a finite"),
+    ("max_position_step = 0.005", "max_position_step = 0.005\nposition_min = 1.0\nposition_max = -1.0",
+     r"\[driver.axis\] position_min 1.0 must be below position_max -1.0"),
+    ("move_time = 2.0 ", "move_time = 2.0\nstiffness = -50 ", r"\[human\] stiffness, damping"),
+    ("targets = [0.5]", "targets = [nan]", r"\[human\] targets holds nan"),
+    ("gamma = 0.06", "gamma = nan", r"\[controller.params.zero_force\] gamma must be a finite number"),
+]
+
+
+@pytest.mark.parametrize("old, new, message", CASES, ids=[c[1].split("\n")[-1] for c in CASES])
+def test_a_bad_value_is_one_line_naming_file_section_and_key(tmp_path, old, new, message):
+    assert old in BASE
+    path = tmp_path / "bad.toml"
+    path.write_text(BASE.replace(old, new, 1))
+    with pytest.raises(ScenarioError, match=message) as err:
+        load(path)
+    text = str(err.value)
+    assert text.startswith(str(path)) and "\n" not in text
+
+
+def test_the_shipped_scenarios_pass_the_same_checks():
+    from rig.scenario import SCENARIOS_DIR
+    names = sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml"))
+    assert len(names) >= 4
+    for name in names:
+        load(SCENARIOS_DIR / f"{name}.toml")
