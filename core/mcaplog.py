@@ -30,6 +30,7 @@ class LogWriter:
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
         self.messages = 0
+        self.malformed = 0
         self._file.flush()
 
     def channel_for(self, key: str) -> int:
@@ -45,9 +46,15 @@ class LogWriter:
         return cid
 
     def write(self, key: str, payload: bytes, log_time_ns: int) -> None:
+        """Log the payload bytes as they came; one too short to carry a stamp, or with a negative one, is kept
+        too, with the log time as its publish time, and counted in `malformed`."""
         cid = self.channel_for(key)
         self._seq[key] = self._seq.get(key, 0) + 1
-        self._writer.add_message(cid, log_time=log_time_ns, data=payload, publish_time=msgs.stamp_of(payload),
+        stamp = msgs.stamp_of(payload) if len(payload) >= 12 else -1
+        if stamp < 0:
+            self.malformed += 1
+            stamp = max(log_time_ns, 0)
+        self._writer.add_message(cid, log_time=max(log_time_ns, 0), data=payload, publish_time=stamp,
                                  sequence=self._seq[key])
         self.messages += 1
 

@@ -154,7 +154,9 @@ class Epos2Emulator:
                 self.pdo.on_sync()
             return
         if cob == E.COB_SDO_RX + self.node_id:
-            if nmt in (E.NMT_STATE_PREOP, E.NMT_STATE_OPERATIONAL):
+            if len(msg.data) != 8:   # an SDO request is always 8 bytes (CiA 301 7.2.4.3): a shorter one is noise
+                self.frames_ignored += 1
+            elif nmt in (E.NMT_STATE_PREOP, E.NMT_STATE_OPERATIONAL):
                 self.sdo.on_request(cob, bytes(msg.data), msg.timestamp)
             return
         if nmt == E.NMT_STATE_OPERATIONAL:
