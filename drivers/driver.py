@@ -182,6 +182,8 @@ class Driver(Component):
         if self.cfg.sensor:
             self.ft = FtPipeline(self.cfg.ft, self.cfg.sensor, self.port, ctx, 1.0 / self.cfg.period_s)
         self.port.on_frame(self.on_frame)
+        if hasattr(self.port, "on_error"):   # a real bus (python-can) can fail; the in-process segment cannot
+            self.port.on_error(self._bus_lost)
         self.k_state = {ax.cfg.joint: ctx.key(topics.JOINT_STATE, joint=ax.cfg.joint) for ax in self.axes}
         self.k_wrench = ctx.key(topics.WRENCH, sensor=self.cfg.sensor) if self.cfg.sensor else None
         self.k_status = ctx.key(topics.DRIVER_STATUS)
@@ -431,6 +433,13 @@ class Driver(Component):
         self.ctx.event(2, "drive_state", f"EPOS2 node {ax.cfg.node_id} ({ax.cfg.joint}) left operation enabled: "
                                          f"statusword 0x{ax.statusword:04X} while the driver is {self.state}")
         self._safe_state(f"node {ax.cfg.node_id} left operation enabled")
+
+    def _bus_lost(self, text: str):
+        """The CAN interface failed: nothing reaches the drives any more; they fault on their own when the driver's
+        heartbeat stops (0x1016, `master_timeout_ms`). The driver says so and takes its safe state."""
+        self.ctx.event(2, "bus_lost", f"CAN bus {self.cfg.channel} failed ({text}): the drives stop on their "
+                                      f"heartbeat consumer within {self.master_timeout_ms} ms")
+        self._safe_state(f"CAN bus failed: {text}")
 
     def _safe_state(self, reason: str):
         """Every axis: quick stop now, disable the power stage once the quick-stop ramp is done (0.2 s later)."""

@@ -22,6 +22,8 @@ import time
 import traceback
 from typing import Callable
 
+import can
+
 from core import msgs, topics
 from core.component import WallClock
 from core.histogram import DurationHistogram
@@ -261,21 +263,43 @@ class RealtimeRunner(DeterministicExecutor):
 
 
 class BusPort:
-    """A python-can bus seen as a component port: a reader thread feeds the runner's inbox."""
+    """A python-can bus seen as a component port: a reader thread feeds the runner's inbox. A bus that fails (the
+    adapter unplugged, the hub gone: `can.CanError` on send or receive) is reported once to the `on_error`
+    handlers, on the runner's thread, and never raises into a component; later sends are counted and dropped."""
 
     def __init__(self, bus, inbox, clock=WallClock):
         self.bus = bus
         self._inbox = inbox
         self._clock = clock
         self._handlers: list = []
+        self._error_handlers: list = []
         self._thread = None
         self._running = False
+        self.failed: str | None = None
+        self.send_errors = 0
 
     def send(self, msg) -> None:
-        self.bus.send(msg)
+        if self.failed is not None:
+            self.send_errors += 1
+            return
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:
+            self.send_errors += 1
+            self._fail(f"send: {exc}")
 
     def on_frame(self, handler) -> None:
         self._handlers.append(handler)
+
+    def on_error(self, handler) -> None:
+        """`handler(text)` once, when the bus fails."""
+        self._error_handlers.append(handler)
+
+    def _fail(self, text: str) -> None:
+        if self.failed is None:
+            self.failed = text
+            for h in self._error_handlers:
+                self._inbox.put(("call", (h, (text,), self._clock.now_ns())))
 
     def start(self):
         if self._running:
@@ -288,10 +312,10 @@ class BusPort:
         while self._running:
             try:
                 msg = self.bus.recv(timeout=0.1)
-            except Exception:  # bus closed under us at shutdown
-                if not self._running:
-                    return
-                raise
+            except Exception as exc:  # closed under us at shutdown, or the bus failed
+                if self._running:
+                    self._fail(f"receive: {exc}")
+                return
             if msg is not None:
                 t = self._clock.now_ns()
                 for h in self._handlers:
@@ -301,4 +325,7 @@ class BusPort:
         self._running = False
         if self._thread:
             self._thread.join(timeout=1.0)
-        self.bus.shutdown()
+        try:
+            self.bus.shutdown()
+        except Exception:   # a bus that already failed may not shut down cleanly
+            traceback.print_exc()
