@@ -21,6 +21,19 @@ def _crc_table():
     return table
 
 
+def _stuff_step(v: int, n: int, s: int, b: int) -> tuple[int, int, int]:
+    """Bit `b` after a run of `n` bits at level `v` with `s` stuff bits so far: five equal bits in a row get a
+    complementary stuff bit, which starts the next run (ISO 11898-1)."""
+    if b == v:
+        n += 1
+    else:
+        v, n = b, 1
+    if n == 5:
+        s += 1
+        v, n = 1 - v, 1
+    return v, n, s
+
+
 def _stuff_table():
     """(last bit, run length, byte) -> (last bit, run length, stuff bits), MSB first."""
     table = {}
@@ -29,14 +42,7 @@ def _stuff_table():
             for byte in range(256):
                 lv, ln, s = v, n, 0
                 for i in range(7, -1, -1):
-                    b = (byte >> i) & 1
-                    if b == lv:
-                        ln += 1
-                    else:
-                        lv, ln = b, 1
-                    if ln == 5:
-                        s += 1
-                        lv, ln = 1 - lv, 1
+                    lv, ln, s = _stuff_step(lv, ln, s, (byte >> i) & 1)
                 table[(v, n, byte)] = (lv, ln, s)
     return table
 
@@ -53,14 +59,7 @@ def _bit(crc: int, v: int, n: int, s: int, b: int) -> tuple[int, int, int, int]:
     crc = (crc << 1) & 0x7FFF
     if top:
         crc ^= _CRC_POLY
-    if b == v:
-        n += 1
-    else:
-        v, n = b, 1
-    if n == 5:
-        s += 1
-        v, n = 1 - v, 1
-    return crc, v, n, s
+    return (crc, *_stuff_step(v, n, s, b))
 
 
 _HEAD_CACHE: dict = {}
@@ -102,14 +101,7 @@ def frame_bits(arbitration_id: int, dlc: int, data: bytes = b"", extended: bool 
         v, n, ds = stuff[(v, n, byte)]
         s += ds
     for i in range(14, 7, -1):            # the CRC field is stuffed too: its top 7 bits, then its low byte
-        b = (crc >> i) & 1
-        if b == v:
-            n += 1
-        else:
-            v, n = b, 1
-        if n == 5:
-            s += 1
-            v, n = 1 - v, 1
+        v, n, s = _stuff_step(v, n, s, (crc >> i) & 1)
     v, n, ds = stuff[(v, n, crc & 0xFF)]
     total = length + 8 * len(payload) + 15 + s + ds + TRAILER_BITS
     if len(_BITS_CACHE) > 50_000:
