@@ -265,6 +265,9 @@ class Driver(Component):
     def _enable_all(self):
         for ax in self.axes:
             yield Wait(lambda msg, ax=ax: ax.position_qc is not None, 0.5, f"node {ax.cfg.node_id}: no TxPDO after NMT start")
+        # a drive's heartbeat consumer (0x1016) starts watching at the first heartbeat it hears once configured: one
+        # now, before any drive is enabled, so that a driver dying right after enabling still leaves it to fault
+        self._heartbeat()
         for ax in self.axes:
             yield from ax.enable_steps()
         for ax in self.axes:
