@@ -78,10 +78,22 @@ class LogMessage:
         return topics.msgtype_for_key(self.topic).decode(self.data)
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class LogError(RuntimeError):
+    """A file that is not an MCAP log at all (empty, or another format)."""
+
+
 def read_log(path: Path | str, topics_filter: list[str] | None = None) -> tuple[list[LogMessage], bool]:
-    """All messages of a log, in file order; the flag is True if the file was truncated and recovered."""
+    """All messages of a log, in file order; the flag is True if the file was truncated and recovered. A file that
+    does not begin with the MCAP magic (empty, garbage) raises LogError."""
     out: list[LogMessage] = []
     with open(path, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC:
+            raise LogError(f"{path}: not an MCAP log ({'empty' if not head else 'no MCAP magic at its start'})")
+        f.seek(0)
         try:
             reader = make_reader(f)
             for _, channel, message in reader.iter_messages(topics=topics_filter, log_time_order=False):

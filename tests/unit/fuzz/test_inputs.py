@@ -138,3 +138,24 @@ def test_the_toml_writer_round_trips_the_default_scenario():
     import tomllib
     raw = tomllib.loads(DEFAULT_SCENARIO.read_text())
     assert tomllib.loads(_dump(raw)) == raw
+
+
+@FUZZ
+@given(junk=st.binary(max_size=64))
+def test_an_empty_or_garbage_log_is_an_error_not_zero_messages(tmp_path, junk):
+    from core.mcaplog import MCAP_MAGIC, LogError
+    path = tmp_path / "junk.mcap"
+    path.write_bytes(junk)
+    if junk.startswith(MCAP_MAGIC):
+        return
+    with pytest.raises(LogError, match="not an MCAP log"):
+        read_log(path)
+
+
+def test_rig_log_info_on_garbage_says_so_in_one_line(tmp_path, capsys):
+    from rig.cli import main
+    path = tmp_path / "empty.mcap"
+    path.write_bytes(b"")
+    assert main(["log", "info", str(path)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: {path}: not an MCAP log (empty)"
