@@ -300,6 +300,7 @@ class Driver(Component):
             if not ax.got.rpdo_sent:   # no command answered the last cycle: the axis holds its set-point
                 self._send_rpdo(ax)
             ax.got = CycleInputs()
+            ax.cycle_start_qc = ax.target_qc
         self.clock.started(now)
         # the F/T request first: its turnaround then overlaps the SYNC and the TxPDOs (it would otherwise wait
         # behind them by arbitration and end the cycle late)

@@ -141,6 +141,7 @@ class Axis:
         self.cw = E.CW_DISABLE_VOLTAGE
         self.setpoint = 0             # raw, in the set-point object's unit
         self.target_qc = 0            # last position target (position modes)
+        self.cycle_start_qc = 0       # the target when this control period began: the step limit counts from it
         self.statusword = 0
         self.position_qc = None
         self.velocity_rpm = 0
@@ -259,7 +260,7 @@ class Axis:
 
     def hold(self) -> None:
         """Set-point = where the axis is, at rest (on enabling and in the safe state)."""
-        self.target_qc = self.position_qc or 0
+        self.target_qc = self.cycle_start_qc = self.position_qc or 0
         if self.command_mode == CommandMode.POSITION:
             self.setpoint = self.target_qc if self.setpoint_bits != 64 else self._pvt(self.target_qc, 0, 0)
         else:
@@ -297,9 +298,9 @@ class Axis:
         a = self.cfg
         note = None
         if self.command_mode == CommandMode.POSITION:
-            last = self.target_qc / a.qc_per_rad
+            start = self.cycle_start_qc / a.qc_per_rad   # per period: several commands in one cycle do not add up
             q = min(max(value, a.position_min), a.position_max)
-            q = min(max(q, last - a.max_position_step), last + a.max_position_step)
+            q = min(max(q, start - a.max_position_step), start + a.max_position_step)
             if q != value:
                 note = f"position command {value:.4f} rad limited to {q:.4f} rad"
             qc = int(round(q * a.qc_per_rad))

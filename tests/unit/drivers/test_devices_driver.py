@@ -168,6 +168,28 @@ def test_position_step_limit_and_command_timeout_quick_stop():
     assert abs(sim.plant.q_dot) < 1e-3 and sim.epos.current == 0.0
 
 
+def test_the_step_limit_holds_per_period_however_many_commands_come_in_it():
+    """A controller (or a stranger on the bus of messages) answering each state five times, each asking for 1 rad:
+    the set-point still moves at most max_position_step per control period."""
+    def hook(ex, comps):
+        k = topics.key("wrist", topics.COMMAND, joint="wrist")
+        state = {"n": 0}
+
+        def on_state(key, m):
+            state["n"] += 1
+            if state["n"] <= 100:
+                for _ in range(5):
+                    ex.publish(k, msgs.JointCommand(mode=CommandMode.POSITION, position=1.0, source_stamp_ns=m.stamp_ns,
+                                                    name="wrist"))
+        ex.subscribe(topics.key("wrist", topics.JOINT_STATE, joint="wrist"), on_state)
+    scn, ex, comps, tap = run(1.2, components=("sim", "driver"), setup=hook)
+    drv = comps["driver"]
+    step = scn.driver.axis.max_position_step
+    reached = drv.target_qc / scn.driver.axis.qc_per_rad
+    assert 95 * step <= reached <= 101 * step      # 100 periods: not 500 steps
+    assert drv.limited >= 100
+
+
 def test_missing_device_is_a_clear_error():
     from drivers.sequence import DeviceError
     scn = load(SCENARIO)
