@@ -17,6 +17,10 @@ import numpy as np
 from core import msgs, topics
 
 
+EVENT_BURST = 10       # events of one code from one source published at once
+EVENT_RATE_HZ = 10.0   # and after that, at most this many per second
+
+
 class Component:
     """Base class: a named state machine that reacts to inputs at times given by its context."""
 
@@ -72,6 +76,8 @@ class Context:
         self._seq = defaultdict(int)
         self.bad_payloads = 0
         self._owner = "rig"
+        self._event_buckets: dict = {}
+        self.events_suppressed = 0
 
     # -- time ------------------------------------------------------------------------------------
     def now_ns(self) -> int:
@@ -140,7 +146,20 @@ class Context:
         self._listen(pattern, decode_then)
 
     def event(self, level: int, code: str, text: str, source: str | None = None) -> None:
+        """Publish an event; each (source, code) gets EVENT_BURST at once and EVENT_RATE_HZ after (a token bucket on
+        the context's clock), so a flood of bad input cannot flood the log: the next event that passes says how many
+        of its code were suppressed."""
         src = source or self._owner
+        now = self.now_ns()
+        tokens, t_last, dropped = self._event_buckets.get((src, code), (EVENT_BURST, now, 0))
+        tokens = min(float(EVENT_BURST), tokens + (now - t_last) * EVENT_RATE_HZ / 1e9)
+        if tokens < 1.0:
+            self._event_buckets[(src, code)] = (tokens, now, dropped + 1)
+            self.events_suppressed += 1
+            return
+        if dropped:
+            text += f" ({dropped} more {code!r} events suppressed)"
+        self._event_buckets[(src, code)] = (tokens - 1.0, now, 0)
         self.publish(self.key(topics.EVENTS, source=src), msgs.Event(level=level, source=src, code=code, text=text))
 
     def _transmit(self, keyexpr: str, payload: bytes, msgtype: msgs.MsgType) -> None:
