@@ -225,7 +225,6 @@ class _Remote:
         self.sinks = sinks
         self.buf = bytearray()
         self.ports: dict[int, SegmentPort] = {}
-        self.pending_oneway = 0
 
 
 class _LockstepSegment(CanSegment):
@@ -293,15 +292,14 @@ class LockstepCoordinator(DeterministicExecutor):
 
     # calls out to the hosts
     def _call(self, r: _Remote, call: tuple, sink: bool = False) -> None:
+        """Run `call` in its host now (a sink's: sent without waiting for a reply), or, while one frame's deliveries
+        are gathered, with the others of that frame."""
         if sink:
-            self._drain_oneway_later(r, call)
+            _send(r.conn, ("calls", self._t, [call], False))
             return
         self._queue.append((r, call))
         if not self._gathering:
             self._flush()
-
-    def _drain_oneway_later(self, r: _Remote, call: tuple) -> None:
-        _send(r.conn, ("calls", self._t, [call], False))
 
     def _flush(self) -> None:
         if not self._queue:
