@@ -46,7 +46,11 @@ class DurationHistogram:
             self.max_ns = ns
 
     def percentile_us(self, q: float) -> float:
+        return self.percentiles_us(q)[0]
+
+    def percentiles_us(self, *qs: float) -> list[float]:
+        """Several percentiles from one cumulative pass."""
         if not self.n:
-            return 0.0
-        b = bisect_left(list(accumulate(self.counts)), q / 100 * self.n)
-        return min(_middle_us(min(b, N_BINS - 1)), self.max_ns / 1e3)
+            return [0.0] * len(qs)
+        cum = list(accumulate(self.counts))
+        return [min(_middle_us(min(bisect_left(cum, q / 100 * self.n), N_BINS - 1)), self.max_ns / 1e3) for q in qs]

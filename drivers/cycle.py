@@ -45,10 +45,9 @@ class CycleClock:
             self._latencies.add(now - published)
 
     def status(self, state, rejected: int, limited: int, stale: int) -> msgs.DriverStatus:
-        lat, per = self._latencies, self._periods
+        (l50, l99), (p50, p99) = self._latencies.percentiles_us(50, 99), self._periods.percentiles_us(50, 99)
         return msgs.DriverStatus(
             cycles=self.cycle, missed_cycles=self.missed, rejected_commands=rejected,
             limited_commands=limited, stale_commands=stale,
-            latency_p50_us=lat.percentile_us(50), latency_p99_us=lat.percentile_us(99),
-            period_p50_us=per.percentile_us(50), period_p99_us=per.percentile_us(99),
-            latency_samples=lat.n, state=state)
+            latency_p50_us=l50, latency_p99_us=l99, period_p50_us=p50, period_p99_us=p99,
+            latency_samples=self._latencies.n, state=state)

@@ -44,7 +44,10 @@ class DeterministicExecutor(Context):
         return self._t
 
     def call_at(self, t_ns: int, fn, *args) -> Timer:
-        timer = Timer()
+        return self._push(t_ns, Timer(), fn, args)
+
+    def _push(self, t_ns: int, timer: Timer, fn, args) -> Timer:
+        """The one way onto the heap: never before now, ties in the order they came."""
         heapq.heappush(self._heap, (max(t_ns, self._t), next(self._order), timer, fn, args))
         return timer
 

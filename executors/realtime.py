@@ -25,7 +25,7 @@ from typing import Callable
 import can
 
 from core import msgs, topics
-from core.component import WallClock
+from core.component import Timer, WallClock
 from core.histogram import DurationHistogram
 from core.transport import DECIMATED, BatchError, decode_batch, encode_batch
 from executors.deterministic import DeterministicExecutor
@@ -70,8 +70,8 @@ class Lateness:
     def max_ns(self) -> int:
         return self.hist.max_ns
 
-    def percentile_us(self, q: float) -> float:
-        return self.hist.percentile_us(q)
+    def percentiles_us(self, *qs: float) -> list[float]:
+        return self.hist.percentiles_us(*qs)
 
 
 class RealtimeRunner(DeterministicExecutor):
@@ -106,7 +106,6 @@ class RealtimeRunner(DeterministicExecutor):
     def call_at(self, t_ns, fn, *args):
         if threading.current_thread() is threading.main_thread():
             return super().call_at(t_ns, fn, *args)
-        from core.component import Timer
         timer = Timer()
         self._inbox.put(("timer", (t_ns, timer, fn, args)))
         return timer
@@ -154,10 +153,11 @@ class RealtimeRunner(DeterministicExecutor):
 
     def _publish_stats(self):
         lt = self.lateness
+        p50, p99 = lt.percentiles_us(50, 99)   # one pass over the histogram: this runs in the loop's process
         self.publish(self.key(topics.EXECUTOR, process=self.process), msgs.ExecutorStats(
             events=lt.events, late_events=lt.late_events, cycles=lt.cycles, missed_cycles=lt.missed,
             longest_burst=lt.longest_burst,
-            lateness_p50_us=lt.percentile_us(50), lateness_p99_us=lt.percentile_us(99),
+            lateness_p50_us=p50, lateness_p99_us=p99,
             lateness_max_us=lt.max_ns / 1e3, lag_us=self.lag_ns() / 1e3, cpu_s=time.process_time() - self._cpu0,
             process=self.process, components=[c.name for c in self.components]))
 
@@ -244,8 +244,7 @@ class RealtimeRunner(DeterministicExecutor):
             fn, args, t = item
             self.call_at(max(t, self._t), fn, *args)
         elif kind == "timer":
-            t_ns, timer, fn, args = item
-            heapq.heappush(self._heap, (max(t_ns, self._t), next(self._order), timer, fn, args))
+            self._push(*item)
 
     def finish(self):
         for c in self.components:

@@ -187,10 +187,9 @@ def cmd_service(args) -> int:
         return _serve_lockstep(scn, args, names, proc.name)
     in_process_can = proc.in_process_can and scn.bus.interface == "rigcan"
     transport = ZenohTransport(scn.zenoh_endpoint, service=proc.name, rig_id=scn.rig_id)
-    real_bus = not in_process_can and {"sim", "driver"} & set(names) and scn.bus.interface != "rigcan"
     runner = RealtimeRunner(scn.rig_id, transport, seed=scn.seed, process=proc.name, batch_s=proc.batch_s,
                             can_factory=None if in_process_can else (lambda _channel: scn.bus.open()),
-                            lead_s=0.0 if real_bus or "canbus" in names or not in_process_can else scn.realtime.lead,
+                            lead_s=scn.realtime.lead if in_process_can else 0.0,   # a bus outside: no run-ahead
                             cycle_s=scn.period, overrun_s=scn.overrun_s, bitrate=scn.bus.bitrate,
                             latency=scn.latency.message)
     if args.name == "canbus":
