@@ -327,6 +327,9 @@ TrialStart = MsgType("TrialStart", [
 BiasRequest = MsgType("BiasRequest", [("samples", "uint32")],
                       "Take the F/T bias now from this many readings (0: the driver's configured number); the sensor must be unloaded")
 
+Acknowledge = MsgType("Acknowledge", [("text", "string")],
+                      "An operator acknowledges the driver's safe state: it may recover (driver recover = acknowledge)")
+
 Event = MsgType("Event", [
     ("level", "uint8"), ("source", "string"), ("code", "string"), ("text", "string"),
 ], "Something a person should know: level 0 info, 1 warning, 2 error")
@@ -353,6 +356,6 @@ ExecutorStats = MsgType("ExecutorStats", [
    "control cycles and those with a late event (missed), the most missed in a row, lateness percentiles, the model clock behind the wall clock now, CPU seconds")
 
 ALL = {t.short_name: t for t in (JointState, Wrench, JointCommand, ControllerState, HumanIntent, HumanFeel, Truth, Event,
-                                 DriverStatus, CanStats, Clock, TrialSample, BiasRequest, ArmTruth, ArmControllerState,
+                                 DriverStatus, CanStats, Clock, TrialSample, BiasRequest, Acknowledge, ArmTruth, ArmControllerState,
                                  TrialStart, ExecutorStats, CanFrame)}
 BY_NAME = {t.name: t for t in ALL.values()}

@@ -24,6 +24,7 @@ HUMAN_FEEL = Topic("human/feel", msgs.HumanFeel)
 TRUTH = Topic("truth/{joint}", msgs.Truth)
 EVENTS = Topic("events/{source}", msgs.Event)
 DRIVER_STATUS = Topic("driver/status", msgs.DriverStatus)
+ACKNOWLEDGE = Topic("driver/acknowledge", msgs.Acknowledge)
 CAN_STATS = Topic("can/stats", msgs.CanStats)
 CAN_FRAMES = Topic("can/{channel}/frames", msgs.CanFrame)
 CLOCK = Topic("clock", msgs.Clock)
@@ -33,7 +34,7 @@ ARM_CONTROLLER = Topic("controller/arm", msgs.ArmControllerState)
 TRIAL = Topic("experiment/trial", msgs.TrialStart)
 EXECUTOR = Topic("executor/{process}", msgs.ExecutorStats)
 
-ALL = (JOINT_STATE, WRENCH, FT_BIAS, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, HUMAN_FEEL, TRUTH, EVENTS, DRIVER_STATUS, CAN_STATS, CAN_FRAMES, CLOCK, STUDY,
+ALL = (JOINT_STATE, WRENCH, FT_BIAS, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, HUMAN_FEEL, TRUTH, EVENTS, DRIVER_STATUS, ACKNOWLEDGE, CAN_STATS, CAN_FRAMES, CLOCK, STUDY,
        ARM_TRUTH, ARM_CONTROLLER, TRIAL, EXECUTOR)
 
 

@@ -31,7 +31,7 @@ from drivers.epos2 import Axis, AxisConfig, CycleInputs, cycle_bus_time
 from drivers.ft import FtConfig
 from drivers.ft_pipeline import FtPipeline
 from drivers.sequence import Sequence, Wait
-from drivers.supervisor import SafetySupervisor
+from drivers.supervisor import DISABLE_AFTER_S, SafetySupervisor, foreign_frame
 
 __all__ = ["AxisConfig", "BusLoadError", "Driver", "DriverConfig", "check_bus_load"]
 from core.component import Component
@@ -66,6 +66,8 @@ SETTING_UP = frozenset({DriverState.BOOTING, DriverState.CONFIGURING, DriverStat
 
 MAX_RPDOS_PER_CYCLE = 2   # per axis: the answer to the cycle's state and one correction; the newest of any more goes
 RPDO_DEADLINE_S = 200e-6  # out this long before the next SYNC (an 8-byte frame at 1 Mbit/s takes up to 135 us)
+RECOVERY_POLICIES = ("acknowledge", "auto", "never")
+FOREIGN_REACTIONS = ("safe", "report")
 
 
 @dataclass
@@ -88,7 +90,11 @@ class DriverConfig:
                                       # state (the controller is gone; command_timeout_s is the backstop)
     max_command_age_s: float = 0.02   # a command answering older state is stale and rejected
     arming_timeout_s: float = 10.0    # enabled but never commanded for this long -> disable
-    recover: bool = True              # after a drive fault or a lost node: fault reset / re-boot, re-enable, ready
+    recover: str = "acknowledge"      # after a drive fault, a lost or rebooted node: "acknowledge" (fault reset /
+                                      # re-boot, re-enable on an operator's driver/acknowledge), "auto" (by itself after
+                                      # recovery_delay_s), "never"; foreign traffic and a lost controller: never "auto"
+    foreign_traffic: str = "safe"     # NMT, SYNC, SDO or RxPDO from another master, a TxPDO surplus: "safe" (the safe
+                                      # state) or "report" (an event only, said at start)
     recovery_delay_s: float = 0.3        # s between the safe state and the fault reset
     boot_timeout_s: float = 2.0          # s to wait for a node's boot-up frame
     sdo_timeout_s: float = 0.5        # per SDO exchange; > the ~0.25 s process stalls of this VM class (canopen: 0.3 s)
@@ -139,6 +145,11 @@ class Driver(Component):
         if not 1 <= config.master_node_id <= 127 or config.master_node_id in nodes:
             raise ValueError(f"driver: master_node_id {config.master_node_id} must be 1..127 and not a drive's "
                              f"node id {nodes}")
+        if config.recover not in RECOVERY_POLICIES:
+            raise ValueError(f"driver: recover {config.recover!r} is not one of {', '.join(RECOVERY_POLICIES)}")
+        if config.foreign_traffic not in FOREIGN_REACTIONS:
+            raise ValueError(f"driver: foreign_traffic {config.foreign_traffic!r} is not one of "
+                             f"{', '.join(FOREIGN_REACTIONS)}")
         self.bus_load = check_bus_load(config)
         self.state = DriverState.BOOTING
         self.axes: list[Axis] = []
@@ -152,6 +163,8 @@ class Driver(Component):
         self._seq = None
         self._cycling = False
         self._recovery_pending = False
+        self._recovery_gen = 0
+        self.foreign_frames = 0
         self.error: Exception | None = None
 
     # what the rest of the rig reads
@@ -202,6 +215,8 @@ class Driver(Component):
         self.k_status = ctx.key(topics.DRIVER_STATUS)
         if self.cfg.sensor:
             ctx.subscribe(ctx.key(topics.FT_BIAS, sensor=self.cfg.sensor), self.on_bias_request)
+        ctx.subscribe(ctx.key(topics.ACKNOWLEDGE), self.on_acknowledge)
+        self._nodes = frozenset(a.node_id for a in self.cfg.axes)
         self._run(self._boot())
         ctx.call_every(int(self.cfg.status_period_s * 1e9), self._publish_status)
         ctx.call_every(int(self.cfg.heartbeat_ms * 1e6), self._heartbeat)
@@ -245,8 +260,11 @@ class Driver(Component):
         if self.ft is not None:
             yield from self.ft.start()
         for ax in self.axes:
-            ax.master.nmt(E.NMT_START)
+            self._start_node(ax)
         self.state = DriverState.ENABLING
+        if self.cfg.foreign_traffic == "report":
+            self.ctx.event(1, "foreign_traffic_reported", "frames from another master on the bus are only reported: "
+                                                          "the driver does not take its safe state on them")
         self.ctx.call_every(int(self.cfg.period_s * 1e9), self._cycle_start)
         self._cycling = True
         yield from self._enable_all()
@@ -266,6 +284,12 @@ class Driver(Component):
             self.ctx.event(1, "ft_bias_refused", f"F/T bias requested in driver state {self.state}: not taken")
             return
         self.ft.start_bias(req.samples or self.cfg.ft.bias_samples)
+
+    def _start_node(self, ax: Axis):
+        """NMT start; from here each SYNC earns the node one TxPDO1 and one TxPDO2 (a surplus is someone else's). Once
+        cycling, the last SYNC's pair may still be on its way: one of each in hand."""
+        ax.master.nmt(E.NMT_START)
+        ax.tpdo_credit = [1, 1] if self._cycling else [0, 0]
 
     def _configure(self, ax: Axis):
         device_type, product, revision = yield from ax.boot(self.cfg.heartbeat_ms, self.cfg.boot_timeout_s,
@@ -329,6 +353,10 @@ class Driver(Component):
         if self.ft is not None:
             self.ft.new_cycle()
         self.master.send(E.COB_SYNC)
+        for ax in self.axes:
+            if ax.tpdo_credit is not None:
+                ax.tpdo_credit[0] += 1
+                ax.tpdo_credit[1] += 1
         self.ctx.call_at(now + int((self.cfg.period_s - RPDO_DEADLINE_S) * 1e9), self._send_pending)
 
     def _send_pending(self):
@@ -362,17 +390,28 @@ class Driver(Component):
         cob = msg.arbitration_id
         ax = self._by_cob.get(cob)
         if ax is not None and ax.on_tpdo(msg):
+            if ax.tpdo_credit is not None:
+                credit = ax.tpdo_credit
+                i = cob != ax.cob_tp1
+                credit[i] -= 1
+                if credit[i] < 0:   # more TxPDOs than SYNCs since NMT start: a second sender on the drive's COB-ID
+                    credit[i] = 0
+                    self._foreign("foreign_tpdo", f"TxPDO 0x{cob:03X} of node {ax.cfg.node_id} more often than the "
+                                                  f"SYNCs that trigger it (another node sends with its COB-ID)", None)
             if cob == ax.cob_tp1 and self.state in COMMANDABLE:
                 if ax.in_fault:
                     self._drive_fault(ax)
                 elif ax.state != E.SW_OPERATION_ENABLED:
                     self._drive_left_operation(ax)
-        elif E.COB_HEARTBEAT < cob <= E.COB_HEARTBEAT + 127 and len(msg.data) == 1 and not msg.is_remote_frame:
+        elif E.COB_HEARTBEAT < cob <= E.COB_HEARTBEAT + 127 and len(msg.data) == 1 and not msg.is_remote_frame \
+                and cob != E.COB_HEARTBEAT + self.cfg.master_node_id:
             self._on_heartbeat(cob - E.COB_HEARTBEAT, msg.data[0])
         elif E.COB_EMCY < cob <= E.COB_EMCY + 127 and len(msg.data) == 8:
             self._on_emcy(cob - E.COB_EMCY, msg)
-        elif self.ft is not None:
-            self.ft.on_frame(msg, lambda: self.axes[0].angle)
+        elif not (self.ft is not None and self.ft.on_frame(msg, lambda: self.axes[0].angle)):
+            foreign = foreign_frame(msg, self._nodes, self.cfg.master_node_id)
+            if foreign is not None:
+                self._foreign(*foreign)
         if self._cycling and self._complete():
             self._publish_once()
         if not self._seq.done:
@@ -481,9 +520,11 @@ class Driver(Component):
                                       f"heartbeat consumer within {self.master_timeout_ms} ms")
         self._safe_state(f"CAN bus failed: {text}")
 
-    def _safe_state(self, reason: str):
-        """Every axis: quick stop now, disable the power stage once the quick-stop ramp is done (0.2 s later)."""
-        if self.state in (DriverState.SAFE, DriverState.RECOVERING, DriverState.FAILED):
+    def _safe_state(self, reason: str, during_recovery: bool = False):
+        """Every axis: quick stop now, disable the power stage once the quick-stop ramp is done (0.2 s later).
+        A recovery in progress goes on unless `during_recovery` (foreign traffic): then it stops here."""
+        if self.state in (DriverState.SAFE, DriverState.FAILED) or \
+                (self.state is DriverState.RECOVERING and not during_recovery):
             return
         self.state = DriverState.SAFE
         self.safe_reason = reason
@@ -492,10 +533,60 @@ class Driver(Component):
         self.supervisor.stop(self.axes, self._send_rpdo, lambda: self.state is DriverState.SAFE)
 
     def _schedule_recovery(self):
-        if self.cfg.recover and self.state is DriverState.SAFE and not self._recovery_pending:
+        """A drive fault, a lost or rebooted node: the policy says whether the driver may bring the drives back by
+        itself ("auto"), on an operator's acknowledgement ("acknowledge", the default) or not at all ("never")."""
+        if self.state is not DriverState.SAFE:
+            return
+        if self.cfg.recover == "auto":
+            self._start_recovery()
+        elif self.cfg.recover == "acknowledge":
+            self.ctx.event(1, "acknowledge_needed", f"safe state ({self.safe_reason}): the drives are re-enabled "
+                                                    f"on an acknowledgement (rig acknowledge)")
+
+    def _start_recovery(self):
+        if not self._recovery_pending:
             self._recovery_pending = True
-            self.ctx.call_at(self.ctx.now_ns() + int(max(self.cfg.recovery_delay_s, 0.25) * 1e9),
-                             lambda: self._run(self._recover()))
+            gen = self._recovery_gen
+
+            def go():
+                if gen == self._recovery_gen and self.state is DriverState.SAFE:
+                    self._run(self._recover())
+            self.ctx.call_at(self.ctx.now_ns() + int(max(self.cfg.recovery_delay_s, 0.25) * 1e9), go)
+
+    def on_acknowledge(self, key, ack):
+        """An operator acknowledges the safe state, whatever its cause: fault reset, re-boot, re-enable, ready
+        (unless recover = "never"; a device error is final: the driver is failed, not safe)."""
+        if self.state is DriverState.SAFE and self.cfg.recover != "never":
+            self.ctx.event(0, "acknowledged", f"safe state ({self.safe_reason}) acknowledged: recovering"
+                                              + (f" ({ack.text})" if ack.text else ""))
+            self._start_recovery()
+        else:
+            why = "recover = 'never'" if self.state is DriverState.SAFE else f"the driver is {self.state}, not safe"
+            self.ctx.event(1, "acknowledge_ignored", f"acknowledgement ignored: {why}")
+
+    def _foreign(self, code: str, text: str, node: int | None):
+        """A frame only this driver may send came from someone else: an event, and by default the safe state (and
+        the nodes an NMT command reached stopped by SDO from pre-operational: a stopped node takes no PDO)."""
+        self.foreign_frames += 1
+        act = self.cfg.foreign_traffic == "safe" and self.state not in SETTING_UP
+        self.ctx.event(2, code, text + ("; safe state" if act else "; reported only"))
+        if not act:
+            return
+        self._recovery_gen += 1   # a recovery waiting for its delay or under way does not go on
+        self._recovery_pending = False
+        self._safe_state(f"foreign traffic: {text}", during_recovery=True)
+        if code == "foreign_nmt":
+            for ax in self.axes:
+                if node in (0, ax.cfg.node_id):
+                    self._stop_by_sdo(ax)
+
+    def _stop_by_sdo(self, ax: Axis):
+        """Quick stop, then disable, by SDO after NMT pre-operational: reaches a node another master stopped or put
+        in pre-operational, where PDOs are not taken (docs/reference/epos2.md §1.10)."""
+        ax.master.nmt(E.NMT_PREOP)
+        ax.master.request_download(0x6040, 0, E.CW_QUICK_STOP)
+        self.ctx.call_at(self.ctx.now_ns() + int(DISABLE_AFTER_S * 1e9),
+                         lambda: ax.master.request_download(0x6040, 0, E.CW_DISABLE_VOLTAGE))
 
     def _recover(self):
         """Re-boot lost nodes (on their boot-up frame), fault-reset and re-enable every axis, then ready."""
@@ -509,7 +600,7 @@ class Driver(Component):
                 ax.master.nmt(E.NMT_PREOP)  # PDO mapping needs pre-operational; a rebooted node is there already
                 yield from self._configure(ax)
                 ax.position_qc = None
-                ax.master.nmt(E.NMT_START)
+            self._start_node(ax)   # also a node another master stopped or put in pre-operational
             ax.lost = ax.rebooted = False
             ax.last_heartbeat_ns = ax.last_tpdo_ns = self.ctx.now_ns()  # supervision starts afresh
         yield from self._enable_all()

@@ -9,6 +9,36 @@ from devices import epos2 as E
 
 DISABLE_AFTER_S = 0.2   # quick stop, then disable: the EPOS2's quick-stop ramp is over by then
 
+NMT_NAMES = {E.NMT_START: "start", E.NMT_STOP: "stop", E.NMT_PREOP: "enter pre-operational",
+             E.NMT_RESET_NODE: "reset node", E.NMT_RESET_COMM: "reset communication"}
+
+
+def foreign_frame(msg, nodes, master_id: int) -> tuple[str, str, int | None] | None:
+    """(code, text, node) when `msg`, heard from the bus, is a frame only this driver may send: an NMT command to one
+    of its nodes (or to all), a SYNC, an SDO request or an RxPDO to one of its nodes, a heartbeat with the driver's own
+    node id (the master owns NMT, SYNC and the client side of SDO: docs/reference/epos2.md §1.10). CAN frames carry
+    no sender address, so this is what a master can tell; None for every other frame."""
+    if msg.is_extended_id or msg.is_error_frame:
+        return None
+    cob, data = msg.arbitration_id, msg.data
+    if cob == E.COB_NMT:
+        if len(data) < 2 or not (data[1] == 0 or data[1] in nodes):
+            return None
+        what = NMT_NAMES.get(data[0], f"0x{data[0]:02X}")
+        return "foreign_nmt", f"NMT {what} to node {data[1] or 'all'} from another master", data[1]
+    if cob == E.COB_SYNC and not msg.is_remote_frame:
+        return "foreign_sync", "a SYNC the driver did not send (a second SYNC producer)", None
+    node = cob & 0x7F
+    if node in nodes:
+        function = cob & 0x780
+        if function == E.COB_SDO_RX:
+            return "foreign_sdo", f"an SDO request to node {node} from another client", node
+        if function in (0x200, 0x300, 0x400, 0x500):
+            return "foreign_pdo", f"RxPDO 0x{cob:03X} to node {node} from another node", node
+    if cob == E.COB_HEARTBEAT + master_id:
+        return "foreign_master", f"another node sends the driver's heartbeat (node id {master_id})", None
+    return None
+
 
 class SafetySupervisor:
     def __init__(self, cfg, ctx):

@@ -130,7 +130,7 @@ def test_drive_fault_quick_stops_every_axis_within_cycles_then_recovers():
 
     def hook(ex, bench, drv, cmd):
         ex.call_at(t_fault, bench.drives[2].overcurrent)
-    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 2.5, hook=hook)
+    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 2.5, hook=hook, recover="auto")
     t_detect = _first(cmd, "drive_fault")
     assert (t_detect - t_fault) / 1e6 <= 3  # the TxPDO after the fault shows it: <= 3 cycles
     assert "over current" in next(e.text for _, e in cmd.events if e.code == "emcy")
@@ -150,7 +150,7 @@ def test_lost_node_is_detected_others_stop_and_it_is_taken_back():
         ex.call_at(t_lost, bench.drives[2].stop_answering)
         ex.call_at(t_back, lambda: bench.drives[2].stop_answering(False))
         ex.call_every(1_000_000, lambda: drive1.append((ex.now_ns(), bench.drives[1].state)))
-    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 3.0, hook=hook)
+    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 3.0, hook=hook, recover="auto")
     t_detect = _first(cmd, "node_lost")
     assert (t_detect - t_lost) / 1e6 <= 105  # pdo_timeout_s = 0.1 s plus one cycle
     t_qs = next(t for t, s in drive1 if t >= t_detect and s == E.SW_QUICK_STOP_ACTIVE)
@@ -163,7 +163,7 @@ def test_rebooted_node_is_configured_again():
 
     def hook(ex, bench, drv, cmd):
         ex.call_at(t_reset, bench.drives[2].power_on)
-    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 3.0, hook=hook)
+    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 3.0, hook=hook, recover="auto")
     assert _first(cmd, "node_rebooted") - t_reset < 0.3e9
     assert drv.state == "running" and drv.recoveries == 1
     d2 = bench.drives[2]
@@ -278,7 +278,7 @@ def test_every_fault_injection_reaches_the_safe_state_within_bounded_cycles(faul
     def hook(ex, bench, drv, cmd):
         ex.call_at(t_fault, inject, bench.drives[2])
         ex.call_every(1_000_000, lambda: drive1.append((ex.now_ns(), bench.drives[1].state)))
-    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 1.6, hook=hook, recover=False)
+    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 1.6, hook=hook, recover="never")
     t_detect = _first(cmd, event, t_fault)
     assert (t_detect - t_fault) / 1e6 <= max_cycles
     assert drv.state == "safe"
@@ -310,7 +310,7 @@ def test_a_driver_that_dies_or_ends_leaves_every_drive_disabled(how):
             drv.port.send = lambda msg: None   # the process is gone: nothing it sends reaches the bus
         ex.call_at(t_end, end)
         _states(ex, bench, trace)
-    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 1.8, hook=hook, recover=False)
+    ex, bench, drv, cmd = run([axis(1), axis(2)], sine(0.2, 0.5, 0.3), 1.8, hook=hook, recover="never")
     before = [s for t, s, _ in trace if t < t_end]
     assert before and all(v == E.SW_OPERATION_ENABLED for v in before[-1].values())   # running when it ended
     after = [(t, s, i) for t, s, i in trace if t >= t_end]
@@ -328,7 +328,8 @@ def test_a_driver_that_dies_or_ends_leaves_every_drive_disabled(how):
 def test_a_drive_switched_off_by_another_node_puts_the_driver_in_its_safe_state():
     """Another node on the bus sends node 1's RxPDO1 with controlword 0x0000 (disable voltage): the drive leaves
     operation enabled without the driver asking; the driver sees it in the next TxPDO1, says so (drive_state) and
-    takes its safe state instead of reporting 'running' to a drive that no longer obeys."""
+    takes its safe state instead of reporting 'running' to a drive that no longer obeys. (The frame itself is foreign
+    traffic, tests/unit/drivers/test_foreign_traffic.py; here it is only reported, to see the statusword's watch.)"""
     import can
     t_spoof = int(1.5e9)
 
@@ -341,7 +342,8 @@ def test_a_drive_switched_off_by_another_node_puts_the_driver_in_its_safe_state(
                 sent.append(ex.now_ns())
                 port.send(can.Message(arbitration_id=0x201, data=bytes(6), is_extended_id=False))
         port.on_frame(after_drivers)
-    ex, bench, drv, cmd = run([axis(1)], sine(0.1, 0.5, 0.3), 2.0, hook=hook, recover=False)
+    ex, bench, drv, cmd = run([axis(1)], sine(0.1, 0.5, 0.3), 2.0, hook=hook, recover="never",
+                              foreign_traffic="report")
     t_event = _first(cmd, "drive_state", t_spoof)
     assert (t_event - t_spoof) / 1e6 <= 13
     assert drv.state == "safe" and "left operation enabled" in drv.safe_reason
@@ -359,7 +361,7 @@ def test_the_drive_holds_software_position_limits_beyond_the_commands_and_faults
         plant = bench.plants[1]
         step = plant.step
         plant.step = lambda tau_m, tau_h: step(tau_m, tau_h + (15.0 if ex.now_ns() >= t_push else 0.0))
-    ex, bench, drv, cmd = run([a], lambda j, t, m: (CommandMode.POSITION, a.position_max), 2.0, hook=hook, recover=False)
+    ex, bench, drv, cmd = run([a], lambda j, t, m: (CommandMode.POSITION, a.position_max), 2.0, hook=hook, recover="never")
     d = bench.drives[1]
     assert d.od.value(0x607D, 1) == math.floor((a.position_min - a.limit_margin) * a.qc_per_rad)
     assert d.od.value(0x607D, 2) == math.ceil((a.position_max + a.limit_margin) * a.qc_per_rad)
