@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import struct
+from dataclasses import dataclass, field
 
 import zenoh
 
@@ -14,7 +15,17 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DECIMATED = b"decimated"   # attachment of the latest-value copy a batching process publishes per key
 
 
-def config(mode: str, endpoint: str, lease_ms: int = 2000) -> zenoh.Config:
+@dataclass(frozen=True)
+class Security:
+    """Zenoh user/password authentication of one session (transport/auth/usrpwd); a router also holds the users'
+    file and the access-control rules (access_control) it enforces on every session (docs/security.md)."""
+    user: str
+    password: str = field(repr=False)
+    users_file: str | None = None    # router: "user:password" per line
+    acl: dict | None = None          # router: the access_control section
+
+
+def config(mode: str, endpoint: str, lease_ms: int = 2000, security: Security | None = None) -> zenoh.Config:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     if mode == "router":
@@ -25,6 +36,13 @@ def config(mode: str, endpoint: str, lease_ms: int = 2000) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("transport/link/tx/lease", str(lease_ms))  # a hung peer is noticed in ~0.8 lease
+    if security is not None:
+        auth = {"user": security.user, "password": security.password}
+        if security.users_file:
+            auth["dictionary_file"] = security.users_file
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(auth))
+        if security.acl is not None:
+            conf.insert_json5("access_control", json.dumps(security.acl))
     return conf
 
 
@@ -33,8 +51,8 @@ class ZenohTransport:
     processes only (zenoh `Locality.REMOTE`): within a process the executor delivers itself."""
 
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, mode: str = "client", service: str | None = None,
-                 rig_id: str | None = None):
-        self.session = zenoh.open(config(mode, endpoint))
+                 rig_id: str | None = None, security: Security | None = None):
+        self.session = zenoh.open(config(mode, endpoint, security=security))
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs = []
         self._token = None

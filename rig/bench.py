@@ -83,13 +83,13 @@ def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: b
     period), physics steps skipped, CPU per cycle per process from /proc, RSS."""
     from core.transport import ZenohTransport
     from experiments.timing import timing
-    from rig.launcher import RigProcesses
+    from rig.launcher import RigProcesses, monitor_login
     law = "zero_force_p2p" if arm else "zero_force"
     with tempfile.TemporaryDirectory() as d:
         scn = _bench_scenario(Path(d), period_s, arm)
         log = Path(d) / "bench.mcap"
         with RigProcesses(scn, law, log, placement=placement, env=env, pin=pin) as rig:
-            watch = ZenohTransport(scn.zenoh_endpoint)
+            watch = ZenohTransport(scn.zenoh_endpoint, security=monitor_login(scn))
             seen = []
             watch.subscribe(topics.key(scn.rig_id, topics.DRIVER_STATUS), lambda k, p: seen.append(1), decimated=True)
             deadline = time.monotonic() + 30
@@ -206,7 +206,7 @@ def _no_missed_rig(n: int, period_s: float, seconds: float, env=None) -> tuple[b
     driver's first `ready` status; (no cycle missed, missed, cycles)."""
     import re
     import threading
-    from rig.launcher import RigProcesses
+    from rig.launcher import RigProcesses, monitor_login
     from rig.scenario import load
     from core.transport import ZenohTransport
     blocks = "".join(f"\n[[driver.axes]]\njoint = \"j{k}\"\nnode_id = {k}\n" for k in range(1, n + 1))
@@ -226,7 +226,7 @@ def _no_missed_rig(n: int, period_s: float, seconds: float, env=None) -> tuple[b
         scn = load(path)
         with RigProcesses(scn, "impedance", Path(d) / "bench.mcap", components=("sim", "driver"), placement="split",
                           env=env) as rig:
-            watcher = ZenohTransport(scn.zenoh_endpoint)
+            watcher = ZenohTransport(scn.zenoh_endpoint, security=monitor_login(scn))
             try:
                 watcher.subscribe(topics.key(scn.rig_id, topics.DRIVER_STATUS), on_status)
                 if not ready.wait(20.0):
@@ -505,7 +505,7 @@ def _hog(quick: bool) -> None:
     from rig.launcher import RT_PRIORITY_ENV
     seconds = 4.0 if quick else 10.0
     with CpuHog():
-        print(f"with a CPU hog on each of the machine's cores:")
+        print("with a CPU hog on each of the machine's cores:")
         _print_rig(rig_run(0.001, seconds, "fastloop"))
         if _may_fifo():
             _print_rig(rig_run(0.001, seconds, "fastloop", env={RT_PRIORITY_ENV: "10"}, pin=True))

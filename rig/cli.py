@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import math
 import signal
 import sys
@@ -24,6 +25,47 @@ def _scenario(path):
     return load(path)
 
 
+SECURITY_ENV = "RIG_SECURITY"
+
+
+def _security_option(parser) -> None:
+    parser.add_argument("--security", metavar="DIR", help="zenoh credentials from `rig security init DIR` "
+                        f"(default: the scenario's [zenoh] security, else ${SECURITY_ENV}, else no login)")
+
+
+def _security_dir(args, scn) -> str | None:
+    return getattr(args, "security", None) or scn.security or os.environ.get(SECURITY_ENV) or None
+
+
+def _security(args, user: str, scn=None):
+    """This process's zenoh login (None without credentials); a one-line error when they do not fit."""
+    from rig.scenario import load
+    from rig.security import SecurityError, session
+    scn = scn or load(args.scenario)
+    d = _security_dir(args, scn)
+    if d is None:
+        return None
+    try:
+        return session(d, user, scn.rig_id)
+    except SecurityError as exc:
+        raise RigError(str(exc)) from None
+
+
+def cmd_security(args) -> int:
+    """Zenoh credentials and access-control rules for a rig (rig/security.py)."""
+    from rig.scenario import load
+    from rig.security import ROUTER_CONFIG, SecurityError, generate
+    scn = load(args.scenario)
+    try:
+        users = generate(args.dir, scn.rig_id)
+    except (SecurityError, OSError) as exc:
+        raise RigError(str(exc)) from None
+    print(f"zenoh credentials for rig {scn.rig_id!r} in {args.dir}: {len(users) - 1} users and the router; "
+          f"use them with --security {args.dir} (or ${SECURITY_ENV}); compose: {ROUTER_CONFIG} with "
+          f"docker compose -f docker-compose.yml -f compose.secure.yml up")
+    return 0
+
+
 def cmd_run(args) -> int:
     from rig.assembly import log_path_for, run_deterministic
     scn = _scenario(args.scenario)
@@ -35,6 +77,10 @@ def cmd_run(args) -> int:
             print(f"  ports: {note}", file=sys.stderr)
     except ValueError as exc:
         raise RigError(str(exc)) from None
+    scn.security = _security_dir(args, scn)
+    if scn.security:
+        _security(args, "monitor", scn)   # the credentials fit this rig: one line now, not in every process
+        scn.security = str(Path(scn.security).resolve())
     services = None
     if getattr(args, "hardware", False):
         from rig.placement import hardware_services
@@ -165,11 +211,17 @@ def cmd_service(args) -> int:
     if args.name == "router":
         import zenoh
         from core.transport import config
+        from rig.security import SecurityError, router
         endpoint = args.listen or scn.zenoh_endpoint
-        session = zenoh.open(config("router", endpoint))
+        d = _security_dir(args, scn)
+        try:
+            security = router(d, scn.rig_id) if d else None
+        except SecurityError as exc:
+            raise RigError(str(exc)) from None
+        session = zenoh.open(config("router", endpoint, security=security))
         signal.signal(signal.SIGINT, lambda *a: stop.update(flag=True))
         signal.signal(signal.SIGTERM, lambda *a: stop.update(flag=True))
-        print(f"READY router {endpoint}", flush=True)
+        print(f"READY router {endpoint}" + (" (logins and access control on)" if security else ""), flush=True)
         while not stop["flag"]:
             time.sleep(0.1)
         session.close()
@@ -195,7 +247,9 @@ def cmd_service(args) -> int:
               f"cycles ({scn.driver.command_timeout_s:g} s)", file=sys.stderr, flush=True)
         scn.driver.controller_loss_cycles = cycles
     in_process_can = proc.in_process_can and scn.bus.interface == "rigcan"
-    transport = ZenohTransport(scn.zenoh_endpoint, service=proc.name, rig_id=scn.rig_id)
+    from rig.security import user_of
+    transport = ZenohTransport(scn.zenoh_endpoint, service=proc.name, rig_id=scn.rig_id,
+                               security=_security(args, user_of(args.name), scn))
     runner = RealtimeRunner(scn.rig_id, transport, seed=scn.seed, process=proc.name, batch_s=proc.batch_s,
                             can_factory=None if in_process_can else (lambda _channel: scn.bus.open()),
                             lead_s=scn.realtime.lead if in_process_can else 0.0,   # a bus outside: no run-ahead
@@ -395,7 +449,7 @@ def cmd_viewer(args) -> int:
     from services.viewer import FoxgloveBridge
     scn = load(args.scenario)
     endpoint = args.zenoh or scn.zenoh_endpoint
-    transport = ZenohTransport(endpoint, service="viewer", rig_id=scn.rig_id)
+    transport = ZenohTransport(endpoint, service="viewer", rig_id=scn.rig_id, security=_security(args, "viewer", scn))
     runner = RealtimeRunner(scn.rig_id, transport, process="viewer", stats_period_s=None)
     bridge = FoxgloveBridge(host=args.host, port=args.port)
     signal.signal(signal.SIGINT, lambda *a: runner.stop())
@@ -412,6 +466,30 @@ def cmd_viewer(args) -> int:
         runner.finish()
         transport.close()
     print(f"viewer: forwarded {bridge.forwarded} messages on {len(bridge.channels)} channels")
+    return 0
+
+
+def cmd_acknowledge(args) -> int:
+    """An operator acknowledges the driver's safe state (driver recover = "acknowledge"): it recovers."""
+    import time as _time
+    from core import msgs, topics
+    from core.transport import ZenohTransport
+    from rig.scenario import load
+    scn = load(args.scenario)
+    endpoint = args.zenoh or scn.zenoh_endpoint
+    try:
+        transport = ZenohTransport(endpoint, service="operator", rig_id=scn.rig_id,
+                                   security=_security(args, "operator", scn))
+    except Exception as exc:   # zenoh raises its own ZError: no router there, or credentials refused
+        raise RigError(f"cannot reach the rig's zenoh router at {endpoint}: {exc}") from None
+    try:
+        key = topics.key(scn.rig_id, topics.ACKNOWLEDGE)
+        ack = msgs.Acknowledge(stamp_ns=_time.time_ns(), text=args.text)
+        transport.put(key, msgs.Acknowledge.encode(ack), msgs.Acknowledge)
+        _time.sleep(0.2)   # the router forwards it before the session closes
+    finally:
+        transport.close()
+    print(f"acknowledged on {key}: the driver recovers if its policy allows (its events say)")
     return 0
 
 
@@ -524,6 +602,7 @@ def _law_options(p) -> None:
 
 
 def _port_options(p) -> None:
+    _security_option(p)
     p.add_argument("--zenoh-port", type=int, metavar="N",
                    help="real-time executor: the zenoh router on 127.0.0.1:N (0: a free port); default: the scenario's")
     p.add_argument("--can-port", type=int, metavar="N",
@@ -579,7 +658,14 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--zenoh", help="zenoh endpoint (router: listen; others: connect)")
     s.add_argument("--can-channel", help="CAN channel, overriding the scenario's [bus] channel")
     s.add_argument("--listen", help="listen address of the router or the CAN hub")
+    _security_option(s)
     s.set_defaults(fn=cmd_service)
+    sc = sub.add_parser("security", help="zenoh logins and access control: `rig security init DIR` makes a password "
+                                         "per process and the rules by role (docs/security.md)")
+    sc.add_argument("action", choices=("init",))
+    sc.add_argument("dir", help="the credentials directory (created, mode 0700)")
+    sc.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="for the rig id")
+    sc.set_defaults(fn=cmd_security)
     tu = sub.add_parser("tune", help="regulation tuning of the scenario's EPOS2 axis through CANopen: identification, "
                                      "gains, verification steps, a plot, a DCF (emulated drive unless --hardware)")
     tu.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO))
@@ -632,7 +718,15 @@ def parser() -> argparse.ArgumentParser:
     vw.add_argument("--zenoh", metavar="ENDPOINT", help="the rig's router (default: the scenario's)")
     vw.add_argument("--host", default="127.0.0.1")
     vw.add_argument("--port", type=int, default=8765, help="the WebSocket port (0: a free one)")
+    _security_option(vw)
     vw.set_defaults(fn=cmd_viewer)
+    ak = sub.add_parser("acknowledge", help="acknowledge the driver's safe state after a fault: it re-arms the drives "
+                                            "(driver recover = \"acknowledge\", the default)")
+    ak.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="for the rig id and the zenoh endpoint")
+    ak.add_argument("--zenoh", metavar="ENDPOINT", help="the rig's router (default: the scenario's)")
+    ak.add_argument("--text", default="", help="who acknowledges and why (in the driver's event)")
+    _security_option(ak)
+    ak.set_defaults(fn=cmd_acknowledge)
     rp = sub.add_parser("report", help="metrics and a plot from a log")
     rp.add_argument("log")
     rp.add_argument("--scenario", default=str(DEFAULT_SCENARIO))

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from core import topics
-from rig.placement import COMPONENTS, services_for
+from rig.placement import services_for
 from rig.scenario import Scenario
 
 READY_TIMEOUT_S = 30.0
@@ -93,7 +93,7 @@ def choose_ports(scn: Scenario, zenoh_port: int | None = None, can_port: int | N
 
 def service_argv(name: str, scenario: str, law: str, log: str, zenoh: str | None = None,
                  can_channel: str | None = None, listen: str | None = None, batch_s: float = 0.0,
-                 lockstep: str | None = None, program=("rig",)) -> list[str]:
+                 lockstep: str | None = None, security: str | None = None, program=("rig",)) -> list[str]:
     """The command line of one process: `name` is router, canbus or the comma-separated components it hosts."""
     argv = [*program, "service", name, "--scenario", scenario, "--law", law, "--log", log]
     if zenoh:
@@ -106,6 +106,8 @@ def service_argv(name: str, scenario: str, law: str, log: str, zenoh: str | None
         argv += ["--batch", f"{batch_s:g}"]
     if lockstep:
         argv += ["--lockstep", lockstep]
+    if security:
+        argv += ["--security", security]
     return argv
 
 
@@ -154,7 +156,8 @@ class RigProcesses:
 
     def _start(self, name: str, batch_s: float = 0.0):
         argv = service_argv(name, str(self.scn.path), self.law, str(self.log), zenoh=self.scn.zenoh_endpoint,
-                            can_channel=self.scn.bus.channel, batch_s=batch_s, program=(sys.executable, "-m", "rig"))
+                            can_channel=self.scn.bus.channel, batch_s=batch_s, security=self.scn.security,
+                            program=(sys.executable, "-m", "rig"))
         env = dict(self.env, **({CPUS_ENV: self.cpus[name]} if name in self.cpus else {}))
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         self.procs[name] = proc
@@ -193,6 +196,14 @@ class RigProcesses:
                     p.wait(5)
 
 
+def monitor_login(scn: Scenario):
+    """The launcher's and the bench's zenoh login with the scenario's credentials (None without)."""
+    if not scn.security:
+        return None
+    from rig.security import session
+    return session(scn.security, "monitor", scn.rig_id)
+
+
 HUNG_S = 1.0   # a process whose executor stats (10 Hz) stay away this long is hung: the run fails
 
 
@@ -203,7 +214,7 @@ def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, comp
     first_state = threading.Event()
     reported: dict[str, float] = {}   # process -> when its executor stats last came (every process sends them at 10 Hz)
     with RigProcesses(scn, law, log, components=components, placement=placement, pin=pin) as rig:
-        watcher = ZenohTransport(scn.zenoh_endpoint)
+        watcher = ZenohTransport(scn.zenoh_endpoint, security=monitor_login(scn))
         try:
             watcher.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axis.joint),
                               lambda k, p: first_state.set())

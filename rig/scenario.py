@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from control.laws import LAWS, make_law
-from drivers.driver import AxisConfig, DriverConfig, check_bus_load
+from drivers.driver import FOREIGN_REACTIONS, RECOVERY_POLICIES, AxisConfig, DriverConfig, check_bus_load
 from drivers.ft import FtConfig
 from devices import epos2 as E
 from sim.person import Person
@@ -115,6 +115,7 @@ class Scenario:
     arm_drive: WristParams | None = None   # the arm joints' motor, gear, encoder (sim.params.ARM_DRIVE + overrides)
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     latency: LatencyConfig = field(default_factory=LatencyConfig)
+    security: str | None = None   # [zenoh] security: the credentials directory (rig/security.py), None: no login
 
     @property
     def overrun_s(self) -> float:
@@ -291,13 +292,19 @@ def load(path: Path | str) -> Scenario:
         raise ScenarioError(f"{path}: [recorder] flush_interval must be 0.01 .. 60 s, got {flush_interval!r}")
     realtime = _take(raw.get("realtime", {}), RealtimeConfig, "realtime", path)
     latency = _take(raw.get("latency", {}), LatencyConfig, "latency", path)
+    zen = raw.get("zenoh", {})
+    unknown = sorted(set(zen) - {"endpoint", "security"})
+    if unknown or not isinstance(zen.get("endpoint", ""), str) or not isinstance(zen.get("security", ""), str):
+        raise ScenarioError(f"{path}: [zenoh] takes endpoint and security, both strings"
+                            + (f" (unknown: {', '.join(unknown)})" if unknown else ""))
+    security = str(path.parent / zen["security"]) if zen.get("security") else None
     return Scenario(name=str(raw.get("name", path.stem)), path=path, duration=duration, seed=seed,
                     rig_id=str(raw.get("rig_id", "wrist")), laws=laws, law_params=law_params, plant=plant,
                     human=human, driver=drv_cfg, bus=bus, period=period,
                     flush_interval=float(flush_interval),
                     zenoh_endpoint=str(raw.get("zenoh", {}).get("endpoint", "tcp/127.0.0.1:7447")),
                     description=str(raw.get("description", "")), raw=raw, arm=arm, arm_drive=arm_drive,
-                    realtime=realtime, latency=latency)
+                    realtime=realtime, latency=latency, security=security)
 
 
 def _overrides(base: WristParams, table: dict, where: str, path: Path) -> WristParams:
@@ -388,6 +395,9 @@ def _driver(drv: dict, drive: WristParams, arm: ArmConfig | None, period: float,
     if cfg.heartbeat_timeout_factor < 1 or cfg.recovery_delay_s < 0 or cfg.max_bus_load > 1 or cfg.heartbeat_ms > 65535:
         raise ScenarioError(f"{path}: [driver] heartbeat_timeout_factor must be >= 1, recovery_delay_s >= 0, "
                             f"max_bus_load <= 1 and heartbeat_ms <= 65535")
+    for key, allowed in (("recover", RECOVERY_POLICIES), ("foreign_traffic", FOREIGN_REACTIONS)):
+        if getattr(cfg, key) not in allowed:
+            raise ScenarioError(f"{path}: [driver] {key} must be one of {', '.join(allowed)}, got {getattr(cfg, key)!r}")
     cfg.sensor = cfg.sensor or None  # sensor = "": no F/T board on the bus
     cfg.bitrate = bus.bitrate
     try:
