@@ -98,8 +98,27 @@ class RigCanBus(can.BusABC):
             super().shutdown()
 
 
+CLIENT_BUFFER = 64 * REC_SIZE   # bytes the hub holds for a client that does not read (~64 frames, 6 bus cycles)
+SEND_BUFFER = 32 * 1024         # the kernel's buffer per client: ~1 000 frames, 0.1-0.3 s of a full bus
+SLOW_CLIENT_S = 1.0             # a client whose frames wait this long is disconnected (the bus goes on without it)
+
+
+class _Client:
+    """The hub's side of one connection: a non-blocking socket and what it could not take yet (bounded)."""
+
+    def __init__(self, conn: socket.socket):
+        self.conn = conn
+        self.out = bytearray()
+        self.waiting_since = None   # s (the hub's clock) since when `out` has not drained
+        self.dropped = 0
+        self.closed = False
+
+
 class CanHub(Component):
-    """The real-time executor's CAN segment: a TCP server for `RigCanBus` clients in front of a `CanSegment`."""
+    """The real-time executor's CAN segment: a TCP server for `RigCanBus` clients in front of a `CanSegment`. The hub
+    never waits for a client: frames a client does not read are held up to CLIENT_BUFFER, then dropped and counted,
+    and a client that reads nothing for SLOW_CLIENT_S is disconnected; a flooding client loses its own frames past its
+    transmit queue (canbus.segment.TX_QUEUE), as a CAN controller does."""
 
     name = "canbus"
 
@@ -108,9 +127,9 @@ class CanHub(Component):
         self.bitrate = bitrate
         self.stats_period_s = stats_period_s
         self._server = None
-        self._clients: dict[int, socket.socket] = {}
-        self._lock = threading.Lock()
         self.segment = None
+        self.dropped_to_clients = 0
+        self.disconnected = 0
 
     def setup(self, ctx):
         self.ctx = ctx
@@ -133,22 +152,30 @@ class CanHub(Component):
             except OSError:
                 return
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)   # a stalled reader shows in ms, not MB
             conn.settimeout(None)
             threading.Thread(target=self._serve, args=(conn,), name="can-hub-client", daemon=True).start()
 
     def _serve(self, conn: socket.socket):
         mode = conn.recv(1)
+        conn.setblocking(False)   # the hub's sends never wait; this thread waits in select
         post = self.ctx.post
         holder = {}
+        client = _Client(conn)
 
         def attach():
-            holder["id"] = self.segment.attach(lambda m, c=conn: self._send_to(c, m), receive_own=(mode == b"R"))
+            holder["id"] = self.segment.attach(lambda m: self._send_to(client, m), receive_own=(mode == b"R"))
 
         post(attach)
         buf = bytearray()
         try:
-            while self._running:
-                chunk = conn.recv(65536)
+            while self._running and not client.closed:
+                if not select.select([conn], [], [], 0.2)[0]:
+                    continue
+                try:
+                    chunk = conn.recv(65536)
+                except BlockingIOError:
+                    continue
                 if not chunk:
                     break
                 buf.extend(chunk)
@@ -162,11 +189,38 @@ class CanHub(Component):
             post(lambda: self.segment.detach(holder.get("id", -1)))
             conn.close()
 
-    def _send_to(self, conn: socket.socket, msg: can.Message):
+    def _send_to(self, client: _Client, msg: can.Message):
+        if client.closed:
+            return
+        rec = _pack(msg, self.segment.frames, int(msg.timestamp * 1e9))
+        out = client.out
+        if len(out) + REC_SIZE <= CLIENT_BUFFER:
+            out += rec
+        else:
+            client.dropped += 1
+            self.dropped_to_clients += 1
         try:
-            conn.sendall(_pack(msg, self.segment.frames, int(msg.timestamp * 1e9)))
+            sent = client.conn.send(out)
+        except BlockingIOError:
+            sent = 0
         except OSError:
-            pass  # the reader thread notices the closed client and detaches it
+            client.closed = True   # the reader thread notices and detaches it
+            return
+        del out[:sent]
+        now = self.ctx.now_ns() / 1e9
+        if not out:
+            client.waiting_since = None
+        elif client.waiting_since is None or sent:
+            client.waiting_since = now
+        elif now - client.waiting_since > SLOW_CLIENT_S:
+            client.closed = True
+            self.disconnected += 1
+            self.ctx.event(1, "can_client_dropped", f"a rigcan client read nothing for {SLOW_CLIENT_S:g} s: "
+                                                    f"disconnected ({client.dropped} frames dropped for it)")
+            try:
+                client.conn.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
 
     def finish(self):
         self._running = False

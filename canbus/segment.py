@@ -26,6 +26,8 @@ class Faults:
 
 
 ERROR_FRAME_BITS = 20  # 6 flag + up to 6 echo + 8 delimiter; worst case used for the bus time
+TX_QUEUE = 64          # frames a node may have waiting for the bus (a controller's transmit queue; socketcan's
+                       # txqueuelen is 10 by default): a flooding node loses its own frames, counted as dropped
 
 
 class CanSegment:
@@ -39,6 +41,7 @@ class CanSegment:
         self._nodes: dict[int, object] = {}
         self._next_node = 0
         self._pending: list[tuple] = []
+        self._queued: dict[int, int] = {}   # node -> its frames in _pending
         self._busy_until = 0
         self._arbitration_armed = False
         self._order = 0
@@ -59,11 +62,16 @@ class CanSegment:
     def detach(self, node_id: int) -> None:
         self._nodes.pop(node_id, None)
         self._pending[:] = [p for p in self._pending if p[3] != node_id]
+        self._queued.pop(node_id, None)
 
-    def submit(self, node_id: int, msg: can.Message) -> None:
-        if node_id in self.faults.bus_off_nodes:
+    def submit(self, node_id: int, msg: can.Message) -> bool:
+        """Queue a frame for the bus; False (and counted as dropped) when the node is bus-off or its transmit queue
+        holds TX_QUEUE frames already."""
+        queued = self._queued.get(node_id, 0)
+        if node_id in self.faults.bus_off_nodes or queued >= TX_QUEUE:
             self.dropped += 1
-            return
+            return False
+        self._queued[node_id] = queued + 1
         t = self.ctx.now_ns() + self.faults.delay_ns.get(node_id, 0)
         self._order += 1
         key = (msg.arbitration_id if not msg.is_extended_id else (msg.arbitration_id >> 18)) << 1 | int(msg.is_remote_frame)
@@ -71,6 +79,7 @@ class CanSegment:
         if not self._arbitration_armed:
             self._arbitration_armed = True
             self.ctx.call_at(max(t, self._busy_until), self._arbitrate)
+        return True
 
     def _arbitrate(self) -> None:
         """Put pending frames on the wire in identifier order. The bus timeline is the model's own: a frame
@@ -105,6 +114,8 @@ class CanSegment:
                 self.faults.corrupt_ids.discard(msg.arbitration_id)
                 self._pending.append(winner)
                 continue
+            if node_id in self._queued:
+                self._queued[node_id] -= 1
             self._occupy(start, nbits)
             if self._busy_until > now:
                 self.ctx.call_at(self._busy_until, self._frame_end, node_id, msg)

@@ -18,7 +18,7 @@ DECIMATED = b"decimated"   # attachment of the latest-value copy a batching proc
 @dataclass(frozen=True)
 class Security:
     """Zenoh user/password authentication of one session (transport/auth/usrpwd); a router also holds the users'
-    file and the access-control rules (access_control) it enforces on every session (docs/security.md)."""
+    file and the access-control rules (access_control) it enforces on every session (docs/safety.md)."""
     user: str
     password: str = field(repr=False)
     users_file: str | None = None    # router: "user:password" per line

@@ -661,7 +661,7 @@ def parser() -> argparse.ArgumentParser:
     _security_option(s)
     s.set_defaults(fn=cmd_service)
     sc = sub.add_parser("security", help="zenoh logins and access control: `rig security init DIR` makes a password "
-                                         "per process and the rules by role (docs/security.md)")
+                                         "per process and the rules by role (docs/safety.md)")
     sc.add_argument("action", choices=("init",))
     sc.add_argument("dir", help="the credentials directory (created, mode 0700)")
     sc.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="for the rig id")

@@ -1,6 +1,6 @@
 """Zenoh security of a rig: one user per process with a generated password, and access-control rules by role, so
 that only the process hosting the controller can put a command, only the driver's a joint state or a wrench, and a
-recorder, a viewer or the launcher's monitor only subscribe (docs/security.md).
+recorder, a viewer or the launcher's monitor only subscribe (docs/safety.md).
 
 `generate(dir, rig_id)` writes the credentials (`rig security init`); `session(dir, user, rig_id)` is one process's
 zenoh login, `router(dir, rig_id)` the router's (the users' file and the rules). Every process of every placement

@@ -1,4 +1,4 @@
-"""Zenoh logins and access control (rig/security.py, docs/security.md): a peer without the rig's credentials cannot
+"""Zenoh logins and access control (rig/security.py, docs/safety.md): a peer without the rig's credentials cannot
 join; a logged-in peer puts only its role's topics (a human emulator, a viewer or a recorder cannot command the
 drive, only the controller's process can); the rig runs and records every topic with security on."""
 from __future__ import annotations

@@ -55,3 +55,16 @@ def test_dockerfile_entrypoint_exists():
     assert scripts["rig"] == "rig.cli:main"
     from rig.cli import main
     assert callable(main)
+
+
+def test_the_secure_override_logs_every_service_in_and_gives_the_router_its_rules():
+    from rig import security
+    base = yaml.safe_load((ROOT / "docker-compose.yml").read_text())["services"]
+    over = yaml.safe_load((ROOT / "compose.secure.yml").read_text())["services"]
+    assert set(over) == set(base)   # every process of the default placement, the router included
+    mount = f"./security:{security.CONTAINER_DIR}:ro"
+    assert over["zenoh"]["command"] == ["-c", f"{security.CONTAINER_DIR}/{security.ROUTER_CONFIG}"]
+    for name, svc in over.items():
+        assert mount in svc["volumes"], name
+        if name != "zenoh":
+            assert f"RIG_SECURITY={security.CONTAINER_DIR}" in svc["environment"], name
