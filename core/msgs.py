@@ -302,7 +302,8 @@ HumanFeel = MsgType("HumanFeel", [
 Truth = MsgType("Truth", [
     ("q", "float64"), ("q_dot", "float64"), ("tau_motor", "float64"), ("tau_human", "float64"),
     ("f", "float64"), ("q_h", "float64"), ("sensor_torque_z", "float64"), ("motor_current", "float64"),
-], "Ground truth from the plant: joint angle/rate, motor torque at the joint, torque the human applies to the plate, thesis f = -tau_human, intention, true sensor Tz")
+    ("statusword", "uint16"),
+], "Ground truth from the plant: joint angle/rate, motor torque at the joint, torque the human applies to the plate, thesis f = -tau_human, intention, true sensor Tz, the emulated drive's statusword (what it is, whoever is listening)")
 
 TrialSample = MsgType("TrialSample", [
     ("trial", "uint32"), ("t", "float64"), ("q", "float64[]"), ("v", "float64[]"), ("x", "float64[]"),

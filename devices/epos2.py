@@ -107,6 +107,11 @@ SW_QUICK_STOP_ACTIVE = 0x0117
 SW_FAULT_REACTION_DISABLED = 0x010F
 SW_FAULT_REACTION_ENABLED = 0x011F
 SW_FAULT = 0x0108
+SW_NAMES = {SW_NOT_READY: "not ready to switch on", SW_SWITCH_ON_DISABLED: "switch on disabled",
+            SW_READY_TO_SWITCH_ON: "ready to switch on", SW_SWITCHED_ON: "switched on", SW_REFRESH: "refresh",
+            SW_MEASURE_INIT: "measure init", SW_OPERATION_ENABLED: "operation enabled",
+            SW_QUICK_STOP_ACTIVE: "quick stop active", SW_FAULT_REACTION_DISABLED: "fault reaction active",
+            SW_FAULT_REACTION_ENABLED: "fault reaction active", SW_FAULT: "fault"}
 SW_STATE_MASK = 0x417F  # bits that identify the state (EPOS keeps bit 8 and bit 14 meaningful)
 SW_REMOTE = 1 << 9
 SW_TARGET_REACHED = 1 << 10

@@ -34,6 +34,7 @@ LOOSE_KEYS = [
     ("controller", "laws", '["impedance", "zero_force"]; an [arm] case: its first', "the laws to run, one log each"),
     ("recorder", "flush_interval", "0.25", "s between MCAP chunk flushes (what a killed recorder can lose)"),
     ("zenoh", "endpoint", '"tcp/127.0.0.1:7447"', "the zenoh router (real-time executor)"),
+    ("zenoh", "security", "(none)", "the credentials directory of `rig security init` (relative to the scenario): logins and access control (docs/safety.md §3)"),
 ]
 # driver fields the scenario sets from elsewhere, not keys of [driver]
 DERIVED = {"axes", "channel", "period_s", "bitrate", "ft"}

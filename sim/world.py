@@ -107,4 +107,5 @@ class SimWorld(Component):
             tz = float(self.plant.sensor_wrench()[5])
             self.ctx.publish(self.k_truth, msgs.Truth(
                 q=self.plant.q, q_dot=self.plant.q_dot, tau_motor=tau_m, tau_human=tau_h,
-                f=-tau_h, q_h=q_h, sensor_torque_z=tz, motor_current=self.epos.current))
+                f=-tau_h, q_h=q_h, sensor_torque_z=tz, motor_current=self.epos.current,
+                statusword=self.epos.statusword))

@@ -1,0 +1,270 @@
+"""The fault campaign (docs/safety.md §4): the rig in its split placement (one process per component, the CAN hub,
+the router), one fault per run, and what the drive did about it, seen from outside the rig: a zenoh monitor (the
+driver's events, the plant's truth with the emulated drive's statusword and current) and a CAN node on the hub (the
+drive's TxPDO1 and EMCY frames, the frames of an outside master).
+
+Each fault: kill -9 (SIGKILL) or SIGSTOP of one process, or frames from an outside CAN node. Measured: when and how
+it was detected (the driver's event, or the drive's own heartbeat consumer: EMCY 0x8130), control cycles from the
+detection to the drive's quick stop or fault, whether the power stage is off at the end, and for the recorder the
+log lost (from the last logged message to the fault). `rig campaign` prints the table.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import struct
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from core import msgs, topics
+from core.mcaplog import LogError, read_log
+from core.transport import ZenohTransport
+from devices import epos2 as E
+from rig.launcher import RigProcesses
+from rig.scenario import Scenario
+
+PROCESSES = ("driver", "controller", "sim", "human", "recorder", "canbus", "router")
+SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP}
+
+
+@dataclass(frozen=True)
+class Fault:
+    name: str
+    target: str          # a process of the split placement, or "bus" for frames from an outside node
+    signal: str = ""     # kill | stop
+    frame: tuple[int, bytes] | None = None   # (COB-ID, data) an outside node sends
+
+
+FAULTS = {f.name: f for f in
+          [Fault(f"{how} {p}", p, signal=how) for p in PROCESSES for how in SIGNALS] +
+          [Fault("NMT stop node 1", "bus", frame=(0x000, bytes([E.NMT_STOP, 1]))),
+           Fault("NMT reset node 1", "bus", frame=(0x000, bytes([E.NMT_RESET_NODE, 1]))),
+           Fault("controlword 0x0000", "bus", frame=(0x201, bytes(6)))]}
+
+
+@dataclass
+class Outcome:
+    """What one fault did (times in ms from the fault, cycles of the control period)."""
+    fault: str
+    detected_by: str = "-"          # the driver's event code, or "drive: EMCY 0x8130" (its heartbeat consumer)
+    detect_ms: float | None = None
+    safe_cycles: float | None = None   # from detection to the drive leaving operation enabled
+    drive_end: str = "-"            # the drive's state at the end (statusword), or why there is none
+    power_off: bool | None = None   # the emulated drive's power stage is off at the end
+    log_loss_ms: float | None = None   # recorder faults: fault time minus the last logged message's
+    hand_torque_end: float | None = None   # human faults: |tau_human| at the end, N m
+    note: str = ""
+
+    def row(self) -> str:
+        def f(v, fmt):
+            return "-" if v is None else format(v, fmt)
+        return (f"| {self.fault} | {self.detected_by} | {f(self.detect_ms, '.0f')} | {f(self.safe_cycles, '.0f')} | "
+                f"{self.drive_end} | {'-' if self.power_off is None else ('yes' if self.power_off else 'NO')} | "
+                f"{f(self.log_loss_ms, '.0f')} | {self.note} |")
+
+    HEADER = ("| fault | detected by | detection ms | cycles to safe | drive at the end | power off | log lost ms | "
+              "note |\n|---|---|---|---|---|---|---|---|")
+
+
+@dataclass
+class _Seen:
+    events: list = field(default_factory=list)      # (stamp_ns, code, text)
+    truth: list = field(default_factory=list)       # (stamp_ns, statusword, current, tau_human)
+    tpdo1: list = field(default_factory=list)       # (t_ns, statusword, current_ma)
+    emcy: list = field(default_factory=list)        # (t_ns, code)
+    status: list = field(default_factory=list)      # driver state strings
+
+
+class _Observer:
+    """The zenoh monitor and the CAN node on the hub; both only listen (the CAN node also sends an outside master's
+    frames when told)."""
+
+    def __init__(self, scn: Scenario, security=None):
+        self.seen = _Seen()
+        self.lock = threading.Lock()
+        self.z = ZenohTransport(scn.zenoh_endpoint, security=security)
+        joint = scn.driver.axis.joint
+        self.z.subscribe(topics.key(scn.rig_id, topics.EVENTS, source="*"), self._event)
+        self.z.subscribe(topics.key(scn.rig_id, topics.TRUTH, joint=joint), self._truth)
+        self.z.subscribe(topics.key(scn.rig_id, topics.DRIVER_STATUS), self._status)
+        self.bus = can.Bus(interface="rigcan", channel=scn.bus.channel)
+        self.node = scn.driver.axis.node_id
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _event(self, key, payload):
+        e = msgs.Event.decode(payload)
+        with self.lock:
+            self.seen.events.append((e.stamp_ns, e.code, e.text))
+
+    def _truth(self, key, payload):
+        t = msgs.Truth.decode(payload)
+        with self.lock:
+            self.seen.truth.append((t.stamp_ns, t.statusword, t.motor_current, t.tau_human))
+
+    def _status(self, key, payload):
+        with self.lock:
+            self.seen.status.append(msgs.DriverStatus.decode(payload).state)
+
+    def _read(self):
+        tp1, emcy = E.COB_TPDO1 + self.node, E.COB_EMCY + self.node
+        while not self._stop.is_set():
+            try:
+                m = self.bus.recv(0.1)
+            except can.CanError:
+                return   # the hub is gone
+            if m is None:
+                continue
+            t = int(m.timestamp * 1e9)
+            if m.arbitration_id == tp1 and len(m.data) == 8:
+                sw, _, cur = struct.unpack("<Hih", bytes(m.data))
+                with self.lock:
+                    self.seen.tpdo1.append((t, sw, cur))
+            elif m.arbitration_id == emcy and len(m.data) == 8:
+                with self.lock:
+                    self.seen.emcy.append((t, m.data[0] | m.data[1] << 8))
+
+    def send(self, frame_id: int, data: bytes):
+        self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2)
+        self.bus.shutdown()
+        self.z.close()
+
+
+def _enabled(sw: int) -> bool:
+    return E.sw_state(sw) == E.SW_OPERATION_ENABLED
+
+
+DRIVER_CODES = ("controller_lost", "command_timeout", "node_lost", "node_rebooted", "bus_lost", "drive_fault",
+                "drive_state", "foreign_nmt", "foreign_pdo", "foreign_sdo", "foreign_sync", "foreign_tpdo",
+                "foreign_master")
+
+
+def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 3.0, watch_s: float = 2.0,
+              law: str = "impedance") -> Outcome:
+    """Bring the split rig up, let it run `settle_s` with the driver running, apply the fault, watch `watch_s`,
+    bring it down (every process by PID), and say what happened."""
+    out = Outcome(fault.name)
+    log = workdir / f"campaign-{fault.name.replace(' ', '_')}.mcap"
+    period_ns = int(scn.period * 1e9)
+    with RigProcesses(scn, law, log, placement="split") as rig:
+        from rig.launcher import monitor_login
+        obs = _Observer(scn, monitor_login(scn))
+        resumed = False
+        try:
+            deadline = time.monotonic() + 30.0
+            while time.monotonic() < deadline and "running" not in obs.seen.status[-1:]:
+                time.sleep(0.1)
+            if "running" not in obs.seen.status[-1:]:
+                why = [f"{c}: {t[:90]}" for _, c, t in obs.seen.events if c not in ("identified", "ready")][:3]
+                out.note = f"the rig did not reach running (driver states {obs.seen.status[-3:]}; {why})"
+                return out
+            time.sleep(settle_s)
+            with obs.lock:
+                if obs.seen.status[-1] != "running":
+                    why = [f"{c}: {t[:90]}" for _, c, t in obs.seen.events if c not in ("identified", "ready")][:3]
+                    out.note = f"the driver left running before the fault ({obs.seen.status[-1]}; {why})"
+                    return out
+            t_fault = time.time_ns()
+            pid = None
+            if fault.signal:
+                name = fault.target
+                pid = rig.procs[name].pid
+                os.kill(pid, SIGNALS[fault.signal])
+            else:
+                obs.send(*fault.frame)
+            time.sleep(watch_s)
+            if fault.signal == "stop" and fault.target in ("sim", "human", "recorder"):
+                os.kill(pid, signal.SIGCONT)   # what it does once it runs again: its drive, its hand, its log
+                resumed = True
+                time.sleep(1.0)
+            s = obs.seen
+            with obs.lock:
+                events = [e for e in s.events if e[0] >= t_fault and e[1] in DRIVER_CODES]
+                emcy = [e for e in s.emcy if e[0] >= t_fault]
+                truth = list(s.truth)
+                tpdo = list(s.tpdo1)
+        finally:
+            try:
+                obs.close()
+            finally:
+                if fault.signal == "stop" and not resumed and rig.procs[fault.target].poll() is None:
+                    os.kill(rig.procs[fault.target].pid, signal.SIGCONT)
+    drive_dies = fault.target == "driver"
+    if events and not (drive_dies and emcy and emcy[0][0] < events[0][0]):
+        t_detect, out.detected_by = events[0][0], events[0][1]
+    elif emcy:
+        t_detect, out.detected_by = emcy[0][0], f"drive: EMCY 0x{emcy[0][1]:04X}"
+    else:
+        t_detect = None
+    if t_detect is not None:
+        out.detect_ms = (t_detect - t_fault) / 1e6
+        # the drive as it is (the sim's truth), else as the bus shows it (TxPDO1), once it left operation enabled
+        trace = [(t, sw) for t, sw, _, _ in truth if t >= t_fault] or [(t, sw) for t, sw, _ in tpdo if t >= t_fault]
+        t_safe = next((t for t, sw in trace if not _enabled(sw)), None)
+        if t_safe is not None:
+            out.safe_cycles = max(0.0, (t_safe - t_detect) / period_ns)
+    if fault.target == "sim" and fault.signal == "kill":
+        out.drive_end, out.power_off = "gone with the sim (a power loss)", None
+    else:
+        end = [r for r in truth if r[0] >= t_fault]
+        if end:
+            _, sw, cur, tau_h = end[-1]
+            out.drive_end = f"0x{sw:04X} ({E.SW_NAMES.get(E.sw_state(sw), '?')})"
+            out.power_off = not _enabled(sw) and E.sw_state(sw) != E.SW_QUICK_STOP_ACTIVE and cur == 0.0
+            if fault.target == "human":
+                out.hand_torque_end = abs(tau_h)
+                out.note = f"hand torque at the end {abs(tau_h):.3f} N m"
+        elif tpdo and tpdo[-1][0] >= t_fault:
+            _, sw, cur = tpdo[-1]
+            out.drive_end = f"0x{sw:04X} ({E.SW_NAMES.get(E.sw_state(sw), '?')}, on the bus)"
+            out.power_off = not _enabled(sw) and cur == 0
+    if fault.target == "recorder" and fault.signal == "kill":
+        try:
+            messages, _ = read_log(log)
+            last = max(m.log_time for m in messages)
+            out.log_loss_ms = max(0.0, (t_fault - last) / 1e6)
+        except (LogError, OSError, ValueError) as exc:
+            out.note = f"log unreadable: {exc}"
+    return out
+
+
+def campaign_scenario(path: Path, workdir: Path, zenoh_port: int = 0, can_port: int = 0,
+                      security: str | None = None) -> Scenario:
+    """The campaign's rig: the scenario in a copy at a 2 ms control period (the split placement's 7 processes keep
+    it on 2 cores; each process reads the file), 600 s long so that the fault, not the experiment's end, stops it;
+    on free ports unless given."""
+    import re
+    from rig.launcher import choose_ports
+    from rig.scenario import load
+    text = Path(path).read_text()
+    text = re.sub(r"(?m)^period = [0-9.e-]+", "period = 0.002", text, count=1)
+    text = re.sub(r"(?m)^duration = [0-9.e-]+", "duration = 600.0", text, count=1)
+    copy = workdir / "campaign.toml"
+    copy.write_text(text)
+    for f in Path(path).parent.glob("*.csv"):   # a scripted person's file beside it
+        (workdir / f.name).write_bytes(f.read_bytes())
+    scn = load(copy)
+    choose_ports(scn, zenoh_port, can_port)
+    scn.security = security
+    return scn
+
+
+def run_campaign(scn: Scenario, names, workdir: Path, progress=True) -> list[Outcome]:
+    results = []
+    for i, name in enumerate(names, 1):
+        if progress:
+            print(f"\r  campaign {i}/{len(names)}: {name}        ", end="", file=sys.stderr, flush=True)
+        results.append(run_fault(scn, FAULTS[name], workdir))
+    if progress:
+        print(file=sys.stderr)
+    return results
