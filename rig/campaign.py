@@ -29,19 +29,20 @@ from rig.launcher import RigProcesses
 from rig.scenario import Scenario
 
 PROCESSES = ("driver", "controller", "sim", "human", "recorder", "canbus", "router")
-SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP}
+SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "SIGINT": signal.SIGINT}
 
 
 @dataclass(frozen=True)
 class Fault:
     name: str
     target: str          # a process of the split placement, or "bus" for frames from an outside node
-    signal: str = ""     # kill | stop
+    signal: str = ""     # kill | stop | SIGINT
     frame: tuple[int, bytes] | None = None   # (COB-ID, data) an outside node sends
 
 
 FAULTS = {f.name: f for f in
-          [Fault(f"{how} {p}", p, signal=how) for p in PROCESSES for how in SIGNALS] +
+          [Fault(f"{how} {p}", p, signal=how) for p in PROCESSES for how in ("kill", "stop")] +
+          [Fault("SIGINT driver", "driver", signal="SIGINT")] +
           [Fault("NMT stop node 1", "bus", frame=(0x000, bytes([E.NMT_STOP, 1]))),
            Fault("NMT reset node 1", "bus", frame=(0x000, bytes([E.NMT_RESET_NODE, 1]))),
            Fault("controlword 0x0000", "bus", frame=(0x201, bytes(6)))]}
@@ -57,7 +58,7 @@ class Outcome:
     drive_end: str = "-"            # the drive's state at the end (statusword), or why there is none
     power_off: bool | None = None   # the emulated drive's power stage is off at the end
     log_loss_ms: float | None = None   # recorder faults: fault time minus the last logged message's
-    hand_torque_end: float | None = None   # human faults: |tau_human| at the end, N m
+    hand_torque: float | None = None   # human faults: max |tau_human| from 0.2 s after the fault while it lasts, N m
     note: str = ""
 
     def row(self) -> str:
@@ -183,6 +184,7 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 3.0,
             else:
                 obs.send(*fault.frame)
             time.sleep(watch_s)
+            t_resume = time.time_ns()
             if fault.signal == "stop" and fault.target in ("sim", "human", "recorder"):
                 os.kill(pid, signal.SIGCONT)   # what it does once it runs again: its drive, its hand, its log
                 resumed = True
@@ -222,8 +224,9 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 3.0,
             out.drive_end = f"0x{sw:04X} ({E.SW_NAMES.get(E.sw_state(sw), '?')})"
             out.power_off = not _enabled(sw) and E.sw_state(sw) != E.SW_QUICK_STOP_ACTIVE and cur == 0.0
             if fault.target == "human":
-                out.hand_torque_end = abs(tau_h)
-                out.note = f"hand torque at the end {abs(tau_h):.3f} N m"
+                window = [abs(r[3]) for r in end if t_fault + 200_000_000 <= r[0] <= t_resume]
+                out.hand_torque = max(window) if window else None
+                out.note = f"hand torque from 0.2 s on: max {out.hand_torque} N m" if window else "no truth"
         elif tpdo and tpdo[-1][0] >= t_fault:
             _, sw, cur = tpdo[-1]
             out.drive_end = f"0x{sw:04X} ({E.SW_NAMES.get(E.sw_state(sw), '?')}, on the bus)"

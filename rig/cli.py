@@ -493,6 +493,23 @@ def cmd_acknowledge(args) -> int:
     return 0
 
 
+def cmd_campaign(args) -> int:
+    """The fault campaign (rig/campaign.py, docs/safety.md §4): one split-placement rig per fault, a table."""
+    import tempfile
+    from rig.campaign import FAULTS, Outcome, campaign_scenario, run_campaign
+    names = args.only or list(FAULTS)
+    unknown = [n for n in names if n not in FAULTS]
+    if unknown:
+        raise RigError(f"unknown fault(s) {unknown}; known: {', '.join(FAULTS)}")
+    with tempfile.TemporaryDirectory(prefix="rig-campaign-") as tmp:
+        scn = campaign_scenario(args.scenario, Path(tmp), security=args.security)
+        results = run_campaign(scn, names, Path(tmp), progress=not args.quiet)
+    print(Outcome.HEADER)
+    for r in results:
+        print(r.row())
+    return 0
+
+
 def cmd_report(args) -> int:
     from experiments.wrist_report import Metrics, plot, score
     scn = _scenario(args.scenario)
@@ -727,6 +744,13 @@ def parser() -> argparse.ArgumentParser:
     ak.add_argument("--text", default="", help="who acknowledges and why (in the driver's event)")
     _security_option(ak)
     ak.set_defaults(fn=cmd_acknowledge)
+    cp = sub.add_parser("campaign", help="the fault campaign: kill -9 / SIGSTOP of each process, an outside CAN "
+                                         "master; what the drive did, as a table (docs/safety.md §4)")
+    cp.add_argument("--scenario", default=str(DEFAULT_SCENARIO))
+    cp.add_argument("--only", action="append", metavar="FAULT", help="this fault only (repeatable), e.g. 'kill driver'")
+    cp.add_argument("--quiet", action="store_true")
+    _security_option(cp)
+    cp.set_defaults(fn=cmd_campaign)
     rp = sub.add_parser("report", help="metrics and a plot from a log")
     rp.add_argument("log")
     rp.add_argument("--scenario", default=str(DEFAULT_SCENARIO))

@@ -28,7 +28,7 @@ def test_lockstep_with_one_process_per_component_gives_the_deterministic_payload
     det, ls = _messages(tmp_path / "det.mcap"), _messages(tmp_path / "lockstep.mcap")
     assert len(co.remotes) == 5 and co.round_trips > 10_000      # five processes, stepped event by event
     topics_seen = {t for t, *_ in det}
-    assert {f"nancy/wrist/joint/wrist/state", "nancy/wrist/truth/wrist", "nancy/wrist/human/intent"} <= topics_seen
+    assert {"nancy/wrist/joint/wrist/state", "nancy/wrist/truth/wrist", "nancy/wrist/human/intent"} <= topics_seen
     assert len(det) > 5000 and ls == det       # every message: topic, log and publish time, sequence, payload bytes
 
 

@@ -1,0 +1,85 @@
+"""The fault campaign (rig/campaign.py, docs/safety.md §4): the split rig, one fault per run, watched from outside
+(a zenoh monitor and a CAN node on the hub). Every fault ends with the drive's power stage off, or with the rig
+going on where nothing threatens it (the hand, the log); detection and the cycles to the drive's safe state within
+the driver's bounds."""
+from __future__ import annotations
+
+import pytest
+
+from rig.campaign import FAULTS, campaign_scenario, run_fault
+from tests.conftest import SCENARIO
+
+pytestmark = pytest.mark.slow
+
+HEARTBEAT_TIMEOUT_MS = 150       # 3 x the 50 ms heartbeat: the drive's consumer faults it
+PDO_TIMEOUT_MS = 100
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    work = tmp_path_factory.mktemp("campaign")
+    return campaign_scenario(SCENARIO, work), work
+
+
+def _run(campaign, name):
+    scn, work = campaign
+    out = run_fault(scn, FAULTS[name], work)
+    print(out.row())
+    if out.note.startswith(("the rig did not reach running", "the driver left running")):
+        pytest.skip(f"{name}: {out.note}")   # the host, not the fault: says so with the driver's own events
+    return out
+
+
+@pytest.mark.parametrize("name", ["kill driver", "stop driver", "SIGINT driver"])
+def test_a_dead_hung_or_ended_driver_leaves_the_drive_to_fault_itself(campaign, name):
+    out = _run(campaign, name)
+    assert out.detected_by == "drive: EMCY 0x8130", out.row()
+    # the consumer counts from the last heartbeat (at most one 50 ms period before the fault)
+    assert HEARTBEAT_TIMEOUT_MS - 50 - 5 <= out.detect_ms <= HEARTBEAT_TIMEOUT_MS + 100, out.row()
+    assert out.power_off is True and "fault" in out.drive_end, out.row()
+
+
+@pytest.mark.parametrize("name", ["kill controller", "stop controller", "kill router", "stop router"])
+def test_a_lost_controller_stops_the_drive_within_three_cycles_of_detection(campaign, name):
+    scn, _ = campaign
+    out = _run(campaign, name)
+    assert out.detected_by in ("controller_lost", "command_timeout"), out.row()
+    assert 0 < out.detect_ms <= scn.driver.command_timeout_s * 1e3 + 150, out.row()
+    assert out.safe_cycles is not None and out.safe_cycles <= 3, out.row()
+    assert out.power_off is True, out.row()
+
+
+@pytest.mark.parametrize("name", ["kill sim", "stop sim", "kill canbus", "stop canbus"])
+def test_a_lost_drive_or_bus_is_detected_and_the_drive_ends_off(campaign, name):
+    out = _run(campaign, name)
+    assert out.detected_by in ("node_lost", "bus_lost", "drive: EMCY 0x8130"), out.row()
+    assert 0 < out.detect_ms <= PDO_TIMEOUT_MS + HEARTBEAT_TIMEOUT_MS + 50, out.row()
+    if name == "kill sim":
+        assert out.power_off is None   # the drive died with its process: nothing is left to switch off
+    else:
+        assert out.power_off is True, out.row()
+
+
+@pytest.mark.parametrize("name", ["NMT stop node 1", "NMT reset node 1", "controlword 0x0000"])
+def test_an_outside_master_on_the_bus_puts_the_driver_in_its_safe_state(campaign, name):
+    out = _run(campaign, name)
+    assert out.detected_by in ("foreign_nmt", "foreign_pdo"), out.row()
+    assert 0 <= out.detect_ms <= 50, out.row()
+    assert out.power_off is True, out.row()
+
+
+@pytest.mark.parametrize("name", ["kill human", "stop human"])
+def test_a_dead_or_hung_human_emulator_releases_the_hand(campaign, name):
+    out = _run(campaign, name)
+    assert out.detected_by == "-", out.row()   # nothing for the driver to do: the wrist goes on
+    assert out.hand_torque is not None and out.hand_torque < 1e-9, out.row()   # released, not extrapolated
+    assert out.power_off is False   # and the wrist goes on under the driver
+
+
+@pytest.mark.parametrize("name", ["kill recorder", "stop recorder"])
+def test_a_dead_or_hung_recorder_loses_at_most_its_flush_interval(campaign, name):
+    scn, _ = campaign
+    out = _run(campaign, name)
+    assert out.detected_by == "-", out.row()   # the rig goes on
+    if name == "kill recorder":
+        assert out.log_loss_ms is not None and out.log_loss_ms <= scn.flush_interval * 1e3 + 100, out.row()
