@@ -78,6 +78,8 @@ class _Seen:
     truth: list = field(default_factory=list)       # (stamp_ns, statusword, current, tau_human)
     tpdo1: list = field(default_factory=list)       # (t_ns, statusword, current_ma)
     emcy: list = field(default_factory=list)        # (t_ns, code)
+    bus: list = field(default_factory=list)         # (t_ns, kind, value) in bus order: "sync", "stop" (the driver's
+                                                    # quick stop or disable, RxPDO1 or SDO to 0x6040), "sw" (TxPDO1)
     status: list = field(default_factory=list)      # driver state strings
 
 
@@ -115,6 +117,8 @@ class _Observer:
 
     def _read(self):
         tp1, emcy = E.COB_TPDO1 + self.node, E.COB_EMCY + self.node
+        rp1, sdo = E.COB_RPDO1 + self.node, E.COB_SDO_RX + self.node
+        stops = (E.CW_QUICK_STOP, E.CW_DISABLE_VOLTAGE)
         while not self._stop.is_set():
             try:
                 m = self.bus.recv(0.1)
@@ -122,14 +126,20 @@ class _Observer:
                 return   # the hub is gone
             if m is None:
                 continue
-            t = int(m.timestamp * 1e9)
-            if m.arbitration_id == tp1 and len(m.data) == 8:
-                sw, _, cur = struct.unpack("<Hih", bytes(m.data))
-                with self.lock:
+            t, cob, data = int(m.timestamp * 1e9), m.arbitration_id, bytes(m.data)
+            with self.lock:
+                if cob == tp1 and len(data) == 8:
+                    sw, _, cur = struct.unpack("<Hih", data)
                     self.seen.tpdo1.append((t, sw, cur))
-            elif m.arbitration_id == emcy and len(m.data) == 8:
-                with self.lock:
-                    self.seen.emcy.append((t, m.data[0] | m.data[1] << 8))
+                    self.seen.bus.append((t, "sw", sw))
+                elif cob == E.COB_SYNC and not data:
+                    self.seen.bus.append((t, "sync", 0))
+                elif cob == rp1 and len(data) >= 2 and (data[0] | data[1] << 8) in stops:
+                    self.seen.bus.append((t, "stop", data[0] | data[1] << 8))
+                elif cob == sdo and len(data) == 8 and data[1:3] == b"\x40\x60" and (data[4] | data[5] << 8) in stops:
+                    self.seen.bus.append((t, "stop", data[4] | data[5] << 8))
+                elif cob == emcy and len(data) == 8:
+                    self.seen.emcy.append((t, data[0] | data[1] << 8))
 
     def send(self, frame_id: int, data: bytes):
         self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
@@ -141,11 +151,34 @@ class _Observer:
         self.z.close()
 
 
+def _cycles_to_safe(bus, truth, t_detect: int, period_ns: int) -> float | None:
+    """Control cycles from the driver's quick stop (RxPDO1 or SDO) to the first TxPDO1 that shows the drive out of
+    operation enabled, counted in SYNCs on the bus: the TxPDO1s answer the SYNCs in order, so the one that shows the
+    stop is paired with its SYNC (the offset taken where the drive had answered every SYNC before it) and the host's
+    lateness does not enter. Where no TxPDO shows it (a node stopped by NMT), the plant's truth in periods."""
+    syncs = sws = 0
+    offset = None
+    stop_sync = None
+    for t, kind, value in bus:
+        if kind == "sync":
+            syncs += 1
+        elif kind == "sw":
+            sws += 1
+            if stop_sync is None:
+                offset = syncs - sws if offset is None else min(offset, syncs - sws)
+            elif not _enabled(value) and offset is not None:
+                return float(sws + offset - stop_sync + 1)   # 1: the drive took it at the first SYNC after it
+        elif kind == "stop" and stop_sync is None and t >= t_detect - period_ns:
+            stop_sync = syncs + 1
+    t_safe = next((t for t, sw, _, _ in truth if t >= t_detect and not _enabled(sw)), None)
+    return None if t_safe is None else max(0.0, (t_safe - t_detect) / period_ns)
+
+
 def _enabled(sw: int) -> bool:
     return E.sw_state(sw) == E.SW_OPERATION_ENABLED
 
 
-DRIVER_CODES = ("controller_lost", "command_timeout", "node_lost", "node_rebooted", "bus_lost", "drive_fault",
+DRIVER_CODES = ("human_lost", "controller_lost", "command_timeout", "node_lost", "node_rebooted", "bus_lost", "drive_fault",
                 "drive_state", "foreign_nmt", "foreign_pdo", "foreign_sdo", "foreign_sync", "foreign_tpdo",
                 "foreign_master")
 
@@ -166,13 +199,13 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 3.0,
             while time.monotonic() < deadline and "running" not in obs.seen.status[-1:]:
                 time.sleep(0.1)
             if "running" not in obs.seen.status[-1:]:
-                why = [f"{c}: {t[:90]}" for _, c, t in obs.seen.events if c not in ("identified", "ready")][:3]
+                why = [f"{c}: {t[:90]}" for _, c, t in obs.seen.events if c in DRIVER_CODES][-3:]
                 out.note = f"the rig did not reach running (driver states {obs.seen.status[-3:]}; {why})"
                 return out
             time.sleep(settle_s)
             with obs.lock:
                 if obs.seen.status[-1] != "running":
-                    why = [f"{c}: {t[:90]}" for _, c, t in obs.seen.events if c not in ("identified", "ready")][:3]
+                    why = [f"{c}: {t[:90]}" for _, c, t in obs.seen.events if c in DRIVER_CODES][-3:]
                     out.note = f"the driver left running before the fault ({obs.seen.status[-1]}; {why})"
                     return out
             t_fault = time.time_ns()
@@ -191,10 +224,13 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 3.0,
                 time.sleep(1.0)
             s = obs.seen
             with obs.lock:
-                events = [e for e in s.events if e[0] >= t_fault and e[1] in DRIVER_CODES]
+                events = [e for e in s.events if e[0] >= t_fault and e[1] in DRIVER_CODES
+                          and (e[1] == "human_lost") == (fault.target == "human")]
                 emcy = [e for e in s.emcy if e[0] >= t_fault]
                 truth = list(s.truth)
                 tpdo = list(s.tpdo1)
+                bus_all = list(s.bus)
+                bus = [b for b in bus_all if b[0] >= t_fault]
         finally:
             try:
                 obs.close()
@@ -202,19 +238,21 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 3.0,
                 if fault.signal == "stop" and not resumed and rig.procs[fault.target].poll() is None:
                     os.kill(rig.procs[fault.target].pid, signal.SIGCONT)
     drive_dies = fault.target == "driver"
+    t_stop_bus = next((t for t, kind, _ in bus if kind == "stop"), None)   # the driver's reaction on the wire
     if events and not (drive_dies and emcy and emcy[0][0] < events[0][0]):
         t_detect, out.detected_by = events[0][0], events[0][1]
-    elif emcy:
+    elif emcy and not (t_stop_bus is not None and t_stop_bus < emcy[0][0]):
         t_detect, out.detected_by = emcy[0][0], f"drive: EMCY 0x{emcy[0][1]:04X}"
+    elif t_stop_bus is not None:   # zenoh is down: the driver's quick stop on the bus is what shows its detection
+        t_detect, out.detected_by = t_stop_bus, "driver (its quick stop on the bus)"
     else:
         t_detect = None
     if t_detect is not None:
         out.detect_ms = (t_detect - t_fault) / 1e6
-        # the drive as it is (the sim's truth), else as the bus shows it (TxPDO1), once it left operation enabled
-        trace = [(t, sw) for t, sw, _, _ in truth if t >= t_fault] or [(t, sw) for t, sw, _ in tpdo if t >= t_fault]
-        t_safe = next((t for t, sw in trace if not _enabled(sw)), None)
-        if t_safe is not None:
-            out.safe_cycles = max(0.0, (t_safe - t_detect) / period_ns)
+        if out.detected_by.startswith("drive:"):
+            out.safe_cycles = 0.0   # the drive's own fault reaction starts with its EMCY
+        else:
+            out.safe_cycles = _cycles_to_safe(bus_all, truth, t_detect, period_ns)
     if fault.target == "sim" and fault.signal == "kill":
         out.drive_end, out.power_off = "gone with the sim (a power loss)", None
     else:
@@ -224,9 +262,11 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 3.0,
             out.drive_end = f"0x{sw:04X} ({E.SW_NAMES.get(E.sw_state(sw), '?')})"
             out.power_off = not _enabled(sw) and E.sw_state(sw) != E.SW_QUICK_STOP_ACTIVE and cur == 0.0
             if fault.target == "human":
-                window = [abs(r[3]) for r in end if t_fault + 200_000_000 <= r[0] <= t_resume]
+                t_from = t_detect + 2 * period_ns if t_detect is not None else t_fault + 500_000_000
+                window = [abs(r[3]) for r in end if t_from <= r[0] <= t_resume]
                 out.hand_torque = max(window) if window else None
-                out.note = f"hand torque from 0.2 s on: max {out.hand_torque} N m" if window else "no truth"
+                out.note = (f"hand torque once released: max {out.hand_torque:.3g} N m over {len(window)} samples"
+                            if window else "no truth")
         elif tpdo and tpdo[-1][0] >= t_fault:
             _, sw, cur = tpdo[-1]
             out.drive_end = f"0x{sw:04X} ({E.SW_NAMES.get(E.sw_state(sw), '?')}, on the bus)"

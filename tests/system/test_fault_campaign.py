@@ -44,20 +44,24 @@ def test_a_lost_controller_stops_the_drive_within_three_cycles_of_detection(camp
     scn, _ = campaign
     out = _run(campaign, name)
     assert out.detected_by in ("controller_lost", "command_timeout"), out.row()
-    assert 0 < out.detect_ms <= scn.driver.command_timeout_s * 1e3 + 150, out.row()
+    # across processes the driver watches the commands by command_timeout_s (docs/safety.md §1)
+    assert scn.driver.command_timeout_s * 1e3 - 10 <= out.detect_ms <= scn.driver.command_timeout_s * 1e3 + 150, out.row()
     assert out.safe_cycles is not None and out.safe_cycles <= 3, out.row()
     assert out.power_off is True, out.row()
 
 
 @pytest.mark.parametrize("name", ["kill sim", "stop sim", "kill canbus", "stop canbus"])
 def test_a_lost_drive_or_bus_is_detected_and_the_drive_ends_off(campaign, name):
+    scn, _ = campaign
     out = _run(campaign, name)
-    assert out.detected_by in ("node_lost", "bus_lost", "drive: EMCY 0x8130"), out.row()
-    assert 0 < out.detect_ms <= PDO_TIMEOUT_MS + HEARTBEAT_TIMEOUT_MS + 50, out.row()
+    assert out.detected_by in ("node_lost", "bus_lost"), out.row()
+    assert 0 < out.detect_ms <= PDO_TIMEOUT_MS + 3 * scn.period * 1e3 + 50, out.row()
     if name == "kill sim":
         assert out.power_off is None   # the drive died with its process: nothing is left to switch off
-    else:
-        assert out.power_off is True, out.row()
+        return
+    assert out.power_off is True and "fault" in out.drive_end, out.row()
+    if "canbus" in name:   # the driver cannot reach the drive: its heartbeat consumer faults it, counted from the fault
+        assert out.detect_ms + out.safe_cycles * scn.period * 1e3 <= HEARTBEAT_TIMEOUT_MS + 100, out.row()
 
 
 @pytest.mark.parametrize("name", ["NMT stop node 1", "NMT reset node 1", "controlword 0x0000"])
@@ -65,6 +69,9 @@ def test_an_outside_master_on_the_bus_puts_the_driver_in_its_safe_state(campaign
     out = _run(campaign, name)
     assert out.detected_by in ("foreign_nmt", "foreign_pdo"), out.row()
     assert 0 <= out.detect_ms <= 50, out.row()
+    # a node stopped by NMT takes no PDO: NMT pre-operational, then an SDO quick stop through the emulator's SDO
+    # turnaround (seen in the plant's truth, the host's lateness included); else the next SYNC
+    assert out.safe_cycles is not None and out.safe_cycles <= (10 if name == "NMT stop node 1" else 3), out.row()
     assert out.power_off is True, out.row()
 
 
