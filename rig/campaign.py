@@ -183,7 +183,7 @@ DRIVER_CODES = ("human_lost", "controller_lost", "command_timeout", "node_lost",
                 "foreign_master")
 
 
-def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 3.0, watch_s: float = 2.0,
+def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0, watch_s: float = 1.5,
               law: str = "impedance") -> Outcome:
     """Bring the split rig up, let it run `settle_s` with the driver running, apply the fault, watch `watch_s`,
     bring it down (every process by PID), and say what happened."""
@@ -284,14 +284,17 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 3.0,
 def campaign_scenario(path: Path, workdir: Path, zenoh_port: int = 0, can_port: int = 0,
                       security: str | None = None) -> Scenario:
     """The campaign's rig: the scenario in a copy at a 2 ms control period (the split placement's 7 processes keep
-    it on 2 cores; each process reads the file), 600 s long so that the fault, not the experiment's end, stops it;
-    on free ports unless given."""
+    it on 2 cores; each process reads the file) and a 100 ms heartbeat, 600 s long so that the fault, not the
+    experiment's end, stops it; on free ports unless given."""
     import re
     from rig.launcher import choose_ports
     from rig.scenario import load
     text = Path(path).read_text()
     text = re.sub(r"(?m)^period = [0-9.e-]+", "period = 0.002", text, count=1)
     text = re.sub(r"(?m)^duration = [0-9.e-]+", "duration = 600.0", text, count=1)
+    # a 100 ms heartbeat (the drive faults 300 ms after its master's last): this VM stalls 7 processes for up to
+    # ~0.25 s (docs/reference/control.md §1.8), which at 50 ms faults the drive before any fault is injected
+    text = re.sub(r"(?m)^\[driver\]\s*$", "[driver]\nheartbeat_ms = 100", text, count=1)
     copy = workdir / "campaign.toml"
     copy.write_text(text)
     for f in Path(path).parent.glob("*.csv"):   # a scripted person's file beside it

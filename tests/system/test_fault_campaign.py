@@ -11,8 +11,12 @@ from tests.conftest import SCENARIO
 
 pytestmark = pytest.mark.slow
 
-HEARTBEAT_TIMEOUT_MS = 150       # 3 x the 50 ms heartbeat: the drive's consumer faults it
 PDO_TIMEOUT_MS = 100
+
+
+def _consumer_ms(scn) -> float:
+    """When the drive's heartbeat consumer faults it: 3 heartbeat periods after the driver's last heartbeat."""
+    return scn.driver.heartbeat_ms * scn.driver.heartbeat_timeout_factor
 
 
 @pytest.fixture(scope="module")
@@ -30,12 +34,21 @@ def _run(campaign, name):
     return out
 
 
-@pytest.mark.parametrize("name", ["kill driver", "stop driver", "SIGINT driver"])
-def test_a_dead_hung_or_ended_driver_leaves_the_drive_to_fault_itself(campaign, name):
+@pytest.mark.parametrize("name", ["kill driver", "stop driver"])
+def test_a_dead_or_hung_driver_leaves_the_drive_to_fault_itself(campaign, name):
+    scn, _ = campaign
     out = _run(campaign, name)
     assert out.detected_by == "drive: EMCY 0x8130", out.row()
-    # the consumer counts from the last heartbeat (at most one 50 ms period before the fault)
-    assert HEARTBEAT_TIMEOUT_MS - 50 - 5 <= out.detect_ms <= HEARTBEAT_TIMEOUT_MS + 100, out.row()
+    # the consumer counts from the last heartbeat (at most one heartbeat period before the fault)
+    assert _consumer_ms(scn) - scn.driver.heartbeat_ms - 5 <= out.detect_ms <= _consumer_ms(scn) + 100, out.row()
+    assert out.power_off is True and "fault" in out.drive_end, out.row()
+
+
+def test_a_driver_ending_on_sigint_quick_stops_the_drive_then_leaves_it_to_fault(campaign):
+    out = _run(campaign, "SIGINT driver")
+    assert out.detected_by == "driver (its quick stop on the bus)" and out.detect_ms <= 50, out.row()
+    # by SDO (no SYNC comes after the driver's end): seen in the plant's truth, the emulator's lateness included
+    assert out.safe_cycles is not None and out.safe_cycles <= 10, out.row()
     assert out.power_off is True and "fault" in out.drive_end, out.row()
 
 
@@ -43,9 +56,11 @@ def test_a_dead_hung_or_ended_driver_leaves_the_drive_to_fault_itself(campaign, 
 def test_a_lost_controller_stops_the_drive_within_three_cycles_of_detection(campaign, name):
     scn, _ = campaign
     out = _run(campaign, name)
-    assert out.detected_by in ("controller_lost", "command_timeout"), out.row()
+    # with the router gone the driver's events cannot leave its process: its quick stop on the bus shows it
+    assert out.detected_by in ("controller_lost", "command_timeout", "driver (its quick stop on the bus)"), out.row()
     # across processes the driver watches the commands by command_timeout_s (docs/safety.md §1)
-    assert scn.driver.command_timeout_s * 1e3 - 10 <= out.detect_ms <= scn.driver.command_timeout_s * 1e3 + 150, out.row()
+    # (counted from the last command that arrived, which may be some ms before the fault)
+    assert scn.driver.command_timeout_s * 1e3 / 2 <= out.detect_ms <= scn.driver.command_timeout_s * 1e3 + 150, out.row()
     assert out.safe_cycles is not None and out.safe_cycles <= 3, out.row()
     assert out.power_off is True, out.row()
 
@@ -61,7 +76,7 @@ def test_a_lost_drive_or_bus_is_detected_and_the_drive_ends_off(campaign, name):
         return
     assert out.power_off is True and "fault" in out.drive_end, out.row()
     if "canbus" in name:   # the driver cannot reach the drive: its heartbeat consumer faults it, counted from the fault
-        assert out.detect_ms + out.safe_cycles * scn.period * 1e3 <= HEARTBEAT_TIMEOUT_MS + 100, out.row()
+        assert out.detect_ms + out.safe_cycles * scn.period * 1e3 <= _consumer_ms(scn) + 100, out.row()
 
 
 @pytest.mark.parametrize("name", ["NMT stop node 1", "NMT reset node 1", "controlword 0x0000"])
@@ -69,16 +84,16 @@ def test_an_outside_master_on_the_bus_puts_the_driver_in_its_safe_state(campaign
     out = _run(campaign, name)
     assert out.detected_by in ("foreign_nmt", "foreign_pdo"), out.row()
     assert 0 <= out.detect_ms <= 50, out.row()
-    # a node stopped by NMT takes no PDO: NMT pre-operational, then an SDO quick stop through the emulator's SDO
-    # turnaround (seen in the plant's truth, the host's lateness included); else the next SYNC
-    assert out.safe_cycles is not None and out.safe_cycles <= (10 if name == "NMT stop node 1" else 3), out.row()
+    # a node stopped (or reset) by NMT sends no TxPDO: the driver's SDO quick stop after NMT pre-operational (or the
+    # reset itself) is seen in the plant's truth, the emulator's lateness included; a controlword by the next SYNC
+    assert out.safe_cycles is not None and out.safe_cycles <= (3 if name == "controlword 0x0000" else 10), out.row()
     assert out.power_off is True, out.row()
 
 
 @pytest.mark.parametrize("name", ["kill human", "stop human"])
 def test_a_dead_or_hung_human_emulator_releases_the_hand(campaign, name):
     out = _run(campaign, name)
-    assert out.detected_by == "-", out.row()   # nothing for the driver to do: the wrist goes on
+    assert out.detected_by == "human_lost" and 450 <= out.detect_ms <= 700, out.row()   # sim.world INTENT_LOST_S
     assert out.hand_torque is not None and out.hand_torque < 1e-9, out.row()   # released, not extrapolated
     assert out.power_off is False   # and the wrist goes on under the driver
 
