@@ -226,6 +226,8 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
             with obs.lock:
                 events = [e for e in s.events if e[0] >= t_fault and e[1] in DRIVER_CODES
                           and (e[1] == "human_lost") == (fault.target == "human")]
+                others = [f"{e[1]} at {(e[0] - t_fault) / 1e6:.0f} ms: {e[2][:80]}" for e in s.events
+                          if e[0] >= t_fault and e[1] in DRIVER_CODES and e[1] != "human_lost"]
                 emcy = [e for e in s.emcy if e[0] >= t_fault]
                 truth = list(s.truth)
                 tpdo = list(s.tpdo1)
@@ -271,6 +273,8 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
             _, sw, cur = tpdo[-1]
             out.drive_end = f"0x{sw:04X} ({E.SW_NAMES.get(E.sw_state(sw), '?')}, on the bus)"
             out.power_off = not _enabled(sw) and cur == 0
+    if fault.target in ("human", "recorder") and others:
+        out.note += f"; the driver: {others[:2]}"
     if fault.target == "recorder" and fault.signal == "kill":
         try:
             messages, _ = read_log(log)
@@ -284,7 +288,7 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
 def campaign_scenario(path: Path, workdir: Path, zenoh_port: int = 0, can_port: int = 0,
                       security: str | None = None) -> Scenario:
     """The campaign's rig: the scenario in a copy at a 2 ms control period (the split placement's 7 processes keep
-    it on 2 cores; each process reads the file) and a 100 ms heartbeat, 600 s long so that the fault, not the
+    it on 2 cores; each process reads the file), a 100 ms heartbeat and a 0.3 s TxPDO timeout, 600 s long so that the fault, not the
     experiment's end, stops it; on free ports unless given."""
     import re
     from rig.launcher import choose_ports
@@ -292,9 +296,10 @@ def campaign_scenario(path: Path, workdir: Path, zenoh_port: int = 0, can_port: 
     text = Path(path).read_text()
     text = re.sub(r"(?m)^period = [0-9.e-]+", "period = 0.002", text, count=1)
     text = re.sub(r"(?m)^duration = [0-9.e-]+", "duration = 600.0", text, count=1)
-    # a 100 ms heartbeat (the drive faults 300 ms after its master's last): this VM stalls 7 processes for up to
-    # ~0.25 s (docs/reference/control.md §1.8), which at 50 ms faults the drive before any fault is injected
-    text = re.sub(r"(?m)^\[driver\]\s*$", "[driver]\nheartbeat_ms = 100", text, count=1)
+    # a 100 ms heartbeat (the drive faults 300 ms after its master's last) and 0.3 s of TxPDO silence for a lost
+    # node: this VM stalls 7 processes for up to ~0.25 s (docs/reference/control.md §1.8), which at 50 ms and 0.1 s
+    # faults the drive or loses the node before any fault is injected
+    text = re.sub(r"(?m)^\[driver\]\s*$", "[driver]\nheartbeat_ms = 100\npdo_timeout_s = 0.3", text, count=1)
     copy = workdir / "campaign.toml"
     copy.write_text(text)
     for f in Path(path).parent.glob("*.csv"):   # a scripted person's file beside it

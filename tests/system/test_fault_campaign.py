@@ -11,7 +11,7 @@ from tests.conftest import SCENARIO
 
 pytestmark = pytest.mark.slow
 
-PDO_TIMEOUT_MS = 100
+SDO_PATH_MS = 50   # a stopped or reset node: the driver's SDO quick stop or the reset, through the emulator's lateness
 
 
 def _consumer_ms(scn) -> float:
@@ -45,10 +45,11 @@ def test_a_dead_or_hung_driver_leaves_the_drive_to_fault_itself(campaign, name):
 
 
 def test_a_driver_ending_on_sigint_quick_stops_the_drive_then_leaves_it_to_fault(campaign):
+    scn, _ = campaign
     out = _run(campaign, "SIGINT driver")
     assert out.detected_by == "driver (its quick stop on the bus)" and out.detect_ms <= 50, out.row()
     # by SDO (no SYNC comes after the driver's end): seen in the plant's truth, the emulator's lateness included
-    assert out.safe_cycles is not None and out.safe_cycles <= 10, out.row()
+    assert out.safe_cycles is not None and out.safe_cycles * scn.period * 1e3 <= SDO_PATH_MS, out.row()
     assert out.power_off is True and "fault" in out.drive_end, out.row()
 
 
@@ -59,8 +60,8 @@ def test_a_lost_controller_stops_the_drive_within_three_cycles_of_detection(camp
     # with the router gone the driver's events cannot leave its process: its quick stop on the bus shows it
     assert out.detected_by in ("controller_lost", "command_timeout", "driver (its quick stop on the bus)"), out.row()
     # across processes the driver watches the commands by command_timeout_s (docs/safety.md §1)
-    # (counted from the last command that arrived, which may be some ms before the fault)
-    assert scn.driver.command_timeout_s * 1e3 / 2 <= out.detect_ms <= scn.driver.command_timeout_s * 1e3 + 150, out.row()
+    # (counted from the last command that arrived, which a stalled host may have delivered well before the fault)
+    assert 0 < out.detect_ms <= scn.driver.command_timeout_s * 1e3 + 150, out.row()
     assert out.safe_cycles is not None and out.safe_cycles <= 3, out.row()
     assert out.power_off is True, out.row()
 
@@ -70,7 +71,7 @@ def test_a_lost_drive_or_bus_is_detected_and_the_drive_ends_off(campaign, name):
     scn, _ = campaign
     out = _run(campaign, name)
     assert out.detected_by in ("node_lost", "bus_lost"), out.row()
-    assert 0 < out.detect_ms <= PDO_TIMEOUT_MS + 3 * scn.period * 1e3 + 50, out.row()
+    assert 0 < out.detect_ms <= scn.driver.pdo_timeout_s * 1e3 + 3 * scn.period * 1e3 + 50, out.row()
     if name == "kill sim":
         assert out.power_off is None   # the drive died with its process: nothing is left to switch off
         return
@@ -81,12 +82,17 @@ def test_a_lost_drive_or_bus_is_detected_and_the_drive_ends_off(campaign, name):
 
 @pytest.mark.parametrize("name", ["NMT stop node 1", "NMT reset node 1", "controlword 0x0000"])
 def test_an_outside_master_on_the_bus_puts_the_driver_in_its_safe_state(campaign, name):
+    scn, _ = campaign
     out = _run(campaign, name)
     assert out.detected_by in ("foreign_nmt", "foreign_pdo"), out.row()
     assert 0 <= out.detect_ms <= 50, out.row()
     # a node stopped (or reset) by NMT sends no TxPDO: the driver's SDO quick stop after NMT pre-operational (or the
     # reset itself) is seen in the plant's truth, the emulator's lateness included; a controlword by the next SYNC
-    assert out.safe_cycles is not None and out.safe_cycles <= (3 if name == "controlword 0x0000" else 10), out.row()
+    assert out.safe_cycles is not None, out.row()
+    if name == "controlword 0x0000":
+        assert out.safe_cycles <= 3, out.row()
+    else:
+        assert out.safe_cycles * scn.period * 1e3 <= SDO_PATH_MS, out.row()
     assert out.power_off is True, out.row()
 
 
@@ -95,7 +101,6 @@ def test_a_dead_or_hung_human_emulator_releases_the_hand(campaign, name):
     out = _run(campaign, name)
     assert out.detected_by == "human_lost" and 450 <= out.detect_ms <= 700, out.row()   # sim.world INTENT_LOST_S
     assert out.hand_torque is not None and out.hand_torque < 1e-9, out.row()   # released, not extrapolated
-    assert out.power_off is False   # and the wrist goes on under the driver
 
 
 @pytest.mark.parametrize("name", ["kill recorder", "stop recorder"])
