@@ -85,7 +85,8 @@ KEYS = [("", "duration"), ("", "seed"), ("control", "period"), ("bus", "bitrate"
         ("driver", "heartbeat_ms"), ("driver", "command_timeout_s"), ("driver.axis", "max_current"),
         ("driver.axis", "max_position_step"), ("driver.axis", "position_min"), ("human", "stiffness"),
         ("human", "targets"), ("controller.params.zero_force", "gamma"), ("realtime", "batch"), ("latency", "message_p99"),
-        ("plant", "physics_dt"), ("driver.ft", "bias_samples")]
+        ("plant", "physics_dt"), ("driver.ft", "bias_samples"), ("driver", "recover"), ("driver", "foreign_traffic"),
+        ("zenoh", "security"), ("zenoh", "endpoint")]
 values = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6), st.booleans(),
                    st.text(max_size=5), st.lists(st.floats(allow_nan=True), max_size=3))
 
@@ -132,6 +133,8 @@ def test_no_scenario_value_crashes_the_loader(tmp_path, key, value):
         return
     for f in (scn.duration, scn.period, scn.flush_interval):
         assert math.isfinite(f) and f > 0
+    assert scn.driver.recover in ("acknowledge", "auto", "never")       # no value switches a safety function off
+    assert scn.driver.foreign_traffic in ("safe", "report")
 
 
 def test_the_toml_writer_round_trips_the_default_scenario():
