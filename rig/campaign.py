@@ -222,6 +222,16 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
                 os.kill(pid, signal.SIGCONT)   # what it does once it runs again: its drive, its hand, its log
                 resumed = True
                 time.sleep(1.0)
+            # the end state is the drive's now, not a late process's old news: wait (3 s at most) for the plant's
+            # truth, or the bus's TxPDO1, stamped after the watch
+            t_end = time.time_ns() - 50_000_000
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline:
+                with obs.lock:
+                    last = max([r[0] for r in obs.seen.truth[-1:]] + [r[0] for r in obs.seen.tpdo1[-1:]] + [0])
+                if last >= t_end:
+                    break
+                time.sleep(0.05)
             s = obs.seen
             with obs.lock:
                 events = [e for e in s.events if e[0] >= t_fault and e[1] in DRIVER_CODES
@@ -259,7 +269,8 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
         out.drive_end, out.power_off = "gone with the sim (a power loss)", None
     else:
         end = [r for r in truth if r[0] >= t_fault]
-        if end:
+        fresh_truth = bool(end) and (not tpdo or end[-1][0] >= tpdo[-1][0] - 100_000_000)
+        if end and fresh_truth:
             _, sw, cur, tau_h = end[-1]
             out.drive_end = f"0x{sw:04X} ({E.SW_NAMES.get(E.sw_state(sw), '?')})"
             out.power_off = not _enabled(sw) and E.sw_state(sw) != E.SW_QUICK_STOP_ACTIVE and cur == 0.0
