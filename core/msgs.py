@@ -328,6 +328,10 @@ TrialStart = MsgType("TrialStart", [
 BiasRequest = MsgType("BiasRequest", [("samples", "uint32")],
                       "Take the F/T bias now from this many readings (0: the driver's configured number); the sensor must be unloaded")
 
+Peer = MsgType("Peer", [("alive", "bool"), ("process", "string")],
+               "A process of the rig joined or left (its zenoh liveliness token, nancy/<rig>/alive/<process>): made by "
+               "each real-time runner for its own components, never sent")
+
 Acknowledge = MsgType("Acknowledge", [("text", "string")],
                       "An operator acknowledges the driver's safe state: it may recover (driver recover = acknowledge)")
 
@@ -357,6 +361,6 @@ ExecutorStats = MsgType("ExecutorStats", [
    "control cycles and those with a late event (missed), the most missed in a row, lateness percentiles, the model clock behind the wall clock now, CPU seconds")
 
 ALL = {t.short_name: t for t in (JointState, Wrench, JointCommand, ControllerState, HumanIntent, HumanFeel, Truth, Event,
-                                 DriverStatus, CanStats, Clock, TrialSample, BiasRequest, Acknowledge, ArmTruth, ArmControllerState,
+                                 DriverStatus, CanStats, Clock, TrialSample, BiasRequest, Acknowledge, Peer, ArmTruth, ArmControllerState,
                                  TrialStart, ExecutorStats, CanFrame)}
 BY_NAME = {t.name: t for t in ALL.values()}

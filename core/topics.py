@@ -25,6 +25,7 @@ TRUTH = Topic("truth/{joint}", msgs.Truth)
 EVENTS = Topic("events/{source}", msgs.Event)
 DRIVER_STATUS = Topic("driver/status", msgs.DriverStatus)
 ACKNOWLEDGE = Topic("driver/acknowledge", msgs.Acknowledge)
+PEER = Topic("alive/{process}", msgs.Peer)   # the liveliness tokens' keys (core/transport.py)
 CAN_STATS = Topic("can/stats", msgs.CanStats)
 CAN_FRAMES = Topic("can/{channel}/frames", msgs.CanFrame)
 CLOCK = Topic("clock", msgs.Clock)
@@ -34,7 +35,7 @@ ARM_CONTROLLER = Topic("controller/arm", msgs.ArmControllerState)
 TRIAL = Topic("experiment/trial", msgs.TrialStart)
 EXECUTOR = Topic("executor/{process}", msgs.ExecutorStats)
 
-ALL = (JOINT_STATE, WRENCH, FT_BIAS, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, HUMAN_FEEL, TRUTH, EVENTS, DRIVER_STATUS, ACKNOWLEDGE, CAN_STATS, CAN_FRAMES, CLOCK, STUDY,
+ALL = (JOINT_STATE, WRENCH, FT_BIAS, COMMAND, CONTROLLER_STATE, HUMAN_INTENT, HUMAN_FEEL, TRUTH, EVENTS, DRIVER_STATUS, ACKNOWLEDGE, PEER, CAN_STATS, CAN_FRAMES, CLOCK, STUDY,
        ARM_TRUTH, ARM_CONTROLLER, TRIAL, EXECUTOR)
 
 

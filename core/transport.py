@@ -58,6 +58,7 @@ class ZenohTransport:
         self._token = None
         if service and rig_id:
             self._token = self.session.liveliness().declare_token(f"nancy/{rig_id}/alive/{service}")
+        self._live_subs = []
 
     def put(self, key: str, payload: bytes, msgtype=None, attachment: bytes | None = None) -> None:
         pub = self._pubs.get(key)
@@ -79,8 +80,15 @@ class ZenohTransport:
             callback(str(sample.key_expr), sample.payload.to_bytes())
         self._subs.append(self.session.declare_subscriber(pattern, on_sample, allowed_origin=zenoh.Locality.REMOTE))
 
+    def liveliness(self, pattern: str, callback) -> None:
+        """`callback(key, alive)` when a liveliness token on `pattern` appears (True; the ones already there too) or
+        goes (False: its process closed its session, died, or was silent for the lease)."""
+        def on_sample(sample):
+            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+        self._live_subs.append(self.session.liveliness().declare_subscriber(pattern, on_sample, history=True))
+
     def close(self) -> None:
-        for s in self._subs:
+        for s in self._subs + self._live_subs:
             s.undeclare()
         if self._token is not None:
             self._token.undeclare()

@@ -216,6 +216,7 @@ class Driver(Component):
         if self.cfg.sensor:
             ctx.subscribe(ctx.key(topics.FT_BIAS, sensor=self.cfg.sensor), self.on_bias_request)
         ctx.subscribe(ctx.key(topics.ACKNOWLEDGE), self.on_acknowledge)
+        ctx.subscribe(ctx.key(topics.PEER, process="*"), self.on_peer)
         self._nodes = frozenset(a.node_id for a in self.cfg.axes)
         self._run(self._boot())
         ctx.call_every(int(self.cfg.status_period_s * 1e9), self._publish_status)
@@ -563,6 +564,13 @@ class Driver(Component):
         else:
             why = "recover = 'never'" if self.state is DriverState.SAFE else f"the driver is {self.state}, not safe"
             self.ctx.event(1, "acknowledge_ignored", f"acknowledgement ignored: {why}")
+
+    def on_peer(self, key, peer):
+        """A process left the rig (its zenoh session closed: it died or ended; a hung one after the lease): when it
+        hosts the controller, the commands are gone now, not after command_timeout_s."""
+        if not peer.alive and "controller" in peer.process.split("+") and self.state in COMMANDABLE:
+            self.ctx.event(2, "controller_lost", f"the controller's process {peer.process!r} left the rig")
+            self._safe_state("controller lost")
 
     def _foreign(self, code: str, text: str, node: int | None):
         """A frame only this driver may send came from someone else: an event, and by default the safe state (and

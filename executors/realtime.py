@@ -134,6 +134,13 @@ class RealtimeRunner(DeterministicExecutor):
         if self.transport is None:
             return
         inbox, clock = self._inbox, self.clock
+        if pattern.split("/")[2:3] == [topics.PEER.suffix.split("/")[0]]:   # nancy/<rig>/alive/...: liveliness
+            def on_token(key, alive):
+                process = key.rsplit("/", 1)[1]
+                payload = msgs.Peer.encode(msgs.Peer(stamp_ns=clock.now_ns(), process=process, alive=alive))
+                inbox.put(("msg", (handler, key, payload, clock.now_ns())))
+            self.transport.liveliness(pattern, on_token)
+            return
 
         def on_sample(key, payload):  # zenoh thread: hand over to the runner
             inbox.put(("msg", (handler, key, payload, clock.now_ns())))

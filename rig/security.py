@@ -78,6 +78,11 @@ def acl(rig_id: str, users: dict[str, tuple[str, ...]]) -> dict:
         {"id": "subscribe", "permission": "allow", "flows": ["ingress", "egress"], "messages": ["declare_subscriber"],
          "key_exprs": everything},
         {"id": "deliver", "permission": "allow", "flows": ["egress"], "messages": ["put"], "key_exprs": everything},
+        # who is there: everyone may watch the liveliness tokens (the driver watches the controller's process)
+        {"id": "watch-alive", "permission": "allow", "flows": ["ingress"], "messages": ["declare_liveliness_subscriber"],
+         "key_exprs": [f"{root}/alive/*"]},
+        {"id": "see-alive", "permission": "allow", "flows": ["egress"], "messages": ["liveliness_token"],
+         "key_exprs": [f"{root}/alive/*"]},
     ]
     subjects, policies = [], []
     for n, (user, comps) in enumerate(sorted(users.items())):
@@ -87,7 +92,8 @@ def acl(rig_id: str, users: dict[str, tuple[str, ...]]) -> dict:
         rules.append({"id": f"alive-{n}", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
                       "key_exprs": [f"{root}/alive/{user}"]})
         subjects.append({"id": f"user-{n}", "usernames": [user]})
-        policies.append({"rules": ["subscribe", "deliver", f"put-{n}", f"alive-{n}"], "subjects": [f"user-{n}"]})
+        policies.append({"rules": ["subscribe", "deliver", "watch-alive", "see-alive", f"put-{n}", f"alive-{n}"],
+                         "subjects": [f"user-{n}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 

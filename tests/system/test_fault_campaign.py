@@ -62,6 +62,8 @@ def test_a_lost_controller_stops_the_drive_within_three_cycles_of_detection(camp
     # across processes the driver watches the commands by command_timeout_s (docs/safety.md §1)
     # (counted from the last command that arrived, which a stalled host may have delivered well before the fault)
     assert 0 < out.detect_ms <= scn.driver.command_timeout_s * 1e3 + 150, out.row()
+    if name == "kill controller":   # its zenoh session closes with it: the driver hears its liveliness token go
+        assert out.detected_by == "controller_lost" and out.detect_ms <= 50, out.row()
     assert out.safe_cycles is not None and out.safe_cycles <= 3, out.row()
     assert out.power_off is True, out.row()
 

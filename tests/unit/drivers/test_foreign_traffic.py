@@ -123,3 +123,29 @@ def test_a_foreign_nmt_stop_during_an_automatic_recovery_stops_it():
     ex, bench, drv, cmd = run([axis(1)], sine(0.1, 0.5, 0.3), 2.5, hook=hook, recover="auto")
     assert "foreign_nmt" in cmd.codes() and drv.recoveries == 0 and drv.state == "safe"
     assert not bench.drives[1].power_stage_on
+
+
+class PeerGone(Component):
+    """The rig's runner saying that a process left (its zenoh liveliness token went) at `t_s`."""
+    name = "peers"
+
+    def __init__(self, process, t_s):
+        self.process, self.t_ns = process, int(t_s * 1e9)
+
+    def setup(self, ctx):
+        ctx.call_at(self.t_ns, lambda: ctx.publish(ctx.key(topics.PEER, process=self.process),
+                                                   msgs.Peer(process=self.process, alive=False)))
+
+
+@pytest.mark.parametrize("process, safe", [("controller", True), ("sim+controller+driver", True), ("human", False)])
+def test_the_controllers_process_leaving_stops_the_drive_at_once(process, safe):
+    """Across processes the commands' absence shows only after command_timeout_s; the controller's zenoh session
+    closing shows at once (tests/system/test_fault_campaign.py measures it through zenoh)."""
+    t_gone = int(1.0e9)
+    ex, bench, drv, cmd = run([axis(1)], sine(0.1, 0.5, 0.3), 1.5,
+                              hook=lambda ex, bench, drv, cmd: ex.add(PeerGone(process, 1.0)))
+    if safe:
+        assert _first(cmd, "controller_lost", t_gone) - t_gone <= 1_000_000   # within the cycle (the message hop)
+        assert drv.state == "safe" and drv.safe_reason == "controller lost" and not bench.drives[1].power_stage_on
+    else:
+        assert "controller_lost" not in cmd.codes() and drv.state == "running"
