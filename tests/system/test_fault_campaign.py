@@ -11,7 +11,9 @@ from tests.conftest import SCENARIO
 
 pytestmark = pytest.mark.slow
 
-SDO_PATH_MS = 50   # a stopped or reset node: the driver's SDO quick stop or the reset, through the emulator's lateness
+SDO_PATH_MS = 250  # a stopped or reset node: the driver's SDO quick stop or the reset, seen in the plant's truth through
+                   # the emulator's lateness (this VM stalls processes for up to ~0.25 s: docs/reference/control.md
+                   # §1.8; 4-88 ms measured); a PDO path is counted in SYNCs on the bus instead
 
 
 def _consumer_ms(scn) -> float:
