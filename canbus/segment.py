@@ -60,9 +60,9 @@ class CanSegment:
         return node_id
 
     def detach(self, node_id: int) -> None:
+        """The node leaves: it hears nothing more; what it already queued still goes out, as from a controller's
+        transmit queue (a driver's last quick stop, sent as its process ends, is not lost to the race)."""
         self._nodes.pop(node_id, None)
-        self._pending[:] = [p for p in self._pending if p[3] != node_id]
-        self._queued.pop(node_id, None)
 
     def submit(self, node_id: int, msg: can.Message) -> bool:
         """Queue a frame for the bus; False (and counted as dropped) when the node is bus-off or its transmit queue
