@@ -167,7 +167,10 @@ def _cycles_to_safe(bus, truth, t_detect: int, period_ns: int) -> float | None:
             if stop_sync is None:
                 offset = syncs - sws if offset is None else min(offset, syncs - sws)
             elif not _enabled(value) and offset is not None:
-                return float(sws + offset - stop_sync + 1)   # 1: the drive took it at the first SYNC after it
+                cycles = sws + offset - stop_sync + 1   # 1: the drive took it at the first SYNC after it
+                if cycles >= 0:
+                    return float(cycles)
+                break   # SYNCs the drive never heard (its process stalled, the hub dropped them): pairing is off
         elif kind == "stop" and stop_sync is None and t >= t_detect - period_ns:
             stop_sync = syncs + 1
     t_safe = next((t for t, sw, _, _ in truth if t >= t_detect and not _enabled(sw)), None)
