@@ -110,8 +110,26 @@ class ConstantIntention:
         self.x_h_hat += -gain * f * dt
 
 
+def periodic_contraction(gamma: float, k_h: float) -> float:
+    """Per period, the factor by which (6.14) shrinks the interaction force against a limb of stiffness K_h: with the
+    robot on x_h_hat, f = K_h (x_h_hat - x_h), so e_{k+1}(t) = e_k(t) - gamma f_k(t) = (1 - gamma K_h) e_k(t) and
+    f_{k+1} = (1 - gamma K_h) f_k slot by slot. The sampled law converges iff 0 < gamma K_h < 2, without a sign
+    change iff gamma K_h <= 1; Theorem 8's "any gamma > 0" holds for its continuous form only (docs/thesis-notes.md).
+    Units: gamma in m/N (rad/(N m) at a joint), K_h in N/m (N m/rad)."""
+    return abs(1.0 - gamma * k_h)
+
+
+def check_periodic_learning(gamma: float, k_h: float, where: str) -> None:
+    """Refuse, in one line, a periodic learning gain that diverges against the limb it will meet."""
+    if not gamma * k_h < 2.0:
+        raise ValueError(f"{where}: (6.14) with gamma {gamma:g} against a limb of stiffness {k_h:g} has gamma K_h = "
+                         f"{gamma * k_h:.3g} >= 2: the force grows by {periodic_contraction(gamma, k_h):.3g} x per "
+                         f"period; choose gamma < {2.0 / k_h:.3g} (< {1.0 / k_h:.3g} for no overshoot)")
+
+
 class PeriodicIntention:
-    """x_h_hat(t) = x_h_hat(t - T) - gamma f(t) of (6.14) with a known period T (Assumption 6).
+    """x_h_hat(t) = x_h_hat(t - T) - gamma f(t) of (6.14) with a known period T (Assumption 6); per period the force
+    shrinks by `periodic_contraction(gamma, K_h)`.
 
     Choice: (6.14) sets x_h_hat(t) = 0 for t < 0, which would pull the arm to the origin of the task frame in
     the first period; we start from the first measured position instead (the origin moved to x(0)).

@@ -121,6 +121,9 @@ def _p2p_x_h(t):
     return np.array([0.25, 0.0])
 
 
+CH6_GAMMA = 0.01   # §6.4
+
+
 def _limb_ch6(x_h):
     return lambda: HumanLimb(x_h, 1.0, 50.0, 0.4, 0.1, (0,))
 
@@ -267,7 +270,10 @@ def _build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float):
     from control.laws import ZeroForceAdaptive
     # §6.4: gamma = 0.01, the literal (6.4) (K_h = 50 makes it fast enough), no velocity filter in simulation
     intention = {"zero_force_p2p": "constant", "zero_force_periodic": "periodic", "zero_force_nn": "rbf"}[law]
-    zf = ZeroForceAdaptive(gamma=0.01, velocity_filter_hz=0.0, cancel_impedance=True, intention=intention,
+    if intention == "periodic":
+        from control.laws import check_periodic_learning
+        check_periodic_learning(CH6_GAMMA, case.environment().k_h, f"case {case.name}")
+    zf = ZeroForceAdaptive(gamma=CH6_GAMMA, velocity_filter_hz=0.0, cancel_impedance=True, intention=intention,
                            M_x=0.1, C_x=10.0, period=4.0)
     return PositionBasedArm(rm, {0: zf}, name=law)
 

@@ -10,7 +10,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from control.laws import LAWS, make_law
+from control.laws import LAWS, check_periodic_learning, make_law
 from drivers.driver import FOREIGN_REACTIONS, RECOVERY_POLICIES, AxisConfig, DriverConfig, check_bus_load
 from drivers.ft import FtConfig
 from devices import epos2 as E
@@ -278,6 +278,11 @@ def load(path: Path | str) -> Scenario:
             and abs(zf.get("period", 4.0) - human.period) > 1e-9:
         raise ScenarioError(f"{path}: [controller.params.zero_force] period {zf.get('period', 4.0)} s is not the "
                             f"person's [human] period {human.period} s: (6.14) learns one period")
+    if zf.get("intention") == "periodic" and "zero_force" in laws:
+        try:   # against the person's stiffness at rest (co-contraction raises it further)
+            check_periodic_learning(make_law("zero_force", **zf).gamma, human.stiffness, "[controller.params.zero_force]")
+        except ValueError as exc:
+            raise ScenarioError(f"{path}: {exc}") from None
     bus = _take(raw.get("bus", {}), BusConfig, "bus", path)
     if not 10_000 <= bus.bitrate <= 1_000_000:
         raise ScenarioError(f"{path}: [bus] bitrate {bus.bitrate} is outside classical CAN's 10 kbit/s .. 1 Mbit/s")
