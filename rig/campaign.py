@@ -141,6 +141,11 @@ class _Observer:
                 elif cob == emcy and len(data) == 8:
                     self.seen.emcy.append((t, data[0] | data[1] << 8))
 
+    def recent(self) -> list[str]:
+        """The last three detections the monitor heard (why a rig is not running)."""
+        with self.lock:
+            return [f"{c}: {t[:90]}" for _, c, t in self.seen.events if c in DRIVER_CODES][-3:]
+
     def send(self, frame_id: int, data: bytes):
         self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
 
@@ -202,15 +207,14 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
             while time.monotonic() < deadline and "running" not in obs.seen.status[-1:]:
                 time.sleep(0.1)
             if "running" not in obs.seen.status[-1:]:
-                why = [f"{c}: {t[:90]}" for _, c, t in obs.seen.events if c in DRIVER_CODES][-3:]
-                out.note = f"the rig did not reach running (driver states {obs.seen.status[-3:]}; {why})"
+                out.note = f"the rig did not reach running (driver states {obs.seen.status[-3:]}; {obs.recent()})"
                 return out
             time.sleep(settle_s)
             with obs.lock:
-                if obs.seen.status[-1] != "running":
-                    why = [f"{c}: {t[:90]}" for _, c, t in obs.seen.events if c in DRIVER_CODES][-3:]
-                    out.note = f"the driver left running before the fault ({obs.seen.status[-1]}; {why})"
-                    return out
+                state = obs.seen.status[-1]
+            if state != "running":
+                out.note = f"the driver left running before the fault ({state}; {obs.recent()})"
+                return out
             t_fault = time.time_ns()
             pid = None
             if fault.signal:
