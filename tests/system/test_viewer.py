@@ -29,7 +29,7 @@ def _listening(endpoint: str) -> bool:
         return s.connect_ex((host, int(port))) == 0
 
 
-def test_a_websocket_client_on_the_live_view_receives_joint_states_and_wrenches(rig_scenario, tmp_path):
+def test_a_websocket_client_on_the_live_view_receives_joint_states_and_wrenches(rig_scenario, tmp_path, realtime_host):
     rig_scenario.write_text(rig_scenario.read_text().replace("duration = 7.0", "duration = 30.0"))   # time to connect
     scn = load(rig_scenario)
     procs = []
