@@ -334,15 +334,23 @@ def test_current_velocity_and_position_modes_move_the_plant(bench):
     b.node.sdo[0x2030].raw = 0
     b.cw(0)
     b.enable(E.MODE_VELOCITY)
-    b.node.sdo[0x206B].raw = -2000  # rpm at the motor, back toward 0 (the end stops are at +-2 rad)
-    b.wait(lambda: False, 0.6)  # settled also when it starts from the end stop (the current step may reach it)
+    b.node.sdo[0x206B].raw = -1000  # rpm at the motor, back toward 0 (the end stops are at +-2 rad)
+    w_expected = -1000 * 2 * math.pi / 60 / b.world.params.gear.ratio  # 0.94 rad/s: > 3.5 s from stop to stop
     with b.bus.lock:
-        q1, t1 = b.world.plant.q, b.now()
-    b.wait(lambda: False, 0.1)
-    with b.bus.lock:
-        q_dot = (b.world.plant.q - q1) / ((b.now() - t1) / 1e9)
-    assert abs(b.node.sdo[0x2028].raw + 2000) < 150
-    assert abs(q_dot + 2000 * 2 * math.pi / 60 / b.world.params.gear.ratio) < 0.02
+        t_cmd = b.now()
+    samples = []
+
+    def settled_and_free():
+        """The plant's speed once the loop has settled (0.3 s) and while the wrist is clear of its end stops:
+        simulated time runs on while this thread is descheduled, so the window is found, not assumed."""
+        if b.now() - t_cmd > 0.3e9 and abs(b.world.plant.q) < 1.8:
+            samples.append(b.world.plant.q_dot)
+        return len(samples) >= 50
+
+    assert b.wait(settled_and_free, 4.0), f"{len(samples)} samples clear of the end stops"
+    assert abs(b.node.sdo[0x2028].raw + 1000) < 100
+    samples.sort()
+    assert abs(samples[len(samples) // 2] - w_expected) < 0.02
     b.node.sdo[0x206B].raw = 0
     assert b.wait(lambda: abs(b.world.plant.q_dot) < 1e-3, 0.5)
     b.cw(0)

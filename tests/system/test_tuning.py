@@ -102,7 +102,10 @@ def test_rig_tune_prints_the_identification_and_writes_the_plot_the_dcf_and_the_
     assert [od[0x60FB][k + 1].value for k in range(5)] == gains["position_gains"]
     assert [od[0x60F6][k + 1].value for k in range(2)] == gains["current_gains"]
     kp = gains["position_gains"][0] * E.GAIN_UNITS["position_p"] * E.to_motor(111.0, 0.0259 * 111 * 0.75)
-    assert 100 < kp < 125                # J w^2 at 8 Hz on the wrist's 0.0448 kg m^2: 113 N m/rad
+    # J w^2 at 8 Hz on the wrist's 0.0448 kg m^2: 113 N m/rad. The identified J runs 2-13 % low (MuJoCo's soft
+    # friction on a pulse pair that moves the axis ~20 mrad; the pulses' length in drive time depends on when the
+    # SDO writes land): 106-108 on a quiet host, 98 with two busy loops beside it
+    assert 95 < kp < 125
     assert not math.isnan(kp)
 
 
