@@ -8,8 +8,9 @@ enters a measurement. Steps (docs/tuning.md §3):
 1. current loop: a current step with the regulator's I part off; R and L from the one-step regression of the
    recorded current at 10 kHz, i[k+1] = a i[k] + b u[k], u[k] = K_P (i_d - i[k]): R = (1 - a) / b, L = -R h / ln a;
 2. friction: constant-velocity runs both ways (velocity mode) at three speeds; joint torque tau = b w + c sgn w + d;
-3. inertia: a current pulse and its opposite (current mode); J by matching the recorded position with the model
-   J w' = tau - b w - c sgn w - d;
+3. inertia: a current pulse and its opposite (current mode); J from the momentum balance of the model
+   J w' = tau - b w - c sgn w - d where the axis moves (friction known), or by matching the recorded position with
+   the model (the first estimate, friction not yet known);
 4. design: current PI by pole cancellation (K_P = L w_c, K_I = R w_c); velocity PI K_P = J w_v, K_I = K_P w_v / 5;
    position PID K_P = J w_p^2, K_D = 2 zeta J w_p - b, K_I = K_P w_p / 10, feed-forward K_w = b, K_a = J (maxon:
    "velocity feedforward serves for compensation of speed-proportional friction, acceleration feedforward considers
@@ -29,7 +30,7 @@ import math
 import struct
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import can
 import numpy as np
@@ -221,6 +222,56 @@ def fit_inertia_coulomb(t, torque, position, viscous, offset, v0: float = 0.0) -
     return best[1], best[2]
 
 
+def slope(t: np.ndarray, y: np.ndarray, half: int) -> np.ndarray:
+    """dy/dt by a least-squares line through the 2 half + 1 samples around each one (uniform t); NaN at the ends."""
+    k = np.arange(-half, half + 1, dtype=float)
+    h = float(t[1] - t[0])
+    out = np.full(y.size, np.nan)
+    if y.size > 2 * half:
+        out[half:y.size - half] = np.convolve(y, k[::-1] / (np.sum(k * k) * h), mode="valid")
+    return out
+
+
+def fit_inertia_moving(t, torque, position, viscous, coulomb, offset, fraction: float = 0.25, half: int = 4,
+                       span: int = 10, min_speed: float = 0.0):
+    """J from the momentum balance J (w(t+T) - w(t)) = int_t^{t+T} (tau - b w - c sgn w - d) dt over every interval
+    of `span` samples in which the axis runs one way faster than `fraction` of its peak speed, by least squares;
+    with `coulomb` None, (J, c) together (linear in both: the accelerating and the braking half of a pulse pair
+    separate them). Where it moves, friction is the Coulomb-plus-viscous of the steady runs; near rest (breakaway,
+    a real gear's or MuJoCo's soft friction) it is not, and a position match over the whole pulse takes that for
+    inertia (5-13 % low on the emulated wrist). ValueError when the axis hardly moved (peak below `min_speed`)."""
+    w = slope(t, position, half)
+    w0 = np.nan_to_num(w)
+    peak = float(np.max(np.abs(w0)))
+    moving = np.abs(w0) > fraction * peak
+    # an estimate whose window spans a step of the torque rounds the corner of w: not an end of an interval
+    edge = np.flatnonzero(np.abs(np.diff(torque)) > 0.25 * np.max(np.abs(torque)))
+    smooth = np.ones(t.size, bool)
+    for e in edge:
+        smooth[max(0, e - half + 1):e + half + 1] = False
+    dt = np.diff(t)
+
+    def integral(y):   # int y dt from t[0], the value held between samples
+        return np.concatenate([[0.0], np.cumsum(y[:-1] * dt)])
+    load = integral(torque - viscous * w0 - offset - (coulomb or 0.0) * np.sign(w0))
+    sgn = integral(np.sign(w0))
+    rows, rhs = [], []
+    for i in range(0, t.size - span):
+        j = i + span
+        if smooth[i] and smooth[j] and moving[i:j + 1].all() and abs(np.sign(w[i:j + 1]).sum()) == span + 1:
+            rows.append([w[j] - w[i]] if coulomb is not None else [w[j] - w[i], sgn[j] - sgn[i]])
+            rhs.append(load[j] - load[i])
+    if len(rows) < 10 or peak <= min_speed:
+        raise ValueError(f"the axis hardly moved (peak {peak:.3f} rad/s, {len(rows)} intervals above "
+                         f"{fraction:.0%} of it)")
+    a, y = np.array(rows), np.array(rhs)
+    if coulomb is None and not ((a[:, 0] * a[:, 1] > 0).any() and (a[:, 0] * a[:, 1] < 0).any()):
+        raise ValueError("the pulse does not separate inertia from friction (it only speeds the axis up or only "
+                         "slows it down)")
+    x = np.linalg.lstsq(a, y, rcond=None)[0]
+    return float(x[0]) if coulomb is not None else (float(x[0]), float(x[1]))
+
+
 def fit_inertia(t, torque, position, viscous, coulomb, offset, v0: float = 0.0) -> float:
     """J that makes the model's position match the recorded one, from the recorded start position and velocity v0
     (golden-section search on log J)."""
@@ -245,8 +296,9 @@ def fit_inertia(t, torque, position, viscous, coulomb, offset, v0: float = 0.0) 
     return math.exp(0.5 * (lo + hi))
 
 
-def design(ident: Identified, targets: Targets, motor: MotorData) -> Gains:
-    """The three regulators from the identified plant and the target bandwidths (docs/tuning.md §3)."""
+def _regulators(ident: Identified, targets: Targets, motor: MotorData) -> Gains:
+    """The three regulators from the identified plant and the target bandwidths; ValueError when a gain leaves the
+    firmware's range."""
     wc = 2 * math.pi * targets.current_bandwidth_hz
     wv = 2 * math.pi * targets.velocity_bandwidth_hz
     wp = 2 * math.pi * targets.position_bandwidth_hz
@@ -257,13 +309,32 @@ def design(ident: Identified, targets: Targets, motor: MotorData) -> Gains:
     kd = max(2 * targets.damping * j * wp - b, 0.0)
     ki = kp * wp / 10
     g, k = motor.gear_ratio, motor.torque_per_amp
+    return Gains(current=E.current_gains(ident.inductance, ident.resistance, targets.current_bandwidth_hz),
+                 velocity=E.velocity_gains(kv_p, kv_i, g, k), position=E.position_gains(kp, ki, kd, g, k, b, j),
+                 si={"current": (ident.inductance * wc, ident.resistance * wc), "velocity": (kv_p, kv_i),
+                     "position": (kp, ki, kd, b, j)})
+
+
+def design(ident: Identified, targets: Targets, motor: MotorData) -> Gains:
+    """The three regulators from the identified plant and the target bandwidths (docs/tuning.md §3); a TuningError
+    naming the highest velocity or position bandwidth that fits the firmware's gain range when one does not."""
     try:
-        return Gains(current=E.current_gains(ident.inductance, ident.resistance, targets.current_bandwidth_hz),
-                     velocity=E.velocity_gains(kv_p, kv_i, g, k), position=E.position_gains(kp, ki, kd, g, k, b, j),
-                     si={"current": (ident.inductance * wc, ident.resistance * wc), "velocity": (kv_p, kv_i),
-                         "position": (kp, ki, kd, b, j)})
+        return _regulators(ident, targets, motor)
     except ValueError as exc:
-        raise TuningError(f"{exc}: lower the target bandwidths for this axis") from None
+        fits = []
+        for name in ("velocity_bandwidth_hz", "position_bandwidth_hz"):
+            lo, hi = 0.0, getattr(targets, name)      # bisection on this loop's bandwidth, the others as asked
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                try:
+                    _regulators(ident, replace(targets, **{name: mid}), motor)
+                    lo = mid
+                except ValueError:
+                    hi = mid
+            if 0 < lo < getattr(targets, name) * 0.999:
+                fits.append(f"--{name[:-3].replace('_', '-')} {math.floor(lo * 10) / 10:g} fits")
+        raise TuningError(f"{exc}: lower the target bandwidths for this axis"
+                          + (f" ({', '.join(fits)})" if fits else "")) from None
 
 
 def predict_current_step(t, t0: float, step: float, gains: Gains, ident: Identified, h: float) -> np.ndarray:
@@ -352,6 +423,7 @@ class Tuner:
         self._heartbeat = None
         self.phase = "start"
         self._home_qc = 0
+        self._recorder_setup = None   # the data recorder's configuration this session last wrote
 
     # -- SDO helpers ---------------------------------------------------------------------------------
     def _obj(self, index: int, sub: int | None):
@@ -403,6 +475,21 @@ class Tuner:
                                   f"0x{self._last_error():04X})")
             time.sleep(0.002)
 
+    def _brake(self, timeout_s: float = 1.0) -> None:
+        """After an open-loop current move: the velocity regulator at 0 until the axis rests. The halves of a pulse
+        pair end at SDO-write times, so the pair leaves some speed; a frictionless axis (the planar arm's joints)
+        would coast on through its travel limit (0.157 rad/s after the winding's 2 A step: 0xFF09 in 2 s)."""
+        m, lim = self.motor, self.limits
+        self._set(0x206B, 0)
+        self._set(0x6060, E.MODE_VELOCITY)      # a mode change in Operation Enabled takes effect at once (CiA 402)
+        t0 = self._clock.stamp
+        v_rest = max(1, int(0.02 * lim.max_velocity * m.rpm_per_rad_s))
+        while abs(self._get(0x606C)) > v_rest:
+            if self._clock.stamp - t0 > timeout_s:
+                raise TuningError(f"{self.phase}: the axis did not come to rest within {timeout_s} s")
+            self._check_limits()
+            time.sleep(0.002)
+
     def _disable(self) -> None:
         self._set(0x6040, E.CW_SHUTDOWN)
 
@@ -437,13 +524,16 @@ class Tuner:
         until the recording is complete, call `then()` (the next move: the buffer's upload takes a while), read the
         buffer; the samples per variable, in time order, and their spacing in s."""
         self._set(0x2010, 0)
-        self._set(0x2014, len(variables))
-        for k, (index, sub, _, _) in enumerate(variables, start=1):
-            self._set(0x2015, index, k)
-            self._set(0x2016, sub, k)
-        self._set(0x2012, period_ticks)
-        self._set(0x2013, preceding)
-        self._set(0x2011, trigger)
+        setup = (tuple(variables), period_ticks, preceding, trigger)
+        if setup != self._recorder_setup:   # each SDO write lets the axis run on (~5-30 ms of drive time on the arm)
+            self._set(0x2014, len(variables))
+            for k, (index, sub, _, _) in enumerate(variables, start=1):
+                self._set(0x2015, index, k)
+                self._set(0x2016, sub, k)
+            self._set(0x2012, period_ticks)
+            self._set(0x2013, preceding)
+            self._set(0x2011, trigger)
+            self._recorder_setup = setup
         self._set(0x2010, 0x3 if force else 0x1)
         if act is not None:
             act()
@@ -548,6 +638,7 @@ class Tuner:
             # a pulse and its opposite within the recording: the rotor barely moves and ends at rest
             (i, d), h = self.record([(0x6078, 0, 16, True), (0x2031, 0, 16, True)], 1, 8, 0x1,
                                     act=lambda: self._current_pulses(step_ma, 0.005))
+            self._brake()
         finally:
             self._disable()
             self._set(0x60F6, ki_units, 2)
@@ -570,14 +661,20 @@ class Tuner:
         w_meas, tau_meas = [], []
         self._enable(E.MODE_VELOCITY)
         try:
-            self._set(0x206B, rpm[0])
             for k, w in enumerate(runs):   # each run returns the axis to where the one before it started
+                self._set(0x206B, rpm[k])
                 self.wait(0.1)    # the velocity loop settles; then 170 samples 0.5 ms apart
+                # at rest while the buffer uploads: the upload lasts 0.1-1 s of drive time (SDO segments), which a
+                # run at the next speed would add to its travel (0.58 rad at 0.6 rad/s on the arm: 0xFF09)
                 (pos, cur), hs = self.record([(0x6064, 0, 32, True), (0x6078, 0, 16, True)], 5, 0, 0, force=True,
-                                             then=lambda k=k: self._set(0x206B, rpm[k + 1]))
+                                             then=lambda: self._set(0x206B, 0))
                 t = np.arange(pos.size) * hs
-                w_meas.append(float(np.polyfit(t, pos / m.qc_per_rad, 1)[0]))
-                tau_meas.append(float(np.mean(cur)) / 1000.0 * m.torque_per_amp)
+                # w and w' at the middle of the run from a parabola; the torque that accelerates J (first estimate)
+                # taken off, so a run that has not quite settled (a velocity loop clipped to the firmware's gain
+                # range settles slowly on a heavy joint) does not read as friction
+                a2, a1, _ = np.polyfit(t - t[-1] / 2, pos / m.qc_per_rad, 2)
+                w_meas.append(float(a1))
+                tau_meas.append(float(np.mean(cur)) / 1000.0 * m.torque_per_amp - j0 * 2 * float(a2))
             self.wait(0.15)
         finally:
             self._disable()
@@ -599,8 +696,12 @@ class Tuner:
         amps = 0.02 * lim.max_current
         for _ in range(6):
             j, data = self._inertia_pulse(amps, b, c, off)
-            self._preliminary(j, b)
-            self._return_home()
+            if data["moved"]:
+                self._preliminary(j, b)
+                self._return_home()
+            # else: a probing pulse that barely moved the axis (a few mrad; the brake stopped it): its J could be far
+            # off (0.0004 for 0.06 kg m^2), so neither gains from it nor a return on the drive's untuned gains (the
+            # EDS defaults ring at 1.7 Hz, damping ~0.05, on the arm's first joint)
             t, q = data["t"], data["position"]
             peak = float(np.max(np.abs(np.diff(q)) / np.diff(t))) if t.size > 1 else 0.0
             if peak >= 0.3 * lim.max_velocity or amps >= lim.max_current:
@@ -635,6 +736,7 @@ class Tuner:
 
             (pos, cur), h = self.record([(0x6064, 0, 32, True), (0x6078, 0, 16, True)], 10, 10, 0x1,
                                         act=lambda: self._current_pulses(ma, 0.05))
+            self._brake()
         finally:
             self._disable()
         self.wait(0.05)
@@ -644,11 +746,20 @@ class Tuner:
         on = np.flatnonzero(np.abs(cur) > 0)
         k0 = int(on[0]) if on.size else 0
         v0 = float(np.polyfit(t[:k0], q[:k0], 1)[0]) if k0 >= 3 else 0.0   # the axis may still drift: from before
-        if c is None:
-            j, c = fit_inertia_coulomb(t, tau, q, b, off, v0)
-        else:
-            j = fit_inertia(t, tau, q, b, c, off, v0)
-        return j, {"t": t, "position": q, "torque": tau, "model": simulate_axis(t, tau, j, b, c, off, q[0], v0)}
+        moved = True
+        try:
+            if c is None:
+                j, c = fit_inertia_moving(t, tau, q, b, None, off, min_speed=0.1 * self.limits.max_velocity)
+            else:
+                j = fit_inertia_moving(t, tau, q, b, c, off, min_speed=0.1 * self.limits.max_velocity)
+        except ValueError:   # a probing pulse too weak to move the axis: its J only sizes the next pulse
+            moved = False
+            if c is None:
+                j, c = fit_inertia_coulomb(t, tau, q, b, off, v0)
+            else:
+                j = fit_inertia(t, tau, q, b, c, off, v0)
+        return j, {"t": t, "position": q, "torque": tau, "model": simulate_axis(t, tau, j, b, c, off, q[0], v0),
+                   "moved": moved}
 
     # -- verification ------------------------------------------------------------------------------------
     def verify(self, ident: Identified, gains: Gains) -> list[Response]:
@@ -669,6 +780,7 @@ class Tuner:
                 self.wait(0.01)
                 self._set(0x2030, 0)
             (i, d), h = self.record([(0x6078, 0, 16, True), (0x2031, 0, 16, True)], 1, 8, 0x1, act=pulse)
+            self._brake()
         finally:
             self._disable()
         on = d > 0
@@ -690,9 +802,9 @@ class Tuner:
         self._enable(E.MODE_VELOCITY)
         try:
             self._set(0x206B, 0)
-            (w,), h = self.record([(0x606C, 0, 32, True)], 10, 5, 0x1,
-                                  act=lambda: self._set(0x206B, int(round(w_step * m.rpm_per_rad_s))))
-            self._set(0x206B, 0)
+            (w,), h = self.record([(0x606C, 0, 32, True)], 10, 5, 0x1,     # at rest again before the upload
+                                  act=lambda: self._set(0x206B, int(round(w_step * m.rpm_per_rad_s))),
+                                  then=lambda: self._set(0x206B, 0))
             self.wait(0.2)
         finally:
             self._disable()

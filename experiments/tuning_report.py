@@ -24,6 +24,10 @@ def identified_table(result: TuningResult, truth: dict | None = None) -> list[st
             t *= scale
             err = f"{100 * (v - t) / t:+.1f} %" if t else f"{v - t:+.4f}"
             lines.append(f"{sym:<4}{v:>14.5g}{t:>14.5g}{err:>9}  {unit}")
+    if truth is not None and "inertia_locked" in truth:
+        v, t = result.identified.inertia, truth["inertia_locked"]
+        lines.append(f"{'':<4}{'':>14}{t:>14.5g}{100 * (v - t) / t:>+7.1f} %  kg m^2 with the other joints locked "
+                     f"(J above: with them free)")
     return lines
 
 
@@ -105,4 +109,4 @@ def plot(result: TuningResult, out: Path, title: str) -> Path:
 def within(result: TuningResult, truth: dict, tol: float) -> dict:
     """Per identified value with a true one: |error| <= tol (relative)."""
     return {k: abs(getattr(result.identified, k) - v) <= tol * abs(v) for k, v in truth.items()
-            if v and not math.isnan(v)}
+            if v and not math.isnan(v) and hasattr(result.identified, k)}

@@ -5,6 +5,7 @@ and marked [assumed]: replace with the real motor's data sheet before trusting a
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field, fields
 
@@ -127,7 +128,6 @@ class WristParams:
 
 def with_overrides(params: WristParams, overrides: dict) -> WristParams:
     """A copy with values from a scenario table, e.g. {'limb': {'stiffness': 8.0}}; unknown keys are an error."""
-    import dataclasses
     kwargs = {}
     names = {f.name for f in fields(params)}
     for key, value in overrides.items():
@@ -157,3 +157,31 @@ def with_overrides(params: WristParams, overrides: dict) -> WristParams:
 ARM_DRIVE = WristParams(gear=Gear(ratio=14.0, efficiency=0.8), encoder=Encoder(counts_per_turn=6400),
                         position_loop=PositionLoop(kp=20.0, ki=50.0, kd=0.5, velocity_ff=0.0, acceleration_ff=0.0), velocity_loop=VelocityLoop(kp=1.0, ki=25.0),
                         physics_dt=0.00025)
+
+
+# The arm joints' velocity and position regulators, per plant and joint (proximal first), as `rig tune` designs them
+# on the emulated arm at its case's start (docs/tuning.md §5): position 8 Hz, damping 0.7, feed-forward b and J;
+# velocity 20 Hz where the EPOS2's gain range (0x60F9:1 <= 32767) allows, else the highest whole Hz below it. J is
+# the joint's inertia with its neighbour soft-held (rig tune holds it on the EDS defaults, ~2 Hz): within 1-5 % of
+# M_kk - M_ko M_oo^-1 M_ok. They act in the quick stop and the fault reaction (the arm runs in current mode). Plants
+# not listed (planar2_ch2: light joints, planar2_ch5) keep ARM_DRIVE's hand-set gains [assumed].
+ARM_REGULATORS = {
+    "planar2_ch3": ((PositionLoop(kp=138.67, ki=697.04, kd=3.862, velocity_ff=0.0, acceleration_ff=0.05488),
+                     VelocityLoop(kp=2.414, ki=21.23)),          # J 0.05488 kg m^2; velocity 7 Hz (7.5 fits)
+                    (PositionLoop(kp=48.10, ki=241.76, kd=1.340, velocity_ff=0.0, acceleration_ff=0.01904),
+                     VelocityLoop(kp=2.392, ki=60.12))),         # J 0.01904; 20 Hz
+    "planar2_ch6": ((PositionLoop(kp=314.96, ki=1583.17, kd=8.772, velocity_ff=0.0, acceleration_ff=0.12466),
+                     VelocityLoop(kp=2.350, ki=8.858)),          # J 0.12466; 3 Hz (3.4 fits)
+                    (PositionLoop(kp=107.04, ki=538.05, kd=2.981, velocity_ff=0.0, acceleration_ff=0.04237),
+                     VelocityLoop(kp=2.396, ki=27.09))),         # J 0.04237; 9 Hz (9.9 fits)
+}
+
+
+def arm_joint_drive(drive: WristParams, plant: str, joint: int) -> WristParams:
+    """The drive of joint `joint` (0: proximal) of arm `plant`: `drive` with the plant's tuned regulators, if any."""
+    table = ARM_REGULATORS.get(plant)
+    if table is None:
+        return drive
+    position, velocity = table[joint]
+    return dataclasses.replace(drive, position_loop=position, velocity_loop=velocity)
+

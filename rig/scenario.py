@@ -15,7 +15,7 @@ from drivers.driver import FOREIGN_REACTIONS, RECOVERY_POLICIES, AxisConfig, Dri
 from drivers.ft import FtConfig
 from devices import epos2 as E
 from sim.person import Person
-from plants.params import ARM_DRIVE, WristParams, with_overrides
+from plants.params import ARM_DRIVE, WristParams, arm_joint_drive, with_overrides
 from core.latency import LatencyConfig
 from rig.placement import RealtimeConfig
 from core.conventions import ARM_CONTROL_PERIOD_S, CONTROL_PERIOD_S
@@ -367,14 +367,18 @@ def _driver(drv: dict, drive: WristParams, arm: ArmConfig | None, period: float,
         axis_tabs = [dict(joint=j, node_id=n, mode="current", max_current=arm.max_current,
                           position_min=-arm.position_limit, position_max=arm.position_limit, **common)
                      for j, n in zip(arm.joints, arm.node_ids)]
+        # per joint, the plant's tuned regulators, unless [arm.drive] sets the regulators for every joint
+        tuned = not ({"position_loop", "velocity_loop"} & set(arm.drive))
+        drives = [arm_joint_drive(drive, arm.arm_case.plant, k) if tuned else drive for k in range(len(axis_tabs))]
         drv.setdefault("sensor", "arm_ft")
     else:
         axis_tabs = drv.pop("axes", None) or [drv.pop("axis", {})]
+        drives = [drive] * len(axis_tabs)
     axes = []
     for i, tab in enumerate(axis_tabs):
         where = "[driver.axis]" if len(axis_tabs) == 1 else f"[[driver.axes]] #{i + 1}"
         try:
-            ax = axis_from_plant(drive, tab)
+            ax = axis_from_plant(drives[i], tab)
         except (TypeError, ValueError) as exc:
             raise ScenarioError(f"{path}: {where} {exc}") from None
         check_fields(ax, where.strip("[]#0123456789 "), path)

@@ -31,7 +31,7 @@ def motor_data(scn: Scenario, node_id: int | None = None) -> tuple[int, MotorDat
 
 def plant_truth(scn: Scenario, node_id: int | None = None) -> dict:
     """The emulated axis's true values, from the plant the world simulates (plants/params.py, MuJoCo's model at its
-    start: the joint's diagonal of the mass matrix with the rotor's G^2 J_m, its damping and friction loss)."""
+    start: the joint's inertia from the mass matrix with the rotor's G^2 J_m, its damping and friction loss)."""
     import mujoco
     import numpy as np
     if scn.arm is None:
@@ -50,8 +50,16 @@ def plant_truth(scn: Scenario, node_id: int | None = None) -> dict:
         k = scn.arm.node_ids.index(node_id if node_id is not None else scn.arm.node_ids[0])
     m = np.zeros((model.nv, model.nv))
     mujoco.mj_fullM(model, data, m)
-    return {"resistance": p.motor.resistance, "inductance": p.motor.inductance, "inertia": float(m[k, k]),
-            "viscous": float(model.dof_damping[k]), "coulomb": float(model.dof_frictionloss[k])}
+    truth = {"resistance": p.motor.resistance, "inductance": p.motor.inductance, "inertia": float(m[k, k]),
+             "viscous": float(model.dof_damping[k]), "coulomb": float(model.dof_frictionloss[k])}
+    if model.nv > 1:
+        # the other joints are held by their drives' untuned (EDS default, ~2 Hz) position loops, soft at the
+        # pulses' ~10 Hz: the axis sees its inertia with them free, M_kk - M_ko M_oo^-1 M_ok (the Schur complement);
+        # with them locked, M_kk
+        o = [i for i in range(model.nv) if i != k]
+        truth["inertia_locked"] = truth["inertia"]
+        truth["inertia"] = float(m[k, k] - m[k, o] @ np.linalg.solve(m[np.ix_(o, o)], m[o, k]))
+    return truth
 
 
 @dataclass

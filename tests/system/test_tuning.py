@@ -38,9 +38,9 @@ def test_the_tuning_identifies_the_emulated_wrist_and_its_gains_meet_the_design(
     scn, s, motor = session
     result = Tuner(s.node, motor, Limits(), Targets()).run()
     truth = plant_truth(scn)
-    for name, true in truth.items():     # R, L, J, b, c within 10 % of the plant's
-        got = getattr(result.identified, name)
-        assert abs(got - true) <= 0.10 * true, (name, got, true)
+    for name, true in truth.items():     # R, L, J, b, c within 10 % of the plant's (the issue's bound); J within 3 %
+        got = getattr(result.identified, name)     # (measured -0.2..+0.3 % in five runs, two of them on a loaded host)
+        assert abs(got - true) <= (0.03 if name == "inertia" else 0.10) * true, (name, got, true)
     assert abs(result.identified.offset) < 0.01          # the wrist's axis is vertical: no gravity load
     # the gains are in the drive, in firmware units
     for index, values in ((0x60F6, result.gains.current), (0x60F9, result.gains.velocity),
@@ -102,10 +102,8 @@ def test_rig_tune_prints_the_identification_and_writes_the_plot_the_dcf_and_the_
     assert [od[0x60FB][k + 1].value for k in range(5)] == gains["position_gains"]
     assert [od[0x60F6][k + 1].value for k in range(2)] == gains["current_gains"]
     kp = gains["position_gains"][0] * E.GAIN_UNITS["position_p"] * E.to_motor(111.0, 0.0259 * 111 * 0.75)
-    # J w^2 at 8 Hz on the wrist's 0.0448 kg m^2: 113 N m/rad. The identified J runs 2-13 % low (MuJoCo's soft
-    # friction on a pulse pair that moves the axis ~20 mrad; the pulses' length in drive time depends on when the
-    # SDO writes land): 106-108 on a quiet host, 98 with two busy loops beside it
-    assert 95 < kp < 125
+    assert 107 < kp < 119                # J w^2 at 8 Hz on the wrist's 0.0448 kg m^2: 113 N m/rad (J within 3 %,
+                                         # the firmware's integer gain units round it by < 1 %)
     assert not math.isnan(kp)
 
 

@@ -45,6 +45,49 @@ def test_the_inertia_fit_matches_the_position_of_the_axis_model():
     assert abs(j - 0.0448) / 0.0448 < 0.01
 
 
+def _soft_friction_axis(t, torque, inertia, viscous, coulomb, v_soft, n_sub=20):
+    """An axis whose friction fades in below v_soft (c tanh(w / v_soft)): a gear's breakaway or MuJoCo's soft
+    frictionloss constraint, not the ideal Coulomb the fits model."""
+    q, v, out = 0.0, 0.0, np.empty_like(t)
+    for k in range(t.size):
+        out[k] = q
+        if k + 1 < t.size:
+            h = (t[k + 1] - t[k]) / n_sub
+            for _ in range(n_sub):
+                v += (torque[k] - viscous * v - coulomb * math.tanh(v / v_soft)) / inertia * h
+                q += v * h
+    return out
+
+
+def test_the_moving_inertia_fit_is_blind_to_friction_near_rest_where_the_position_match_is_not():
+    t = np.arange(170) * 1e-3
+    torque = np.where(t < 0.05, 0.43, np.where(t < 0.1, -0.43, 0.0))    # the wrist's 0.2 A pulse pair
+    q = _soft_friction_axis(t, torque, 0.0448, 0.05, 0.08, 0.1)
+    q_counts = np.round(q * 36180.0) / 36180.0
+    j_match = T.fit_inertia(t, torque, q_counts, 0.05, 0.08, 0.0)
+    j_moving = T.fit_inertia_moving(t, torque, q_counts, 0.05, 0.08, 0.0)
+    assert 0.03 < (0.0448 - j_match) / 0.0448 < 0.5        # the whole-pulse match reads soft friction as less J
+    assert abs(j_moving - 0.0448) / 0.0448 < 0.02
+    q_ideal = np.round(T.simulate_axis(t, torque, 0.0448, 0.05, 0.08, 0.0) * 36180.0) / 36180.0
+    assert abs(T.fit_inertia_moving(t, torque, q_ideal, 0.05, 0.08, 0.0) - 0.0448) / 0.0448 < 0.02
+
+
+def test_the_moving_inertia_fit_finds_coulomb_friction_with_j_from_the_two_halves_of_a_pulse_pair():
+    t = np.arange(170) * 1e-3
+    torque = np.where(t < 0.05, 0.43, np.where(t < 0.1, -0.43, 0.0))
+    q = np.round(_soft_friction_axis(t, torque, 0.0448, 0.05, 0.08, 0.1) * 36180.0) / 36180.0
+    j, c = T.fit_inertia_moving(t, torque, q, 0.05, None, 0.0)
+    assert abs(j - 0.0448) / 0.0448 < 0.03 and abs(c - 0.08) / 0.08 < 0.1
+    with pytest.raises(ValueError, match="separate"):         # one half only: J and c are not separable
+        T.fit_inertia_moving(t[:45], torque[:45], q[:45], 0.05, None, 0.0)
+
+
+def test_the_moving_inertia_fit_refuses_an_axis_that_did_not_move():
+    t = np.arange(170) * 1e-3
+    with pytest.raises(ValueError, match="hardly moved"):
+        T.fit_inertia_moving(t, np.zeros(170), np.zeros(170), 0.05, 0.08, 0.0)
+
+
 def test_an_axis_at_rest_sticks_while_the_torque_is_below_coulomb_friction():
     t = np.arange(100) * 1e-3
     q = T.simulate_axis(t, np.full(100, 0.079), 0.04, 0.05, 0.08, 0.0)
