@@ -113,19 +113,38 @@ def _q_start(plant: str) -> tuple:
     return tuple(INITIAL_Q[plant])
 
 
-def _periodic_x_h(t):
-    return np.array([0.2 + 0.1 * math.sin(math.pi * t / 2), 0.0])
-
-
-def _p2p_x_h(t):
-    return np.array([0.25, 0.0])
-
-
 CH6_GAMMA = 0.01   # §6.4
 
 
-def _limb_ch6(x_h):
-    return lambda: HumanLimb(x_h, 1.0, 50.0, 0.4, 0.1, (0,))
+@dataclass(frozen=True)
+class Ch6Person:
+    """The hand of §6.4 at the handle, along X: the limb (C_h, K_h and delta's b_x, b_v of HumanLimb) and its
+    intention x_h, "constant" (x_h = target) or "periodic" (x_h = offset + amplitude sin(2 pi t / period); §6.4:
+    0.2 + 0.1 sin(pi t / 2), the period T of (6.14) is 4 s). Called: the environment (a HumanLimb). One place for
+    every value a ch. 6 case, its law's period and its study's windows read."""
+    kind: str = "periodic"
+    target: float = 0.25                 # m
+    offset: float = 0.2                  # m
+    amplitude: float = 0.1               # m
+    period: float = 4.0                  # s
+    c_h: float = 1.0                     # N s/m
+    k_h: float = 50.0                    # N/m
+    b_x: float = 0.4
+    b_v: float = 0.1
+
+    def __post_init__(self):
+        if self.kind not in ("constant", "periodic"):
+            raise ValueError(f"intention kind must be 'constant' or 'periodic', got {self.kind!r}")
+        if not (self.period > 0 and self.k_h > 0 and self.c_h >= 0):
+            raise ValueError(f"period and K_h must be positive and C_h >= 0, got {self.period}, {self.k_h}, {self.c_h}")
+
+    def x_h(self, t: float) -> np.ndarray:
+        if self.kind == "constant":
+            return np.array([self.target, 0.0])
+        return np.array([self.offset + self.amplitude * math.sin(2 * math.pi * t / self.period), 0.0])
+
+    def __call__(self) -> HumanLimb:
+        return HumanLimb(self.x_h, self.c_h, self.k_h, self.b_x, self.b_v, (0,))
 
 
 CASES = {c.name: c for c in (
@@ -161,11 +180,11 @@ CASES = {c.name: c for c in (
     ArmCase("ch5-circle-rig", "5", "planar2_ch5", ("intention_impedance", "zero_stiffness"),
             lambda: HumanLimb(circle_intention, 0.5, 11.0, 0.1, 0.1, (0, 1)), 30.0, 1,
             tuning=RIG_ROBUST_CH5, description="ch. 5 on the rig: the circle, sigma_j of (5.13)-(5.14) floored"),
-    ArmCase("ch6-p2p", "6", "planar2_ch6", ("zero_force_p2p",), _limb_ch6(_p2p_x_h), 10.0, 1,
+    ArmCase("ch6-p2p", "6", "planar2_ch6", ("zero_force_p2p",), Ch6Person(kind="constant"), 10.0, 1,
             description="§6.4 first case: point-to-point x_h = 0.25 m"),
     ArmCase("ch6-periodic", "6", "planar2_ch6", ("zero_force_periodic", "zero_force_p2p"),
-            _limb_ch6(_periodic_x_h), 20.0, 1, description="§6.4: x_h = 0.2 + 0.1 sin(pi t / 2), (6.14) vs (6.8)"),
-    ArmCase("ch6-nn", "6", "planar2_ch6", ("zero_force_nn", "zero_force_p2p"), _limb_ch6(_periodic_x_h), 4.0, 1,
+            Ch6Person(), 20.0, 1, description="§6.4: x_h = 0.2 + 0.1 sin(pi t / 2), (6.14) vs (6.8)"),
+    ArmCase("ch6-nn", "6", "planar2_ch6", ("zero_force_nn", "zero_force_p2p"), Ch6Person(), 4.0, 1,
             description="§6.4: one period of x_h as the non-periodic case, NN (6.24)"),
 )}
 # law 5's control: the same inner loop with the impedance fixed at C_x^0, G_x^0 (experiments/studies.py ch. 4 says why)
@@ -274,7 +293,7 @@ def _build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float):
         from control.laws import check_periodic_learning
         check_periodic_learning(CH6_GAMMA, case.environment().k_h, f"case {case.name}")
     zf = ZeroForceAdaptive(gamma=CH6_GAMMA, velocity_filter_hz=0.0, cancel_impedance=True, intention=intention,
-                           M_x=0.1, C_x=10.0, period=4.0)
+                           M_x=0.1, C_x=10.0, period=case.environment.period)   # the person's period: T of (6.14)
     return PositionBasedArm(rm, {0: zf}, name=law)
 
 

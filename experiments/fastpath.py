@@ -75,7 +75,10 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
             x, x_dot = sim.ee()
             f = env.force(t, q, v, sim.qacc, x, x_dot)
             f_meas = f + (rng.uniform(-noise, noise, f.shape) if noise > 0 else 0.0)
-            tau = np.asarray(law.step(Obs(i, t, q, v, x, x_dot, f_meas)), float)
+            try:
+                tau = np.asarray(law.step(Obs(i, t, q, v, x, x_dot, f_meas)), float)
+            except np.linalg.LinAlgError as exc:   # e.g. a Jacobian inverted at the arm's singular configuration
+                raise FloatingPointError(f"{law.name}: {exc} at trial {k}, t = {t:.3f} s, q = {np.round(q, 4)}") from None
             if not np.all(np.isfinite(tau)):
                 raise FloatingPointError(f"{law.name}: non-finite torque at trial {k}, t = {t:.3f} s")
             if env.space == "joint":

@@ -349,28 +349,35 @@ def ch6(out: Path | None = None) -> list[Claim]:
     per_68 = _ch6_run(out, "periodic (6.8)", "ch6-periodic", "zero_force_p2p")
     per_614 = _ch6_run(out, "periodic (6.14)", "ch6-periodic", "zero_force_periodic")
     nn = _ch6_run(out, "one period NN (6.24)", "ch6-nn", "zero_force_nn")
-    first, last = window_rms(p2p, 0, 1), window_rms(p2p, 9, 10)
-    periods = [window_rms(per_614, 4 * j, 4 * j + 4) for j in range(5)]
-    res68 = window_rms(per_68, 16, 20)
-    nn_rms, c68_first = window_rms(nn, 0, 4), window_rms(per_68, 0, 4)
+    c_p2p, c_per = cases.get("ch6-p2p"), cases.get("ch6-periodic")
+    period, end = c_per.environment.period, c_p2p.trial_s       # the person's period: T of (6.14) and the windows
+    n_periods = int(round(c_per.trial_s / period))
+    first, last = window_rms(p2p, 0, 1), window_rms(p2p, end - 1, end)
+    periods = [window_rms(per_614, period * j, period * (j + 1)) for j in range(n_periods)]
+    per68 = [window_rms(per_68, period * j, period * (j + 1)) for j in range(n_periods)]
+    res68, c68_first = per68[-1], per68[0]
+    nn_rms = window_rms(nn, 0, cases.get("ch6-nn").trial_s)
+    finite = all(math.isfinite(v) for v in [first, last, nn_rms, *periods, *per68])   # a diverged run holds nothing
     claims = [
-        Claim("6", "zero_force (6.4)-(6.8)", "point-to-point x_h = 0.25", "the force goes to zero",
-              f"RMS f {first:.3f} N (0-1 s) -> {last:.4f} N (9-10 s)", last < 0.05 * first),
-        Claim("6", "zero_force (6.8)", "periodic x_h = 0.2 + 0.1 sin(pi t / 2)", "a residual force remains",
-              f"RMS f {res68:.3f} N in the fifth period", res68 > 0.5 * c68_first),
+        Claim("6", "zero_force (6.4)-(6.8)", f"point-to-point x_h = {c_p2p.environment.target:g}",
+              "the force goes to zero", f"RMS f {first:.3f} N (first s) -> {last:.4f} N (last s)",
+              finite and last < 0.05 * first),
+        Claim("6", "zero_force (6.8)", f"periodic, T = {period:g} s", "a residual force remains",
+              f"RMS f {c68_first:.3f} N (first period) -> {res68:.3f} N (last); largest {max(per68):.3f}",
+              finite and res68 > 0.5 * c68_first and max(per68) < 2.0 * c68_first),   # remains, and stays bounded
         Claim("6", "zero_force periodic (6.14)", "periodic", "the force falls period after period",
               "RMS f per period " + ", ".join(f"{p:.3f}" for p in periods) + " N",
-              all(b < a for a, b in zip(periods, periods[1:])) and periods[-1] < 0.2 * periods[0]),
+              finite and all(b < a for a, b in zip(periods, periods[1:])) and periods[-1] < 0.2 * periods[0]),
         Claim("6", "zero_force NN (6.24)", "one period (non-periodic)", "follows x_h with small force",
-              f"RMS f {nn_rms:.3f} N vs {c68_first:.3f} N with (6.8)", nn_rms < 0.5 * c68_first),
+              f"RMS f {nn_rms:.3f} N vs {c68_first:.3f} N with (6.8)", finite and nn_rms < 0.5 * c68_first),
     ]
     plt = _plt()
     fig, ax = plt.subplots(4, 2, figsize=(12, 11))
-    for row, (tr, lab, xh) in enumerate(((p2p, "point-to-point, (6.8)", lambda t: 0.25 + 0 * t),
-                                         (per_68, "periodic, (6.8)", lambda t: 0.2 + 0.1 * np.sin(np.pi * t / 2)),
-                                         (per_614, "periodic, (6.14)", lambda t: 0.2 + 0.1 * np.sin(np.pi * t / 2)),
-                                         (nn, "non-periodic, NN (6.24)", lambda t: 0.2 + 0.1 * np.sin(np.pi * t / 2)))):
-        ax[row, 0].plot(tr.t, xh(tr.t), "k--", label="x_h (human)")
+    for row, (tr, lab, person) in enumerate(((p2p, "point-to-point, (6.8)", c_p2p.environment),
+                                             (per_68, "periodic, (6.8)", c_per.environment),
+                                             (per_614, "periodic, (6.14)", c_per.environment),
+                                             (nn, "non-periodic, NN (6.24)", cases.get("ch6-nn").environment))):
+        ax[row, 0].plot(tr.t, [person.x_h(t)[0] for t in tr.t], "k--", label="x_h (human)")
         ax[row, 0].plot(tr.t, tr.logs["x_d"][:, 0], label="x_d (robot desired)")
         ax[row, 0].plot(tr.t, tr.x[:, 0], label="x (actual)")
         ax[row, 0].set_ylabel("X (m)")
@@ -398,7 +405,10 @@ def run(names, out: Path | None) -> list[Claim]:
     for name in names:
         t = time.perf_counter()
         print(f"  {name} ...", end="", file=sys.stderr, flush=True)
-        claims += STUDIES[name](out / name if out is not None else None)
+        try:
+            claims += STUDIES[name](out / name if out is not None else None)
+        except FloatingPointError as exc:   # a run that diverged or met a singularity: the study's claims fail, said
+            claims.append(Claim(name[2:], name, "all its cases", "its runs stay finite", str(exc), False))
         print(f" {time.perf_counter() - t:.1f} s", file=sys.stderr)
     write_table(claims, out)
     return claims

@@ -160,8 +160,8 @@ ARM_DRIVE = WristParams(gear=Gear(ratio=14.0, efficiency=0.8), encoder=Encoder(c
 
 
 # The arm joints' velocity and position regulators, per plant and joint (proximal first), as `rig tune` designs them
-# on the emulated arm at its case's start (docs/tuning.md §5): position 8 Hz, damping 0.7, feed-forward b and J;
-# velocity 20 Hz where the EPOS2's gain range (0x60F9:1 <= 32767) allows, else the highest whole Hz below it. J is
+# on the emulated arm at its case's start (docs/tuning.md §3, "On an arm"): position 8 Hz, damping 0.7, feed-forward
+# b and J; velocity 20 Hz where the EPOS2's gain range (0x60F9:1 <= 32767) allows, else the highest whole Hz below it. J is
 # the joint's inertia with its neighbour soft-held (rig tune holds it on the EDS defaults, ~2 Hz): within 1-5 % of
 # M_kk - M_ko M_oo^-1 M_ok. They act in the quick stop and the fault reaction (the arm runs in current mode). Plants
 # not listed (planar2_ch2: light joints, planar2_ch5) keep ARM_DRIVE's hand-set gains [assumed].

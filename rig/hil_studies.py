@@ -95,8 +95,10 @@ def run_case(case: str, laws, trials: int, out: Path | None, work: Path) -> list
             claims.append(Claim("6", law, case, "the force goes to zero",
                                 f"RMS f {f0:.3f} N (first s) -> {f1:.4f} N (last s)", f1 < 0.05 * f0))
     if case == "ch6-periodic-rig":
-        per = [window_rms(runs["zero_force_periodic"][0], 4.0 * j, 4.0 * j + 4.0) for j in range(5)]
-        res = [window_rms(runs["zero_force_p2p"][0], 4.0 * j, 4.0 * j + 4.0) for j in (0, 4)]
+        T = c.environment.period                     # the person's period: T of (6.14)
+        n = int(round(c.trial_s / T))
+        per = [window_rms(runs["zero_force_periodic"][0], T * j, T * (j + 1)) for j in range(n)]
+        res = [window_rms(runs["zero_force_p2p"][0], T * j, T * (j + 1)) for j in (0, n - 1)]
         claims += [Claim("6", "zero_force_periodic (6.14)", case, "the force falls period after period",
                          "RMS f per period " + ", ".join(f"{p:.3f}" for p in per) + " N",
                          all(b < a for a, b in zip(per, per[1:])) and per[-1] < 0.2 * per[0]),

@@ -1,0 +1,73 @@
+"""The ch. 6 cases read every value of the person from one place (cases.Ch6Person): the law's period T of (6.14)
+and the study's windows follow the case, and a study whose run fails numerically fails its claims, in words."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from control import model as cm
+from experiments import cases, studies
+from experiments.fastpath import run_trials
+from sim.arm_plant import ArmSim
+
+
+def _zero_force(law):
+    return law.outer[0]
+
+
+def test_the_periodic_law_takes_the_persons_period_and_stiffness_from_the_case():
+    c = cases.get("ch6-periodic")
+    assert c.environment.period == 4.0 and c.environment().k_h == 50.0          # §6.4
+    assert np.allclose(c.environment.x_h(1.0), [0.2 + 0.1 * np.sin(np.pi / 2), 0.0])   # 0.2 + 0.1 sin(pi t / 2)
+    slow = dataclasses.replace(c, environment=dataclasses.replace(c.environment, period=6.0), trial_s=30.0)
+    law = cases.build_law(slow, "zero_force_periodic", cm.load(c.plant))
+    assert _zero_force(law).period == 6.0
+    # a stiffer person past gamma K_h = 2 is refused when the law is built, not found diverged after the run
+    stiff = dataclasses.replace(c, environment=dataclasses.replace(c.environment, k_h=250.0))
+    with pytest.raises(ValueError, match="gamma K_h = 2.5 >= 2"):
+        cases.build_law(stiff, "zero_force_periodic", cm.load(c.plant))
+
+
+def test_a_person_that_is_no_person_is_refused_in_one_line():
+    with pytest.raises(ValueError, match="intention kind must be 'constant' or 'periodic'"):
+        cases.Ch6Person(kind="circle")
+    with pytest.raises(ValueError, match="period and K_h must be positive"):
+        cases.Ch6Person(period=0.0)
+
+
+def test_the_periodic_learning_converges_at_another_period():
+    """T = 6 s: the table learns per 6 s period (was fixed at 4 s whatever the case's person did)."""
+    c = cases.get("ch6-periodic")
+    c6 = dataclasses.replace(c, environment=dataclasses.replace(c.environment, period=6.0))
+    trial = run_trials(ArmSim(c.plant), cases.build_law(c6, "zero_force_periodic", cm.load(c.plant)),
+                       c6.environment(), 18.0, 1)[0]
+    f = [studies.window_rms(trial, 6 * j, 6 * j + 6) for j in range(3)]
+    assert np.all(np.isfinite(f)) and f[2] < f[1] < f[0] and f[2] < 0.5 * f[0], f
+
+
+def test_a_study_whose_run_meets_a_singularity_fails_its_claims_with_the_reason(monkeypatch):
+    def singular(out=None):
+        raise FloatingPointError("intention_impedance: Singular matrix at trial 1, t = 3.210 s, q = [0. 0.]")
+    monkeypatch.setitem(studies.STUDIES, "ch5", singular)
+    (claim,) = studies.run(["ch5"], None)
+    assert not claim.holds and "Singular matrix" in claim.measured and claim.chapter == "5"
+
+
+def test_the_fast_path_turns_a_linear_algebra_failure_into_a_numerical_one():
+    class Singular:
+        name = "singular"
+
+        def start_trial(self, k, n, dt):
+            pass
+
+        def end_trial(self):
+            pass
+
+        def step(self, obs):
+            np.linalg.inv(np.zeros((2, 2)))
+
+    c = cases.get("ch5-circle")
+    with pytest.raises(FloatingPointError, match=r"singular: Singular matrix at trial 1, t = 0.000 s"):
+        run_trials(ArmSim(c.plant), Singular(), c.environment(), 0.01, 1)
