@@ -15,8 +15,9 @@ Rig variants (name ends in "-rig") differ from the fast path's cases where the r
 """
 from __future__ import annotations
 
-import math
+import contextlib
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -26,7 +27,7 @@ from control import learning as L
 from control import model as cm
 from plants import INITIAL_Q
 from control import signals, trajectory
-from sim.environments import ConstantForce, FreeMotion, HumanLimb, MassDamperSpring, circle_intention
+from sim.environments import ConstantForce, FreeMotion, HumanLimb, MassDamperSpring
 from core.conventions import CONTROL_PERIOD_S
 
 # Ch. 2 (experiments/studies.py explains the measured alternatives). (2.64) starts at x = 1 m, outside a 0.4 m arm; we
@@ -117,34 +118,46 @@ CH6_GAMMA = 0.01   # §6.4
 
 
 @dataclass(frozen=True)
-class Ch6Person:
-    """The hand of §6.4 at the handle, along X: the limb (C_h, K_h and delta's b_x, b_v of HumanLimb) and its
-    intention x_h, "constant" (x_h = target) or "periodic" (x_h = offset + amplitude sin(2 pi t / period); §6.4:
-    0.2 + 0.1 sin(pi t / 2), the period T of (6.14) is 4 s). Called: the environment (a HumanLimb). One place for
-    every value a ch. 6 case, its law's period and its study's windows read."""
+class Person:
+    """The hand at the handle of ch. 5 and 6: the limb (C_h, K_h and delta's b_x, b_v of HumanLimb, on task axes
+    `axes`) and its intention x_h: "constant" (x_h = target along X), "periodic" (offset + amplitude
+    sin(2 pi t / period) along X; §6.4: 0.2 + 0.1 sin(pi t / 2), so T of (6.14) is 4 s) or "circle" (§5.4: centre
+    + radius (sin rate t, cos rate t), through the handle's start at t = 0). Called: the environment (a HumanLimb).
+    The one place for every value a case, its law and its study's windows read."""
     kind: str = "periodic"
     target: float = 0.25                 # m
     offset: float = 0.2                  # m
     amplitude: float = 0.1               # m
     period: float = 4.0                  # s
-    c_h: float = 1.0                     # N s/m
-    k_h: float = 50.0                    # N/m
-    b_x: float = 0.4
+    centre: tuple = (0.2, -0.1)          # m
+    radius: float = 0.1                  # m
+    rate: float = 0.1                    # rad/s along the circle
+    c_h: float = 1.0                     # N s/m (§6.4; §5.4: 0.5)
+    k_h: float = 50.0                    # N/m (§6.4; §5.4: 11)
+    b_x: float = 0.4                     # (§6.4; §5.4: 0.1)
     b_v: float = 0.1
+    axes: tuple = (0,)
 
     def __post_init__(self):
-        if self.kind not in ("constant", "periodic"):
-            raise ValueError(f"intention kind must be 'constant' or 'periodic', got {self.kind!r}")
-        if not (self.period > 0 and self.k_h > 0 and self.c_h >= 0):
-            raise ValueError(f"period and K_h must be positive and C_h >= 0, got {self.period}, {self.k_h}, {self.c_h}")
+        if self.kind not in ("constant", "periodic", "circle"):
+            raise ValueError(f"intention kind must be 'constant', 'periodic' or 'circle', got {self.kind!r}")
+        if not (self.period > 0 and self.k_h > 0 and self.c_h >= 0 and self.radius >= 0):
+            raise ValueError(f"period and K_h must be positive, C_h and the radius >= 0, got period {self.period}, "
+                             f"K_h {self.k_h}, C_h {self.c_h}, radius {self.radius}")
 
     def x_h(self, t: float) -> np.ndarray:
         if self.kind == "constant":
             return np.array([self.target, 0.0])
-        return np.array([self.offset + self.amplitude * math.sin(2 * math.pi * t / self.period), 0.0])
+        if self.kind == "periodic":
+            return np.array([self.offset + self.amplitude * math.sin(2 * math.pi * t / self.period), 0.0])
+        return np.array([self.centre[0] + self.radius * math.sin(self.rate * t),
+                         self.centre[1] + self.radius * math.cos(self.rate * t)])
 
     def __call__(self) -> HumanLimb:
-        return HumanLimb(self.x_h, self.c_h, self.k_h, self.b_x, self.b_v, (0,))
+        return HumanLimb(self.x_h, self.c_h, self.k_h, self.b_x, self.b_v, tuple(self.axes))
+
+
+CH5_PERSON = Person(kind="circle", c_h=0.5, k_h=11.0, b_x=0.1, b_v=0.1, axes=(0, 1))   # §5.4
 
 
 CASES = {c.name: c for c in (
@@ -175,16 +188,16 @@ CASES = {c.name: c for c in (
             description="law 5 on the rig: the planar arm of §3.3, ch. 4's environment about the start, "
                         "joint-space out and back"),
     ArmCase("ch5-circle", "5", "planar2_ch5", ("intention_impedance", "zero_stiffness"),
-            lambda: HumanLimb(circle_intention, 0.5, 11.0, 0.1, 0.1, (0, 1)), 30.0, 1,
+            CH5_PERSON, 30.0, 1,
             description="§5.4: the human intends a circle of radius 0.1 m"),
     ArmCase("ch5-circle-rig", "5", "planar2_ch5", ("intention_impedance", "zero_stiffness"),
-            lambda: HumanLimb(circle_intention, 0.5, 11.0, 0.1, 0.1, (0, 1)), 30.0, 1,
+            CH5_PERSON, 30.0, 1,
             tuning=RIG_ROBUST_CH5, description="ch. 5 on the rig: the circle, sigma_j of (5.13)-(5.14) floored"),
-    ArmCase("ch6-p2p", "6", "planar2_ch6", ("zero_force_p2p",), Ch6Person(kind="constant"), 10.0, 1,
+    ArmCase("ch6-p2p", "6", "planar2_ch6", ("zero_force_p2p",), Person(kind="constant"), 10.0, 1,
             description="§6.4 first case: point-to-point x_h = 0.25 m"),
     ArmCase("ch6-periodic", "6", "planar2_ch6", ("zero_force_periodic", "zero_force_p2p"),
-            Ch6Person(), 20.0, 1, description="§6.4: x_h = 0.2 + 0.1 sin(pi t / 2), (6.14) vs (6.8)"),
-    ArmCase("ch6-nn", "6", "planar2_ch6", ("zero_force_nn", "zero_force_p2p"), Ch6Person(), 4.0, 1,
+            Person(), 20.0, 1, description="§6.4: x_h = 0.2 + 0.1 sin(pi t / 2), (6.14) vs (6.8)"),
+    ArmCase("ch6-nn", "6", "planar2_ch6", ("zero_force_nn", "zero_force_p2p"), Person(), 4.0, 1,
             description="§6.4: one period of x_h as the non-periodic case, NN (6.24)"),
 )}
 # law 5's control: the same inner loop with the impedance fixed at C_x^0, G_x^0 (experiments/studies.py ch. 4 says why)
@@ -201,11 +214,91 @@ ARM_LAWS = ("learning_regressor", "learning_bound", "high_gain", "nn_learning", 
             "impedance_learning")
 
 
+_OVERRIDES: dict[str, dict] = {}   # per case, the changes `overrides` has in force
+
+
 def get(name: str) -> ArmCase:
+    """The case `name` of the registry, with the changes of any `overrides` in force."""
     try:
-        return CASES[name]
+        base = CASES[name]
     except KeyError:
         raise ValueError(f"unknown arm case {name!r} (known: {', '.join(CASES)})") from None
+    return varied(base, _OVERRIDES.get(name, {}))
+
+
+def varied(case: ArmCase, changes: dict) -> ArmCase:
+    """`case` with `changes`, dotted paths into its fields: {"environment.k_h": 80.0, "trial_s": 30.0,
+    "tuning.alpha": 0.02}; a ValueError in one line names an unknown parameter, a value of the wrong type, or a
+    value the parameter's own checks refuse."""
+    for path, value in changes.items():
+        case = _replaced(case, path.split("."), value, f"{case.name}.{path}")
+    return case
+
+
+def _replaced(obj, keys: list[str], value, where: str):
+    key, rest = keys[0], keys[1:]
+    if isinstance(obj, dict):
+        if rest:
+            raise ValueError(f"{where}: {key!r} is a plain value, it has no parameter {rest[0]!r}")
+        return {**obj, key: value}
+    if not dataclasses.is_dataclass(obj):
+        raise ValueError(f"{where}: {'.'.join(where.split('.')[1:-len(keys)])} is fixed in experiments/cases.py, "
+                         f"it has no parameters to set")
+    names = [f.name for f in dataclasses.fields(obj)]
+    if key not in names:
+        raise ValueError(f"{where}: unknown parameter {key!r} (known: {', '.join(names)})")
+    current = getattr(obj, key)
+    if rest:
+        new = _replaced(current, rest, value, where)
+    elif isinstance(current, bool) or isinstance(value, bool):
+        if not isinstance(value, bool) or not isinstance(current, (bool, type(None))):
+            raise ValueError(f"{where}: expected {type(current).__name__}, got {value!r}")
+        new = value
+    elif isinstance(current, float) and isinstance(value, (int, float)):
+        new = float(value)
+    elif isinstance(current, tuple) and isinstance(value, (list, tuple)):
+        new = tuple(value)
+    elif current is None or isinstance(value, type(current)):
+        new = value
+    else:
+        raise ValueError(f"{where}: expected {type(current).__name__}, got {value!r}")
+    try:
+        return dataclasses.replace(obj, **{key: new})
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+@contextlib.contextmanager
+def overrides(changes: dict[str, dict]):
+    """Within the block, `get(name)` returns case `name` varied by `changes[name]` (every change checked first)."""
+    for name, ch in changes.items():
+        get(name)
+        varied(CASES[name], ch)
+    saved = dict(_OVERRIDES)
+    for name, ch in changes.items():
+        _OVERRIDES[name] = {**_OVERRIDES.get(name, {}), **ch}
+    try:
+        yield
+    finally:
+        _OVERRIDES.clear()
+        _OVERRIDES.update(saved)
+
+
+def parse_settings(items: list[str]) -> dict[str, dict]:
+    """`CASE.PATH=VALUE` strings (VALUE a TOML value: 80, 0.5, "circle", [0.2, -0.1]) as {case: {path: value}}."""
+    import tomllib
+    out: dict[str, dict] = {}
+    for item in items:
+        target, eq, text = item.partition("=")
+        name, dot, path = target.strip().partition(".")
+        if not eq or not dot or not path:
+            raise ValueError(f"--set {item!r}: expected CASE.PARAMETER=VALUE, e.g. ch6-periodic.environment.k_h=80")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            raise ValueError(f"--set {item!r}: {text.strip()!r} is not a TOML value (strings in quotes)") from None
+        out.setdefault(name, {})[path] = value
+    return out
 
 
 def rest_trajectory(case: ArmCase, rm: cm.RobotModel, t_trial: float, dt: float) -> L.Reference:

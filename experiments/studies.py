@@ -17,7 +17,7 @@ from control import learning as L
 from experiments import cases
 from experiments.fastpath import rms, run_trials, slug, total_variation, write_trials
 from sim.arm_plant import ArmSim
-from sim.environments import MassDamperSpring, circle_intention
+from sim.environments import MassDamperSpring
 
 
 @dataclass
@@ -302,12 +302,13 @@ def ch5(out: Path | None = None, duration: float = 30.0) -> list[Claim]:
         runs[intention] = _trials(out, "circle, intention" if intention else "circle, zero stiffness", sim,
                                   law, c.environment(), duration, 1)[0]
     f = {k: rms(np.linalg.norm(t.f, axis=1)) for k, t in runs.items()}
-    xh = np.array([circle_intention(t) for t in runs[True].t])
+    xh = np.array([c.environment.x_h(t) for t in runs[True].t])
     err = {k: rms(np.linalg.norm(t.x - xh, axis=1)) for k, t in runs.items()}
-    claims = [Claim("5", "intention (5.3)-(5.9) + adaptive impedance (5.13)-(5.14)", "circle r = 0.1 m",
+    circle = f"circle r = {c.environment.radius:g} m"
+    claims = [Claim("5", "intention (5.3)-(5.9) + adaptive impedance (5.13)-(5.14)", circle,
                     "interaction force about 1/10 of zero-stiffness impedance control's",
                     f"RMS |f| {f[True]:.4f} vs {f[False]:.4f} N (ratio {f[True] / f[False]:.3f})", f[True] / f[False] < 0.25),
-              Claim("5", "intention", "circle r = 0.1 m", "the arm tracks the intended circle",
+              Claim("5", "intention", circle, "the arm tracks the intended circle",
                     f"RMS |x - x_h| {err[True] * 1000:.2f} mm vs {err[False] * 1000:.2f} mm baseline", err[True] < 0.5 * err[False])]
     plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(14, 4.5))

@@ -578,23 +578,59 @@ def cmd_bench(args) -> int:
         raise RigError(str(exc)) from None
 
 
+def _case_overrides(path: Path) -> dict[str, dict]:
+    """A TOML file of case changes, one table per case ([ch6-periodic] "environment.k_h" = 80, or nested tables
+    [ch6-periodic.environment] k_h = 80), as {case: {dotted path: value}}."""
+    import tomllib
+    try:
+        raw = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise RigError(f"--overrides {path}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise RigError(f"--overrides {path}: not valid TOML ({exc})") from None
+
+    def flat(table: dict, prefix: str = "") -> dict:
+        out = {}
+        for key, value in table.items():
+            if isinstance(value, dict):
+                out.update(flat(value, f"{prefix}{key}."))
+            else:
+                out[f"{prefix}{key}"] = value
+        return out
+    bad = [k for k, v in raw.items() if not isinstance(v, dict)]
+    if bad:
+        raise RigError(f"--overrides {path}: {', '.join(bad)}: give changes in a table per case, e.g. [ch6-periodic]")
+    return {name: flat(table) for name, table in raw.items()}
+
+
 def cmd_studies(args) -> int:
     from experiments import studies
     names = [n for n in (args.only or "").split(",") if n]
     if args.rig and args.nancy:
         raise RigError("--rig and --nancy are two different studies: give one")
     args.out = args.out or ("figures/rig" if args.rig else "figures/nancy" if args.nancy else "figures")
+    from experiments import cases
     try:
-        if args.nancy:
-            from rig import nancy
-            claims = nancy.run(Path(args.out), names, workers=args.workers)
-        elif args.rig:
-            from rig import hil_studies
-            claims = hil_studies.run(names, Path(args.out))
-        else:
-            claims = studies.run(names, Path(args.out))
+        changes = cases.parse_settings(args.set or [])
+        for path in args.overrides or []:
+            for name, ch in _case_overrides(Path(path)).items():
+                changes.setdefault(name, {}).update(ch)
+        if changes and args.nancy:
+            raise RigError("--set and --overrides vary the arm cases; the Nancy experiments are scenarios "
+                           "(edit their TOML)")
+        with cases.overrides(changes):
+            if args.nancy:
+                from rig import nancy
+                claims = nancy.run(Path(args.out), names, workers=args.workers)
+            elif args.rig:
+                from rig import hil_studies
+                claims = hil_studies.run(names, Path(args.out))
+            else:
+                claims = studies.run(names, Path(args.out))
     except ValueError as exc:
         raise RigError(str(exc)) from None
+    for name, ch in changes.items():
+        print("with " + ", ".join(f"{name}.{k} = {v!r}" for k, v in ch.items()))
     print(studies.HEADER)
     for c in claims:
         print(c.row())
@@ -777,6 +813,11 @@ def parser() -> argparse.ArgumentParser:
                     "the CPUs, at most 4)")
     st.add_argument("--out", default=None, help="figures and table.md (default figures, --rig figures/rig, --nancy "
                     "figures/nancy)")
+    st.add_argument("--set", action="append", metavar="CASE.PARAMETER=VALUE", help="vary an arm case (experiments/"
+                    "cases.py), e.g. ch6-periodic.environment.k_h=80, ch6-periodic.trial_s=30, ch3-free.noise=0.01; "
+                    "repeatable")
+    st.add_argument("--overrides", action="append", metavar="FILE", help="a TOML file of case changes, a table per "
+                    "case ([ch6-periodic.environment] k_h = 80)")
     st.set_defaults(fn=cmd_studies)
     b = sub.add_parser("bench", help="benchmarks: executor speed, control rate, latency, memory")
     b.add_argument("--quick", action="store_true", help="shorter runs")

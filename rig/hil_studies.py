@@ -7,6 +7,7 @@ the learning's measure here).
 """
 from __future__ import annotations
 
+import math
 import sys
 import tempfile
 import time
@@ -98,12 +99,14 @@ def run_case(case: str, laws, trials: int, out: Path | None, work: Path) -> list
         T = c.environment.period                     # the person's period: T of (6.14)
         n = int(round(c.trial_s / T))
         per = [window_rms(runs["zero_force_periodic"][0], T * j, T * (j + 1)) for j in range(n)]
-        res = [window_rms(runs["zero_force_p2p"][0], T * j, T * (j + 1)) for j in (0, n - 1)]
+        res = [window_rms(runs["zero_force_p2p"][0], T * j, T * (j + 1)) for j in range(n)]
         claims += [Claim("6", "zero_force_periodic (6.14)", case, "the force falls period after period",
                          "RMS f per period " + ", ".join(f"{p:.3f}" for p in per) + " N",
-                         all(b < a for a, b in zip(per, per[1:])) and per[-1] < 0.2 * per[0]),
+                         all(math.isfinite(p) for p in per) and all(b < a for a, b in zip(per, per[1:]))
+                         and per[-1] < 0.2 * per[0]),
                    Claim("6", "zero_force_p2p (6.8)", case, "a residual force remains",
-                         f"RMS f {res[0]:.3f} N (first period) -> {res[1]:.3f} N (fifth)", res[1] > 0.5 * res[0])]
+                         f"RMS f {res[0]:.3f} N (first period) -> {res[-1]:.3f} N (last); largest {max(res):.3f}",
+                         all(math.isfinite(r) for r in res) and 0.5 * res[0] < res[-1] and max(res) < 2.0 * res[0])]
     if case == "ch6-nn-rig":
         nn, p2p = (window_rms(runs[law][0], 0.0, c.trial_s) for law in ("zero_force_nn", "zero_force_p2p"))
         claims.append(Claim("6", "zero_force_nn (6.24)", case, "follows x_h with small force",

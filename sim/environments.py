@@ -70,12 +70,6 @@ class HumanLimb:
         return f
 
 
-def circle_intention(t):
-    """x_h of §5.4: x = 0.2 + 0.1 sin(0.1 t), y = -0.1 + 0.1 cos(0.1 t); it passes through the handle's start
-    (0.2, 0) at t = 0."""
-    return np.array([0.2 + 0.1 * math.sin(0.1 * t), -0.1 + 0.1 * math.cos(0.1 * t)])
-
-
 @dataclass
 class MassDamperSpring:
     """The time-varying environment of §4.3 on every joint, (4.16) with x_E = 0:

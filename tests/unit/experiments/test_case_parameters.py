@@ -1,4 +1,4 @@
-"""The ch. 6 cases read every value of the person from one place (cases.Ch6Person): the law's period T of (6.14)
+"""The ch. 6 cases read every value of the person from one place (cases.Person): the law's period T of (6.14)
 and the study's windows follow the case, and a study whose run fails numerically fails its claims, in words."""
 from __future__ import annotations
 
@@ -31,10 +31,10 @@ def test_the_periodic_law_takes_the_persons_period_and_stiffness_from_the_case()
 
 
 def test_a_person_that_is_no_person_is_refused_in_one_line():
-    with pytest.raises(ValueError, match="intention kind must be 'constant' or 'periodic'"):
-        cases.Ch6Person(kind="circle")
+    with pytest.raises(ValueError, match="intention kind must be 'constant', 'periodic' or 'circle'"):
+        cases.Person(kind="square")
     with pytest.raises(ValueError, match="period and K_h must be positive"):
-        cases.Ch6Person(period=0.0)
+        cases.Person(period=0.0)
 
 
 def test_the_periodic_learning_converges_at_another_period():
@@ -71,3 +71,48 @@ def test_the_fast_path_turns_a_linear_algebra_failure_into_a_numerical_one():
     c = cases.get("ch5-circle")
     with pytest.raises(FloatingPointError, match=r"singular: Singular matrix at trial 1, t = 0.000 s"):
         run_trials(ArmSim(c.plant), Singular(), c.environment(), 0.01, 1)
+
+
+def test_overrides_vary_a_case_within_their_block_and_every_change_is_checked_first():
+    with cases.overrides({"ch6-periodic": {"environment.k_h": 80, "trial_s": 30}}):
+        c = cases.get("ch6-periodic")
+        assert c.environment.k_h == 80.0 and isinstance(c.environment.k_h, float) and c.trial_s == 30.0
+        assert cases.get("ch6-periodic-rig").environment.k_h == 50.0      # another case: untouched
+    assert cases.get("ch6-periodic").environment.k_h == 50.0              # and gone after the block
+    for changes, message in (({"ch6-periodic": {"environment.kh": 1.0}}, r"ch6-periodic\.environment\.kh: unknown parameter 'kh' \(known: kind, "),
+                             ({"ch6-periodic": {"trials": 2.5}}, r"ch6-periodic\.trials: expected int, got 2\.5"),
+                             ({"ch6-periodic": {"environment.k_h": "stiff"}}, r"expected float, got 'stiff'"),
+                             ({"ch3-free": {"environment.n": 3}}, r"ch3-free\.environment\.n: environment is fixed"),
+                             ({"ch9": {"trials": 1}}, r"unknown arm case 'ch9'")):
+        with pytest.raises(ValueError, match=message):
+            with cases.overrides(changes):
+                pass
+        assert cases.get("ch6-periodic").environment.k_h == 50.0
+
+
+def test_settings_parse_as_toml_values_and_bad_ones_say_how_to_write_them():
+    assert cases.parse_settings(["ch6-periodic.environment.k_h=80", "ch6-periodic.environment.kind=\"constant\"",
+                                 "ch5-circle.environment.centre=[0.2, -0.05]"]) == {
+        "ch6-periodic": {"environment.k_h": 80, "environment.kind": "constant"},
+        "ch5-circle": {"environment.centre": [0.2, -0.05]}}
+    with pytest.raises(ValueError, match="expected CASE.PARAMETER=VALUE"):
+        cases.parse_settings(["k_h=80"])
+    with pytest.raises(ValueError, match="not a TOML value"):
+        cases.parse_settings(["ch6-periodic.environment.kind=constant"])
+
+
+def test_rig_studies_runs_a_varied_case_and_says_so(tmp_path):
+    import subprocess
+    import sys
+    (tmp_path / "o.toml").write_text("[ch6-periodic.environment]\nk_h = 80\nperiod = 5.0\n[ch6-periodic]\ntrial_s = 15\n")
+    proc = subprocess.run([sys.executable, "-m", "rig", "studies", "--only", "ch6", "--overrides", str(tmp_path / "o.toml"),
+                           "--out", str(tmp_path / "f")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "with ch6-periodic.environment.k_h = 80, ch6-periodic.environment.period = 5.0, ch6-periodic.trial_s = 15" in proc.stdout
+    row = next(line for line in proc.stdout.splitlines() if "(6.14)" in line)
+    per = [float(x) for x in row.split("RMS f per period ")[1].split(" N")[0].split(", ")]
+    assert len(per) == 3                                    # 15 s of a 5 s period
+    assert 0.1 < per[1] / per[0] < 0.35 and 0.1 < per[2] / per[1] < 0.35   # |1 - gamma K_h| = 0.2 per period
+    bad = subprocess.run([sys.executable, "-m", "rig", "studies", "--set", "ch6-periodic.trials=2.5"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode != 0 and bad.stderr.strip().splitlines()[-1] == "error: ch6-periodic.trials: expected int, got 2.5"

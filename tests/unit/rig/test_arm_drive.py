@@ -1,6 +1,5 @@
 """The arm joints' regulators come from `rig tune` on the emulated arm (plants.params.ARM_REGULATORS), per joint; they
 act when the arm, which runs in current mode, is quick-stopped."""
-import pathlib
 
 import numpy as np
 import pytest
