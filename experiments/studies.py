@@ -98,13 +98,17 @@ def _case_law(case: str, law: str, rm):
     return cases.build_law(c, law, rm), cases.rest_trajectory(c, rm, c.trial_s, 1e-3)
 
 
-def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
-    """Law 1 (regressor) on the planar arm of §2.4.1, free motion and constant contact force 0.1 with noise 0.01."""
-    sim, rm = ArmSim("planar2_ch2"), cm.load("planar2_ch2")
+def ch2(out: Path | None = None) -> list[Claim]:
+    """Law 1 (regressor) on the planar arm of §2.4.1, free motion and constant contact force 0.1 with noise 0.01
+    (plant, trials, T, noise: the cases ch2-free and ch2-contact)."""
+    cf = cases.get("ch2-free")
+    sim, rm = ArmSim(cf.plant), cm.load(cf.plant)
     law, ref = _case_law("ch2-free", "learning_regressor", rm)
     md, cd, gd = cases.CH2_IMPEDANCE
     claims = []
-    free = _trials(out, "free motion", sim, law, cases.get("ch2-free").environment(), 1.0, trials, keep_learned=True)
+    trials = cf.trials
+    free = _trials(out, "free motion", sim, law, cf.environment(), cf.trial_s, trials, keep_learned=True,
+                   noise=cf.noise)
     wp = _w_peaks(free, ref, md, cd, gd)
     ratio = wp[-1] / wp[0]
     claims.append(Claim("2", "learning_regressor (2.18)-(2.26)", "free motion",
@@ -126,7 +130,7 @@ def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
     # (0.00175 -> 0.00173, RMS 0.00092 -> 0.00064 over 80 trials); with the layer fixed at 0.01 or 0.1 it chatters
     # (w 0.009 -> 3-4 N m by k = 20-80). The study's other ch. 2 claims run law 1, whose feed-forward Y theta_hat can.
     bound = _trials(out, "free motion", sim, _case_law("ch2-free", "learning_bound", rm)[0],
-                    cases.get("ch2-free").environment(), 1.0, trials)
+                    cf.environment(), cf.trial_s, trials, noise=cf.noise)
     wb = _w_peaks(bound, ref, md, cd, gd)
     rb = [rms(np.linalg.norm(L.impedance_error(t, ref, md, cd, gd), axis=1)) for t in (bound[0], bound[-1])]
     claims.append(Claim("2", "learning_bound (2.45)-(2.48), (2.66)-(2.67)", "free motion",
@@ -141,7 +145,7 @@ def ch2(out: Path | None = None, trials: int = 80) -> list[Claim]:
     ax.set_title("Ch. 2, first case: the estimates settle (cf. Figs. 2.4-2.5)", fontsize=9)
     _save(fig, out, "ch2_theta.png")
     c = cases.get("ch2-contact")
-    contact = _trials(out, "contact", sim, _case_law(c.name, "learning_regressor", rm)[0], c.environment(), 1.0,
+    contact = _trials(out, "contact", sim, _case_law(c.name, "learning_regressor", rm)[0], c.environment(), c.trial_s,
                       c.trials, noise=c.noise)
     e_free = float(np.abs(free[-1].q - ref.q).max())
     e_contact = float(np.abs(contact[-1].q - ref.q).max())
@@ -163,24 +167,26 @@ def _chatter_onset(tv: list[float]) -> int | None:
     return next((k for k, v in enumerate(tv, 1) if v > 2 * tv[0]), None)
 
 
-def ch3(out: Path | None = None, trials: int = 30) -> list[Claim]:
-    """Law 4 (RBF NN) against law 2 on the planar arm of §3.3; (3.30) reference, (3.31) impedance."""
-    sim, rm = ArmSim("planar2_ch3"), cm.load("planar2_ch3")
+def ch3(out: Path | None = None) -> list[Claim]:
+    """Law 4 (RBF NN) against law 2 on the planar arm of §3.3; (3.30) reference, (3.31) impedance (plant, trials,
+    T, noise: the cases ch3-free and ch3-contact)."""
+    plant = cases.get("ch3-free").plant
+    sim, rm = ArmSim(plant), cm.load(plant)
     md, cd, gd = cases.CH3_IMPEDANCE
     claims = []
     plt = _plt()
     fig, ax = plt.subplots(2, 2, figsize=(12, 7))
     for col, (case, name) in enumerate((("free motion", "ch3-free"), ("contact 0.02 + noise 0.01", "ch3-contact"))):
         c = cases.get(name)
-        env, noise = c.environment(), c.noise
+        env, noise, trials = c.environment(), c.noise, c.trials
         nn_law, ref = _case_law(name, "nn_learning", rm)
-        nn = _trials(out, case, sim, nn_law, env, 1.0, trials, noise=noise)
+        nn = _trials(out, case, sim, nn_law, env, c.trial_s, trials, noise=noise)
         wp = _w_peaks(nn, ref, md, cd, gd)
         claims.append(Claim("3", "nn_learning (3.7)-(3.10)", case, f"w shrinks by k={trials}",
                             f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {wp[-1] / wp[0]:.2f})", wp[-1] < wp[0]))
         bound = _case_law(name, "learning_bound", rm)[0]
         try:
-            bd = _trials(out, case, sim, bound, env, 1.0, trials, noise=noise)
+            bd = _trials(out, case, sim, bound, c.environment(), c.trial_s, trials, noise=noise)
             tv_b = [total_variation(t.tau) for t in bd]
         except FloatingPointError:
             bd, tv_b = None, [math.inf]
@@ -293,14 +299,14 @@ def ch4(out: Path | None = None, trials: int = 8) -> list[Claim]:
 
 
 # Ch. 5 ------------------------------------------------------------------------------------------------------
-def ch5(out: Path | None = None, duration: float = 30.0) -> list[Claim]:
+def ch5(out: Path | None = None) -> list[Claim]:
     runs = {}
     c = cases.get("ch5-circle")
     for intention in (False, True):
         sim, rm = ArmSim(c.plant), cm.load(c.plant)
         law = cases.build_law(c, "intention_impedance" if intention else "zero_stiffness", rm)
         runs[intention] = _trials(out, "circle, intention" if intention else "circle, zero stiffness", sim,
-                                  law, c.environment(), duration, 1)[0]
+                                  law, c.environment(), c.trial_s, 1, noise=c.noise)[0]
     f = {k: rms(np.linalg.norm(t.f, axis=1)) for k, t in runs.items()}
     xh = np.array([c.environment.x_h(t) for t in runs[True].t])
     err = {k: rms(np.linalg.norm(t.x - xh, axis=1)) for k, t in runs.items()}

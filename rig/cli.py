@@ -608,7 +608,23 @@ def cmd_studies(args) -> int:
     names = [n for n in (args.only or "").split(",") if n]
     if args.rig and args.nancy:
         raise RigError("--rig and --nancy are two different studies: give one")
-    args.out = args.out or ("figures/rig" if args.rig else "figures/nancy" if args.nancy else "figures")
+    if args.sweep and (args.rig or args.nancy or args.set or args.overrides):
+        raise RigError("--sweep runs the fast-path studies over their own grids (experiments/sweeps.py): "
+                       "not with --rig, --nancy, --set or --overrides")
+    args.out = args.out or ("figures/rig" if args.rig else "figures/nancy" if args.nancy else
+                            "figures/sweep" if args.sweep else "figures")
+    if args.sweep:
+        from experiments import sweeps
+        try:
+            rows = sweeps.sweep(names, Path(args.out), workers=args.workers or 2)
+        except ValueError as exc:
+            raise RigError(str(exc)) from None
+        print(sweeps.HEADER)
+        for r in rows:
+            print(r.row())
+        full = sum(r.held == len(r.outcomes) for r in rows)
+        print(f"{full} of {len(rows)} claims hold in every variation; sweep.md and sweep.png in {args.out}")
+        return 0
     from experiments import cases
     try:
         changes = cases.parse_settings(args.set or [])
@@ -809,10 +825,12 @@ def parser() -> argparse.ArgumentParser:
                     "CAN, EPOS2 drives, the handle's F/T sensor, the driver and the arm controller service")
     st.add_argument("--nancy", action="store_true", help="the thesis's Nancy experiments (ch. 5.5, 6.5) on the wrist rig, "
                     "with the simulated person (docs/nancy.md); --only takes experiment names, e.g. ch6-periodic")
-    st.add_argument("--workers", type=int, default=None, help="--nancy: processes running the experiments (default: "
-                    "the CPUs, at most 4)")
+    st.add_argument("--workers", type=int, default=None, help="--nancy, --sweep: processes running the experiments "
+                    "(default: --nancy the CPUs, at most 4; --sweep 2)")
     st.add_argument("--out", default=None, help="figures and table.md (default figures, --rig figures/rig, --nancy "
                     "figures/nancy)")
+    st.add_argument("--sweep", action="store_true", help="each study over a grid of variations of its cases "
+                    "(experiments/sweeps.py): in how many each claim holds")
     st.add_argument("--set", action="append", metavar="CASE.PARAMETER=VALUE", help="vary an arm case (experiments/"
                     "cases.py), e.g. ch6-periodic.environment.k_h=80, ch6-periodic.trial_s=30, ch3-free.noise=0.01; "
                     "repeatable")

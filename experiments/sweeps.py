@@ -1,0 +1,125 @@
+"""The chapter studies swept over variations of their cases: for each claim, in how many variations it holds.
+
+A variation is a set of case changes (experiments/cases.py `varied`: {"ch6-periodic": {"environment.k_h": 90}}); the
+study runs whole under it (`cases.overrides`), in a process pool. The grids span what a user of each method would
+meet: the person's stiffness, damping, period and target (ch. 5, 6), the circle's radius and speed (ch. 5), the
+measurement noise and the trial length (ch. 2, 3). Ch. 4 runs on the PUMA560 outside the case registry and is not
+swept yet.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+from experiments import cases, studies
+
+def _ch6_person(names=("ch6-p2p", "ch6-periodic", "ch6-nn"), **person) -> dict:
+    """The same change of the person in the ch. 6 cases (their claims compare the cases' runs with each other)."""
+    return {n: {f"environment.{k}": v for k, v in person.items()} for n in names}
+
+
+SWEEPS: dict[str, list[dict]] = {
+    "ch2": [{}, {"ch2-free": {"noise": 0.002}}, {"ch2-free": {"noise": 0.01}}, {"ch2-contact": {"noise": 0.0}},
+            {"ch2-contact": {"noise": 0.03}}],
+    "ch3": [{}, {"ch3-contact": {"noise": 0.0}}, {"ch3-contact": {"noise": 0.02}}, {"ch3-free": {"noise": 0.005}}],
+    "ch5": [{}, {"ch5-circle": {"environment.radius": 0.05}}, {"ch5-circle": {"environment.radius": 0.15}},
+            {"ch5-circle": {"environment.rate": 0.2}}, {"ch5-circle": {"environment.k_h": 5.0}},
+            {"ch5-circle": {"environment.k_h": 25.0}}, {"ch5-circle": {"environment.c_h": 2.0}}],
+    "ch6": [{}, _ch6_person(k_h=25.0), _ch6_person(k_h=90.0), _ch6_person(c_h=3.0),
+            _ch6_person(("ch6-periodic", "ch6-nn"), amplitude=0.05),
+            {"ch6-periodic": {"environment.period": 6.0, "trial_s": 30.0}, "ch6-nn": {"environment.period": 6.0,
+                                                                                       "trial_s": 6.0}},
+            {"ch6-p2p": {"environment.target": 0.3}}],
+}
+
+
+@dataclass
+class SweptClaim:
+    """One claim of a study over its variations: the variations it holds in, and what it measured in each."""
+    chapter: str
+    law: str
+    claim: str
+    outcomes: list   # (variation label, Claim)
+
+    @property
+    def held(self) -> int:
+        return sum(c.holds for _, c in self.outcomes)
+
+    def row(self) -> str:
+        misses = "; ".join(f"{label}: {c.measured}" for label, c in self.outcomes if not c.holds) or "-"
+        return (f"| {self.chapter} | {self.law} | {self.claim} | {self.held} of {len(self.outcomes)} | {misses} |")
+
+
+HEADER = ("| ch. | law | thesis's claim | holds in | where it does not (what it measured) |\n"
+          "|---|---|---|---|---|")
+
+
+def label(variation: dict) -> str:
+    """'environment.k_h = 25 (ch6-p2p, ch6-periodic)': each change once, with the cases it is made in."""
+    where: dict = {}
+    for name, ch in variation.items():
+        for k, v in ch.items():
+            where.setdefault((k, f"{v:g}" if isinstance(v, float) else str(v)), []).append(name)
+    return ", ".join(f"{k} = {v} ({', '.join(names)})" for (k, v), names in where.items()) or "the chapter's parameters"
+
+
+def _run_one(name: str, variation: dict) -> list:
+    with cases.overrides(variation):
+        try:
+            return studies.STUDIES[name](None)
+        except FloatingPointError as exc:
+            return [studies.Claim(name[2:], name, "all its cases", "its runs stay finite", str(exc), False)]
+
+
+def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None) -> list[SweptClaim]:
+    """Every named study (all swept ones when empty) over its grid, `workers` processes; the table (and a plot) under
+    `out`."""
+    grids = grids or SWEEPS
+    names = list(names) or list(grids)
+    bad = [n for n in names if n not in grids]
+    if bad:
+        raise ValueError(f"no sweep for {', '.join(bad)} (swept: {', '.join(grids)})")
+    jobs = [(n, v) for n in names for v in grids[n]]
+    for n, v in jobs:                    # every change checked before anything runs
+        with cases.overrides(v):
+            pass
+    t0 = time.perf_counter()
+    results: dict = {}
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        futures = {pool.submit(_run_one, n, v): (n, k) for k, (n, v) in enumerate(jobs)}
+        for done, fut in enumerate(as_completed(futures), 1):
+            results[futures[fut]] = fut.result()
+            print(f"\r  sweep: {done}/{len(jobs)} runs ({time.perf_counter() - t0:.0f} s)", end="", file=sys.stderr,
+                  flush=True)
+    print(file=sys.stderr)
+    swept: dict = {}
+    for k, (n, v) in enumerate(jobs):
+        for c in results[(n, k)]:
+            key = (c.chapter, c.law, c.claim) if c.claim != "its runs stay finite" else (n[2:], n, c.claim)
+            swept.setdefault(key, SweptClaim(*key, []))
+            swept[key].outcomes.append((label(v), c))
+    rows = list(swept.values())
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        grid_text = "\n".join(f"- {n}: " + "; ".join(label(v) for v in grids[n]) for n in names)
+        (out / "sweep.md").write_text(f"Variations:\n{grid_text}\n\n{HEADER}\n" + "\n".join(r.row() for r in rows) + "\n")
+        _plot(rows, out / "sweep.png")
+    return rows
+
+
+def _plot(rows: list[SweptClaim], path: Path) -> None:
+    plt = studies._plt()
+    fig, ax = plt.subplots(figsize=(11, 0.35 * len(rows) + 1.2))
+    frac = [r.held / len(r.outcomes) for r in rows]
+    ax.barh(range(len(rows)), frac, color=["tab:green" if f == 1 else "tab:orange" if f > 0 else "tab:red" for f in frac])
+    ax.set_yticks(range(len(rows)), [f"ch. {r.chapter} {r.law[:28]}: {r.claim[:48]}" for r in rows], fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("fraction of the variations in which the claim holds")
+    ax.set_title("The thesis's claims under variations of their cases (experiments/sweeps.py)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
