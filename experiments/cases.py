@@ -121,15 +121,16 @@ CH6_GAMMA = 0.01   # §6.4
 class Person:
     """The hand at the handle of ch. 5 and 6: the limb (C_h, K_h and delta's b_x, b_v of HumanLimb, on task axes
     `axes`) and its intention x_h: "constant" (x_h = target along X), "periodic" (offset + amplitude
-    sin(2 pi t / period) along X; §6.4: 0.2 + 0.1 sin(pi t / 2), so T of (6.14) is 4 s) or "circle" (§5.4: centre
-    + radius (sin rate t, cos rate t), through the handle's start at t = 0). Called: the environment (a HumanLimb).
+    sin(2 pi t / period) along X; §6.4: 0.2 + 0.1 sin(pi t / 2), so T of (6.14) is 4 s) or "circle" (§5.4:
+    start + radius (sin rate t, cos rate t - 1): from the handle's start at t = 0, centre radius below it). Called:
+    the environment (a HumanLimb).
     The one place for every value a case, its law and its study's windows read."""
     kind: str = "periodic"
     target: float = 0.25                 # m
     offset: float = 0.2                  # m
     amplitude: float = 0.1               # m
     period: float = 4.0                  # s
-    centre: tuple = (0.2, -0.1)          # m
+    start: tuple = (0.2, 0.0)            # m, the circle's point at t = 0 (the arm's end-effector at its start)
     radius: float = 0.1                  # m
     rate: float = 0.1                    # rad/s along the circle
     c_h: float = 1.0                     # N s/m (§6.4; §5.4: 0.5)
@@ -150,8 +151,8 @@ class Person:
             return np.array([self.target, 0.0])
         if self.kind == "periodic":
             return np.array([self.offset + self.amplitude * math.sin(2 * math.pi * t / self.period), 0.0])
-        return np.array([self.centre[0] + self.radius * math.sin(self.rate * t),
-                         self.centre[1] + self.radius * math.cos(self.rate * t)])
+        return np.array([self.start[0] + self.radius * math.sin(self.rate * t),
+                         self.start[1] - self.radius + self.radius * math.cos(self.rate * t)])
 
     def __call__(self) -> HumanLimb:
         return HumanLimb(self.x_h, self.c_h, self.k_h, self.b_x, self.b_v, tuple(self.axes))

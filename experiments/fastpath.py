@@ -13,6 +13,7 @@ import sys
 from dataclasses import dataclass, field
 from typing import Callable
 
+import mujoco
 import numpy as np
 
 from control.interface import ArmLaw, Obs
@@ -34,6 +35,10 @@ class Trial:
     f_meas: np.ndarray    # measured
     logs: dict = field(default_factory=dict)   # per-step signals the law exposes (law.log)
     learned: list = field(default_factory=list)  # the law's learned tables after the trial (keep_learned)
+
+
+_UNSTABLE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS,
+             mujoco.mjtWarning.mjWARN_BADCTRL)
 
 
 def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, trials: int,
@@ -85,6 +90,10 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
                 sim.step(tau, tau_env=-f)
             else:
                 sim.step(tau, f_env=-f)
+            if any(sim.data.warning[w].number for w in _UNSTABLE):   # MuJoCo reset the state to q = 0 and went on
+                raise FloatingPointError(f"{law.name}: the plant's simulation went unstable (MuJoCo: a huge "
+                                         f"torque, velocity or acceleration) at trial {k}, t = {t:.3f} s, "
+                                         f"q = {np.round(q, 4)}, |tau| {np.abs(tau).max():.3g} N m")
             for key, val in (("q", q), ("v", v), ("a", sim.qacc), ("x", x), ("xd", x_dot), ("tau", tau), ("f", f), ("fm", f_meas)):
                 rec[key][i] = val
             for key, val in getattr(law, "log", {}).items():

@@ -96,11 +96,19 @@ def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None) 
                   flush=True)
     print(file=sys.stderr)
     swept: dict = {}
+    failed = []              # variations whose study stopped on a numerical failure: a miss of its every claim
     for k, (n, v) in enumerate(jobs):
         for c in results[(n, k)]:
-            key = (c.chapter, c.law, c.claim) if c.claim != "its runs stay finite" else (n[2:], n, c.claim)
-            swept.setdefault(key, SweptClaim(*key, []))
+            if c.claim == "its runs stay finite":
+                failed.append((n, label(v), c))
+                continue
+            key = (n, c.chapter, c.law, c.claim)
+            swept.setdefault(key, SweptClaim(c.chapter, c.law, c.claim, []))
             swept[key].outcomes.append((label(v), c))
+    for n, lab, c in failed:
+        rows_n = [r for key, r in swept.items() if key[0] == n]
+        for r in rows_n or [swept.setdefault((n, c.chapter, c.law, c.claim), SweptClaim(c.chapter, c.law, c.claim, []))]:
+            r.outcomes.append((lab, c))
     rows = list(swept.values())
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -20,6 +20,9 @@ def _zero_force(law):
 def test_the_periodic_law_takes_the_persons_period_and_stiffness_from_the_case():
     c = cases.get("ch6-periodic")
     assert c.environment.period == 4.0 and c.environment().k_h == 50.0          # §6.4
+    circle = cases.get("ch5-circle").environment                                 # §5.4: 0.2 + 0.1 sin 0.1t, -0.1 + 0.1 cos 0.1t
+    assert np.allclose(circle.x_h(7.0), [0.2 + 0.1 * np.sin(0.7), -0.1 + 0.1 * np.cos(0.7)])
+    assert np.allclose(dataclasses.replace(circle, radius=0.05).x_h(0.0), [0.2, 0.0])   # any radius: from the start
     assert np.allclose(c.environment.x_h(1.0), [0.2 + 0.1 * np.sin(np.pi / 2), 0.0])   # 0.2 + 0.1 sin(pi t / 2)
     slow = dataclasses.replace(c, environment=dataclasses.replace(c.environment, period=6.0), trial_s=30.0)
     law = cases.build_law(slow, "zero_force_periodic", cm.load(c.plant))
@@ -92,9 +95,9 @@ def test_overrides_vary_a_case_within_their_block_and_every_change_is_checked_fi
 
 def test_settings_parse_as_toml_values_and_bad_ones_say_how_to_write_them():
     assert cases.parse_settings(["ch6-periodic.environment.k_h=80", "ch6-periodic.environment.kind=\"constant\"",
-                                 "ch5-circle.environment.centre=[0.2, -0.05]"]) == {
+                                 "ch5-circle.environment.start=[0.2, -0.05]"]) == {
         "ch6-periodic": {"environment.k_h": 80, "environment.kind": "constant"},
-        "ch5-circle": {"environment.centre": [0.2, -0.05]}}
+        "ch5-circle": {"environment.start": [0.2, -0.05]}}
     with pytest.raises(ValueError, match="expected CASE.PARAMETER=VALUE"):
         cases.parse_settings(["k_h=80"])
     with pytest.raises(ValueError, match="not a TOML value"):
@@ -116,3 +119,22 @@ def test_rig_studies_runs_a_varied_case_and_says_so(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "rig", "studies", "--set", "ch6-periodic.trials=2.5"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and bad.stderr.strip().splitlines()[-1] == "error: ch6-periodic.trials: expected int, got 2.5"
+
+
+def test_a_plant_that_blows_up_is_a_numerical_failure_not_a_reset_arm():
+    """MuJoCo resets an unstable simulation to q = 0 and goes on; the fast path stops there and says why."""
+    class Huge:
+        name = "huge"
+
+        def start_trial(self, k, n, dt):
+            pass
+
+        def end_trial(self):
+            pass
+
+        def step(self, obs):
+            return np.array([1e30, -1e30])
+
+    c = cases.get("ch5-circle")
+    with pytest.raises(FloatingPointError, match=r"huge: the plant's simulation went unstable .* at trial 1, t = 0.000 s"):
+        run_trials(ArmSim(c.plant), Huge(), c.environment(), 0.05, 1)
