@@ -4,6 +4,7 @@ set laid out like the chapter's figures. `rig studies` runs them and prints the 
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -339,10 +340,20 @@ def ch5(out: Path | None = None) -> list[Claim]:
 
 
 # Ch. 6 ------------------------------------------------------------------------------------------------------
-def _ch6_run(out, case: str, arm_case: str, law: str):
+def _ch6_run(out, case: str, arm_case: str, law: str, diverged: list, build=None):
+    """One trial of a ch. 6 case, or None (its reason appended to `diverged`) when it fails numerically: the
+    claims on that run fail, the others are still scored."""
     c = cases.get(arm_case)
     sim, rm = ArmSim(c.plant), cm.load(c.plant)
-    return _trials(out, case, sim, cases.build_law(c, law, rm), c.environment(), c.trial_s, 1)[0]
+    try:
+        return _trials(out, case, sim, (build or cases.build_law)(c, law, rm), c.environment(), c.trial_s, 1)[0]
+    except FloatingPointError as exc:
+        diverged.append(f"{case}: {exc}")
+        return None
+
+
+def _window(tr, a, b):
+    return math.inf if tr is None else window_rms(tr, a, b)
 
 
 def window_rms(t, a, b):
@@ -352,31 +363,51 @@ def window_rms(t, a, b):
 
 
 def ch6(out: Path | None = None) -> list[Claim]:
-    p2p = _ch6_run(out, "point-to-point (6.8)", "ch6-p2p", "zero_force_p2p")
-    per_68 = _ch6_run(out, "periodic (6.8)", "ch6-periodic", "zero_force_p2p")
-    per_614 = _ch6_run(out, "periodic (6.14)", "ch6-periodic", "zero_force_periodic")
-    nn = _ch6_run(out, "one period NN (6.24)", "ch6-nn", "zero_force_nn")
+    diverged: list[str] = []
+    p2p = _ch6_run(out, "point-to-point (6.8)", "ch6-p2p", "zero_force_p2p", diverged)
+    per_68 = _ch6_run(out, "periodic (6.8)", "ch6-periodic", "zero_force_p2p", diverged)
+    per_614 = _ch6_run(out, "periodic (6.14)", "ch6-periodic", "zero_force_periodic", diverged)
+    nn = _ch6_run(out, "one period NN (6.24)", "ch6-nn", "zero_force_nn", diverged)
+    # the NN examined: with every centre mu_i = 0 (as §6.4 gives) and width 20, each node's s_i ~ 1 wherever the arm
+    # goes, so the network is one integrator of f with gain gamma sum s_i^2 ~ gamma x nodes: (6.8) at that gain
+    c_nn = cases.get("ch6-nn")
+    nodes = cases.build_law(c_nn, "zero_force_nn", cm.load(c_nn.plant)).outer[0].nodes
+
+    def at_nn_gain(case, law, rm):
+        twin = cases.build_law(case, law, rm)
+        twin.outer[0] = dataclasses.replace(twin.outer[0], gamma=twin.outer[0].gamma * nodes)
+        return twin
+    twin = _ch6_run(out, f"one period, (6.8) at gamma x {nodes}", "ch6-nn", "zero_force_p2p", diverged, at_nn_gain)
     c_p2p, c_per = cases.get("ch6-p2p"), cases.get("ch6-periodic")
     period, end = c_per.environment.period, c_p2p.trial_s       # the person's period: T of (6.14) and the windows
     n_periods = int(round(c_per.trial_s / period))
-    first, last = window_rms(p2p, 0, 1), window_rms(p2p, end - 1, end)
-    periods = [window_rms(per_614, period * j, period * (j + 1)) for j in range(n_periods)]
-    per68 = [window_rms(per_68, period * j, period * (j + 1)) for j in range(n_periods)]
+    first, last = _window(p2p, 0, 1), _window(p2p, end - 1, end)
+    periods = [_window(per_614, period * j, period * (j + 1)) for j in range(n_periods)]
+    per68 = [_window(per_68, period * j, period * (j + 1)) for j in range(n_periods)]
     res68, c68_first = per68[-1], per68[0]
-    nn_rms = window_rms(nn, 0, cases.get("ch6-nn").trial_s)
-    finite = all(math.isfinite(v) for v in [first, last, nn_rms, *periods, *per68])   # a diverged run holds nothing
+    nn_rms, twin_rms = _window(nn, 0, c_nn.trial_s), _window(twin, 0, c_nn.trial_s)
+
+    def finite(*values):   # a diverged run holds nothing
+        return all(math.isfinite(v) for v in values)
+    why = f" (diverged: {'; '.join(diverged)})" if diverged else ""
     claims = [
         Claim("6", "zero_force (6.4)-(6.8)", f"point-to-point x_h = {c_p2p.environment.target:g}",
-              "the force goes to zero", f"RMS f {first:.3f} N (first s) -> {last:.4f} N (last s)",
-              finite and last < 0.05 * first),
+              "the force goes to zero", f"RMS f {first:.3f} N (first s) -> {last:.4f} N (last s)" + why * (p2p is None),
+              finite(first, last) and last < 0.05 * first),
         Claim("6", "zero_force (6.8)", f"periodic, T = {period:g} s", "a residual force remains",
-              f"RMS f {c68_first:.3f} N (first period) -> {res68:.3f} N (last); largest {max(per68):.3f}",
-              finite and res68 > 0.5 * c68_first and max(per68) < 2.0 * c68_first),   # remains, and stays bounded
+              f"RMS f {c68_first:.3f} N (first period) -> {res68:.3f} N (last); largest {max(per68):.3f}"
+              + why * (per_68 is None),
+              finite(*per68) and res68 > 0.5 * c68_first and max(per68) < 2.0 * c68_first),   # remains, bounded
         Claim("6", "zero_force periodic (6.14)", "periodic", "the force falls period after period",
-              "RMS f per period " + ", ".join(f"{p:.3f}" for p in periods) + " N",
-              finite and all(b < a for a, b in zip(periods, periods[1:])) and periods[-1] < 0.2 * periods[0]),
+              "RMS f per period " + ", ".join(f"{p:.3f}" for p in periods) + " N" + why * (per_614 is None),
+              finite(*periods) and all(b < a for a, b in zip(periods, periods[1:])) and periods[-1] < 0.2 * periods[0]),
         Claim("6", "zero_force NN (6.24)", "one period (non-periodic)", "follows x_h with small force",
-              f"RMS f {nn_rms:.3f} N vs {c68_first:.3f} N with (6.8)", finite and nn_rms < 0.5 * c68_first),
+              f"RMS f {nn_rms:.3f} N vs {c68_first:.3f} N with (6.8)" + why * (nn is None or per_68 is None),
+              finite(nn_rms, c68_first) and nn_rms < 0.5 * c68_first),
+        Claim("6", "zero_force NN (6.24) vs (6.8) at its gain", "one period (non-periodic)",
+              f"the NN's advantage is its approximation: below (6.8) with gamma x {nodes} (its {nodes} nodes, one centre)",
+              f"RMS f {nn_rms:.3f} N vs {twin_rms:.3f} N" + why * (nn is None or twin is None),
+              finite(nn_rms, twin_rms) and nn_rms < 0.9 * twin_rms),
     ]
     plt = _plt()
     fig, ax = plt.subplots(4, 2, figsize=(12, 11))
@@ -384,6 +415,9 @@ def ch6(out: Path | None = None) -> list[Claim]:
                                              (per_68, "periodic, (6.8)", c_per.environment),
                                              (per_614, "periodic, (6.14)", c_per.environment),
                                              (nn, "non-periodic, NN (6.24)", cases.get("ch6-nn").environment))):
+        if tr is None:
+            ax[row, 0].set_title(f"{lab}: diverged", fontsize=9)
+            continue
         ax[row, 0].plot(tr.t, [person.x_h(t)[0] for t in tr.t], "k--", label="x_h (human)")
         ax[row, 0].plot(tr.t, tr.logs["x_d"][:, 0], label="x_d (robot desired)")
         ax[row, 0].plot(tr.t, tr.x[:, 0], label="x (actual)")

@@ -53,6 +53,17 @@ def test_ch2_with_the_thesis_law_2(claims):
         assert c.holds, f"{c.claim}: measured {c.measured}"
 
 
+@pytest.mark.xfail(strict=True, reason="with every centre mu_i = 0 (as §6.4 gives) and width 20, each of the 10 nodes' "
+                   "s_i ~ 1: the network is one integrator of f with gain ~10 gamma; (6.8) at gamma x 10 measures "
+                   "1.020 N RMS against the NN's 0.997 N: the NN's advantage over (6.8) is its gain, nothing is "
+                   "approximated")
+def test_ch6_the_nn_beats_6_8_at_its_own_gain(claims):
+    (c,) = _find(claims, "6", "advantage is its approximation")
+    nn, twin = (float(x.split(" N")[0]) for x in c.measured.replace("RMS f ", "").split(" vs "))
+    assert 0.9 < nn / twin < 1.1          # the measurement itself: the two within 10 % (0.98 measured)
+    assert c.holds, f"{c.claim}: measured {c.measured}"
+
+
 def test_figures_and_table_written(claims):
     out = claims[1]
     for chapter, files in {"ch2": ["ch2_free.png", "ch2_contact.png", "ch2_theta.png"], "ch3": ["ch3_free.png", "ch3_contact.png", "ch3_chatter.png"],
