@@ -116,8 +116,8 @@ def test_capped_learning_rate_keeps_the_sampled_law_finite():
     z = [np.sqrt(np.mean(np.array(t.logs["z_bar"]) ** 2)) for t in tr]
     assert z[-1] < 0.5 * z[0]
     raw = L.LearningImpedanceRegressor(rm, ref, k_fb=5.0, s_inv=20.0)
-    tr = run_trials(sim, raw, FreeMotion(2), 0.4, 6)
-    assert np.sqrt(np.mean(np.array(tr[-1].logs["z_bar"]) ** 2)) > 1e3 * z[0]  # as printed: it diverges
+    with pytest.raises(FloatingPointError, match=r"learning_regressor: the plant's simulation went unstable .* at trial [2-6]"):
+        run_trials(sim, raw, FreeMotion(2), 0.4, 6)   # as printed it diverges: MuJoCo flags the step, the run stops
 
 
 def test_impedance_learning_learns_from_its_impedance_model_not_the_inner_loop_error():

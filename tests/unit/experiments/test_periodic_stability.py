@@ -38,8 +38,9 @@ def test_the_force_shrinks_per_period_by_the_derived_factor(gk):
 
 
 def test_past_the_limit_the_force_grows_period_after_period():
-    f = _periods(2.3 / K_H, periods=2)
-    assert not np.isfinite(f[1]) or f[1] > 10 * f[0], f   # 1.3 x per slot, sign alternating: the arm cannot follow
+    # 1.3 x per slot, sign alternating: the arm cannot follow, and MuJoCo flags the step within the second period
+    with pytest.raises(FloatingPointError, match=r"zf: the plant's simulation went unstable .* at trial 1, t = [4-7]\."):
+        _periods(2.3 / K_H, periods=2)
     with pytest.raises(ValueError, match=r"gamma K_h = 2.3 >= 2: the force grows by 1.3 x per period; choose gamma < 0.04"):
         check_periodic_learning(2.3 / K_H, K_H, "case ch6-periodic")
     check_periodic_learning(1.9 / K_H, K_H, "case ch6-periodic")   # inside: no error
