@@ -58,22 +58,24 @@ def test_a_study_whose_run_meets_a_singularity_fails_its_claims_with_the_reason(
     assert not claim.holds and "Singular matrix" in claim.measured and claim.chapter == "5"
 
 
+class _Law:
+    """A law for run_trials that computes its torque by `step` alone."""
+
+    def __init__(self, name, step):
+        self.name, self.step = name, step
+
+    def start_trial(self, k, n, dt):
+        pass
+
+    def end_trial(self):
+        pass
+
+
 def test_the_fast_path_turns_a_linear_algebra_failure_into_a_numerical_one():
-    class Singular:
-        name = "singular"
-
-        def start_trial(self, k, n, dt):
-            pass
-
-        def end_trial(self):
-            pass
-
-        def step(self, obs):
-            np.linalg.inv(np.zeros((2, 2)))
-
     c = cases.get("ch5-circle")
+    singular = _Law("singular", lambda obs: np.linalg.inv(np.zeros((2, 2))))
     with pytest.raises(FloatingPointError, match=r"singular: Singular matrix at trial 1, t = 0.000 s"):
-        run_trials(ArmSim(c.plant), Singular(), c.environment(), 0.01, 1)
+        run_trials(ArmSim(c.plant), singular, c.environment(), 0.01, 1)
 
 
 def test_overrides_vary_a_case_within_their_block_and_every_change_is_checked_first():
@@ -123,18 +125,7 @@ def test_rig_studies_runs_a_varied_case_and_says_so(tmp_path):
 
 def test_a_plant_that_blows_up_is_a_numerical_failure_not_a_reset_arm():
     """MuJoCo resets an unstable simulation to q = 0 and goes on; the fast path stops there and says why."""
-    class Huge:
-        name = "huge"
-
-        def start_trial(self, k, n, dt):
-            pass
-
-        def end_trial(self):
-            pass
-
-        def step(self, obs):
-            return np.array([1e30, -1e30])
-
     c = cases.get("ch5-circle")
+    huge = _Law("huge", lambda obs: np.array([1e30, -1e30]))
     with pytest.raises(FloatingPointError, match=r"huge: the plant's simulation went unstable .* at trial 1, t = 0.000 s"):
-        run_trials(ArmSim(c.plant), Huge(), c.environment(), 0.05, 1)
+        run_trials(ArmSim(c.plant), huge, c.environment(), 0.05, 1)
