@@ -9,8 +9,8 @@ enters a measurement. Steps (docs/tuning.md §3):
    recorded current at 10 kHz, i[k+1] = a i[k] + b u[k], u[k] = K_P (i_d - i[k]): R = (1 - a) / b, L = -R h / ln a;
 2. friction: constant-velocity runs both ways (velocity mode) at three speeds; joint torque tau = b w + c sgn w + d;
 3. inertia: a current pulse and its opposite (current mode); J from the momentum balance of the model
-   J w' = tau - b w - c sgn w - d where the axis moves (friction known), or by matching the recorded position with
-   the model (the first estimate, friction not yet known);
+   J w' = tau - b w - c sgn w - d where the axis moves (before friction is known, J and c together); a probing
+   pulse too weak to move the axis only sizes the next one (its J from matching the recorded position);
 4. design: current PI by pole cancellation (K_P = L w_c, K_I = R w_c); velocity PI K_P = J w_v, K_I = K_P w_v / 5;
    position PID K_P = J w_p^2, K_D = 2 zeta J w_p - b, K_I = K_P w_p / 10, feed-forward K_w = b, K_a = J (maxon:
    "velocity feedforward serves for compensation of speed-proportional friction, acceleration feedforward considers
@@ -475,16 +475,19 @@ class Tuner:
                                   f"0x{self._last_error():04X})")
             time.sleep(0.002)
 
+    @property
+    def _rest_rpm(self) -> int:
+        """The motor speed below which the axis counts as at rest: 2 % of the velocity limit, at least 1 rpm."""
+        return max(1, int(0.02 * self.limits.max_velocity * self.motor.rpm_per_rad_s))
+
     def _brake(self, timeout_s: float = 1.0) -> None:
         """After an open-loop current move: the velocity regulator at 0 until the axis rests. The halves of a pulse
         pair end at SDO-write times, so the pair leaves some speed; a frictionless axis (the planar arm's joints)
         would coast on through its travel limit (0.157 rad/s after the winding's 2 A step: 0xFF09 in 2 s)."""
-        m, lim = self.motor, self.limits
         self._set(0x206B, 0)
         self._set(0x6060, E.MODE_VELOCITY)      # a mode change in Operation Enabled takes effect at once (CiA 402)
         t0 = self._clock.stamp
-        v_rest = max(1, int(0.02 * lim.max_velocity * m.rpm_per_rad_s))
-        while abs(self._get(0x606C)) > v_rest:
+        while abs(self._get(0x606C)) > self._rest_rpm:
             if self._clock.stamp - t0 > timeout_s:
                 raise TuningError(f"{self.phase}: the axis did not come to rest within {timeout_s} s")
             self._check_limits()
@@ -506,8 +509,8 @@ class Tuner:
             self._set(0x607A, self._home_qc)
             self._set(0x6040, E.CW_ENABLE_OPERATION | 0x10 | 0x20)
             t0 = self._clock.stamp
-            v_rest = max(1, int(0.02 * lim.max_velocity * m.rpm_per_rad_s))
-            while abs(self._get(0x6064) - self._home_qc) > 0.002 * m.qc_per_rad or abs(self._get(0x606C)) > v_rest:
+            while (abs(self._get(0x6064) - self._home_qc) > 0.002 * m.qc_per_rad
+                   or abs(self._get(0x606C)) > self._rest_rpm):
                 if self._clock.stamp - t0 > timeout_s:
                     raise TuningError(f"{self.phase}: the axis did not return to its start within {timeout_s} s")
                 self._check_limits()
@@ -521,8 +524,8 @@ class Tuner:
     def record(self, variables, period_ticks: int, preceding: int, trigger: int, act=None, force: bool = False,
                then=None):
         """Arm the recorder on `variables` ((index, sub, bits, signed)), call `act()` (which makes the move), wait
-        until the recording is complete, call `then()` (the next move: the buffer's upload takes a while), read the
-        buffer; the samples per variable, in time order, and their spacing in s."""
+        until the recording is complete, call `then()` (the buffer's upload takes a while: stop the move before it),
+        read the buffer; the samples per variable, in time order, and their spacing in s."""
         self._set(0x2010, 0)
         setup = (tuple(variables), period_ticks, preceding, trigger)
         if setup != self._recorder_setup:   # each SDO write lets the axis run on (~5-30 ms of drive time on the arm)
@@ -657,7 +660,7 @@ class Tuner:
         # 3. friction: steady runs at three speeds, both ways, on a velocity loop designed for the first J
         speeds = [f * lim.max_velocity for f in (0.15, 0.35, 0.6)]
         runs = [sgn * w for w in speeds for sgn in (1, -1)]
-        rpm = [int(round(w * m.rpm_per_rad_s)) for w in runs] + [0]
+        rpm = [int(round(w * m.rpm_per_rad_s)) for w in runs]
         w_meas, tau_meas = [], []
         self._enable(E.MODE_VELOCITY)
         try:
@@ -748,16 +751,11 @@ class Tuner:
         v0 = float(np.polyfit(t[:k0], q[:k0], 1)[0]) if k0 >= 3 else 0.0   # the axis may still drift: from before
         moved = True
         try:
-            if c is None:
-                j, c = fit_inertia_moving(t, tau, q, b, None, off, min_speed=0.1 * self.limits.max_velocity)
-            else:
-                j = fit_inertia_moving(t, tau, q, b, c, off, min_speed=0.1 * self.limits.max_velocity)
+            fit = fit_inertia_moving(t, tau, q, b, c, off, min_speed=0.1 * self.limits.max_velocity)
         except ValueError:   # a probing pulse too weak to move the axis: its J only sizes the next pulse
             moved = False
-            if c is None:
-                j, c = fit_inertia_coulomb(t, tau, q, b, off, v0)
-            else:
-                j = fit_inertia(t, tau, q, b, c, off, v0)
+            fit = fit_inertia_coulomb(t, tau, q, b, off, v0) if c is None else fit_inertia(t, tau, q, b, c, off, v0)
+        j, c = fit if c is None else (fit, c)
         return j, {"t": t, "position": q, "torque": tau, "model": simulate_axis(t, tau, j, b, c, off, q[0], v0),
                    "moved": moved}
 

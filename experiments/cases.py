@@ -269,12 +269,17 @@ def _replaced(obj, keys: list[str], value, where: str):
         raise ValueError(f"{where}: {exc}") from None
 
 
-@contextlib.contextmanager
-def overrides(changes: dict[str, dict]):
-    """Within the block, `get(name)` returns case `name` varied by `changes[name]` (every change checked first)."""
+def check(changes: dict[str, dict]) -> None:
+    """ValueError in one line for the first change of {case: {path: value}} that `varied` refuses."""
     for name, ch in changes.items():
         get(name)
         varied(CASES[name], ch)
+
+
+@contextlib.contextmanager
+def overrides(changes: dict[str, dict]):
+    """Within the block, `get(name)` returns case `name` varied by `changes[name]` (every change checked first)."""
+    check(changes)
     saved = dict(_OVERRIDES)
     for name, ch in changes.items():
         _OVERRIDES[name] = {**_OVERRIDES.get(name, {}), **ch}

@@ -436,6 +436,17 @@ def ch6(out: Path | None = None) -> list[Claim]:
 STUDIES = {"ch2": ch2, "ch3": ch3, "ch4": ch4, "ch5": ch5, "ch6": ch6}
 
 
+FAILED_RUN = "its runs stay finite"   # the claim a study that failed numerically stands for
+
+
+def run_study(name: str, out: Path | None) -> list[Claim]:
+    """One study's claims; a run that diverged or met a singularity fails them, with the reason."""
+    try:
+        return STUDIES[name](out)
+    except FloatingPointError as exc:
+        return [Claim(name[2:], name, "all its cases", FAILED_RUN, str(exc), False)]
+
+
 def run(names, out: Path | None) -> list[Claim]:
     """Run the named studies (all when empty), write the figures and table.md under `out`, return the claims."""
     names = list(names) or list(STUDIES)
@@ -446,10 +457,7 @@ def run(names, out: Path | None) -> list[Claim]:
     for name in names:
         t = time.perf_counter()
         print(f"  {name} ...", end="", file=sys.stderr, flush=True)
-        try:
-            claims += STUDIES[name](out / name if out is not None else None)
-        except FloatingPointError as exc:   # a run that diverged or met a singularity: the study's claims fail, said
-            claims.append(Claim(name[2:], name, "all its cases", "its runs stay finite", str(exc), False))
+        claims += run_study(name, out / name if out is not None else None)
         print(f" {time.perf_counter() - t:.1f} s", file=sys.stderr)
     write_table(claims, out)
     return claims

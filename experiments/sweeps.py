@@ -68,10 +68,7 @@ def label(variation: dict) -> str:
 
 def _run_one(name: str, variation: dict) -> list:
     with cases.overrides(variation):
-        try:
-            return studies.STUDIES[name](None)
-        except FloatingPointError as exc:
-            return [studies.Claim(name[2:], name, "all its cases", "its runs stay finite", str(exc), False)]
+        return studies.run_study(name, None)
 
 
 def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None) -> list[SweptClaim]:
@@ -83,9 +80,8 @@ def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None) 
     if bad:
         raise ValueError(f"no sweep for {', '.join(bad)} (swept: {', '.join(grids)})")
     jobs = [(n, v) for n in names for v in grids[n]]
-    for n, v in jobs:                    # every change checked before anything runs
-        with cases.overrides(v):
-            pass
+    for _, v in jobs:                    # every change checked before anything runs
+        cases.check(v)
     t0 = time.perf_counter()
     results: dict = {}
     with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
@@ -99,7 +95,7 @@ def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None) 
     failed = []              # variations whose study stopped on a numerical failure: a miss of its every claim
     for k, (n, v) in enumerate(jobs):
         for c in results[(n, k)]:
-            if c.claim == "its runs stay finite":
+            if c.claim == studies.FAILED_RUN:
                 failed.append((n, label(v), c))
                 continue
             key = (n, c.chapter, c.law, c.claim)
