@@ -232,6 +232,19 @@ def slope(t: np.ndarray, y: np.ndarray, half: int) -> np.ndarray:
     return out
 
 
+def steady_run(t: np.ndarray, position: np.ndarray, torque: np.ndarray, inertia: float, half: int = 10) -> tuple[float, float]:
+    """One velocity run of the friction identification: its mean speed and the torque that friction took over it, by
+    the momentum balance int tau dt - J (w_end - w_start) = int tau_f dt (w at the ends from a 2 half + 1-sample
+    line). Exact for a run that has not settled: the velocity loop's slow integrator tail carries J w' of the order
+    of the friction itself (0.05 N m on the wrist 0.1 s after the speed step)."""
+    w = slope(t, position, half)
+    i0, i1 = half, t.size - 1 - half
+    span = float(t[i1] - t[i0])
+    mean_speed = float(position[i1] - position[i0]) / span
+    drive = float(np.mean(torque[i0:i1]))   # each sample's torque held until the next
+    return mean_speed, drive - inertia * float(w[i1] - w[i0]) / span
+
+
 def fit_inertia_moving(t, torque, position, viscous, coulomb, offset, fraction: float = 0.25, half: int = 4,
                        span: int = 10, min_speed: float = 0.0):
     """J from the momentum balance J (w(t+T) - w(t)) = int_t^{t+T} (tau - b w - c sgn w - d) dt over every interval
@@ -438,15 +451,27 @@ class Tuner:
     def _get(self, index: int, sub: int | None = None) -> int:
         return self._obj(index, sub).raw
 
+    def _until(self, done, timeout_s: float | None, failure, limits: bool = True) -> None:
+        """Poll (every 2 ms, the limits with it) until `done()`; TuningError with `failure` (a text, or a function
+        giving it) once `timeout_s` of the drive's time (its heartbeat stamps) has passed, and when the heartbeat
+        stops (`wall_timeout_s` of the wall clock without the condition)."""
+        t0 = self._clock.stamp
+        deadline = time.monotonic() + self.wall_timeout_s
+        def text():
+            return failure() if callable(failure) else failure
+        while not done():
+            if timeout_s is not None and self._clock.stamp - t0 > timeout_s:
+                raise TuningError(text())
+            if time.monotonic() > deadline:
+                raise TuningError(f"{self.phase}: the drive's heartbeat stopped ({text()})")
+            if limits:
+                self._check_limits()
+            time.sleep(0.002)
+
     def wait(self, seconds: float) -> None:
         """Let `seconds` of the drive's time pass (counted on its heartbeat stamps), polling the limits."""
         t0 = self._clock.stamp
-        deadline = time.monotonic() + self.wall_timeout_s
-        while self._clock.stamp - t0 < seconds:
-            if time.monotonic() > deadline:
-                raise TuningError(f"the drive's heartbeat stopped ({seconds} s of drive time not reached)")
-            self._check_limits()
-            time.sleep(0.002)
+        self._until(lambda: self._clock.stamp - t0 >= seconds, None, f"{seconds} s of drive time not reached")
 
     def _check_limits(self) -> None:
         sw = self._get(0x6041)
@@ -468,12 +493,9 @@ class Tuner:
         self._set(0x6060, mode)
         for cw in (E.CW_SHUTDOWN, E.CW_SWITCH_ON, E.CW_ENABLE_OPERATION):
             self._set(0x6040, cw)
-        t0 = self._clock.stamp
-        while E.sw_state(self._get(0x6041)) != E.SW_OPERATION_ENABLED:
-            if self._clock.stamp - t0 > 0.5:
-                raise TuningError(f"the drive did not enable (statusword 0x{self._get(0x6041):04X}, last error "
-                                  f"0x{self._last_error():04X})")
-            time.sleep(0.002)
+        self._until(lambda: E.sw_state(self._get(0x6041)) == E.SW_OPERATION_ENABLED, 0.5,
+                    lambda: (f"the drive did not enable (statusword 0x{self._get(0x6041):04X}, last error "
+                             f"0x{self._last_error():04X})"), limits=False)
 
     @property
     def _rest_rpm(self) -> int:
@@ -486,12 +508,8 @@ class Tuner:
         would coast on through its travel limit (0.157 rad/s after the winding's 2 A step: 0xFF09 in 2 s)."""
         self._set(0x206B, 0)
         self._set(0x6060, E.MODE_VELOCITY)      # a mode change in Operation Enabled takes effect at once (CiA 402)
-        t0 = self._clock.stamp
-        while abs(self._get(0x606C)) > self._rest_rpm:
-            if self._clock.stamp - t0 > timeout_s:
-                raise TuningError(f"{self.phase}: the axis did not come to rest within {timeout_s} s")
-            self._check_limits()
-            time.sleep(0.002)
+        self._until(lambda: abs(self._get(0x606C)) <= self._rest_rpm, timeout_s,
+                    f"{self.phase}: the axis did not come to rest within {timeout_s} s")
 
     def _disable(self) -> None:
         self._set(0x6040, E.CW_SHUTDOWN)
@@ -508,13 +526,9 @@ class Tuner:
             self._set(0x6084, 5 * v)
             self._set(0x607A, self._home_qc)
             self._set(0x6040, E.CW_ENABLE_OPERATION | 0x10 | 0x20)
-            t0 = self._clock.stamp
-            while (abs(self._get(0x6064) - self._home_qc) > 0.002 * m.qc_per_rad
-                   or abs(self._get(0x606C)) > self._rest_rpm):
-                if self._clock.stamp - t0 > timeout_s:
-                    raise TuningError(f"{self.phase}: the axis did not return to its start within {timeout_s} s")
-                self._check_limits()
-                time.sleep(0.002)
+            self._until(lambda: (abs(self._get(0x6064) - self._home_qc) <= 0.002 * m.qc_per_rad
+                                 and abs(self._get(0x606C)) <= self._rest_rpm), timeout_s,
+                        f"{self.phase}: the axis did not return to its start within {timeout_s} s")
             self._set(0x6040, E.CW_ENABLE_OPERATION)
         finally:
             self._disable()
@@ -540,12 +554,7 @@ class Tuner:
         self._set(0x2010, 0x3 if force else 0x1)
         if act is not None:
             act()
-        t0 = time.monotonic()
-        while self._get(0x2017) & 0x1:
-            if time.monotonic() - t0 > self.wall_timeout_s:
-                raise TuningError("the data recorder did not finish")
-            self._check_limits()
-            time.sleep(0.002)
+        self._until(lambda: not self._get(0x2017) & 0x1, None, "the data recorder did not finish")
         if then is not None:
             then()
         n_max, n, start = self._get(0x2018), self._get(0x2019), self._get(0x201A)
@@ -666,18 +675,17 @@ class Tuner:
         try:
             for k, w in enumerate(runs):   # each run returns the axis to where the one before it started
                 self._set(0x206B, rpm[k])
-                self.wait(0.1)    # the velocity loop settles; then 170 samples 0.5 ms apart
+                self.wait(0.1)    # the velocity loop settles; then 170 samples 1 ms apart
                 # at rest while the buffer uploads: the upload lasts 0.1-1 s of drive time (SDO segments), which a
                 # run at the next speed would add to its travel (0.58 rad at 0.6 rad/s on the arm: 0xFF09)
-                (pos, cur), hs = self.record([(0x6064, 0, 32, True), (0x6078, 0, 16, True)], 5, 0, 0, force=True,
+                (pos, cur), hs = self.record([(0x6064, 0, 32, True), (0x6078, 0, 16, True)], 10, 0, 0, force=True,
                                              then=lambda: self._set(0x206B, 0))
-                t = np.arange(pos.size) * hs
-                # w and w' at the middle of the run from a parabola; the torque that accelerates J (first estimate)
-                # taken off, so a run that has not quite settled (a velocity loop clipped to the firmware's gain
-                # range settles slowly on a heavy joint) does not read as friction
-                a2, a1, _ = np.polyfit(t - t[-1] / 2, pos / m.qc_per_rad, 2)
-                w_meas.append(float(a1))
-                tau_meas.append(float(np.mean(cur)) / 1000.0 * m.torque_per_amp - j0 * 2 * float(a2))
+                # the torque that accelerates J (first estimate) taken off, so a run that has not quite settled
+                # does not read as friction
+                w_run, tau_run = steady_run(np.arange(pos.size) * hs, pos / m.qc_per_rad,
+                                            cur / 1000.0 * m.torque_per_amp, j0)
+                w_meas.append(w_run)
+                tau_meas.append(tau_run)
             self.wait(0.15)
         finally:
             self._disable()

@@ -347,8 +347,16 @@ def cmd_tune(args) -> int:
     scn = _scenario(args.scenario)
     limits = Limits(max_current=args.max_current, travel=args.travel, max_velocity=args.max_velocity,
                     heartbeat_timeout_s=args.heartbeat_timeout)
-    targets = Targets(current_bandwidth_hz=args.current_bandwidth, velocity_bandwidth_hz=args.velocity_bandwidth,
-                      position_bandwidth_hz=args.position_bandwidth, damping=args.damping)
+    nodes = [a.node_id for a in scn.driver.axes]
+    per_axis = {}
+    for name, values in (("current_bandwidth_hz", args.current_bandwidth), ("velocity_bandwidth_hz",
+                         args.velocity_bandwidth), ("position_bandwidth_hz", args.position_bandwidth),
+                         ("damping", args.damping)):
+        if len(values) not in (1, len(nodes)):
+            raise RigError(f"--{name.removesuffix('_hz').replace('_', '-')}: {len(values)} values for {len(nodes)} "
+                           f"axes (one for every axis, or one per axis in the order of nodes {nodes})")
+        per_axis[name] = values * len(nodes) if len(values) == 1 else values
+    targets = {nid: Targets(**{name: v[k] for name, v in per_axis.items()}) for k, nid in enumerate(nodes)}
     where = f"the real drive on {scn.bus.interface} {scn.bus.channel}" if args.hardware else "the emulated drive"
     print(f"rig tune: {scn.name}, {where}; the axis moves up to {limits.travel} rad either way, at most "
           f"{limits.max_velocity} rad/s and {limits.max_current} A", flush=True)
@@ -655,6 +663,10 @@ def cmd_studies(args) -> int:
     return 0
 
 
+def _positive_floats(text: str) -> list[float]:
+    return [_positive_float(part.strip()) for part in text.split(",")]
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -741,10 +753,11 @@ def parser() -> argparse.ArgumentParser:
     tu.add_argument("--hardware", action="store_true", help="the real drive on the scenario's [bus]: it moves the motor")
     tu.add_argument("--node", type=int, help="one axis's node id (default: every axis, the last one first)")
     tu.add_argument("--out", default=str(LOGS / "tune"))
-    tu.add_argument("--current-bandwidth", type=_positive_float, default=1000.0, metavar="HZ")
-    tu.add_argument("--velocity-bandwidth", type=_positive_float, default=20.0, metavar="HZ")
-    tu.add_argument("--position-bandwidth", type=_positive_float, default=8.0, metavar="HZ")
-    tu.add_argument("--damping", type=_positive_float, default=0.7, help="of the position loop")
+    per_axis = "; a comma-separated list gives one per axis, in the scenario's [[driver.axis]] order"
+    tu.add_argument("--current-bandwidth", type=_positive_floats, default=[1000.0], metavar="HZ", help=per_axis[2:])
+    tu.add_argument("--velocity-bandwidth", type=_positive_floats, default=[20.0], metavar="HZ", help=per_axis[2:])
+    tu.add_argument("--position-bandwidth", type=_positive_floats, default=[8.0], metavar="HZ", help=per_axis[2:])
+    tu.add_argument("--damping", type=_positive_floats, default=[0.7], help="of the position loop" + per_axis)
     tu.add_argument("--max-current", type=_positive_float, default=2.0, metavar="A", help="the drive's limit while tuning")
     tu.add_argument("--travel", type=_positive_float, default=0.3, metavar="RAD", help="either side of the start")
     tu.add_argument("--max-velocity", type=_positive_float, default=1.0, metavar="RAD_S", help="at the joint")

@@ -122,11 +122,11 @@ def hardware_session(scn: Scenario):
     return net, nodes
 
 
-def tune(scn: Scenario, limits: Limits, targets: Targets, hardware: bool = False, node_id: int | None = None,
+def tune(scn: Scenario, limits: Limits, targets: Targets | dict, hardware: bool = False, node_id: int | None = None,
          progress=print) -> list[tuple[TuningResult, int, dict | None]]:
     """Tune one axis (`node_id`) or all of them, the last (distal) first: the tuned ones keep their new gains in
-    their drives and hold their joints while the next is tuned. Per axis: (result, node id, the plant's true values
-    when emulated)."""
+    their drives and hold their joints while the next is tuned. `targets`: for every axis, or per node id. Per axis:
+    (result, node id, the plant's true values when emulated)."""
     ids = [motor_data(scn, node_id)[0]] if node_id is not None else [a.node_id for a in reversed(scn.driver.axes)]
     if hardware:
         net, nodes = hardware_session(scn)
@@ -140,7 +140,8 @@ def tune(scn: Scenario, limits: Limits, targets: Targets, hardware: bool = False
             _, motor = motor_data(scn, nid)
             if len(ids) > 1:
                 progress(f"axis node {nid}")
-            result = Tuner(nodes[nid], motor, limits, targets, progress=progress,
+            result = Tuner(nodes[nid], motor, limits, targets[nid] if isinstance(targets, dict) else targets,
+                           progress=progress,
                            hold=[n for k, n in nodes.items() if k != nid]).run()
             out.append((result, nid, None if hardware else plant_truth(scn, nid)))
         return out

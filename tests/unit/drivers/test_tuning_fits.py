@@ -36,6 +36,21 @@ def test_the_friction_fit_separates_viscous_coulomb_and_a_constant_load():
     assert (b, c, d) == pytest.approx((0.05, 0.08, 0.01), abs=1e-9)
 
 
+def test_a_velocity_run_still_settling_gives_its_friction_torque_where_the_mean_current_does_not():
+    # a PI velocity loop's slow tail: w = w0 (1 + 0.3 e^(-(t + 0.1)/0.04)) 0.1 s after its step, on J = 0.045, b = 0.05, c = 0.08 (the wrist)
+    j, b, c, w0 = 0.045, 0.05, 0.08, 0.35
+    t = np.arange(170) * 1e-3
+    w = w0 * (1 + 0.3 * np.exp(-(t + 0.1) / 0.04))
+    q = np.r_[0.0, np.cumsum(0.5 * (w[1:] + w[:-1]) * 1e-3)]
+    tau = j * np.gradient(w, t) + b * w + c
+    q_counts = np.round(q * 31_000) / 31_000             # one quadcount is 3.2e-5 rad at the wrist's joint
+    speed, friction = T.steady_run(t, q_counts, tau, j)
+    truth = float(np.mean(b * w[10:-11] + c))
+    assert abs(speed - float(np.mean(w[10:-11]))) < 1e-3
+    assert abs(friction - truth) < 0.004 * truth
+    assert abs(float(np.mean(tau[10:-11])) - truth) > 4 * abs(friction - truth)   # what the mean torque alone reads
+
+
 def test_the_inertia_fit_matches_the_position_of_the_axis_model():
     t = np.arange(170) * 1e-3
     torque = np.where(t < 0.05, 0.6, np.where(t < 0.1, -0.6, 0.0))
