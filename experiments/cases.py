@@ -102,6 +102,7 @@ class ArmCase:
     trial_s: float                       # T, s
     trials: int
     noise: float = 0.0                   # fast path: uniform measurement noise (Assumption 1); the rig's sensor has its own
+    seed: int = 0                        # fast path: of the noise's generator
     dx: float = 0.0                      # m along X of the rest trajectory (iterative cases)
     out_and_back: bool = False           # rest trajectory back to its start at T (alignment condition)
     tuning: dict = field(default_factory=dict)  # attributes set on the laws that have them (k_fb, mu, dead_zone, ...)
@@ -233,7 +234,19 @@ def varied(case: ArmCase, changes: dict) -> ArmCase:
     value the parameter's own checks refuse."""
     for path, value in changes.items():
         case = _replaced(case, path.split("."), value, f"{case.name}.{path}")
+    keys = [p.split(".", 1)[1] for p in changes if p.startswith("tuning.")]
+    unused = [k for k in keys if k in tuning_unused(case)]
+    if unused:
+        raise ValueError(f"{case.name}.tuning.{unused[0]}: no law of the case has a parameter {unused[0]!r} "
+                         f"(laws: {', '.join(case.laws)})")
     return case
+
+
+def tuning_unused(case: ArmCase) -> list[str]:
+    """The keys of `case.tuning` that none of its laws has (a misspelt gain would otherwise change nothing)."""
+    rm = cm.load(case.plant)
+    laws = [_build_law(case, law, rm, CONTROL_PERIOD_S) for law in case.laws]
+    return [k for k in case.tuning if not any(hasattr(law, k) for law in laws)]
 
 
 def _replaced(obj, keys: list[str], value, where: str):

@@ -109,7 +109,7 @@ def ch2(out: Path | None = None) -> list[Claim]:
     claims = []
     trials = cf.trials
     free = _trials(out, "free motion", sim, law, cf.environment(), cf.trial_s, trials, keep_learned=True,
-                   noise=cf.noise)
+                   noise=cf.noise, seed=cf.seed)
     wp = _w_peaks(free, ref, md, cd, gd)
     ratio = wp[-1] / wp[0]
     claims.append(Claim("2", "learning_regressor (2.18)-(2.26)", "free motion",
@@ -131,7 +131,7 @@ def ch2(out: Path | None = None) -> list[Claim]:
     # (0.00175 -> 0.00173, RMS 0.00092 -> 0.00064 over 80 trials); with the layer fixed at 0.01 or 0.1 it chatters
     # (w 0.009 -> 3-4 N m by k = 20-80). The study's other ch. 2 claims run law 1, whose feed-forward Y theta_hat can.
     bound = _trials(out, "free motion", sim, _case_law("ch2-free", "learning_bound", rm)[0],
-                    cf.environment(), cf.trial_s, trials, noise=cf.noise)
+                    cf.environment(), cf.trial_s, trials, noise=cf.noise, seed=cf.seed)
     wb = _w_peaks(bound, ref, md, cd, gd)
     rb = [rms(np.linalg.norm(L.impedance_error(t, ref, md, cd, gd), axis=1)) for t in (bound[0], bound[-1])]
     claims.append(Claim("2", "learning_bound (2.45)-(2.48), (2.66)-(2.67)", "free motion",
@@ -147,7 +147,7 @@ def ch2(out: Path | None = None) -> list[Claim]:
     _save(fig, out, "ch2_theta.png")
     c = cases.get("ch2-contact")
     contact = _trials(out, "contact", sim, _case_law(c.name, "learning_regressor", rm)[0], c.environment(), c.trial_s,
-                      c.trials, noise=c.noise)
+                      c.trials, noise=c.noise, seed=c.seed)
     e_free = float(np.abs(free[-1].q - ref.q).max())
     e_contact = float(np.abs(contact[-1].q - ref.q).max())
     claims.append(Claim("2", "learning_regressor", "contact 0.1 + noise 0.01",
@@ -181,13 +181,13 @@ def ch3(out: Path | None = None) -> list[Claim]:
         c = cases.get(name)
         env, noise, trials = c.environment(), c.noise, c.trials
         nn_law, ref = _case_law(name, "nn_learning", rm)
-        nn = _trials(out, case, sim, nn_law, env, c.trial_s, trials, noise=noise)
+        nn = _trials(out, case, sim, nn_law, env, c.trial_s, trials, noise=noise, seed=c.seed)
         wp = _w_peaks(nn, ref, md, cd, gd)
         claims.append(Claim("3", "nn_learning (3.7)-(3.10)", case, f"w shrinks by k={trials}",
                             f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {wp[-1] / wp[0]:.2f})", wp[-1] < wp[0]))
         bound = _case_law(name, "learning_bound", rm)[0]
         try:
-            bd = _trials(out, case, sim, bound, c.environment(), c.trial_s, trials, noise=noise)
+            bd = _trials(out, case, sim, bound, c.environment(), c.trial_s, trials, noise=noise, seed=c.seed)
             tv_b = [total_variation(t.tau) for t in bd]
         except FloatingPointError:
             bd, tv_b = None, [math.inf]
@@ -307,7 +307,7 @@ def ch5(out: Path | None = None) -> list[Claim]:
         sim, rm = ArmSim(c.plant), cm.load(c.plant)
         law = cases.build_law(c, "intention_impedance" if intention else "zero_stiffness", rm)
         runs[intention] = _trials(out, "circle, intention" if intention else "circle, zero stiffness", sim,
-                                  law, c.environment(), c.trial_s, 1, noise=c.noise)[0]
+                                  law, c.environment(), c.trial_s, 1, noise=c.noise, seed=c.seed)[0]
     f = {k: rms(np.linalg.norm(t.f, axis=1)) for k, t in runs.items()}
     xh = np.array([c.environment.x_h(t) for t in runs[True].t])
     err = {k: rms(np.linalg.norm(t.x - xh, axis=1)) for k, t in runs.items()}

@@ -3,7 +3,7 @@
 A variation is a set of case changes (experiments/cases.py `varied`: {"ch6-periodic": {"environment.k_h": 90}}); the
 study runs whole under it (`cases.overrides`), in a process pool. The grids span what a user of each method would
 meet: the person's stiffness, damping, period and target (ch. 5, 6), the circle's radius and speed (ch. 5), the
-measurement noise and the trial length (ch. 2, 3). Ch. 4 runs on the PUMA560 outside the case registry and is not
+measurement noise, its generator's seed and the trial length (ch. 2, 3). Ch. 4 runs on the PUMA560 outside the case registry and is not
 swept yet.
 """
 from __future__ import annotations
@@ -22,9 +22,11 @@ def _ch6_person(names=("ch6-p2p", "ch6-periodic", "ch6-nn"), **person) -> dict:
 
 
 SWEEPS: dict[str, list[dict]] = {
-    "ch2": [{}, {"ch2-free": {"noise": 0.002}}, {"ch2-free": {"noise": 0.01}}, {"ch2-contact": {"noise": 0.0}},
-            {"ch2-contact": {"noise": 0.03}}],
-    "ch3": [{}, {"ch3-contact": {"noise": 0.0}}, {"ch3-contact": {"noise": 0.02}}, {"ch3-free": {"noise": 0.005}}],
+    "ch2": [{}, {"ch2-free": {"noise": 0.002}}, {"ch2-free": {"noise": 0.002, "seed": 1}},
+            {"ch2-free": {"noise": 0.01}}, {"ch2-contact": {"noise": 0.0}}, {"ch2-contact": {"noise": 0.03}},
+            {"ch2-contact": {"seed": 1}}],
+    "ch3": [{}, {"ch3-contact": {"noise": 0.0}}, {"ch3-contact": {"noise": 0.02}}, {"ch3-contact": {"seed": 1}},
+            {"ch3-free": {"noise": 0.005}}],
     "ch5": [{}, {"ch5-circle": {"environment.radius": 0.05}}, {"ch5-circle": {"environment.radius": 0.15}},
             {"ch5-circle": {"environment.rate": 0.2}}, {"ch5-circle": {"environment.k_h": 5.0}},
             {"ch5-circle": {"environment.k_h": 25.0}}, {"ch5-circle": {"environment.c_h": 2.0}}],

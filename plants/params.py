@@ -73,22 +73,23 @@ class Limb:
 @dataclass(frozen=True)
 class PositionLoop:
     """EPOS2 position regulator (modes -1, 1, 6, 7) in SI at the joint: PID at 1 kHz with feed-forward, as `rig tune`
-    designs it on the emulated wrist for 8 Hz and damping 0.7 (docs/tuning.md §3; it identified J = 0.0438 kg m^2,
-    b = 0.0515 N m s/rad: kp = J w^2, kd = 2 zeta J w - b, ki = kp w / 10, feed-forward b and J). The earlier
-    450 / 2000 / 8 (~15 Hz) put 0.22 N m into the wrist per quadcount of velocity noise (docs/tuning.md §1)."""
-    kp: float = 110.7                    # N m/rad
-    ki: float = 556.5                    # N m/(rad s)
-    kd: float = 3.032                    # N m s/rad
-    velocity_ff: float = 0.0515          # N m s/rad: the viscous friction (0x60FB:4; acts on the profile modes' demand)
-    acceleration_ff: float = 0.04382     # kg m^2: the inertia (0x60FB:5)
+    designs it on the emulated wrist for 8 Hz and damping 0.7 (docs/tuning.md §3; it identified J = 0.04502 kg m^2
+    against the plant's 0.04479, b = 0.04989 N m s/rad against 0.05: kp = J w^2, kd = 2 zeta J w - b, ki = kp w / 10,
+    feed-forward b and J). The earlier 450 / 2000 / 8 (~15 Hz) put 0.22 N m into the wrist per quadcount of velocity
+    noise (docs/tuning.md §1)."""
+    kp: float = 113.8                    # N m/rad
+    ki: float = 571.8                    # N m/(rad s)
+    kd: float = 3.118                    # N m s/rad
+    velocity_ff: float = 0.04989         # N m s/rad: the viscous friction (0x60FB:4; acts on the profile modes' demand)
+    acceleration_ff: float = 0.04502     # kg m^2: the inertia (0x60FB:5)
 
 
 @dataclass(frozen=True)
 class VelocityLoop:
     """EPOS2 velocity regulator (modes -2, 3) in SI at the joint: PI at 1 kHz, `rig tune`'s design for 20 Hz on the
     emulated wrist (kp = J w, ki = kp w / 5; docs/tuning.md §3)."""
-    kp: float = 5.507                    # N m s/rad
-    ki: float = 138.4                    # N m/rad
+    kp: float = 5.658                    # N m s/rad
+    ki: float = 142.2                    # N m/rad
 
 
 @dataclass(frozen=True)

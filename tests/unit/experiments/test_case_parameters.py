@@ -95,6 +95,17 @@ def test_overrides_vary_a_case_within_their_block_and_every_change_is_checked_fi
         assert cases.get("ch6-periodic").environment.k_h == 50.0
 
 
+def test_a_law_gain_no_law_of_the_case_has_is_refused_and_every_shipped_gain_is_used():
+    with cases.overrides({"ch3-free-rig": {"tuning.k_fb": 2.0}}):          # a gain of the learning laws
+        assert cases.get("ch3-free-rig").tuning["k_fb"] == 2.0
+    with pytest.raises(ValueError, match=r"ch3-free-rig\.tuning\.kfb: no law of the case has a parameter 'kfb' "
+                                         r"\(laws: nn_learning, learning_bound, pd_position\)"):
+        with cases.overrides({"ch3-free-rig": {"tuning.kfb": 2.0}}):
+            pass
+    assert {name: cases.tuning_unused(c) for name, c in cases.CASES.items() if c.tuning} == \
+        {name: [] for name, c in cases.CASES.items() if c.tuning}
+
+
 def test_settings_parse_as_toml_values_and_bad_ones_say_how_to_write_them():
     assert cases.parse_settings(["ch6-periodic.environment.k_h=80", "ch6-periodic.environment.kind=\"constant\"",
                                  "ch5-circle.environment.start=[0.2, -0.05]"]) == {
