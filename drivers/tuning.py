@@ -39,6 +39,9 @@ from devices import epos2 as E
 
 TUNER_NODE_ID = 0x7F          # the heartbeat the drive's consumer watches (the rig driver's master id)
 RECORDER_WORDS = 512
+PULSE_S = 0.05               # s, each half of an inertia pulse pair (at the current limit, up to LONGEST_PULSE_S)
+LONGEST_PULSE_S = 0.2
+IDENTIFICATION_ROUNDS = 3     # friction, then inertia, at most this often (until J settles within 5 %)
 _FMT = {(16, True): "<h", (16, False): "<H", (32, True): "<i", (32, False): "<I"}
 
 
@@ -635,7 +638,7 @@ class Tuner:
 
     # -- identification --------------------------------------------------------------------------------
     def identify(self) -> tuple[Identified, dict]:
-        m, lim = self.motor, self.limits
+        lim = self.limits
         fits = {}
         self.phase = "winding"
         # 1. the winding: a current step with the regulator's I part off
@@ -665,23 +668,39 @@ class Tuner:
         # 2. inertia with Coulomb friction, viscous not known yet: the velocity and position loops of the next steps
         # are designed on each estimate (clipped to the firmware's range)
         j0, _, _ = self._inertia(0.0, None, 0.0)
-        self.phase = "friction"
-        # 3. friction: steady runs at three speeds, both ways, on a velocity loop designed for the first J
+        # 3.-4. friction from steady runs on a velocity loop designed for the latest J, then J again with that
+        # friction; repeated while J moves by more than 5 % (the ch. 2 arm's first joint, its neighbour held: the
+        # (J, c) estimate 0.02-0.05 against 0.07, and the runs' balance on it read 0.08-0.57 N m s/rad of viscous
+        # friction on a frictionless joint); on the wrist the first J is within 1 %, one round
+        j = j0
+        for round_ in range(1, IDENTIFICATION_ROUNDS + 1):
+            self.phase = "friction" if round_ == 1 else f"friction (round {round_})"
+            b, c, off = self._friction(j, fits)
+            self.phase = "inertia" if round_ == 1 else f"inertia (round {round_})"
+            j_prev, (j, data, i_pulse) = j, self._inertia(b, c, off)
+            fits["inertia"] = data
+            self.progress(f"inertia: J = {j:.5f} kg m^2 at the joint (before: {j_prev:.5f}; pulses of {i_pulse:.3f} A)")
+            if abs(j - j_prev) <= 0.05 * j:
+                break
+        return Identified(resistance=r, inductance=ell, inertia=j, viscous=b, coulomb=c, offset=off), fits
+
+    def _friction(self, j0: float, fits: dict) -> tuple[float, float, float]:
+        """Steady runs at three speeds, both ways, on the velocity loop in the drive; (b, c, d) by least squares."""
+        m, lim = self.motor, self.limits
         speeds = [f * lim.max_velocity for f in (0.15, 0.35, 0.6)]
         runs = [sgn * w for w in speeds for sgn in (1, -1)]
-        rpm = [int(round(w * m.rpm_per_rad_s)) for w in runs]
         w_meas, tau_meas = [], []
         self._enable(E.MODE_VELOCITY)
         try:
-            for k, w in enumerate(runs):   # each run returns the axis to where the one before it started
-                self._set(0x206B, rpm[k])
+            for w in runs:   # each run returns the axis to where the one before it started
+                self._set(0x206B, int(round(w * m.rpm_per_rad_s)))
                 self.wait(0.1)    # the velocity loop settles; then 170 samples 1 ms apart
                 # at rest while the buffer uploads: the upload lasts 0.1-1 s of drive time (SDO segments), which a
                 # run at the next speed would add to its travel (0.58 rad at 0.6 rad/s on the arm: 0xFF09)
                 (pos, cur), hs = self.record([(0x6064, 0, 32, True), (0x6078, 0, 16, True)], 10, 0, 0, force=True,
                                              then=lambda: self._set(0x206B, 0))
-                # the torque that accelerates J (first estimate) taken off, so a run that has not quite settled
-                # does not read as friction
+                # the torque that accelerates J taken off, so a run that has not quite settled does not read as
+                # friction
                 w_run, tau_run = steady_run(np.arange(pos.size) * hs, pos / m.qc_per_rad,
                                             cur / 1000.0 * m.torque_per_amp, j0)
                 w_meas.append(w_run)
@@ -692,32 +711,33 @@ class Tuner:
         b, c, off = fit_friction(np.array(w_meas), np.array(tau_meas))
         fits["friction"] = {"velocity": np.array(w_meas), "torque": np.array(tau_meas), "b": b, "c": c, "d": off}
         self.progress(f"friction: viscous {b:.4f} N m s/rad, Coulomb {c:.4f} N m, offset {off:+.4f} N m "
-                      f"({len(w_meas)} runs, {min(speeds):.2f}-{max(speeds):.2f} rad/s)")
-        self.phase = "inertia"
-        # 4. inertia again, with the friction known
-        j, data, i_pulse = self._inertia(b, c, off)
-        fits["inertia"] = data
-        self.progress(f"inertia: J = {j:.5f} kg m^2 at the joint (first estimate, with c: {j0:.5f}; pulses of {i_pulse:.3f} A)")
-        return Identified(resistance=r, inductance=ell, inertia=j, viscous=b, coulomb=c, offset=off), fits
+                      f"({len(w_meas)} runs, {min(speeds):.2f}-{max(speeds):.2f} rad/s, J {j0:.5f} taken off)")
+        return b, c, off
 
     def _inertia(self, b: float, c: float | None, off: float):
-        """Pulse pairs of rising current (from 2 % of the limit) until one moves the axis at 30-60 % of the velocity
-        limit; J from that one (and c with it when `c` is None). (J, fit data, the pulse's A)."""
+        """Pulse pairs of rising current (from 2 % of the limit), then at the current limit of rising length (50 to
+        200 ms each half), until one moves the axis at 30-60 % of the velocity limit; J from that one (and c with it
+        when `c` is None). (J, fit data, the pulse's A)."""
         lim = self.limits
-        amps = 0.02 * lim.max_current
-        for _ in range(6):
-            j, data = self._inertia_pulse(amps, b, c, off)
-            if data["moved"]:
-                self._preliminary(j, b)
-                self._return_home()
-            # else: a probing pulse that barely moved the axis (a few mrad; the brake stopped it): its J could be far
-            # off (0.0004 for 0.06 kg m^2), so neither gains from it nor a return on the drive's untuned gains (the
-            # EDS defaults ring at 1.7 Hz, damping ~0.05, on the arm's first joint)
+        amps, half = 0.02 * lim.max_current, PULSE_S
+        for _ in range(8):
+            j, data = self._inertia_pulse(amps, b, c, off, half)
             t, q = data["t"], data["position"]
             peak = float(np.max(np.abs(np.diff(q)) / np.diff(t))) if t.size > 1 else 0.0
-            if peak >= 0.3 * lim.max_velocity or amps >= lim.max_current:
+            if peak >= 0.3 * lim.max_velocity or (amps >= lim.max_current and half >= LONGEST_PULSE_S):
+                if data["moved"]:
+                    self._preliminary(j, b)
+                    self._return_home()
                 break
-            amps = min(lim.max_current, amps * min(5.0, 0.5 * lim.max_velocity / max(peak, 1e-9)))
+            # a probing pulse (the pair ends near where it began; the brake stopped the axis): its J could be far off
+            # (0.0004 for 0.06 kg m^2; 0.012 for 0.07 on the ch. 2 arm's first joint, whose return then did not
+            # settle), so neither gains from it nor a return on the drive's untuned gains (the EDS defaults ring at
+            # 1.7 Hz, damping ~0.05, on the arm's first joint)
+            gain = 0.5 * lim.max_velocity / max(peak, 1e-9)
+            if amps < lim.max_current:
+                amps = min(lim.max_current, amps * min(5.0, gain))
+            else:   # a heavy axis (the planar arm's first joint with its neighbour held): a longer pulse
+                half = min(LONGEST_PULSE_S, half * min(4.0, gain))
         return j, data, amps
 
     def _current_pulses(self, ma: int, seconds: float) -> None:
@@ -738,15 +758,16 @@ class Tuner:
         for (index, sub, unit), v in values.items():
             self._set(index, min(E.GAIN_MAX, max(0, round(v / k / E.GAIN_UNITS[unit]))), sub)
 
-    def _inertia_pulse(self, amps: float, b: float, c: float | None, off: float):
+    def _inertia_pulse(self, amps: float, b: float, c: float | None, off: float, half: float = 0.05):
         m = self.motor
         ma = int(round(amps * 1000))
+        ticks = int(round(10 * half / PULSE_S))   # the recording spans 3.4 x the pulse pair (170 samples)
         self._enable(E.MODE_CURRENT)
         try:
             self._set(0x2030, 0)
 
-            (pos, cur), h = self.record([(0x6064, 0, 32, True), (0x6078, 0, 16, True)], 10, 10, 0x1,
-                                        act=lambda: self._current_pulses(ma, 0.05))
+            (pos, cur), h = self.record([(0x6064, 0, 32, True), (0x6078, 0, 16, True)], ticks, 10, 0x1,
+                                        act=lambda: self._current_pulses(ma, half))
             self._brake()
         finally:
             self._disable()
@@ -772,8 +793,10 @@ class Tuner:
         m, lim = self.motor, self.limits
         out = []
         self.phase = "verification: current step"
-        # current step
-        step = min(1.0, lim.max_current / 2)
+        # current step: at most 1 A, and no more than moves the identified inertia at half the velocity limit in
+        # 40 ms (each half lasts 10 ms of drive time by the request, up to 40 ms by the SDO writes' timing; the
+        # arm's light distal joint ran through 1.2 x its limit at 1 A)
+        step = min(1.0, lim.max_current / 2, 0.5 * lim.max_velocity * ident.inertia / (m.torque_per_amp * 0.04))
         self._return_home()
         self._enable(E.MODE_CURRENT)
         try:

@@ -164,9 +164,19 @@ ARM_DRIVE = WristParams(gear=Gear(ratio=14.0, efficiency=0.8), encoder=Encoder(c
 # on the emulated arm at its case's start (docs/tuning.md §3, "On an arm"): position 8 Hz, damping 0.7, feed-forward
 # b and J; velocity 20 Hz where the EPOS2's gain range (0x60F9:1 <= 32767) allows, else the highest whole Hz below it. J is
 # the joint's inertia with its neighbour soft-held (rig tune holds it on the EDS defaults, ~2 Hz): within 1-5 % of
-# M_kk - M_ko M_oo^-1 M_ok. They act in the quick stop and the fault reaction (the arm runs in current mode). Plants
-# not listed (planar2_ch2: light joints, planar2_ch5) keep ARM_DRIVE's hand-set gains [assumed].
+# M_kk - M_ko M_oo^-1 M_ok. They act in the quick stop and the fault reaction (the arm runs in current mode). On
+# planar2_ch2 and planar2_ch5 the neighbour's mass makes the proximal joint's inertia depend on how the held
+# neighbour moves with it (M_kk is 3.0 and 1.1 x the free value): the pulses measure a value between the two
+# (docs/tuning.md, "On an arm").
 ARM_REGULATORS = {
+    "planar2_ch2": ((PositionLoop(kp=169.9, ki=854.2, kd=4.733, velocity_ff=0.0, acceleration_ff=0.06726),
+                     VelocityLoop(kp=1.690, ki=8.496)),          # J 0.06726 (free 0.03398, locked 0.1013); 4 Hz
+                    (PositionLoop(kp=11.73, ki=58.94, kd=0.3265, velocity_ff=0.0, acceleration_ff=0.004641),
+                     VelocityLoop(kp=0.5832, ki=14.66))),        # J 0.004641 (free 0.004581); 20 Hz
+    "planar2_ch5": ((PositionLoop(kp=292.6, ki=1471.0, kd=8.15, velocity_ff=0.0, acceleration_ff=0.1158),
+                     VelocityLoop(kp=2.183, ki=8.23)),           # J 0.1158 (free 0.1108, locked 0.1207); 3 Hz
+                    (PositionLoop(kp=94.3, ki=474.0, kd=2.626, velocity_ff=0.0, acceleration_ff=0.03732),
+                     VelocityLoop(kp=2.579, ki=35.66))),         # J 0.03732 (free 0.03734); 11 Hz (11.3 fits)
     "planar2_ch3": ((PositionLoop(kp=138.67, ki=697.04, kd=3.862, velocity_ff=0.0, acceleration_ff=0.05488),
                      VelocityLoop(kp=2.414, ki=21.23)),          # J 0.05488 kg m^2; velocity 7 Hz (7.5 fits)
                     (PositionLoop(kp=48.10, ki=241.76, kd=1.340, velocity_ff=0.0, acceleration_ff=0.01904),

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from devices import epos2 as E
+from experiments import cases
 from executors.deterministic import DeterministicExecutor
 from plants.params import ARM_DRIVE, ARM_REGULATORS
 from rig.assembly import build
@@ -38,13 +39,12 @@ def test_regulators_set_in_arm_drive_apply_to_every_joint(tmp_path):
     assert gains == {_firmware(ARM_DRIVE, (ARM_DRIVE.position_loop, ARM_DRIVE.velocity_loop))}
 
 
-def _quick_stop(tmp_path, extra):
-    """Joint 2's drive faults at 1.5 s in a ch. 3 free-motion trial: the driver quick-stops both axes. Joint 1's angle
-    and speed after it, 1 ms apart."""
-    scn = write_arm_scenario(tmp_path / "qs.toml", "ch3-free-rig", ["nn_learning"], trials=3, seed=3, name="arm_test",
-                             extra=extra)
+def _quick_stop(tmp_path, extra, case="ch3-free-rig", law="nn_learning"):
+    """Joint 2's drive faults at 1.5 s in a trial of `case`: the driver quick-stops both axes. Joint 1's angle and
+    speed after it, 1 ms apart."""
+    scn = write_arm_scenario(tmp_path / "qs.toml", case, [law], trials=3, seed=3, name="arm_test", extra=extra)
     ex = DeterministicExecutor("arm", seed=1)
-    world, ctl, driver = (build(scn, n, "nn_learning") for n in ("sim", "controller", "driver"))
+    world, ctl, driver = (build(scn, n, law) for n in ("sim", "controller", "driver"))
     ex.add(world, ctl, driver)
     ex.call_at(1_500_000_000, world.drives[1].overcurrent)
     trace = []
@@ -61,3 +61,14 @@ def test_the_tuned_proximal_joint_stops_where_the_quick_stop_finds_it_and_the_ha
     assert np.max(np.abs(dq)) < 1e-3 and np.all(np.abs(v[20:]) < 0.01)   # at rest within 20 ms, < 1 mrad on
     dq_old, v_old = _quick_stop(tmp_path, HAND_SET)
     assert np.max(np.abs(dq_old)) > 0.01                   # ARM_DRIVE's hand-set gains: > 10 mrad on in 1 s
+
+
+@pytest.mark.parametrize("case, plant", [("ch2-free-rig", "planar2_ch2"), ("ch5-circle-rig", "planar2_ch5")])
+def test_the_arms_whose_neighbour_couples_the_joints_write_their_tuned_gains_too(tmp_path, case, plant):
+    scn = write_arm_scenario(tmp_path / "g.toml", case, [cases.get(case).laws[0]], trials=1, seed=3, name="arm_test")
+    for ax, loops in zip(scn.driver.axes, ARM_REGULATORS[plant]):
+        assert (ax.position_gains, ax.velocity_gains) == _firmware(ARM_DRIVE, loops)
+    # one position bandwidth (8 Hz) on both joints: the firmware's P gains in the ratio of the identified inertias
+    (p1, _), (p2, _) = ARM_REGULATORS[plant]
+    ratio = scn.driver.axes[0].position_gains[0] / scn.driver.axes[1].position_gains[0]
+    assert 0.98 < ratio / (p1.acceleration_ff / p2.acceleration_ff) < 1.02 and ratio > 3
