@@ -183,8 +183,14 @@ def ch3(out: Path | None = None) -> list[Claim]:
         nn_law, ref = _case_law(name, "nn_learning", rm)
         nn = _trials(out, case, sim, nn_law, env, c.trial_s, trials, noise=noise, seed=c.seed)
         wp = _w_peaks(nn, ref, md, cd, gd)
-        claims.append(Claim("3", "nn_learning (3.7)-(3.10)", case, f"w shrinks by k={trials}",
-                            f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {wp[-1] / wp[0]:.2f})", wp[-1] < wp[0]))
+        # §3.3's words: free, "at k = 30 the impedance errors ... almost go to zero" (read as ch. 2's "around zero":
+        # within 10 % of the k = 1 peak); in contact, "the impedance error becomes smaller" (by more than 10 %, so
+        # that run-to-run noise does not count as learning) [assumed margin]
+        ratio = wp[-1] / wp[0]
+        bound, words = (0.1, "almost zero: <= 10 %") if noise == 0 else (0.9, "smaller: <= 90 %")
+        claims.append(Claim("3", "nn_learning (3.7)-(3.10)", case, f"w {words} of its k=1 peak by k={trials}",
+                            f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})",
+                            bool(np.all(np.isfinite(wp))) and 0.0 <= ratio <= bound))
         bound = _case_law(name, "learning_bound", rm)[0]
         try:
             bd = _trials(out, case, sim, bound, c.environment(), c.trial_s, trials, noise=noise, seed=c.seed)
@@ -252,17 +258,18 @@ def ch4(out: Path | None = None, trials: int = 8) -> list[Claim]:
         c1s = [float(t.logs["C_x"][contact].mean()) for t in tr]
         err = {k: rms((q0[contact] - r[-1].q[contact]).ravel()) for k, r in runs.items()}
         force = {k: rms(r[-1].f[contact].ravel()) for k, r in runs.items()}
+        finite = all(math.isfinite(x) for x in [*cost, cost_fixed, *g1, *c1s, *err.values(), *force.values()])
         claims.append(Claim("4", "impedance_learning (4.25)-(4.28)", tag, "the cost decreases over iterations",
                             f"mean cost {cost[0]:.3f} -> {cost[-1]:.3f} ({cost_fixed:.3f} with the impedance fixed)",
-                            cost[-1] < cost[0] and cost[-1] < cost_fixed))
+                            finite and cost[-1] < cost[0] and cost[-1] < cost_fixed))
         diff = (f"RMS e {err[True] * 1e3:.3f} vs {err[False] * 1e3:.3f} mrad and RMS f {force[True]:.4f} vs "
                 f"{force[False]:.4f} N m in contact with the impedance fixed")
         if c1 == 50.0:
-            ok = g1[-1] > g1[0] and c1s[-1] > c1s[0] and err[True] < err[False] and force[True] > force[False]
+            ok = finite and g1[-1] > g1[0] and c1s[-1] > c1s[0] and err[True] < err[False] and force[True] > force[False]
             claims.append(Claim("4", "impedance_learning", tag, "stiffness and damping rise in contact, tracking error falls",
                                 f"G_x {g1[0]:.3f} -> {g1[-1]:.3f}, C_x {c1s[0]:.3f} -> {c1s[-1]:.3f}; {diff}", ok))
         else:
-            ok = g1[-1] < g1[0] and c1s[-1] < c1s[0] and force[True] < force[False] and err[True] > err[False]
+            ok = finite and g1[-1] < g1[0] and c1s[-1] < c1s[0] and force[True] < force[False] and err[True] > err[False]
             claims.append(Claim("4", "impedance_learning", tag, "stiffness and damping fall in contact, force falls",
                                 f"G_x {g1[0]:.3f} -> {g1[-1]:.3f}, C_x {c1s[0]:.3f} -> {c1s[-1]:.3f}; {diff}", ok))
         fig, ax = plt.subplots(3, 2, figsize=(10, 10))

@@ -5,9 +5,18 @@ study runs whole under it (`cases.overrides`), in a process pool. The grids span
 meet: the person's stiffness, damping, period and target (ch. 5, 6), the circle's radius and speed (ch. 5), the
 measurement noise, its generator's seed and the trial length (ch. 2, 3). Ch. 4 runs on the PUMA560 outside the case registry and is not
 swept yet.
+
+The runs go to a local process pool, or to a Dask cluster (`cluster`: a scheduler's address): Dask's `distributed`
+is pip-installable Python, its client hands out a `concurrent.futures` executor, so the pool and the cluster are one
+code path; Ray would bring its own object store and runtime for what is here a map of independent calls. Each run's
+claims are cached under `out/cache/`, keyed by the study, its variation and a hash of the code and models it runs, so
+an interrupted sweep resumes where it stopped and a changed law or plant runs again.
 """
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -73,9 +82,58 @@ def _run_one(name: str, variation: dict) -> list:
         return studies.run_study(name, None)
 
 
-def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None) -> list[SweptClaim]:
-    """Every named study (all swept ones when empty) over its grid, `workers` processes; the table (and a plot) under
-    `out`."""
+_CODE = ("core", "control", "plants", "sim", "experiments")
+
+
+def code_fingerprint() -> str:
+    """A hash of the packages and MuJoCo models a study's result depends on: a result cached by other code is not
+    used."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for pkg in _CODE:
+        for f in sorted(p for p in (root / pkg).rglob("*") if p.suffix in (".py", ".xml")):
+            h.update(f.relative_to(root).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _cache_path(out: Path, name: str, variation: dict, code: str) -> Path:
+    key = hashlib.sha256(json.dumps([name, variation, code], sort_keys=True).encode()).hexdigest()[:16]
+    return out / "cache" / f"{name}-{key}.json"
+
+
+def _load(path: Path) -> list | None:
+    try:
+        return [studies.Claim(**c) for c in json.loads(path.read_text())["claims"]]
+    except (OSError, ValueError, KeyError, TypeError):   # absent, or cut short by the interruption: run it again
+        return None
+
+
+def _store(path: Path, name: str, variation: dict, claims: list) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"study": name, "variation": variation,
+                               "claims": [dataclasses.asdict(c) for c in claims]}, indent=1))
+    tmp.replace(path)      # whole or not at all
+
+
+def _executor(workers: int, cluster):
+    """A process pool of `workers`, or the executor of a Dask client (`cluster`: a scheduler's address such as
+    tcp://10.0.0.5:8786, or a distributed.Client); (executor, the client to close or None)."""
+    if cluster is None:
+        return ProcessPoolExecutor(max_workers=max(1, workers)), None
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ValueError("a sweep on a cluster needs Dask's distributed: pip install 'nancy-rig[cluster]'") from None
+    client = Client(cluster) if isinstance(cluster, str) else cluster
+    return client.get_executor(), client if isinstance(cluster, str) else None
+
+
+def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None, cluster=None,
+          fresh: bool = False) -> list[SweptClaim]:
+    """Every named study (all swept ones when empty) over its grid, in `workers` processes or on a Dask `cluster`;
+    the table (and a plot) under `out`, with each run's claims cached there (`fresh`: run every point again)."""
     grids = grids or SWEEPS
     names = list(names) or list(grids)
     bad = [n for n in names if n not in grids]
@@ -86,12 +144,33 @@ def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None) 
         cases.check(v)
     t0 = time.perf_counter()
     results: dict = {}
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-        futures = {pool.submit(_run_one, n, v): (n, k) for k, (n, v) in enumerate(jobs)}
-        for done, fut in enumerate(as_completed(futures), 1):
-            results[futures[fut]] = fut.result()
-            print(f"\r  sweep: {done}/{len(jobs)} runs ({time.perf_counter() - t0:.0f} s)", end="", file=sys.stderr,
-                  flush=True)
+    code = code_fingerprint()
+    paths = {(n, k): _cache_path(out, n, v, code) for k, (n, v) in enumerate(jobs)} if out is not None else {}
+    for key, path in paths.items():
+        cached = None if fresh else _load(path)
+        if cached is not None:
+            results[key] = cached
+    todo = [(n, k, v) for k, (n, v) in enumerate(jobs) if (n, k) not in results]
+    cached = len(results)
+
+    def progress(done):
+        print(f"\r  sweep: {done}/{len(jobs)} runs ({cached} from the cache, {time.perf_counter() - t0:.0f} s)",
+              end="", file=sys.stderr, flush=True)
+    progress(cached)
+    if todo:
+        pool, client = _executor(workers, cluster)
+        try:
+            with pool:
+                futures = {pool.submit(_run_one, n, v): (n, k, v) for n, k, v in todo}
+                for done, fut in enumerate(as_completed(futures), cached + 1):
+                    n, k, v = futures[fut]
+                    results[(n, k)] = fut.result()
+                    if out is not None:
+                        _store(paths[(n, k)], n, v, results[(n, k)])
+                    progress(done)
+        finally:
+            if client is not None:
+                client.close()
     print(file=sys.stderr)
     swept: dict = {}
     failed = []              # variations whose study stopped on a numerical failure: a miss of its every claim

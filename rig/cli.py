@@ -616,6 +616,8 @@ def cmd_studies(args) -> int:
     names = [n for n in (args.only or "").split(",") if n]
     if args.rig and args.nancy:
         raise RigError("--rig and --nancy are two different studies: give one")
+    if (args.cluster or args.fresh) and not args.sweep:
+        raise RigError("--cluster and --fresh are options of --sweep")
     if args.sweep and (args.rig or args.nancy or args.set or args.overrides):
         raise RigError("--sweep runs the fast-path studies over their own grids (experiments/sweeps.py): "
                        "not with --rig, --nancy, --set or --overrides")
@@ -624,7 +626,8 @@ def cmd_studies(args) -> int:
     if args.sweep:
         from experiments import sweeps
         try:
-            rows = sweeps.sweep(names, Path(args.out), workers=args.workers or 2)
+            rows = sweeps.sweep(names, Path(args.out), workers=args.workers or 2, cluster=args.cluster,
+                                fresh=args.fresh)
         except ValueError as exc:
             raise RigError(str(exc)) from None
         print(sweeps.HEADER)
@@ -844,6 +847,10 @@ def parser() -> argparse.ArgumentParser:
                     "figures/nancy)")
     st.add_argument("--sweep", action="store_true", help="each study over a grid of variations of its cases "
                     "(experiments/sweeps.py): in how many each claim holds")
+    st.add_argument("--cluster", metavar="ADDRESS", help="--sweep: run the points on a Dask cluster, e.g. "
+                    "tcp://10.0.0.5:8786 (its workers need this project installed; pip install 'nancy-rig[cluster]')")
+    st.add_argument("--fresh", action="store_true", help="--sweep: run every point again (default: a point whose "
+                    "result is cached under OUT/cache by the same code is read back)")
     st.add_argument("--set", action="append", metavar="CASE.PARAMETER=VALUE", help="vary an arm case (experiments/"
                     "cases.py), e.g. ch6-periodic.environment.k_h=80, ch6-periodic.trial_s=30, ch3-free.noise=0.01; "
                     "repeatable")

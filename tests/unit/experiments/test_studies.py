@@ -26,7 +26,7 @@ def _find(claims, chapter, text):
     ("2", "10 %"),
     ("2", "drifts away"),
     ("2", "settle"),
-    ("3", "w shrinks"),
+    ("3", "w smaller"),
     ("3", "chatters less"),
     ("4", "cost decreases"),
     ("4", "stiffness and damping rise"),
@@ -61,6 +61,16 @@ def test_ch6_the_nn_beats_6_8_at_its_own_gain(claims):
     (c,) = _find(claims, "6", "advantage is its approximation")
     nn, twin = (float(x.split(" N")[0]) for x in c.measured.replace("RMS f ", "").split(" vs "))
     assert 0.9 < nn / twin < 1.1          # the measurement itself: the two within 10 % (0.98 measured)
+    assert c.holds, f"{c.claim}: measured {c.measured}"
+
+
+@pytest.mark.xfail(strict=True, reason="§3.3: 'at k = 30, the impedance errors at two directions almost go to zero' "
+                   "(free motion); law 4 at the thesis's rates capped at mu = 0.5 halves it: peak |w| 0.0907 -> "
+                   "0.0458 N m (ratio 0.50) by k = 30, against the 10 % that ch. 2's law 1 reaches by k = 80")
+def test_ch3_free_motion_w_almost_zero_by_k_30(claims):
+    (c,) = _find(claims, "3", "almost zero")
+    ratio = float(c.measured.split("ratio ")[1].rstrip(")"))
+    assert 0.3 < ratio < 0.7            # the measurement itself (0.50)
     assert c.holds, f"{c.claim}: measured {c.measured}"
 
 

@@ -2,6 +2,8 @@
 variations it holds in and what it measured where it does not."""
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from experiments import sweeps
@@ -30,3 +32,64 @@ def test_a_sweep_of_an_unknown_study_or_a_bad_change_is_refused_before_anything_
         sweeps.sweep(["ch9"], None)
     with pytest.raises(ValueError, match="unknown parameter 'kh'"):
         sweeps.sweep(["ch6"], None, grids={"ch6": [{"ch6-p2p": {"environment.kh": 1.0}}]})
+
+
+def _stub_run(name, variation):
+    """A study that records its call (a line in the file $SWEEP_STUB_CALLS: it may run in another process) and returns
+    one claim on the varied stiffness (no simulation)."""
+    from experiments import cases, studies
+    with open(os.environ["SWEEP_STUB_CALLS"], "a") as f:
+        f.write(f"{name}\n")
+    with cases.overrides(variation):
+        k_h = cases.get("ch6-p2p").environment.k_h
+    return [studies.Claim("6", "zero_force (6.8)", "p2p", "the force goes to zero", f"K_h {k_h:g}", k_h < 60)]
+
+
+GRID = {"ch6": [{}, sweeps._ch6_person(k_h=90.0), sweeps._ch6_person(k_h=25.0)]}
+
+
+@pytest.mark.parametrize("fresh", [False, True])
+def test_an_interrupted_sweep_resumes_from_its_cache_and_fresh_runs_every_point(tmp_path, monkeypatch, fresh):
+    calls = tmp_path / "calls"
+    monkeypatch.setenv("SWEEP_STUB_CALLS", str(calls))
+    monkeypatch.setattr(sweeps, "_run_one", _stub_run)
+
+    def runs():
+        n = len(calls.read_text().split()) if calls.exists() else 0
+        calls.unlink(missing_ok=True)
+        return n
+    first = sweeps.sweep(["ch6"], tmp_path, workers=1, grids=GRID)
+    assert [len(r.outcomes) for r in first] == [3] and first[0].held == 2 and runs() == 3
+    cache = sorted((tmp_path / "cache").glob("ch6-*.json"))
+    assert len(cache) == 3
+    cache[0].write_text(cache[0].read_text()[:20])          # a point cut short by the interruption
+    again = sweeps.sweep(["ch6"], tmp_path, workers=1, grids=GRID, fresh=fresh)
+    assert runs() == (3 if fresh else 1)                       # only the broken point runs again
+    assert [c.measured for _, c in again[0].outcomes] == [c.measured for _, c in first[0].outcomes]
+    monkeypatch.setattr(sweeps, "code_fingerprint", lambda: "other code")
+    sweeps.sweep(["ch6"], tmp_path, workers=1, grids=GRID)
+    assert runs() == 3                                         # a result of other code is not used
+
+
+def test_a_sweep_runs_its_points_on_a_dask_cluster_as_in_the_pool(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    grid = {"ch6": [{"ch6-p2p": {"environment.k_h": 90.0}}]}
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as lc:
+        rows = sweeps.sweep(["ch6"], tmp_path / "dask", grids=grid, cluster=lc.scheduler_address)
+    pool = sweeps.sweep(["ch6"], tmp_path / "pool", workers=1, grids=grid)
+    assert [(r.claim, [c.measured for _, c in r.outcomes]) for r in rows] == \
+        [(r.claim, [c.measured for _, c in r.outcomes]) for r in pool]
+    assert len(rows) == 5
+
+
+def test_a_cluster_sweep_without_dask_says_what_to_install(monkeypatch):
+    import builtins
+    real = builtins.__import__
+
+    def no_dask(name, *a, **kw):
+        if name == "distributed":
+            raise ImportError(name)
+        return real(name, *a, **kw)
+    monkeypatch.setattr(builtins, "__import__", no_dask)
+    with pytest.raises(ValueError, match=r"needs Dask's distributed: pip install 'nancy-rig\[cluster\]'"):
+        sweeps.sweep(["ch6"], None, grids=GRID, cluster="tcp://127.0.0.1:1")
