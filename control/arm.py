@@ -151,6 +151,7 @@ class AdaptiveImpedanceArm:
         self.k_x, self.b = k_x, b
         self.alpha, self.nodes, self.rbf_center, self.rbf_width = alpha, nodes, rbf_center, rbf_width
         self.sigma_min = 0.0   # floor of sigma_j (0: the thesis's 1/(t + 10)^2, which makes the term a sgn(z) in time)
+        self.rbf_spans = None  # (f, x, x') half-ranges: a 27-node grid over them instead of the one-centre network
         self.log = {}
 
     def start_trial(self, k, n_steps, dt):
@@ -167,7 +168,8 @@ class AdaptiveImpedanceArm:
         if st.x_start is None:
             st.x_start = x.copy()
             st.f_l = np.zeros(n)
-            st.est = [RBFIntention(self.alpha, x[a], self.nodes, self.rbf_center, self.rbf_width) for a in range(n)]
+            st.est = [RBFIntention(self.alpha, x[a], self.nodes, self.rbf_center, self.rbf_width,
+                                   spans=None if self.rbf_spans is None else self.rbf_spans[a]) for a in range(n)]
         if self.intention:
             r = [np.array([f[a], x[a], xd[a]]) for a in range(n)]
             x_h = np.array([st.est[a].value(obs.t, r[a]) for a in range(n)])

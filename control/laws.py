@@ -181,27 +181,42 @@ class RBFIntention:
     r = [f, x, x'] ((5.3), (5.8)-(5.9); with eps > 0 the NN law (6.24) of the non-periodic case).
 
     Choice: the thesis starts from w_i(0) unspecified; we set w_i(0) so that x_h_hat = x at the first sample
-    (the robot's rest position is where it starts, as with the adaptive laws)."""
+    (the robot's rest position is where it starts, as with the adaptive laws).
+
+    The thesis's network (every mu_i = `center`, one width): all nodes are one, x_h_hat' = -gamma p s^2 f, an
+    integrator of f. `spans` = (f, x, x') half-ranges instead lays 27 nodes on a 3 x 3 x 3 grid over the region
+    the state visits, centred on (0, x_start, 0), each component's width its span, and approximates x_h - x_start
+    from w_i(0) = 0 (a sum of Gaussians holds no constant: w_i = x_start / sum s_i made x_h_hat jump with every
+    sample of f through the f-width; docs/thesis-notes.md)."""
 
     def __init__(self, gamma: float, x_start: float, nodes: int = 10, center: float = 0.0, width: float = 20.0,
-                 eps: float = 0.0, sign_eps: float = 0.05):
+                 eps: float = 0.0, sign_eps: float = 0.05, spans=None):
         if nodes < 1 or width <= 0:
             raise ValueError(f"RBF needs nodes >= 1 and a positive width (got {nodes}, {width})")
         self.gamma, self.eps, self.sign_eps = gamma, eps, sign_eps
-        self.mu = np.full((nodes, 3), center)
-        self.width = width
-        self.w = None
+        if spans is None:
+            self.mu = np.full((nodes, 3), center)
+            self.scale = np.full(3, float(width))
+        else:
+            spans = np.asarray(spans, float)
+            if spans.shape != (3,) or not np.all(spans > 0) or not np.all(np.isfinite(spans)):
+                raise ValueError(f"RBF spans are three positive half-ranges of (f, x, x'), got {spans.tolist()}")
+            grid = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], float)
+            self.mu = grid * spans + np.array([0.0, x_start, 0.0])
+            self.scale = spans
+        self.bias = 0.0 if spans is None else x_start
+        self.w = None if spans is None else np.zeros(len(self.mu))
         self.x_start = x_start
         self._f = 0.0
 
     def s(self, r: np.ndarray) -> np.ndarray:
-        return np.exp(-((r[None, :] - self.mu) ** 2).sum(axis=1) / self.width ** 2)
+        return np.exp(-(((r[None, :] - self.mu) / self.scale) ** 2).sum(axis=1))
 
     def value(self, t: float, r: np.ndarray) -> float:
         s = self.s(r)
         if self.w is None:
             self.w = np.full(len(s), self.x_start / s.sum())
-        return float(self.w @ s) - smooth_sign(r[0], self.sign_eps) * self.eps
+        return self.bias + float(self.w @ s) - smooth_sign(r[0], self.sign_eps) * self.eps
 
     def update(self, t: float, r: np.ndarray, f: float, gain: float, dt: float) -> None:
         self.w += -gain * self.s(r) * f * dt

@@ -187,7 +187,7 @@ def ch3(out: Path | None = None) -> list[Claim]:
         # within 10 % of the k = 1 peak); in contact, "the impedance error becomes smaller" (by more than 10 %, so
         # that run-to-run noise does not count as learning) [assumed margin]
         ratio = wp[-1] / wp[0]
-        bound, words = (0.1, "almost zero: <= 10 %") if noise == 0 else (0.9, "smaller: <= 90 %")
+        bound, words = (0.1, "almost zero: <= 10 %") if name == "ch3-free" else (0.9, "smaller: <= 90 %")
         claims.append(Claim("3", "nn_learning (3.7)-(3.10)", case, f"w {words} of its k=1 peak by k={trials}",
                             f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})",
                             bool(np.all(np.isfinite(wp))) and 0.0 <= ratio <= bound))
@@ -205,7 +205,7 @@ def ch3(out: Path | None = None) -> list[Claim]:
                             f"law 4's k = 1 -> {trials}: {tv_n[0]:.4g} -> {tv_n[-1]:.4g})",
                             tv_n[-1] < tv_b[-1] and wp[-1] < wp[0] and math.isfinite(tv_b[-1])))
         _plot_learning(nn, ref, md, cd, gd, {1, 10, trials}, f"Ch. 3, NN law, {case} (cf. Figs. 3.1-3.10)", out,
-                       f"ch3_{'free' if noise == 0 else 'contact'}.png")
+                       f"ch3_{'free' if name == 'ch3-free' else 'contact'}.png")
         ax[0, col].plot(nn[-1].t, nn[-1].tau[:, 0], lw=0.7, label="law 4 (NN)")
         if bd is not None:
             ax[0, col].plot(bd[-1].t, bd[-1].tau[:, 0], lw=0.7, label="law 2 (bounds)")
