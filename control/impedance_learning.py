@@ -96,6 +96,18 @@ class ImpedanceLearning:
         self.data = ImpedanceLearningData()
         self.log = {}
 
+    @property
+    def cost(self) -> tuple:
+        """C(t) = [c_1, c_2, c_3] of the cost (4.20): position, velocity, force integral."""
+        return tuple(float(x) for x in self.c)
+
+    @cost.setter
+    def cost(self, value) -> None:
+        c = np.asarray(value, float)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"cost C(t) must have three weights [position, velocity, force integral], got {value}")
+        self.c = c
+
     def reset(self, data: ImpedanceLearningData | None = None) -> None:
         """Forget everything learned (or start from `data`, a snapshot)."""
         self.data = ImpedanceLearningData() if data is None else data

@@ -162,6 +162,24 @@ class Person:
 CH5_PERSON = Person(kind="circle", c_h=0.5, k_h=11.0, b_x=0.1, b_v=0.1, axes=(0, 1))   # §5.4
 
 
+@dataclass(frozen=True)
+class JointContact:
+    """The time-varying environment of §4.3 on every joint (sim.environments.MassDamperSpring): M_E, C_E, G_E times
+    sin^2(pi t) until t_release, zero after. Called: the environment."""
+    n: int = 6
+    m_e: float = 0.01
+    c_e: float = 0.1
+    g_e: float = 20.0
+    t_release: float = 1.0
+
+    def __post_init__(self):
+        if self.n < 1 or min(self.m_e, self.c_e, self.g_e) < 0 or self.t_release <= 0:
+            raise ValueError(f"JointContact needs n >= 1, M_E, C_E, G_E >= 0 and t_release > 0, got {self}")
+
+    def __call__(self):
+        return MassDamperSpring(self.n, self.m_e, self.c_e, self.g_e, self.t_release)
+
+
 CASES = {c.name: c for c in (
     ArmCase("ch2-free", "2", "planar2_ch2", ("learning_regressor", "learning_bound", "high_gain", "pd_position"),
             lambda: FreeMotion(2), 1.0, 80, dx=CH2_DX, description="§2.4.2 first case: free motion"),
@@ -189,6 +207,10 @@ CASES = {c.name: c for c in (
             tuning=RIG_IMPEDANCE_LEARNING,
             description="law 5 on the rig: the planar arm of §3.3, ch. 4's environment about the start, "
                         "joint-space out and back"),
+    ArmCase("ch4-c50", "4", "puma560", ("impedance_learning",), JointContact(), 5.0, 8,
+            tuning={"cost": (50.0, 0.0, 1.0)}, description="§4.3 first case: C = [50, 0, 1], the arm stiffens"),
+    ArmCase("ch4-c3", "4", "puma560", ("impedance_learning",), JointContact(), 5.0, 8,
+            tuning={"cost": (3.0, 0.0, 1.0)}, description="§4.3 second case: C = [3, 0, 1], the arm complies"),
     ArmCase("ch5-circle", "5", "planar2_ch5", ("intention_impedance", "zero_stiffness"),
             CH5_PERSON, 30.0, 1,
             description="§5.4: the human intends a circle of radius 0.1 m"),
@@ -391,7 +413,9 @@ def _build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float):
         obj.sign_eps, obj.widen_layer = CH3_SIGN_EPS, False
         return obj
     if case.chapter == "4":
-        from control.impedance_learning import ImpedanceLearning
+        from control.impedance_learning import ImpedanceLearning, puma_task_trajectory
+        if case.plant == "puma560":   # §4.3: every joint 0 -> 2 rad in T, the law's own (the thesis's) gains
+            return ImpedanceLearning(rm, *puma_task_trajectory(int(round(case.trial_s / dt)), dt, case.trial_s))
         q0, dq0, ddq0 = joint_out_and_back(case, dt)
         return ImpedanceLearning(rm, q0, dq0, ddq0, cost=(50.0, 0.0, 1.0), q_start=q0[0], **CH4_PLANAR)
     if case.chapter == "5":
@@ -415,6 +439,9 @@ def joint_reference(case: ArmCase, rm: cm.RobotModel, dt: float):
         ref = rest_trajectory(case, rm, case.trial_s, dt)
         return ref.q, ref.dq, ref.ddq
     if case.chapter == "4":
+        if case.plant == "puma560":
+            from control.impedance_learning import puma_task_trajectory
+            return puma_task_trajectory(int(round(case.trial_s / dt)), dt, case.trial_s)
         return joint_out_and_back(case, dt)
     return None
 

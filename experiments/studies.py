@@ -18,7 +18,6 @@ from control import learning as L
 from experiments import cases
 from experiments.fastpath import rms, run_trials, slug, total_variation, write_trials
 from sim.arm_plant import ArmSim
-from sim.environments import MassDamperSpring
 
 
 @dataclass
@@ -235,22 +234,26 @@ def ch3(out: Path | None = None) -> list[Claim]:
 # inner loop's drift (its twin's 0.318).
 
 
-def ch4(out: Path | None = None, trials: int = 8) -> list[Claim]:
-    from control.impedance_learning import ImpedanceLearning, puma_task_trajectory
-    sim, rm = ArmSim("puma560"), cm.load("puma560")
-    n = 5000
-    q0, dq0, ddq0 = puma_task_trajectory(n, sim.dt)
-    contact = slice(0, 1000)
+def ch4(out: Path | None = None) -> list[Claim]:
+    """Impedance learning (4.25)-(4.28) on the PUMA560 of §4.3 (plant, trials, T, the environment and the cost
+    weights: the cases ch4-c50, in which the thesis has the arm stiffen, and ch4-c3, in which it complies)."""
     claims = []
     plt = _plt()
-    for c1, tag in ((50.0, "C = [50, 0, 1]"), (3.0, "C = [3, 0, 1]")):
+    for name, stiffens in (("ch4-c50", True), ("ch4-c3", False)):
+        c = cases.get(name)
+        sim, rm = ArmSim(c.plant), cm.load(c.plant)
+        q0 = cases.joint_reference(c, rm, sim.dt)[0]
+        env = c.environment()
+        contact = slice(0, int(round(min(env.t_release, c.trial_s) / sim.dt)))
         runs = {}
         for learned in (True, False):
-            law = ImpedanceLearning(rm, q0, dq0, ddq0, cost=(c1, 0.0, 1.0))
+            law = cases.build_law(c, "impedance_learning", rm, sim.dt)
             if not learned:
                 law.ab_c = law.ab_g = 0.0
+            c1 = law.cost[0]
+            tag = f"C = [{', '.join(f'{w:g}' for w in law.cost)}]"
             runs[learned] = _trials(out, tag + ("" if learned else ", fixed impedance"), sim, law,
-                                    MassDamperSpring(6), 5.0, trials)
+                                    c.environment(), c.trial_s, c.trials)
         tr, twin = runs[True], runs[False]
         cost = [float(t.logs["cost"].mean()) for t in tr]
         cost_fixed = float(twin[-1].logs["cost"].mean())
@@ -264,7 +267,7 @@ def ch4(out: Path | None = None, trials: int = 8) -> list[Claim]:
                             finite and cost[-1] < cost[0] and cost[-1] < cost_fixed))
         diff = (f"RMS e {err[True] * 1e3:.3f} vs {err[False] * 1e3:.3f} mrad and RMS f {force[True]:.4f} vs "
                 f"{force[False]:.4f} N m in contact with the impedance fixed")
-        if c1 == 50.0:
+        if stiffens:
             ok = finite and g1[-1] > g1[0] and c1s[-1] > c1s[0] and err[True] < err[False] and force[True] > force[False]
             claims.append(Claim("4", "impedance_learning", tag, "stiffness and damping rise in contact, tracking error falls",
                                 f"G_x {g1[0]:.3f} -> {g1[-1]:.3f}, C_x {c1s[0]:.3f} -> {c1s[-1]:.3f}; {diff}", ok))

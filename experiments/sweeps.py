@@ -3,8 +3,8 @@
 A variation is a set of case changes (experiments/cases.py `varied`: {"ch6-periodic": {"environment.k_h": 90}}); the
 study runs whole under it (`cases.overrides`), in a process pool. The grids span what a user of each method would
 meet: the person's stiffness, damping, period and target (ch. 5, 6), the circle's radius and speed (ch. 5), the
-measurement noise, its generator's seed and the trial length (ch. 2, 3). Ch. 4 runs on the PUMA560 outside the case registry and is not
-swept yet.
+measurement noise, its generator's seed and the trial length (ch. 2, 3), the environment's stiffness, damping and
+contact time and the number of trials (ch. 4, the PUMA560).
 
 The runs go to a local process pool, or to a Dask cluster (`cluster`: a scheduler's address): Dask's `distributed`
 is pip-installable Python, its client hands out a `concurrent.futures` executor, so the pool and the cluster are one
@@ -25,9 +25,14 @@ from pathlib import Path
 
 from experiments import cases, studies
 
+def _both(names, **changes) -> dict:
+    """The same changes in every case of `names` (a study whose claims compare its cases' runs)."""
+    return {n: dict(changes) for n in names}
+
+
 def _ch6_person(names=("ch6-p2p", "ch6-periodic", "ch6-nn"), **person) -> dict:
     """The same change of the person in the ch. 6 cases (their claims compare the cases' runs with each other)."""
-    return {n: {f"environment.{k}": v for k, v in person.items()} for n in names}
+    return _both(names, **{f"environment.{k}": v for k, v in person.items()})
 
 
 SWEEPS: dict[str, list[dict]] = {
@@ -36,6 +41,11 @@ SWEEPS: dict[str, list[dict]] = {
             {"ch2-contact": {"seed": 1}}],
     "ch3": [{}, {"ch3-contact": {"noise": 0.0}}, {"ch3-contact": {"noise": 0.02}}, {"ch3-contact": {"seed": 1}},
             {"ch3-free": {"noise": 0.005}}],
+    "ch4": [{}, _both(("ch4-c50", "ch4-c3"), **{"environment.g_e": 10.0}),
+            _both(("ch4-c50", "ch4-c3"), **{"environment.g_e": 40.0}),
+            _both(("ch4-c50", "ch4-c3"), **{"environment.c_e": 0.5}),
+            _both(("ch4-c50", "ch4-c3"), **{"environment.t_release": 2.0}),
+            _both(("ch4-c50", "ch4-c3"), trials=12)],
     "ch5": [{}, {"ch5-circle": {"environment.radius": 0.05}}, {"ch5-circle": {"environment.radius": 0.15}},
             {"ch5-circle": {"environment.rate": 0.2}}, {"ch5-circle": {"environment.k_h": 5.0}},
             {"ch5-circle": {"environment.k_h": 25.0}}, {"ch5-circle": {"environment.c_h": 2.0}}],
