@@ -322,9 +322,12 @@ def ch5(out: Path | None = None) -> list[Claim]:
     xh = np.array([c.environment.x_h(t) for t in runs[True].t])
     err = {k: rms(np.linalg.norm(t.x - xh, axis=1)) for k, t in runs.items()}
     circle = f"circle r = {c.environment.radius:g} m"
+    # §5.4: "about 1/10": within a factor of two of it either way, and both runs finite
+    ratio = f[True] / f[False]
     claims = [Claim("5", "intention (5.3)-(5.9) + adaptive impedance (5.13)-(5.14)", circle,
-                    "interaction force about 1/10 of zero-stiffness impedance control's",
-                    f"RMS |f| {f[True]:.4f} vs {f[False]:.4f} N (ratio {f[True] / f[False]:.3f})", f[True] / f[False] < 0.25),
+                    "interaction force about 1/10 of zero-stiffness impedance control's (0.05-0.2)",
+                    f"RMS |f| {f[True]:.4f} vs {f[False]:.4f} N (ratio {ratio:.3f})",
+                    bool(np.isfinite(ratio)) and 0.05 <= ratio <= 0.2),
               Claim("5", "intention", circle, "the arm tracks the intended circle",
                     f"RMS |x - x_h| {err[True] * 1000:.2f} mm vs {err[False] * 1000:.2f} mm baseline", err[True] < 0.5 * err[False])]
     plt = _plt()

@@ -114,10 +114,11 @@ def run_case(case: str, laws, trials: int, out: Path | None, work: Path) -> list
     if c.chapter == "5":
         a, b = rows["intention_impedance"][0], rows["zero_stiffness"][0]
         claims.append(Claim("5", "intention_impedance vs zero_stiffness", case,
-                            "interaction force about 1/10 of zero stiffness's; tracks the circle",
+                            "interaction force about 1/10 of zero stiffness's (0.05-0.2); tracks the circle",
                             f"RMS |f| {a.rms_force:.4f} vs {b.rms_force:.4f} N (ratio {a.rms_force / b.rms_force:.3f}), "
                             f"RMS |x - x_h| {a.tracking_error * 1e3:.1f} vs {b.tracking_error * 1e3:.1f} mm",
-                            a.rms_force < 0.25 * b.rms_force and a.tracking_error < b.tracking_error))
+                            math.isfinite(a.rms_force / b.rms_force) and 0.05 <= a.rms_force / b.rms_force <= 0.2
+                            and a.tracking_error < b.tracking_error))
     return claims
 
 
