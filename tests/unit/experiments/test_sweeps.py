@@ -28,7 +28,7 @@ def test_a_stiffer_person_breaks_the_residual_claim_and_the_sweep_says_where(tmp
 
 
 def test_a_sweep_of_an_unknown_study_or_a_bad_change_is_refused_before_anything_runs():
-    with pytest.raises(ValueError, match=r"no sweep for ch9 \(swept: ch2, ch3, ch5, ch6\)"):
+    with pytest.raises(ValueError, match=r"no sweep for ch9 \(swept: ch2, ch3, ch4, ch5, ch6\)"):
         sweeps.sweep(["ch9"], None)
     with pytest.raises(ValueError, match="unknown parameter 'kh'"):
         sweeps.sweep(["ch6"], None, grids={"ch6": [{"ch6-p2p": {"environment.kh": 1.0}}]})
