@@ -466,7 +466,8 @@ class Tuner:
             if timeout_s is not None and self._clock.stamp - t0 > timeout_s:
                 raise TuningError(text())
             if time.monotonic() > deadline:
-                raise TuningError(f"{self.phase}: the drive's heartbeat stopped ({text()})")
+                raise TuningError(f"{self.phase}: {text()} in {self.wall_timeout_s:g} s of the wall clock (has the "
+                                  f"drive's heartbeat stopped?)")
             if limits:
                 self._check_limits()
             time.sleep(0.002)

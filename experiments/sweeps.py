@@ -136,8 +136,13 @@ def _executor(workers: int, cluster):
         from distributed import Client
     except ImportError:
         raise ValueError("a sweep on a cluster needs Dask's distributed: pip install 'nancy-rig[cluster]'") from None
-    client = Client(cluster) if isinstance(cluster, str) else cluster
-    return client.get_executor(), client if isinstance(cluster, str) else None
+    if not isinstance(cluster, str):
+        return cluster.get_executor(), None
+    try:
+        client = Client(cluster, timeout=10)
+    except (OSError, TimeoutError) as exc:
+        raise ValueError(f"no Dask scheduler answered at {cluster}: {exc}") from None
+    return client.get_executor(), client
 
 
 def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None, cluster=None,

@@ -93,3 +93,10 @@ def test_a_cluster_sweep_without_dask_says_what_to_install(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_dask)
     with pytest.raises(ValueError, match=r"needs Dask's distributed: pip install 'nancy-rig\[cluster\]'"):
         sweeps.sweep(["ch6"], None, grids=GRID, cluster="tcp://127.0.0.1:1")
+
+
+def test_a_cluster_that_does_not_answer_is_one_line(tmp_path):
+    pytest.importorskip("distributed")
+    from rig.launcher import free_port
+    with pytest.raises(ValueError, match=r"no Dask scheduler answered at tcp://127\.0\.0\.1:\d+"):
+        sweeps.sweep(["ch6"], tmp_path, grids=GRID, cluster=f"tcp://127.0.0.1:{free_port()}")
