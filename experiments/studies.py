@@ -22,12 +22,27 @@ from sim.arm_plant import ArmSim
 
 @dataclass
 class Claim:
+    """One of the thesis's claims as a study measured it. A claim with a number: `value` and the `bound` (lo, hi)
+    the thesis's words give it; it holds only with the value finite and within (and whatever else it needs)."""
     chapter: str
     law: str
     case: str
     claim: str
     measured: str
     holds: bool
+    value: float = math.nan
+    bound: tuple = ()
+
+    @classmethod
+    def scored(cls, chapter, law, case, claim, measured, value: float, lo: float, hi: float, also: bool = True):
+        """The claim that `value` lies in [lo, hi] (and `also`)."""
+        value = float(value)
+        return cls(chapter, law, case, claim, measured, bool(math.isfinite(value) and lo <= value <= hi and also),
+                   value, (lo, hi))
+
+    def within(self) -> bool:
+        """Its value lies within its bound (False for a claim without one)."""
+        return bool(self.bound) and math.isfinite(self.value) and self.bound[0] <= self.value <= self.bound[1]
 
     def row(self) -> str:
         return f"| {self.chapter} | {self.law} | {self.case} | {self.claim} | {self.measured} | {'yes' if self.holds else 'NO'} |"
@@ -111,9 +126,9 @@ def ch2(out: Path | None = None) -> list[Claim]:
                    noise=cf.noise, seed=cf.seed)
     wp = _w_peaks(free, ref, md, cd, gd)
     ratio = wp[-1] / wp[0]
-    claims.append(Claim("2", "learning_regressor (2.18)-(2.26)", "free motion",
-                        f"w shrinks with k, <= 10 % of its k=1 peak by k={trials}",
-                        f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})", ratio <= 0.1))
+    claims.append(Claim.scored("2", "learning_regressor (2.18)-(2.26)", "free motion",
+                               f"w shrinks with k, <= 10 % of its k=1 peak by k={trials}",
+                               f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})", ratio, 0.0, 0.1))
     # "theta_hat^60 and theta_hat^80 are almost the same" (§2.4.2): their RMS difference against theta_hat^80's
     theta = [t.learned[0] for t in free]
     k_mid = max(1, round(trials * 0.75))
@@ -133,10 +148,10 @@ def ch2(out: Path | None = None) -> list[Claim]:
                     cf.environment(), cf.trial_s, trials, noise=cf.noise, seed=cf.seed)
     wb = _w_peaks(bound, ref, md, cd, gd)
     rb = [rms(np.linalg.norm(L.impedance_error(t, ref, md, cd, gd), axis=1)) for t in (bound[0], bound[-1])]
-    claims.append(Claim("2", "learning_bound (2.45)-(2.48), (2.66)-(2.67)", "free motion",
-                        f"with §2.4's own law and gains, w shrinks to a tenth of its k=1 peak by k={trials}",
-                        f"peak |w| {wb[0]:.4f} -> {wb[-1]:.4f} N m (ratio {wb[-1] / wb[0]:.2f}), RMS {rb[0]:.5f} -> "
-                        f"{rb[1]:.5f}", wb[-1] <= 0.1 * wb[0]))
+    claims.append(Claim.scored("2", "learning_bound (2.45)-(2.48), (2.66)-(2.67)", "free motion",
+                               f"with §2.4's own law and gains, w shrinks to a tenth of its k=1 peak by k={trials}",
+                               f"peak |w| {wb[0]:.4f} -> {wb[-1]:.4f} N m (ratio {wb[-1] / wb[0]:.2f}), RMS "
+                               f"{rb[0]:.5f} -> {rb[1]:.5f}", wb[-1] / wb[0], 0.0, 0.1))
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.semilogy(range(2, len(theta) + 1), [rms(b - a) for a, b in zip(theta, theta[1:])], "o-", ms=3)
@@ -187,9 +202,9 @@ def ch3(out: Path | None = None) -> list[Claim]:
         # that run-to-run noise does not count as learning) [assumed margin]
         ratio = wp[-1] / wp[0]
         bound, words = (0.1, "almost zero: <= 10 %") if name == "ch3-free" else (0.9, "smaller: <= 90 %")
-        claims.append(Claim("3", "nn_learning (3.7)-(3.10)", case, f"w {words} of its k=1 peak by k={trials}",
-                            f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})",
-                            bool(np.all(np.isfinite(wp))) and 0.0 <= ratio <= bound))
+        claims.append(Claim.scored("3", "nn_learning (3.7)-(3.10)", case, f"w {words} of its k=1 peak by k={trials}",
+                                   f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})", ratio, 0.0, bound,
+                                   bool(np.all(np.isfinite(wp)))))
         bound = _case_law(name, "learning_bound", rm)[0]
         try:
             bd = _trials(out, case, sim, bound, c.environment(), c.trial_s, trials, noise=noise, seed=c.seed)
@@ -324,10 +339,9 @@ def ch5(out: Path | None = None) -> list[Claim]:
     circle = f"circle r = {c.environment.radius:g} m"
     # §5.4: "about 1/10": within a factor of two of it either way, and both runs finite
     ratio = f[True] / f[False]
-    claims = [Claim("5", "intention (5.3)-(5.9) + adaptive impedance (5.13)-(5.14)", circle,
-                    "interaction force about 1/10 of zero-stiffness impedance control's (0.05-0.2)",
-                    f"RMS |f| {f[True]:.4f} vs {f[False]:.4f} N (ratio {ratio:.3f})",
-                    bool(np.isfinite(ratio)) and 0.05 <= ratio <= 0.2),
+    claims = [Claim.scored("5", "intention (5.3)-(5.9) + adaptive impedance (5.13)-(5.14)", circle,
+                           "interaction force about 1/10 of zero-stiffness impedance control's (0.05-0.2)",
+                           f"RMS |f| {f[True]:.4f} vs {f[False]:.4f} N (ratio {ratio:.3f})", ratio, 0.05, 0.2),
               Claim("5", "intention", circle, "the arm tracks the intended circle",
                     f"RMS |x - x_h| {err[True] * 1000:.2f} mm vs {err[False] * 1000:.2f} mm baseline", err[True] < 0.5 * err[False])]
     plt = _plt()
@@ -402,25 +416,29 @@ def ch6(out: Path | None = None) -> list[Claim]:
 
     def finite(*values):   # a diverged run holds nothing
         return all(math.isfinite(v) for v in values)
+
+    def ratio(a, b):
+        return a / b if finite(a, b) and b > 0 else math.nan
     why = f" (diverged: {'; '.join(diverged)})" if diverged else ""
     claims = [
-        Claim("6", "zero_force (6.4)-(6.8)", f"point-to-point x_h = {c_p2p.environment.target:g}",
-              "the force goes to zero", f"RMS f {first:.3f} N (first s) -> {last:.4f} N (last s)" + why * (p2p is None),
-              finite(first, last) and last < 0.05 * first),
-        Claim("6", "zero_force (6.8)", f"periodic, T = {period:g} s", "a residual force remains",
-              f"RMS f {c68_first:.3f} N (first period) -> {res68:.3f} N (last); largest {max(per68):.3f}"
-              + why * (per_68 is None),
-              finite(*per68) and res68 > 0.5 * c68_first and max(per68) < 2.0 * c68_first),   # remains, bounded
-        Claim("6", "zero_force periodic (6.14)", "periodic", "the force falls period after period",
-              "RMS f per period " + ", ".join(f"{p:.3f}" for p in periods) + " N" + why * (per_614 is None),
-              finite(*periods) and all(b < a for a, b in zip(periods, periods[1:])) and periods[-1] < 0.2 * periods[0]),
-        Claim("6", "zero_force NN (6.24)", "one period (non-periodic)", "follows x_h with small force",
-              f"RMS f {nn_rms:.3f} N vs {c68_first:.3f} N with (6.8)" + why * (nn is None or per_68 is None),
-              finite(nn_rms, c68_first) and nn_rms < 0.5 * c68_first),
-        Claim("6", "zero_force NN (6.24) vs (6.8) at its gain", "one period (non-periodic)",
-              f"the NN's advantage is its approximation: below (6.8) with gamma x {nodes} (its {nodes} nodes, one centre)",
-              f"RMS f {nn_rms:.3f} N vs {twin_rms:.3f} N" + why * (nn is None or twin is None),
-              finite(nn_rms, twin_rms) and nn_rms < 0.9 * twin_rms),
+        Claim.scored("6", "zero_force (6.4)-(6.8)", f"point-to-point x_h = {c_p2p.environment.target:g}",
+                     "the force goes to zero", f"RMS f {first:.3f} N (first s) -> {last:.4f} N (last s)"
+                     + why * (p2p is None), ratio(last, first), 0.0, 0.05),
+        Claim.scored("6", "zero_force (6.8)", f"periodic, T = {period:g} s", "a residual force remains",
+                     f"RMS f {c68_first:.3f} N (first period) -> {res68:.3f} N (last); largest {max(per68):.3f}"
+                     + why * (per_68 is None), ratio(res68, c68_first), 0.5, 2.0,     # remains, bounded
+                     finite(*per68) and max(per68) < 2.0 * c68_first),
+        Claim.scored("6", "zero_force periodic (6.14)", "periodic", "the force falls period after period",
+                     "RMS f per period " + ", ".join(f"{p:.3f}" for p in periods) + " N" + why * (per_614 is None),
+                     ratio(periods[-1], periods[0]), 0.0, 0.2,
+                     finite(*periods) and all(b < a for a, b in zip(periods, periods[1:]))),
+        Claim.scored("6", "zero_force NN (6.24)", "one period (non-periodic)", "follows x_h with small force",
+                     f"RMS f {nn_rms:.3f} N vs {c68_first:.3f} N with (6.8)" + why * (nn is None or per_68 is None),
+                     ratio(nn_rms, c68_first), 0.0, 0.5),
+        Claim.scored("6", "zero_force NN (6.24) vs (6.8) at its gain", "one period (non-periodic)",
+                     f"the NN's advantage is its approximation: below (6.8) with gamma x {nodes} (its {nodes} nodes, "
+                     "one centre)", f"RMS f {nn_rms:.3f} N vs {twin_rms:.3f} N" + why * (nn is None or twin is None),
+                     ratio(nn_rms, twin_rms), 0.0, 0.9),
     ]
     plt = _plt()
     fig, ax = plt.subplots(4, 2, figsize=(12, 11))

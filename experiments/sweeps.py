@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -24,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from experiments import cases, studies
+from experiments.fastpath import slug
 
 def _both(names, **changes) -> dict:
     """The same changes in every case of `names` (a study whose claims compare its cases' runs)."""
@@ -207,7 +209,34 @@ def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None, 
         grid_text = "\n".join(f"- {n}: " + "; ".join(label(v) for v in grids[n]) for n in names)
         (out / "sweep.md").write_text(f"Variations:\n{grid_text}\n\n{HEADER}\n" + "\n".join(r.row() for r in rows) + "\n")
         _plot(rows, out / "sweep.png")
+        for r in rows:
+            if any(c.bound for _, c in r.outcomes):
+                _plot_claim(r, out / f"ch{r.chapter}-{slug(r.law)[:24]}-{slug(r.claim)[:40]}.png")
     return rows
+
+
+def _plot_claim(row: SweptClaim, path: Path) -> None:
+    """One claim over its grid: its measured value in each variation against the band the thesis's words give."""
+    plt = studies._plt()
+    labels = [lab for lab, _ in row.outcomes]
+    values = [c.value if c.bound else math.nan for _, c in row.outcomes]
+    lo, hi = next(c.bound for _, c in row.outcomes if c.bound)
+    fig, ax = plt.subplots(figsize=(8, 0.35 * len(labels) + 1.6))
+    y = range(len(labels))
+    ax.axvspan(lo, hi, color="tab:green", alpha=0.15, label=f"the claim's bound [{lo:g}, {hi:g}]")
+    for k, (v, (_, c)) in enumerate(zip(values, row.outcomes)):
+        if math.isfinite(v):
+            ax.plot(v, k, "o", color="tab:green" if c.holds else "tab:red")
+        else:
+            ax.text(lo, k, "  no finite value (the run failed)", va="center", fontsize=7, color="tab:red")
+    ax.set_yticks(list(y), [lab[:70] for lab in labels], fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlabel("measured value (see the claim)")
+    ax.set_title(f"ch. {row.chapter} {row.law[:40]}: {row.claim[:70]}", fontsize=8)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def _plot(rows: list[SweptClaim], path: Path) -> None:

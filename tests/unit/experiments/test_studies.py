@@ -74,6 +74,15 @@ def test_ch3_free_motion_w_almost_zero_by_k_30(claims):
     assert c.holds, f"{c.claim}: measured {c.measured}"
 
 
+def test_the_claims_with_a_number_hold_only_inside_their_bounds(claims):
+    bounded = {key: c for key, c in claims[0].items() if c.bound}
+    assert len(bounded) == 10, sorted(bounded)      # ch. 2 (2), 3 (2), 5 (1), 6 (5)
+    for key, c in bounded.items():
+        assert not c.holds or c.within(), f"{key}: holds with {c.value} outside {c.bound}"
+    ratio = {key[0]: c.value for key, c in bounded.items() if "about 1/10" in key[2]}
+    assert 0.14 < ratio["5"] < 0.15                   # the ch. 5 ratio the table prints (0.147)
+
+
 def test_figures_and_table_written(claims):
     out = claims[1]
     for chapter, files in {"ch2": ["ch2_free.png", "ch2_contact.png", "ch2_theta.png"], "ch3": ["ch3_free.png", "ch3_contact.png", "ch3_chatter.png"],

@@ -25,6 +25,8 @@ def test_a_stiffer_person_breaks_the_residual_claim_and_the_sweep_says_where(tmp
     table = (tmp_path / "sweep.md").read_text()
     assert "| 6 | zero_force (6.8) | a residual force remains | 1 of 2 | environment.k_h = 90" in table
     assert (tmp_path / "sweep.png").stat().st_size > 10_000
+    per_claim = sorted(p.name for p in tmp_path.glob("ch6-*.png"))   # a figure per claim with a number
+    assert len(per_claim) == 5 and all((tmp_path / n).stat().st_size > 5_000 for n in per_claim), per_claim
 
 
 def test_a_sweep_of_an_unknown_study_or_a_bad_change_is_refused_before_anything_runs():
