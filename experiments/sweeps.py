@@ -233,7 +233,7 @@ def _plot_claim(row: SweptClaim, path: Path) -> None:
     ax.invert_yaxis()
     ax.set_xlabel("measured value (see the claim)")
     ax.set_title(f"ch. {row.chapter} {row.law[:40]}: {row.claim[:70]}", fontsize=8)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
