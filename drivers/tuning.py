@@ -759,7 +759,7 @@ class Tuner:
         for (index, sub, unit), v in values.items():
             self._set(index, min(E.GAIN_MAX, max(0, round(v / k / E.GAIN_UNITS[unit]))), sub)
 
-    def _inertia_pulse(self, amps: float, b: float, c: float | None, off: float, half: float = 0.05):
+    def _inertia_pulse(self, amps: float, b: float, c: float | None, off: float, half: float = PULSE_S):
         m = self.motor
         ma = int(round(amps * 1000))
         ticks = int(round(10 * half / PULSE_S))   # the recording spans 3.4 x the pulse pair (170 samples)

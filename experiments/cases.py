@@ -256,11 +256,6 @@ def varied(case: ArmCase, changes: dict) -> ArmCase:
     value the parameter's own checks refuse."""
     for path, value in changes.items():
         case = _replaced(case, path.split("."), value, f"{case.name}.{path}")
-    keys = [p.split(".", 1)[1] for p in changes if p.startswith("tuning.")]
-    unused = [k for k in keys if k in tuning_unused(case)]
-    if unused:
-        raise ValueError(f"{case.name}.tuning.{unused[0]}: no law of the case has a parameter {unused[0]!r} "
-                         f"(laws: {', '.join(case.laws)})")
     return case
 
 
@@ -305,10 +300,16 @@ def _replaced(obj, keys: list[str], value, where: str):
 
 
 def check(changes: dict[str, dict]) -> None:
-    """ValueError in one line for the first change of {case: {path: value}} that `varied` refuses."""
+    """ValueError in one line for the first change of {case: {path: value}} that `varied` refuses, or that sets a
+    law parameter no law of the case has (built once here, not at every `get`)."""
     for name, ch in changes.items():
         get(name)
-        varied(CASES[name], ch)
+        case = varied(CASES[name], ch)
+        keys = [p.split(".", 1)[1] for p in ch if p.startswith("tuning.")]
+        unused = [k for k in keys if k in tuning_unused(case)] if keys else []
+        if unused:
+            raise ValueError(f"{name}.tuning.{unused[0]}: no law of the case has a parameter {unused[0]!r} "
+                             f"(laws: {', '.join(case.laws)})")
 
 
 @contextlib.contextmanager

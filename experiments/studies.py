@@ -201,9 +201,9 @@ def ch3(out: Path | None = None) -> list[Claim]:
         # within 10 % of the k = 1 peak); in contact, "the impedance error becomes smaller" (by more than 10 %, so
         # that run-to-run noise does not count as learning) [assumed margin]
         ratio = wp[-1] / wp[0]
-        bound, words = (0.1, "almost zero: <= 10 %") if name == "ch3-free" else (0.9, "smaller: <= 90 %")
+        hi, words = (0.1, "almost zero: <= 10 %") if name == "ch3-free" else (0.9, "smaller: <= 90 %")
         claims.append(Claim.scored("3", "nn_learning (3.7)-(3.10)", case, f"w {words} of its k=1 peak by k={trials}",
-                                   f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})", ratio, 0.0, bound,
+                                   f"peak |w| {wp[0]:.4f} -> {wp[-1]:.4f} N m (ratio {ratio:.2f})", ratio, 0.0, hi,
                                    bool(np.all(np.isfinite(wp)))))
         bound = _case_law(name, "learning_bound", rm)[0]
         try:

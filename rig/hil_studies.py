@@ -113,12 +113,12 @@ def run_case(case: str, laws, trials: int, out: Path | None, work: Path) -> list
                             f"RMS f {nn:.3f} N vs {p2p:.3f} N with (6.8)", nn < 0.5 * p2p))
     if c.chapter == "5":
         a, b = rows["intention_impedance"][0], rows["zero_stiffness"][0]
-        claims.append(Claim("5", "intention_impedance vs zero_stiffness", case,
-                            "interaction force about 1/10 of zero stiffness's (0.05-0.2); tracks the circle",
-                            f"RMS |f| {a.rms_force:.4f} vs {b.rms_force:.4f} N (ratio {a.rms_force / b.rms_force:.3f}), "
-                            f"RMS |x - x_h| {a.tracking_error * 1e3:.1f} vs {b.tracking_error * 1e3:.1f} mm",
-                            math.isfinite(a.rms_force / b.rms_force) and 0.05 <= a.rms_force / b.rms_force <= 0.2
-                            and a.tracking_error < b.tracking_error))
+        claims.append(Claim.scored("5", "intention_impedance vs zero_stiffness", case,
+                                   "interaction force about 1/10 of zero stiffness's (0.05-0.2); tracks the circle",
+                                   f"RMS |f| {a.rms_force:.4f} vs {b.rms_force:.4f} N (ratio "
+                                   f"{a.rms_force / b.rms_force:.3f}), RMS |x - x_h| {a.tracking_error * 1e3:.1f} vs "
+                                   f"{b.tracking_error * 1e3:.1f} mm", a.rms_force / b.rms_force, 0.05, 0.2,
+                                   a.tracking_error < b.tracking_error))
     return claims
 
 

@@ -74,7 +74,7 @@ def test_an_interrupted_sweep_resumes_from_its_cache_and_fresh_runs_every_point(
 
 
 def test_a_sweep_runs_its_points_on_a_dask_cluster_as_in_the_pool(tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed        # a test dependency (pyproject.toml): the cluster path is always checked
     grid = {"ch6": [{"ch6-p2p": {"environment.k_h": 90.0}}]}
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as lc:
         rows = sweeps.sweep(["ch6"], tmp_path / "dask", grids=grid, cluster=lc.scheduler_address)
@@ -98,7 +98,6 @@ def test_a_cluster_sweep_without_dask_says_what_to_install(monkeypatch):
 
 
 def test_a_cluster_that_does_not_answer_is_one_line(tmp_path):
-    pytest.importorskip("distributed")
     from rig.launcher import free_port
     with pytest.raises(ValueError, match=r"no Dask scheduler answered at tcp://127\.0\.0\.1:\d+"):
         sweeps.sweep(["ch6"], tmp_path, grids=GRID, cluster=f"tcp://127.0.0.1:{free_port()}")
