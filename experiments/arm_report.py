@@ -92,7 +92,7 @@ def trial_metrics(case: arm_cases.ArmCase, tr, ref, env) -> TrialMetrics:
 def _reference(scn):
     """The case's joint reference on the control samples (None for the human cases) and its environment."""
     case = scn.arm.arm_case
-    rm = cm.with_armature(cm.load(case.plant), scn.arm_drive.armature)
+    rm = cm.with_armature(arm_cases.law_model(case), scn.arm_drive.armature)
     return arm_cases.joint_reference(case, rm, scn.period), case.environment()
 
 

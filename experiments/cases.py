@@ -25,7 +25,8 @@ import numpy as np
 
 from control import learning as L
 from control import model as cm
-from plants import INITIAL_Q
+from plants import INITIAL_Q, model_path
+from plants.arms import NOMINAL, ArmVariation
 from control import signals, trajectory
 from sim.environments import ConstantForce, FreeMotion, HumanLimb, MassDamperSpring
 from core.conventions import CONTROL_PERIOD_S
@@ -109,6 +110,18 @@ class ArmCase:
     description: str = ""
     rebias_at_s: float | None = None     # rig, free motion: re-bias the handle sensor at this t of every trial
                                          # (the arm back at rest on q_0, the handle unloaded)
+    arm: ArmVariation = NOMINAL          # the simulated arm changed away from the thesis's values
+    law_model: str = "plant"             # the law's model: "plant" (built from the simulated, varied arm) or
+                                         # "nominal" (the thesis's arm: a model error of the size of `arm`)
+    dt: float = CONTROL_PERIOD_S         # fast path: the control and physics period, s (the rig: its scenario's)
+
+    def __post_init__(self):
+        if self.law_model not in ("plant", "nominal"):
+            raise ValueError(f"law_model must be 'plant' or 'nominal', got {self.law_model!r}")
+        if not (1e-4 <= self.dt <= 0.01):
+            raise ValueError(f"dt must lie in [0.0001, 0.01] s, got {self.dt}")
+        if self.trial_s < 10 * self.dt or self.trials < 1:
+            raise ValueError(f"need trial_s >= 10 dt and trials >= 1, got {self.trial_s}, {self.trials}")
 
 
 def _q_start(plant: str) -> tuple:
@@ -259,10 +272,26 @@ def varied(case: ArmCase, changes: dict) -> ArmCase:
     return case
 
 
+def plant_file(case: ArmCase):
+    """The MJCF file of the case's simulated arm (its variation applied)."""
+    return model_path(case.plant, case.arm)
+
+
+def plant(case: ArmCase, dt: float | None = None):
+    """The case's simulated arm (sim.arm_plant.ArmSim) at period dt (the case's by default)."""
+    from sim.arm_plant import ArmSim
+    return ArmSim(case.plant, dt=case.dt if dt is None else dt, path=plant_file(case))
+
+
+def law_model(case: ArmCase) -> cm.RobotModel:
+    """The Pinocchio model the case's laws are built on: of the simulated arm, or of the thesis's ("nominal")."""
+    return cm.load(case.plant, plant_file(case) if case.law_model == "plant" else None)
+
+
 def tuning_unused(case: ArmCase) -> list[str]:
     """The keys of `case.tuning` that none of its laws has (a misspelt gain would otherwise change nothing)."""
     rm = cm.load(case.plant)
-    laws = [_build_law(case, law, rm, CONTROL_PERIOD_S) for law in case.laws]
+    laws = [_build_law(case, law, rm, case.dt) for law in case.laws]
     return [k for k in case.tuning if not any(hasattr(law, k) for law in laws)]
 
 
@@ -377,9 +406,9 @@ def joint_out_and_back(case: ArmCase, dt: float):
     return q, dq, ddq
 
 
-def build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float = CONTROL_PERIOD_S):
-    """The law `law` with the case's chapter parameters on model `rm` at sample time dt."""
-    obj = _build_law(case, law, rm, dt)
+def build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float | None = None):
+    """The law `law` with the case's chapter parameters on model `rm` at sample time dt (the case's by default)."""
+    obj = _build_law(case, law, rm, case.dt if dt is None else dt)
     for attr, value in case.tuning.items():
         if hasattr(obj, attr):
             setattr(obj, attr, value)

@@ -13,11 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from control import model as cm
 from control import learning as L
 from experiments import cases
 from experiments.fastpath import rms, run_trials, slug, total_variation, write_trials
-from sim.arm_plant import ArmSim
 
 
 @dataclass
@@ -110,14 +108,19 @@ def _plot_learning(trials, ref, md, cd, gd, ks, title, out, name):
 
 def _case_law(case: str, law: str, rm):
     c = cases.get(case)
-    return cases.build_law(c, law, rm), cases.rest_trajectory(c, rm, c.trial_s, 1e-3)
+    return cases.build_law(c, law, rm), cases.rest_trajectory(c, rm, c.trial_s, c.dt)
+
+
+def _plant(c: cases.ArmCase):
+    """The case's simulated arm and the model its laws are built on."""
+    return cases.plant(c), cases.law_model(c)
 
 
 def ch2(out: Path | None = None) -> list[Claim]:
     """Law 1 (regressor) on the planar arm of §2.4.1, free motion and constant contact force 0.1 with noise 0.01
     (plant, trials, T, noise: the cases ch2-free and ch2-contact)."""
     cf = cases.get("ch2-free")
-    sim, rm = ArmSim(cf.plant), cm.load(cf.plant)
+    sim, rm = _plant(cf)
     law, ref = _case_law("ch2-free", "learning_regressor", rm)
     md, cd, gd = cases.CH2_IMPEDANCE
     claims = []
@@ -160,10 +163,11 @@ def ch2(out: Path | None = None) -> list[Claim]:
     ax.set_title("Ch. 2, first case: the estimates settle (cf. Figs. 2.4-2.5)", fontsize=9)
     _save(fig, out, "ch2_theta.png")
     c = cases.get("ch2-contact")
-    contact = _trials(out, "contact", sim, _case_law(c.name, "learning_regressor", rm)[0], c.environment(), c.trial_s,
-                      c.trials, noise=c.noise, seed=c.seed)
+    sim_c, rm_c = _plant(c)
+    contact = _trials(out, "contact", sim_c, _case_law(c.name, "learning_regressor", rm_c)[0], c.environment(),
+                      c.trial_s, c.trials, noise=c.noise, seed=c.seed)
     e_free = float(np.abs(free[-1].q - ref.q).max())
-    e_contact = float(np.abs(contact[-1].q - ref.q).max())
+    e_contact = float(np.abs(contact[-1].q - cases.rest_trajectory(c, rm_c, c.trial_s, c.dt).q).max())
     claims.append(Claim("2", "learning_regressor", "contact 0.1 + noise 0.01",
                         "the arm drifts away from q_0 (compliance): tracking error larger than free motion",
                         f"max |q - q_0| {e_contact:.4f} rad vs {e_free:.5f} rad free", e_contact > 2 * e_free))
@@ -185,14 +189,13 @@ def _chatter_onset(tv: list[float]) -> int | None:
 def ch3(out: Path | None = None) -> list[Claim]:
     """Law 4 (RBF NN) against law 2 on the planar arm of §3.3; (3.30) reference, (3.31) impedance (plant, trials,
     T, noise: the cases ch3-free and ch3-contact)."""
-    plant = cases.get("ch3-free").plant
-    sim, rm = ArmSim(plant), cm.load(plant)
     md, cd, gd = cases.CH3_IMPEDANCE
     claims = []
     plt = _plt()
     fig, ax = plt.subplots(2, 2, figsize=(12, 7))
     for col, (case, name) in enumerate((("free motion", "ch3-free"), ("contact 0.02 + noise 0.01", "ch3-contact"))):
         c = cases.get(name)
+        sim, rm = _plant(c)
         env, noise, trials = c.environment(), c.noise, c.trials
         nn_law, ref = _case_law(name, "nn_learning", rm)
         nn = _trials(out, case, sim, nn_law, env, c.trial_s, trials, noise=noise, seed=c.seed)
@@ -256,7 +259,7 @@ def ch4(out: Path | None = None) -> list[Claim]:
     plt = _plt()
     for name, stiffens in (("ch4-c50", True), ("ch4-c3", False)):
         c = cases.get(name)
-        sim, rm = ArmSim(c.plant), cm.load(c.plant)
+        sim, rm = _plant(c)
         q0 = cases.joint_reference(c, rm, sim.dt)[0]
         env = c.environment()
         contact = slice(0, int(round(min(env.t_release, c.trial_s) / sim.dt)))
@@ -329,7 +332,7 @@ def ch5(out: Path | None = None) -> list[Claim]:
     runs = {}
     c = cases.get("ch5-circle")
     for intention in (False, True):
-        sim, rm = ArmSim(c.plant), cm.load(c.plant)
+        sim, rm = _plant(c)
         law = cases.build_law(c, "intention_impedance" if intention else "zero_stiffness", rm)
         runs[intention] = _trials(out, "circle, intention" if intention else "circle, zero stiffness", sim,
                                   law, c.environment(), c.trial_s, 1, noise=c.noise, seed=c.seed)[0]
@@ -371,7 +374,7 @@ def _ch6_run(out, case: str, arm_case: str, law: str, diverged: list, build=None
     """One trial of a ch. 6 case, or None (its reason appended to `diverged`) when it fails numerically: the
     claims on that run fail, the others are still scored."""
     c = cases.get(arm_case)
-    sim, rm = ArmSim(c.plant), cm.load(c.plant)
+    sim, rm = _plant(c)
     try:
         return _trials(out, case, sim, (build or cases.build_law)(c, law, rm), c.environment(), c.trial_s, 1)[0]
     except FloatingPointError as exc:
@@ -398,7 +401,7 @@ def ch6(out: Path | None = None) -> list[Claim]:
     # the NN examined: with every centre mu_i = 0 (as §6.4 gives) and width 20, each node's s_i ~ 1 wherever the arm
     # goes, so the network is one integrator of f with gain gamma sum s_i^2 ~ gamma x nodes: (6.8) at that gain
     c_nn = cases.get("ch6-nn")
-    nodes = cases.build_law(c_nn, "zero_force_nn", cm.load(c_nn.plant)).outer[0].nodes
+    nodes = cases.build_law(c_nn, "zero_force_nn", cases.law_model(c_nn)).outer[0].nodes
 
     def at_nn_gain(case, law, rm):
         twin = cases.build_law(case, law, rm)

@@ -6,9 +6,12 @@ plants/wrist.py (the Nancy wrist, from plants/params.py); a test checks that the
 """
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
 from pathlib import Path
 
-from plants.arms import PLANAR_ARMS, planar_mjcf, puma560_mjcf
+from plants.arms import NOMINAL, PLANAR_ARMS, ArmVariation, planar_mjcf, puma560_mjcf
 from plants.params import WristParams
 from plants.wrist import wrist_mjcf
 
@@ -32,6 +35,32 @@ def mjcf_path(name: str) -> Path:
     if not path.exists():
         known = ", ".join(sorted(plants()))
         raise FileNotFoundError(f"no plant model {path} (known plants: {known}; regenerate with python -m plants)")
+    return path
+
+
+def varied_mjcf(name: str, var: ArmVariation) -> str:
+    """The MJCF text of arm `name` changed by `var` (plants/arms.py ArmVariation)."""
+    if name in PLANAR_ARMS:
+        return planar_mjcf(name, PLANAR_ARMS[name], var)
+    if name == "puma560":
+        return puma560_mjcf(var)
+    raise ValueError(f"plant {name!r} cannot be varied (arms: {', '.join([*PLANAR_ARMS, 'puma560'])}; the wrist "
+                     f"takes its values from [plant] in the scenario)")
+
+
+def model_path(name: str, var: ArmVariation = NOMINAL) -> Path:
+    """The MJCF file of plant `name` as `var` changes it, which MuJoCo and Pinocchio both load: the shipped file for
+    the identity, else a file generated once under the system's temporary directory (named by its text's hash)."""
+    if var.identity:
+        return mjcf_path(name)
+    text = varied_mjcf(name, var)
+    folder = Path(tempfile.gettempdir()) / "nancy-rig-plants"
+    folder.mkdir(exist_ok=True)
+    path = folder / f"{name}-{hashlib.sha256(text.encode()).hexdigest()[:16]}.xml"
+    if not path.exists():
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(text)
+        tmp.replace(path)          # whole or not at all, whichever process of a sweep writes it first
     return path
 
 

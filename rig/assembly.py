@@ -56,13 +56,14 @@ def _build_arm(scn: Scenario, name: str, law: str):
     arm, case = scn.arm, scn.arm.arm_case
     if name == "sim":
         from sim.arm_world import ArmWorld
+        from experiments.cases import plant_file
         return ArmWorld(case.plant, case.environment(), arm.node_ids, arm.joints, drive=scn.arm_drive,
                         channel=scn.driver.channel, ft=scn.driver.ft, bus_bitrate=scn.bus.bitrate,
-                        control_period_s=scn.period)
+                        control_period_s=scn.period, model_file=plant_file(case))
     from control import model as cm
-    from experiments.cases import build_law
+    from experiments.cases import build_law, law_model
     from services.arm_controller import ArmControllerService, ArmTrials
-    rm = cm.with_armature(cm.load(case.plant), scn.arm_drive.armature)
+    rm = cm.with_armature(law_model(case), scn.arm_drive.armature)
     plan = ArmTrials(case.name, case.trials, case.trial_s, case.environment().space, case.rebias_at_s)
     return ArmControllerService(build_law(case, law, rm, scn.period), rm, plan, arm.joints, sensor=scn.driver.sensor,
                                 period_s=scn.period, velocity=arm.velocity, velocity_bandwidth=arm.velocity_bandwidth)

@@ -16,9 +16,10 @@ class ArmSim:
     """MuJoCo plant of a named arm. Joint torques in; state, end-effector pose and the F/T reading out."""
     COULOMB_WIDTH = 1e-3   # rad/s: tanh(q' / width) in place of sgn(q')
 
-    def __init__(self, name: str, dt: float = CONTROL_PERIOD_S, coulomb: bool = True):
+    def __init__(self, name: str, dt: float = CONTROL_PERIOD_S, coulomb: bool = True, path=None):
+        """`path`: the plant's MJCF file when not the shipped one (plants.model_path of a varied arm)."""
         self.name = name
-        self.model = mujoco.MjModel.from_xml_path(str(mjcf_path(name)))
+        self.model = mujoco.MjModel.from_xml_path(str(path or mjcf_path(name)))
         self.model.opt.timestep = dt
         self.data = mujoco.MjData(self.model)
         self.dt = dt

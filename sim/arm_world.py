@@ -31,10 +31,10 @@ class ArmWorld(Component):
 
     def __init__(self, plant: str, environment, node_ids, joints, drive: WristParams = ARM_DRIVE,
                  channel: str = "can0", ft: FtBoard = FtBoard(), bus_bitrate: int = 1_000_000,
-                 control_period_s: float = CONTROL_PERIOD_S, arm: str = "arm"):
+                 control_period_s: float = CONTROL_PERIOD_S, arm: str = "arm", model_file=None):
         if len(node_ids) != len(joints):
             raise ValueError(f"arm world: {len(joints)} joints but {len(node_ids)} EPOS2 nodes")
-        self.sim = ArmSim(plant, dt=drive.physics_dt)
+        self.sim = ArmSim(plant, dt=drive.physics_dt, path=model_file)
         if self.sim.nv != len(joints):
             raise ValueError(f"arm world: plant {plant} has {self.sim.nv} joints, the scenario names {len(joints)}")
         if not self.sim.planar:

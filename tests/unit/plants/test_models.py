@@ -7,7 +7,7 @@ import pytest
 
 from control import model as cm
 import plants
-from plants.arms import PLANAR_ARMS
+from plants.arms import PLANAR_ARMS, ArmVariation
 
 PLANTS = sorted(plants.plants())
 
@@ -16,11 +16,15 @@ def _rel(a, b):
     return float(np.abs(a - b).max() / max(1.0, float(np.abs(b).max())))
 
 
-@pytest.mark.parametrize("name", PLANTS)
-def test_pinocchio_agrees_with_mujoco(name):
-    mm = mujoco.MjModel.from_xml_path(str(plants.mjcf_path(name)))
+VARIED = ArmVariation(mass=1.5, length=1.2, damping=0.05)
+
+
+@pytest.mark.parametrize("name,var", [(n, None) for n in PLANTS] + [("planar2_ch3", VARIED), ("puma560", VARIED)])
+def test_pinocchio_agrees_with_mujoco(name, var):
+    path = plants.mjcf_path(name) if var is None else plants.model_path(name, var)
+    mm = mujoco.MjModel.from_xml_path(str(path))
     md = mujoco.MjData(mm)
-    rm = cm.load(name)
+    rm = cm.load(name, path)
     d = rm.data()
     site = mm.site(cm.EE_SITE.get(name, "ee")).id
     rng = np.random.default_rng(7)
@@ -75,6 +79,38 @@ def test_planar_arm_mass_matrix_is_the_thesis_formula():
     m22 = p.m * p.l_c ** 2 + p.i
     np.testing.assert_allclose(cm.mass_matrix(rm, rm.data(), q), [[m11, m12], [m12, m22]], rtol=1e-12)
     np.testing.assert_allclose(cm.gravity(rm, rm.data(), q), 0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["planar2_ch2", "puma560"])
+def test_a_varied_arm_scales_as_its_factors_say(name):
+    """Every mass x s_m and every length x s_l: the links' part of M(q) x s_m s_l^2 (the PUMA's motor armature
+    stays), G(q) x s_m s_l, the end-effector's position x s_l; the damping lands on every joint; MuJoCo and Pinocchio
+    read the one file."""
+    s_m, s_l = 1.7, 0.8
+    var = ArmVariation(mass=s_m, length=s_l, damping=0.03)
+    nominal, varied = cm.load(name), cm.load(name, plants.model_path(name, var))
+    armature = np.diag(np.asarray(nominal.pin_model.armature, float))
+    q = np.random.default_rng(2).uniform(-1.5, 1.5, nominal.nv)
+    m_nom = cm.mass_matrix(nominal, nominal.data(), q) - armature
+    m_var = cm.mass_matrix(varied, varied.data(), q) - armature
+    assert _rel(m_var, s_m * s_l ** 2 * m_nom) < 1e-7      # 9 printed digits, link 3 kept off its edge
+    assert _rel(cm.gravity(varied, varied.data(), q), s_m * s_l * cm.gravity(nominal, nominal.data(), q)) < 1e-9
+    np.testing.assert_allclose(cm.ee_position(varied, varied.data(), q), s_l * cm.ee_position(nominal, nominal.data(), q),
+                               atol=1e-12)
+    mm = mujoco.MjModel.from_xml_path(str(plants.model_path(name, var)))
+    base = mujoco.MjModel.from_xml_path(str(plants.mjcf_path(name)))
+    np.testing.assert_allclose(mm.dof_damping - base.dof_damping, 0.03, atol=1e-12)
+    assert plants.model_path(name, var) == plants.model_path(name, ArmVariation(s_m, s_l, 0.03))   # generated once
+    assert plants.model_path(name, ArmVariation()) == plants.mjcf_path(name)
+
+
+def test_a_variation_out_of_range_or_of_the_wrist_is_refused():
+    with pytest.raises(ValueError, match="mass and length factors > 0"):
+        ArmVariation(mass=0.0)
+    with pytest.raises(ValueError, match="damping >= 0"):
+        ArmVariation(damping=-0.1)
+    with pytest.raises(ValueError, match="cannot be varied"):
+        plants.model_path("wrist", ArmVariation(mass=2.0))
 
 
 def test_shipped_models_match_generator():
