@@ -25,6 +25,7 @@ import numpy as np
 
 from control import learning as L
 from control import model as cm
+from control import stability
 from plants import INITIAL_Q, model_path
 from plants.arms import NOMINAL, ArmVariation
 from control import signals, trajectory
@@ -406,13 +407,80 @@ def joint_out_and_back(case: ArmCase, dt: float):
     return q, dq, ddq
 
 
-def build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float | None = None):
-    """The law `law` with the case's chapter parameters on model `rm` at sample time dt (the case's by default)."""
-    obj = _build_law(case, law, rm, case.dt if dt is None else dt)
+def build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float | None = None, delay: int = 0):
+    """The law `law` with the case's chapter parameters on model `rm` at sample time dt (the case's by default),
+    refused in one line when one of its loops is beyond its sampled-data limit (control/stability.py) with `delay`
+    samples between a measurement and its command (0: the fast path, whose simulator integrates a law's velocity
+    feedback implicitly; 1: the rig, where the command of a sample acts at the next SYNC)."""
+    dt = case.dt if dt is None else dt
+    obj = _build_law(case, law, rm, dt)
     for attr, value in case.tuning.items():
         if hasattr(obj, attr):
             setattr(obj, attr, value)
+    stability.refuse(sampled_loops(case, obj, rm, dt, delay), f"case {case.name}, law {law} at dt = {dt:g} s")
     return obj
+
+
+def sampled_loops(case: ArmCase, law, rm: cm.RobotModel, dt: float, delay: int = 0) -> list:
+    """The sampled loops of a built law of `case` (control/stability.py Loop), each with its gain and its bound at
+    period dt and `delay` samples of command delay. A velocity feedback is a loop only where it is explicit
+    (delay > 0: the fast path's simulator integrates it implicitly, sim/arm_plant.py set_velocity_gain)."""
+    from control.arm import AdaptiveImpedanceArm, PositionBasedArm
+    from control.impedance_learning import ImpedanceLearning
+    from control.laws import ZeroForceAdaptive
+    loops = []
+    name = getattr(law, "name", type(law).__name__)
+    if isinstance(law, L._IterativeImpedanceLaw):
+        m_min = law.m_min if law.m_min is not None else L.min_inertia(rm)
+        if delay > 0:
+            loops.append(stability.first_order(name, "impedance-error feedback K z_bar", "(2.22)", law.k_fb / m_min, dt,
+                                               delay, "K (k_fb)", "Theorems 1-4: any K > 0"))
+        if law.m_min is not None:
+            loops.append(stability.capped_rate(name, law.mu))
+    elif isinstance(law, ImpedanceLearning):
+        m_min = L.min_inertia(rm)
+        if delay > 0:
+            loops.append(stability.first_order(name, "inner-loop damping K_D", "(4.26)", float(np.max(law.k_d)) / m_min,
+                                               dt, delay, "K_D (k_d)", "Theorem 5: any K_D > 0"))
+        else:
+            loops.append(stability.oscillator(name, "inner-loop stiffness K_P", "(4.26)",
+                                              math.sqrt(float(np.max(law.k_p)) / m_min), dt, "K_P (k_p)",
+                                              "Theorem 5: any K_P > 0"))
+    elif isinstance(law, AdaptiveImpedanceArm):
+        q0 = np.array(_q_start(case.plant), float)
+        J = cm.jacobian(rm, rm.data(), q0)
+        lam_x = np.linalg.inv(J @ np.linalg.solve(cm.mass_matrix(rm, rm.data(), q0), J.T))   # task-space inertia
+        loops.append(stability.first_order(name, "feedback K_x z", "(5.13)", law.k_x / float(np.linalg.eigvalsh(lam_x).min()),
+                                           dt, delay, "K_x", "Theorem 6: any K_x > 0"))
+        loops.append(stability.derivative_filter(name, 60.0, dt))
+        if law.intention:
+            loops.append(stability.first_order(name, "intention estimate against the limb", "(5.9)",
+                                               law.alpha * law.nodes * getattr(case.environment, "k_h", 0.0), dt,
+                                               delay, "alpha", "(5.9): no bound given"))
+    elif isinstance(law, PositionBasedArm):
+        m_min = L.min_inertia(rm)
+        if delay > 0:
+            loops.append(stability.first_order(name, "inner-loop damping K_D", "(6.28)", law.k_d / m_min, dt, delay,
+                                               "K_D", "Slotine and Li: any K_D > 0"))
+        loops.append(stability.derivative_filter(name, law.data.qf.w, dt))
+        k_h = getattr(case.environment, "k_h", 0.0)
+        for zf in law.outer.values():
+            if not isinstance(zf, ZeroForceAdaptive):
+                continue
+            if zf.intention == "periodic":   # a table updated once per period: no per-sample integrator
+                loops.append(stability.periodic(name, zf.gamma, k_h))
+                continue
+            nodes, eq, th = (zf.nodes, "(6.24)", "Theorem 9") if zf.intention == "rbf" else (1, "(6.8)", "Theorem 7")
+            a = zf.gamma * nodes * k_h
+            loops.append(stability.first_order(name, "intention estimate against the limb", eq, a, dt, delay, "gamma",
+                                               f"{th}: any gamma > 0"))
+            # ... and through the inner loop, on the arm's slowest axis (the largest eigenvalue of M at the start)
+            q0 = np.array(_q_start(case.plant), float)
+            m_max = float(np.linalg.eigvalsh(cm.mass_matrix(rm, rm.data(), q0)).max())
+            G = stability.pd_tracking(m_max, law.k_d, law.lam, law.data.qf.w, dt, delay)
+            loops.append(stability.through_position_loop(name, "intention estimate through the inner loop", eq, a, G,
+                                                         "gamma", f"{th}: any gamma > 0 (x tracks x_d exactly)"))
+    return loops
 
 
 def _build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float):
@@ -455,9 +523,6 @@ def _build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float):
     from control.laws import ZeroForceAdaptive
     # §6.4: gamma = 0.01, the literal (6.4) (K_h = 50 makes it fast enough), no velocity filter in simulation
     intention = {"zero_force_p2p": "constant", "zero_force_periodic": "periodic", "zero_force_nn": "rbf"}[law]
-    if intention == "periodic":
-        from control.laws import check_periodic_learning
-        check_periodic_learning(CH6_GAMMA, case.environment().k_h, f"case {case.name}")
     zf = ZeroForceAdaptive(gamma=CH6_GAMMA, velocity_filter_hz=0.0, cancel_impedance=True, intention=intention,
                            M_x=0.1, C_x=10.0, period=case.environment.period)   # the person's period: T of (6.14)
     return PositionBasedArm(rm, {0: zf}, name=law)

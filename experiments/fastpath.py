@@ -43,15 +43,20 @@ _UNSTABLE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL,
 
 def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, trials: int,
                noise: float = 0.0, condition: str = "reset", stop: Callable[[Trial], bool] | None = None,
-               seed: int = 0, progress: bool = False, keep_learned: bool = False) -> list[Trial]:
+               seed: int = 0, progress: bool = False, keep_learned: bool = False, delay: int = 0) -> list[Trial]:
     """Run `trials` repetitions of `duration` seconds. `noise` is the amplitude of the uniform force
     measurement noise (Assumption 1). condition: "reset" (resetting condition) or "align" (alignment
     condition (2.40)). `stop(trial)` ends the run early when it returns True (the stop rule on the error bound).
-    keep_learned: each Trial keeps a copy of the law's learned tables (`law.learned()`) as they end the trial."""
+    keep_learned: each Trial keeps a copy of the law's learned tables (`law.learned()`) as they end the trial.
+    delay: samples between a measurement and the torque it causes (the rig has one: the command of a sample acts at
+    the next SYNC); with a delay the law's velocity feedback is explicit, as on the rig, instead of integrated
+    implicitly by the simulator. Zero torque until the first command arrives."""
     if condition not in ("reset", "align"):
         raise ValueError(f"condition must be 'reset' or 'align', got {condition!r}")
     if duration <= 0 or trials < 1:
         raise ValueError(f"need duration > 0 and trials >= 1 (got {duration}, {trials})")
+    if delay < 0:
+        raise ValueError(f"delay is a number of samples >= 0, got {delay}")
     rng = np.random.default_rng(seed)
     if hasattr(law, "alignment"):
         law.alignment = condition == "align"
@@ -66,7 +71,8 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
             q_end, v_end = sim.q, sim.v
             sim.reset(q_end, v_end)
         law.start_trial(k, n, sim.dt)
-        sim.set_velocity_gain(getattr(law, "velocity_gain", 0.0))
+        sim.set_velocity_gain(getattr(law, "velocity_gain", 0.0) if delay == 0 else 0.0)
+        pending = [np.zeros(nv)] * delay
         sim.prepare()
         x0, _ = sim.ee()
         nf = len(env.force(0.0, sim.q, sim.v, sim.qacc, x0, np.zeros_like(x0)))
@@ -86,6 +92,9 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
                 raise FloatingPointError(f"{law.name}: {exc} at trial {k}, t = {t:.3f} s, q = {np.round(q, 4)}") from None
             if not np.all(np.isfinite(tau)):
                 raise FloatingPointError(f"{law.name}: non-finite torque at trial {k}, t = {t:.3f} s")
+            if delay:
+                pending.append(tau)
+                tau = pending.pop(0)
             if env.space == "joint":
                 sim.step(tau, tau_env=-f)
             else:

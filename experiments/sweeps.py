@@ -4,7 +4,8 @@ A variation is a set of case changes (experiments/cases.py `varied`: {"ch6-perio
 study runs whole under it (`cases.overrides`), in a process pool. The grids span what a user of each method would
 meet: the person's stiffness, damping, period and target (ch. 5, 6), the circle's radius and speed (ch. 5), the
 measurement noise, its generator's seed and the trial length (ch. 2, 3), the environment's stiffness, damping and
-contact time and the number of trials (ch. 4, the PUMA560).
+contact time and the number of trials (ch. 4, the PUMA560), and in every study the arm (heavier, longer, with joint
+friction, a model error) and the control rate (0.5 and 2 ms).
 
 The runs go to a local process pool, or to a Dask cluster (`cluster`: a scheduler's address): Dask's `distributed`
 is pip-installable Python, its client hands out a `concurrent.futures` executor, so the pool and the cluster are one
@@ -37,25 +38,38 @@ def _ch6_person(names=("ch6-p2p", "ch6-periodic", "ch6-nn"), **person) -> dict:
     return _both(names, **{f"environment.{k}": v for k, v in person.items()})
 
 
+def _plants_and_rates(names, length: dict | None = None) -> list[dict]:
+    """The arm and the rate varied in every case of a study: heavier, longer (with `length`'s changes to the
+    person, who holds the handle where the longer arm puts it), with joint friction, a model error (the law built on
+    the thesis's arm while the arm is heavier), and the control period halved and doubled."""
+    longer = {"arm.length": 1.2, **(length or {})}
+    return [_both(names, **{"arm.mass": 2.0}), _both(names, **longer), _both(names, **{"arm.damping": 0.05}),
+            _both(names, **{"arm.mass": 1.5, "law_model": "nominal"}),
+            _both(names, dt=0.0005), _both(names, dt=0.002)]
+
+
 SWEEPS: dict[str, list[dict]] = {
     "ch2": [{}, {"ch2-free": {"noise": 0.002}}, {"ch2-free": {"noise": 0.002, "seed": 1}},
             {"ch2-free": {"noise": 0.01}}, {"ch2-contact": {"noise": 0.0}}, {"ch2-contact": {"noise": 0.03}},
-            {"ch2-contact": {"seed": 1}}],
+            {"ch2-contact": {"seed": 1}}, *_plants_and_rates(("ch2-free", "ch2-contact"))],
     "ch3": [{}, {"ch3-contact": {"noise": 0.0}}, {"ch3-contact": {"noise": 0.02}}, {"ch3-contact": {"seed": 1}},
-            {"ch3-free": {"noise": 0.005}}],
+            {"ch3-free": {"noise": 0.005}}, *_plants_and_rates(("ch3-free", "ch3-contact"))],
     "ch4": [{}, _both(("ch4-c50", "ch4-c3"), **{"environment.g_e": 10.0}),
             _both(("ch4-c50", "ch4-c3"), **{"environment.g_e": 40.0}),
             _both(("ch4-c50", "ch4-c3"), **{"environment.c_e": 0.5}),
             _both(("ch4-c50", "ch4-c3"), **{"environment.t_release": 2.0}),
-            _both(("ch4-c50", "ch4-c3"), trials=12)],
+            _both(("ch4-c50", "ch4-c3"), trials=12), *_plants_and_rates(("ch4-c50", "ch4-c3"))],
     "ch5": [{}, {"ch5-circle": {"environment.radius": 0.05}}, {"ch5-circle": {"environment.radius": 0.15}},
             {"ch5-circle": {"environment.rate": 0.2}}, {"ch5-circle": {"environment.k_h": 5.0}},
-            {"ch5-circle": {"environment.k_h": 25.0}}, {"ch5-circle": {"environment.c_h": 2.0}}],
+            {"ch5-circle": {"environment.k_h": 25.0}}, {"ch5-circle": {"environment.c_h": 2.0}},
+            *_plants_and_rates(("ch5-circle",), {"environment.start": [0.24, 0.0]})],
     "ch6": [{}, _ch6_person(k_h=25.0), _ch6_person(k_h=90.0), _ch6_person(c_h=3.0),
             _ch6_person(("ch6-periodic", "ch6-nn"), amplitude=0.05),
             {"ch6-periodic": {"environment.period": 6.0, "trial_s": 30.0}, "ch6-nn": {"environment.period": 6.0,
                                                                                        "trial_s": 6.0}},
-            {"ch6-p2p": {"environment.target": 0.3}}],
+            {"ch6-p2p": {"environment.target": 0.3}},
+            *_plants_and_rates(("ch6-p2p", "ch6-periodic", "ch6-nn"),
+                               {"environment.offset": 0.24, "environment.target": 0.29})],
 }
 
 

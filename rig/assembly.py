@@ -65,7 +65,7 @@ def _build_arm(scn: Scenario, name: str, law: str):
     from services.arm_controller import ArmControllerService, ArmTrials
     rm = cm.with_armature(law_model(case), scn.arm_drive.armature)
     plan = ArmTrials(case.name, case.trials, case.trial_s, case.environment().space, case.rebias_at_s)
-    return ArmControllerService(build_law(case, law, rm, scn.period), rm, plan, arm.joints, sensor=scn.driver.sensor,
+    return ArmControllerService(build_law(case, law, rm, scn.period, delay=1), rm, plan, arm.joints, sensor=scn.driver.sensor,
                                 period_s=scn.period, velocity=arm.velocity, velocity_bandwidth=arm.velocity_bandwidth)
 
 

@@ -10,6 +10,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
+from control import stability
 from control.laws import LAWS, check_periodic_learning, make_law
 from drivers.driver import FOREIGN_REACTIONS, RECOVERY_POLICIES, AxisConfig, DriverConfig, check_bus_load
 from drivers.ft import FtConfig
@@ -278,9 +279,16 @@ def load(path: Path | str) -> Scenario:
             and abs(zf.get("period", 4.0) - human.period) > 1e-9:
         raise ScenarioError(f"{path}: [controller.params.zero_force] period {zf.get('period', 4.0)} s is not the "
                             f"person's [human] period {human.period} s: (6.14) learns one period")
-    if zf.get("intention") == "periodic" and "zero_force" in laws:
+    if "zero_force" in laws:
+        law = make_law("zero_force", **zf)
         try:   # against the person's stiffness at rest (co-contraction raises it further)
-            check_periodic_learning(make_law("zero_force", **zf).gamma, human.stiffness, "[controller.params.zero_force]")
+            if law.intention == "periodic":
+                check_periodic_learning(law.gamma, human.stiffness, "[controller.params.zero_force]")
+            else:   # x_h_hat' = -gamma f against the limb, with the rig's sample of command delay
+                stability.refuse([stability.first_order(
+                    "zero_force", "intention estimate against the limb", "(6.24)" if law.intention == "rbf" else "(6.8)",
+                    law.gamma * (law.nodes if law.intention == "rbf" else 1) * human.stiffness, period, 1, "gamma",
+                    "Theorems 7, 9: any gamma > 0")], "[controller.params.zero_force]")
         except ValueError as exc:
             raise ScenarioError(f"{path}: {exc}") from None
     bus = _take(raw.get("bus", {}), BusConfig, "bus", path)

@@ -29,6 +29,8 @@ CASES = [
     ("move_time = 2.0 ", "move_time = 2.0\nstiffness = -50 ", r"\[human\] stiffness must not be negative"),
     ("targets = [0.5]", "targets = [nan]", r"\[human\] targets holds nan"),
     ("gamma = 0.06", "gamma = nan", r"\[controller.params.zero_force\] gamma must be a finite number"),
+    ("gamma = 0.06", "gamma = 300.0", r"\[controller.params.zero_force\]: the intention estimate against the limb "
+     r"of zero_force, \(6.8\), has a dt = 1.5 >= 1 \(a = 1500 1/s at dt = 0.001 s\), beyond its sampled-data limit"),
 ]
 
 
