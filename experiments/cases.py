@@ -30,7 +30,7 @@ from plants import INITIAL_Q, model_path
 from plants.arms import NOMINAL, ArmVariation
 from control import signals, trajectory
 from sim.environments import ConstantForce, FreeMotion, HumanLimb, MassDamperSpring
-from core.conventions import CONTROL_PERIOD_S
+from core.conventions import ARM_CONTROL_PERIOD_S, CONTROL_PERIOD_S
 
 # Ch. 2 (experiments/studies.py explains the measured alternatives). (2.64) starts at x = 1 m, outside a 0.4 m arm; we
 # keep its profile and t_f = 1 s and move 0.1 m from the arm's start (0.273, 0.273) along -X.
@@ -526,6 +526,31 @@ def _build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float):
     zf = ZeroForceAdaptive(gamma=CH6_GAMMA, velocity_filter_hz=0.0, cancel_impedance=True, intention=intention,
                            M_x=0.1, C_x=10.0, period=case.environment.period)   # the person's period: T of (6.14)
     return PositionBasedArm(rm, {0: zf}, name=law)
+
+
+LIMITS_HEADER = ("| case | law | loop | equation | runs at | limit | margin | the thesis |\n"
+                 "|---|---|---|---|---|---|---|---|")
+
+
+def limits(names=None) -> list[str]:
+    """The sampled loops of every law of the named cases (all when empty), as table rows: the fast path's at the
+    case's dt, without delay; a rig case ("-rig") at the rig arm's period with its sample of delay."""
+    rows = []
+    for name in names or CASES:
+        c = get(name)
+        rig = name.endswith("-rig")
+        dt, delay = (ARM_CONTROL_PERIOD_S, 1) if rig else (c.dt, 0)
+        rm = law_model(c)
+        for law in c.laws:
+            obj = _build_law(c, law, rm, dt)
+            for attr, value in c.tuning.items():
+                if hasattr(obj, attr):
+                    setattr(obj, attr, value)
+            for lp in sampled_loops(c, obj, rm, dt, delay):
+                where = "per period" if lp.quantity == "gamma K_h" else f"dt {dt * 1e3:g} ms, delay {delay}"
+                rows.append(f"| {name} | {law} | {lp.name} | {lp.equation} | {lp.quantity} = {lp.product:.3g} "
+                            f"({where}) | {lp.bound:.3g} | {lp.margin:.3g} | {lp.theorem} |")
+    return rows
 
 
 def joint_reference(case: ArmCase, rm: cm.RobotModel, dt: float):

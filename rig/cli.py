@@ -639,6 +639,17 @@ def cmd_studies(args) -> int:
     from experiments import cases
     try:
         changes = cases.parse_settings(args.set or [])
+        if args.limits:
+            for path in args.overrides or []:
+                for name, ch in _case_overrides(Path(path)).items():
+                    changes.setdefault(name, {}).update(ch)
+            with cases.overrides(changes):
+                rows = cases.limits([n for n in names if n in cases.CASES] or None)
+            print(cases.LIMITS_HEADER)
+            print("\n".join(rows))
+            print(f"{len(rows)} loops, the smallest margin {min(float(r.split('|')[7]) for r in rows):.3g} "
+                  f"(docs/stability.md)")
+            return 0
         for path in args.overrides or []:
             for name, ch in _case_overrides(Path(path)).items():
                 changes.setdefault(name, {}).update(ch)
@@ -851,6 +862,8 @@ def parser() -> argparse.ArgumentParser:
                     "tcp://10.0.0.5:8786 (its workers need this project installed; pip install 'nancy-rig[cluster]')")
     st.add_argument("--fresh", action="store_true", help="--sweep: run every point again (default: a point whose "
                     "result is cached under OUT/cache by the same code is read back)")
+    st.add_argument("--limits", action="store_true", help="print each law's sampled loops with their limits and "
+                    "margins (docs/stability.md) instead of running; --only takes case names")
     st.add_argument("--set", action="append", metavar="CASE.PARAMETER=VALUE", help="vary an arm case (experiments/"
                     "cases.py), e.g. ch6-periodic.environment.k_h=80, ch6-periodic.trial_s=30, ch3-free.noise=0.01; "
                     "repeatable")
