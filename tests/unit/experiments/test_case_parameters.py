@@ -140,3 +140,49 @@ def test_a_plant_that_blows_up_is_a_numerical_failure_not_a_reset_arm():
     huge = _Law("huge", lambda obs: np.array([1e30, -1e30]))
     with pytest.raises(FloatingPointError, match=r"huge: the plant's simulation went unstable .* at trial 1, t = 0.000 s"):
         run_trials(ArmSim(c.plant), huge, c.environment(), 0.05, 1)
+
+
+def test_the_arm_its_model_and_the_rate_are_case_fields_checked_in_one_line():
+    base = cases.get("ch6-p2p")
+    heavy = cases.varied(base, {"arm.mass": 2.0, "dt": 0.002})
+    q = np.array(cases._q_start(base.plant))
+    m_nominal = cm.mass_matrix(cases.law_model(base), cases.law_model(base).data(), q)
+    rm = cases.law_model(heavy)
+    np.testing.assert_allclose(cm.mass_matrix(rm, rm.data(), q), 2.0 * m_nominal, rtol=1e-9)   # the law sees the arm
+    error = cases.varied(heavy, {"law_model": "nominal"})
+    np.testing.assert_allclose(cm.mass_matrix(cases.law_model(error), cases.law_model(error).data(), q), m_nominal)
+    sim = cases.plant(heavy)
+    assert sim.dt == 0.002 and sim.model.opt.timestep == 0.002 and sim.model.body_mass[1] == pytest.approx(4.0)
+    for path, value, message in (("arm.mass", 0.0, "ch6-p2p.arm.mass: an arm variation needs mass and length factors > 0"),
+                                 ("arm.damping", -1.0, "damping >= 0"),
+                                 ("law_model", "thesis", "law_model must be 'plant' or 'nominal'"),
+                                 ("dt", 0.05, r"dt must lie in \[0.0001, 0.01\] s"),
+                                 ("arm.inertia", 2.0, "unknown parameter 'inertia' \\(known: mass, length, damping\\)")):
+        with pytest.raises(ValueError, match=message):
+            cases.varied(base, {path: value})
+
+
+def test_a_study_runs_at_another_rate_on_a_heavier_arm_and_its_claim_still_holds():
+    """(6.8) point-to-point at 2 ms on an arm twice as heavy with the law's model the thesis's: the force still goes
+    to zero (the adaptive inner loop learns the arm)."""
+    c = cases.varied(cases.get("ch6-p2p"), {"dt": 0.002, "arm.mass": 2.0, "law_model": "nominal"})
+    tr = run_trials(cases.plant(c), cases.build_law(c, "zero_force_p2p", cases.law_model(c)), c.environment(), c.trial_s,
+                    1)[0]
+    f = tr.f[:, 0]
+    assert len(f) == 5000                                   # 10 s at 2 ms
+    ratio = np.sqrt(np.mean(f[-500:] ** 2)) / np.sqrt(np.mean(f[:500] ** 2))
+    assert 0.0 < ratio < 0.05                               # the claim's bound (measured 0.0106, 1 ms: 0.0106)
+
+
+def test_rig_studies_limits_prints_the_margins_and_a_gain_beyond_one(tmp_path):
+    import subprocess
+    import sys
+    ok = subprocess.run([sys.executable, "-m", "rig", "studies", "--limits", "--only", "ch6-p2p,ch2-free-rig"],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    assert "| ch2-free-rig | learning_regressor | impedance-error feedback K z_bar | (2.22) | a dt = 0.504 (dt 1.25 ms, " \
+           "delay 1) | 1 | 1.99 |" in ok.stdout
+    assert ok.stdout.strip().endswith("9 loops, the smallest margin 1.99 (docs/stability.md)")
+    beyond = subprocess.run([sys.executable, "-m", "rig", "studies", "--limits", "--only", "ch6-p2p", "--set",
+                             "ch6-p2p.environment.k_h=3000"], capture_output=True, text=True, timeout=120)
+    assert "a / a_max (a = 30 1/s, a_max = 26.95 1/s) = 1.11 (dt 1 ms, delay 0) | 1 | 0.898 |" in beyond.stdout
