@@ -136,10 +136,11 @@ def ch2(out: Path | None = None) -> list[Claim]:
     theta = [t.learned[0] for t in free]
     k_mid = max(1, round(trials * 0.75))
     settle = rms(theta[-1] - theta[k_mid - 1]) / rms(theta[-1])
-    claims.append(Claim("2", "learning_regressor", "free motion", f"the estimates theta_hat settle (k={k_mid} vs k={trials})",
-                        f"RMS(theta^{trials} - theta^{k_mid}) = {settle:.2%} of RMS(theta^{trials}); change per "
-                        f"iteration {rms(theta[1] - theta[0]):.2e} (k=2) -> {rms(theta[-1] - theta[-2]):.2e}",
-                        settle < 0.05))
+    claims.append(Claim.scored("2", "learning_regressor", "free motion",
+                               f"the estimates theta_hat settle (k={k_mid} vs k={trials}: within 5 %)",
+                               f"RMS(theta^{trials} - theta^{k_mid}) = {settle:.2%} of RMS(theta^{trials}); change per "
+                               f"iteration {rms(theta[1] - theta[0]):.2e} (k=2) -> {rms(theta[-1] - theta[-2]):.2e}",
+                               settle, 0.0, 0.05))
     _plot_learning(free, ref, md, cd, gd, {1, 20, 60, trials}, "Ch. 2, first case (cf. Figs. 2.2-2.5)", out, "ch2_free.png")
     # §2.4's own study runs law 2 ((2.45), (2.48)) with (2.66)-(2.67): K = 50, S_0 = 0.05. Sampled, its switching
     # term theta_hat_0 [|q_r''|, |q'||q_r'|, 1] sgn(z_bar) cannot supply the start's feed-forward (z_bar ~ 0 there:
@@ -168,9 +169,10 @@ def ch2(out: Path | None = None) -> list[Claim]:
                       c.trial_s, c.trials, noise=c.noise, seed=c.seed)
     e_free = float(np.abs(free[-1].q - ref.q).max())
     e_contact = float(np.abs(contact[-1].q - cases.rest_trajectory(c, rm_c, c.trial_s, c.dt).q).max())
-    claims.append(Claim("2", "learning_regressor", "contact 0.1 + noise 0.01",
-                        "the arm drifts away from q_0 (compliance): tracking error larger than free motion",
-                        f"max |q - q_0| {e_contact:.4f} rad vs {e_free:.5f} rad free", e_contact > 2 * e_free))
+    claims.append(Claim.scored("2", "learning_regressor", "contact 0.1 + noise 0.01",
+                               "the arm drifts away from q_0 (compliance): tracking error over twice free motion's",
+                               f"max |q - q_0| {e_contact:.4f} rad vs {e_free:.5f} rad free",
+                               e_contact / e_free if e_free > 0 else math.nan, 2.0, math.inf))
     _plot_learning(contact, ref, md, cd, gd, {1, 10, 20}, "Ch. 2, second case (cf. Figs. 2.6-2.8)", out, "ch2_contact.png")
     return claims
 
@@ -216,11 +218,13 @@ def ch3(out: Path | None = None) -> list[Claim]:
             bd, tv_b = None, [math.inf]
         tv_n = [total_variation(t.tau) for t in nn]
         onset = _chatter_onset(tv_b)
-        claims.append(Claim("3", "nn_learning vs learning_bound (2.45)", case,
-                            "law 4's torque chatters less than law 2's (total variation of tau at the last k)",
-                            f"TV {tv_n[-1]:.4g} vs {tv_b[-1]:.4g} N m (law 2's TV doubles from k = {onset}; "
-                            f"law 4's k = 1 -> {trials}: {tv_n[0]:.4g} -> {tv_n[-1]:.4g})",
-                            tv_n[-1] < tv_b[-1] and wp[-1] < wp[0] and math.isfinite(tv_b[-1])))
+        claims.append(Claim.scored("3", "nn_learning vs learning_bound (2.45)", case,
+                                   "law 4's torque chatters less than law 2's (total variation of tau at the last k, "
+                                   "ratio < 1)",
+                                   f"TV {tv_n[-1]:.4g} vs {tv_b[-1]:.4g} N m (law 2's TV doubles from k = {onset}; "
+                                   f"law 4's k = 1 -> {trials}: {tv_n[0]:.4g} -> {tv_n[-1]:.4g})",
+                                   tv_n[-1] / tv_b[-1] if math.isfinite(tv_b[-1]) and tv_b[-1] > 0 else math.nan,
+                                   0.0, 1.0, wp[-1] < wp[0]))
         _plot_learning(nn, ref, md, cd, gd, {1, 10, trials}, f"Ch. 3, NN law, {case} (cf. Figs. 3.1-3.10)", out,
                        f"ch3_{'free' if name == 'ch3-free' else 'contact'}.png")
         ax[0, col].plot(nn[-1].t, nn[-1].tau[:, 0], lw=0.7, label="law 4 (NN)")
@@ -280,19 +284,25 @@ def ch4(out: Path | None = None) -> list[Claim]:
         err = {k: rms((q0[contact] - r[-1].q[contact]).ravel()) for k, r in runs.items()}
         force = {k: rms(r[-1].f[contact].ravel()) for k, r in runs.items()}
         finite = all(math.isfinite(x) for x in [*cost, cost_fixed, *g1, *c1s, *err.values(), *force.values()])
-        claims.append(Claim("4", "impedance_learning (4.25)-(4.28)", tag, "the cost decreases over iterations",
-                            f"mean cost {cost[0]:.3f} -> {cost[-1]:.3f} ({cost_fixed:.3f} with the impedance fixed)",
-                            finite and cost[-1] < cost[0] and cost[-1] < cost_fixed))
+        claims.append(Claim.scored("4", "impedance_learning (4.25)-(4.28)", tag,
+                                   "the cost decreases over iterations, below its twin's with the impedance fixed",
+                                   f"mean cost {cost[0]:.3f} -> {cost[-1]:.3f} ({cost_fixed:.3f} with the impedance "
+                                   f"fixed)", cost[-1] / cost_fixed if cost_fixed > 0 else math.nan, 0.0, 1.0,
+                                   finite and cost[-1] < cost[0]))
         diff = (f"RMS e {err[True] * 1e3:.3f} vs {err[False] * 1e3:.3f} mrad and RMS f {force[True]:.4f} vs "
                 f"{force[False]:.4f} N m in contact with the impedance fixed")
         if stiffens:
-            ok = finite and g1[-1] > g1[0] and c1s[-1] > c1s[0] and err[True] < err[False] and force[True] > force[False]
-            claims.append(Claim("4", "impedance_learning", tag, "stiffness and damping rise in contact, tracking error falls",
-                                f"G_x {g1[0]:.3f} -> {g1[-1]:.3f}, C_x {c1s[0]:.3f} -> {c1s[-1]:.3f}; {diff}", ok))
+            ok = finite and c1s[-1] > c1s[0] and err[True] < err[False] and force[True] > force[False]
+            claims.append(Claim.scored("4", "impedance_learning", tag,
+                                       "stiffness and damping rise in contact, tracking error falls",
+                                       f"G_x {g1[0]:.3f} -> {g1[-1]:.3f}, C_x {c1s[0]:.3f} -> {c1s[-1]:.3f}; {diff}",
+                                       g1[-1] / g1[0] if g1[0] > 0 else math.nan, 1.0, math.inf, ok))
         else:
-            ok = finite and g1[-1] < g1[0] and c1s[-1] < c1s[0] and force[True] < force[False] and err[True] > err[False]
-            claims.append(Claim("4", "impedance_learning", tag, "stiffness and damping fall in contact, force falls",
-                                f"G_x {g1[0]:.3f} -> {g1[-1]:.3f}, C_x {c1s[0]:.3f} -> {c1s[-1]:.3f}; {diff}", ok))
+            ok = finite and c1s[-1] < c1s[0] and force[True] < force[False] and err[True] > err[False]
+            claims.append(Claim.scored("4", "impedance_learning", tag,
+                                       "stiffness and damping fall in contact, force falls",
+                                       f"G_x {g1[0]:.3f} -> {g1[-1]:.3f}, C_x {c1s[0]:.3f} -> {c1s[-1]:.3f}; {diff}",
+                                       g1[-1] / g1[0] if g1[0] > 0 else math.nan, 0.0, 1.0, ok))
         fig, ax = plt.subplots(3, 2, figsize=(10, 10))
         ax[0, 0].plot(range(1, len(cost) + 1), cost, "o-", label="impedance learned")
         ax[0, 0].plot(range(1, len(twin) + 1), [float(t.logs["cost"].mean()) for t in twin], "s--",
@@ -345,8 +355,9 @@ def ch5(out: Path | None = None) -> list[Claim]:
     claims = [Claim.scored("5", "intention (5.3)-(5.9) + adaptive impedance (5.13)-(5.14)", circle,
                            "interaction force about 1/10 of zero-stiffness impedance control's (0.05-0.2)",
                            f"RMS |f| {f[True]:.4f} vs {f[False]:.4f} N (ratio {ratio:.3f})", ratio, 0.05, 0.2),
-              Claim("5", "intention", circle, "the arm tracks the intended circle",
-                    f"RMS |x - x_h| {err[True] * 1000:.2f} mm vs {err[False] * 1000:.2f} mm baseline", err[True] < 0.5 * err[False])]
+              Claim.scored("5", "intention", circle, "the arm tracks the intended circle (error below half the "
+                           "baseline's)", f"RMS |x - x_h| {err[True] * 1000:.2f} mm vs {err[False] * 1000:.2f} mm baseline",
+                           err[True] / err[False] if err[False] > 0 else math.nan, 0.0, 0.5)]
     plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(14, 4.5))
     ax[0].plot(xh[:, 0], xh[:, 1], "k--", label="intention x_h")

@@ -237,7 +237,9 @@ def _plot_claim(row: SweptClaim, path: Path) -> None:
     lo, hi = next(c.bound for _, c in row.outcomes if c.bound)
     fig, ax = plt.subplots(figsize=(8, 0.35 * len(labels) + 1.6))
     y = range(len(labels))
-    ax.axvspan(lo, hi, color="tab:green", alpha=0.15, label=f"the claim's bound [{lo:g}, {hi:g}]")
+    finite = [v for v in values if math.isfinite(v)]
+    right = hi if math.isfinite(hi) else 1.5 * max(finite + [lo, 1e-12])   # an open bound drawn to past the values
+    ax.axvspan(lo, right, color="tab:green", alpha=0.15, label=f"the claim's bound [{lo:g}, {hi:g}]")
     for k, (v, (_, c)) in enumerate(zip(values, row.outcomes)):
         if math.isfinite(v):
             ax.plot(v, k, "o", color="tab:green" if c.holds else "tab:red")

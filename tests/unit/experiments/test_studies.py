@@ -76,7 +76,7 @@ def test_ch3_free_motion_w_almost_zero_by_k_30(claims):
 
 def test_the_claims_with_a_number_hold_only_inside_their_bounds(claims):
     bounded = {key: c for key, c in claims[0].items() if c.bound}
-    assert len(bounded) == 10, sorted(bounded)      # ch. 2 (2), 3 (2), 5 (1), 6 (5)
+    assert len(bounded) == len(claims[0]) == 19, sorted(set(claims[0]) - set(bounded))   # every claim has its number
     for key, c in bounded.items():
         assert not c.holds or c.within(), f"{key}: holds with {c.value} outside {c.bound}"
     ratio = {key[0]: c.value for key, c in bounded.items() if "about 1/10" in key[2]}
