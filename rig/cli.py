@@ -653,13 +653,20 @@ def cmd_studies(args) -> int:
         for path in args.overrides or []:
             for name, ch in _case_overrides(Path(path)).items():
                 changes.setdefault(name, {}).update(ch)
+        if (args.executor != "deterministic" or args.pin or args.rt_priority is not None) and not args.nancy:
+            raise RigError("--executor, --rt-priority and --pin are options of --nancy (the arm studies run on the "
+                           "fast path; --rig runs them through the deterministic rig)")
         if changes and args.nancy:
             raise RigError("--set and --overrides vary the arm cases; the Nancy experiments are scenarios "
                            "(edit their TOML)")
         with cases.overrides(changes):
             if args.nancy:
                 from rig import nancy
-                claims = nancy.run(Path(args.out), names, workers=args.workers)
+                if args.rt_priority is not None:
+                    import os
+                    from rig.launcher import RT_PRIORITY_ENV
+                    os.environ[RT_PRIORITY_ENV] = str(args.rt_priority)   # the rig's processes inherit it
+                claims = nancy.run(Path(args.out), names, workers=args.workers, executor=args.executor, pin=args.pin)
             elif args.rig:
                 from rig import hil_studies
                 claims = hil_studies.run(names, Path(args.out))
@@ -862,6 +869,11 @@ def parser() -> argparse.ArgumentParser:
                     "tcp://10.0.0.5:8786 (its workers need this project installed; pip install 'nancy-rig[cluster]')")
     st.add_argument("--fresh", action="store_true", help="--sweep: run every point again (default: a point whose "
                     "result is cached under OUT/cache by the same code is read back)")
+    st.add_argument("--executor", choices=("deterministic", "realtime"), default="deterministic",
+                    help="--nancy: realtime runs each experiment through the real-time rig, one after another (a run "
+                         "that does not keep its loop scores no claim; out/timing.md)")
+    st.add_argument("--rt-priority", type=int, metavar="N", help="--nancy --executor realtime: SCHED_FIFO priority N")
+    st.add_argument("--pin", action="store_true", help="--nancy --executor realtime: the loop's process on its own CPU")
     st.add_argument("--limits", action="store_true", help="print each law's sampled loops with their limits and "
                     "margins (docs/stability.md) instead of running; --only takes case names")
     st.add_argument("--set", action="append", metavar="CASE.PARAMETER=VALUE", help="vary an arm case (experiments/"

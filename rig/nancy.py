@@ -156,6 +156,74 @@ def per_iteration(s: Series, k: int, contact=(5.0, 16.0), cycle: float = 20.0) -
             "G_d": float(np.mean(s.params["G_d"][con])), "C_d": float(np.mean(s.params["C_d"][con]))}
 
 
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ValueError(f"no TOML form for {v!r}")
+
+
+def _set_in_table(text: str, table: str, changes: dict) -> str:
+    """`text` (a scenario's TOML) with `key = value` of `changes` set in [table]: a key's line replaced where the table
+    has it, else added under the header; the table added at the end when the file has none."""
+    if not changes:
+        return text
+    lines = text.splitlines()
+    head = next((i for i, ln in enumerate(lines) if ln.split("#", 1)[0].strip() == f"[{table}]"), None)
+    if head is None:
+        return text.rstrip("\n") + f"\n\n[{table}]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in changes.items())
+    end = next((i for i in range(head + 1, len(lines)) if lines[i].lstrip().startswith("[")), len(lines))
+    todo = dict(changes)
+    for i in range(head + 1, end):
+        key = lines[i].split("=", 1)[0].strip()
+        if "=" in lines[i] and key in todo:
+            lines[i] = f"{key} = {_toml_value(todo.pop(key))}"
+    lines[head + 1:head + 1] = [f"{k} = {_toml_value(v)}" for k, v in todo.items()]
+    return "\n".join(lines) + "\n"
+
+
+def scenario_text(run: Run) -> str:
+    """The run's scenario as TOML, for processes that read it from a file (the real-time rig): the shipped file with
+    the run's law and person changes and the bus not recorded, as `scenario_for` makes it in memory."""
+    from rig import scenario as S
+    text = S.load(run.scenario).path.read_text()
+    text = _set_in_table(text, f"controller.params.{run.law}", run.law_set)
+    text = _set_in_table(text, "human", run.person_set)
+    return _set_in_table(text, "driver", {"record_bus": False})
+
+
+@dataclass
+class RealtimeResult:
+    """A run through the real-time rig: whether it kept its loop (experiments/timing.py) and the verdict's line."""
+    valid: bool
+    verdict: str
+
+
+def execute_realtime(name: str, work: Path, pin: bool = False) -> tuple[str, Series, float, RealtimeResult]:
+    """Run one of RUNS through the real-time rig (the fast-loop placement, its own processes, on loopback ports of
+    its own; SCHED_FIFO when the launcher's RT_PRIORITY_ENV is set), its series, the wall time and its timing."""
+    from experiments.timing import timing
+    from rig import scenario as S
+    from rig.launcher import choose_ports, run_realtime
+    run = RUNS[name]
+    path = work / f"{name}.toml"
+    path.write_text(scenario_text(run))
+    scn = S.load(path)
+    choose_ports(scn, 0, 0)
+    log = work / f"{name}.mcap"
+    t = time.perf_counter()
+    run_realtime(scn, run.law, log, progress=False, pin=pin)
+    wall = time.perf_counter() - t
+    tm = timing(log, scn)
+    result = RealtimeResult(False, "no executor timing in the log") if tm is None else RealtimeResult(tm.valid, tm.verdict())
+    return name, read_series(log, scn), wall, result
+
+
 def execute(name: str, work: Path) -> tuple[str, Series, float]:
     """Run one of RUNS (in a worker process); its series and the wall time it took."""
     from rig.assembly import run_deterministic
@@ -165,6 +233,27 @@ def execute(name: str, work: Path) -> tuple[str, Series, float]:
     t = time.perf_counter()
     run_deterministic(scn, run.law, log)
     return name, read_series(log, scn), time.perf_counter() - t
+
+
+def run_all_realtime(names=None, work: Path | None = None, pin: bool = False, progress: bool = True):
+    """The named runs (all when None) one after another through the real-time rig: ({name: Series} of the runs that
+    kept their loop, {name: RealtimeResult} of every run). An invalid run's series is left out, so no claim is scored
+    on it."""
+    names = list(RUNS) if names is None else list(names)
+    unknown = set(names) - set(RUNS)
+    if unknown:
+        raise ValueError(f"unknown Nancy run(s) {', '.join(sorted(unknown))} (known: {', '.join(RUNS)})")
+    series, results = {}, {}
+    with tempfile.TemporaryDirectory() as d:
+        for i, n in enumerate(names):
+            name, sr, wall, res = execute_realtime(n, Path(work or d), pin)
+            results[name] = res
+            if res.valid:
+                series[name] = sr
+            if progress:
+                print(f"  [{i + 1}/{len(names)}] {name}: {sr.duration:.1f} s in {wall:.1f} s wall; {res.verdict}",
+                      file=sys.stderr, flush=True)
+    return series, results
 
 
 def run_all(names=None, workers: int | None = None, work: Path | None = None, progress: bool = True) -> dict[str, Series]:
@@ -367,17 +456,30 @@ def _plot_ch4(s: dict[str, Series], names, out: Path, plt) -> Path:
     return path
 
 
-def run(out: Path | None, experiments=None, workers: int | None = None) -> list[Claim]:
-    """Run the named experiments (all when empty), write their figures and table.md under `out`, return the claims."""
+def run(out: Path | None, experiments=None, workers: int | None = None, executor: str = "deterministic",
+        pin: bool = False) -> list[Claim]:
+    """Run the named experiments (all when empty), write their figures and table.md under `out`, return the claims.
+    executor "realtime": through the real-time rig, one run after another; a run that did not keep its loop scores
+    no claim (the runs' verdicts in out/timing.md)."""
     wanted = list(experiments or EXPERIMENTS)
     unknown = set(wanted) - set(EXPERIMENTS)
     if unknown:
         raise ValueError(f"unknown Nancy experiment {', '.join(sorted(unknown))} (known: {', '.join(EXPERIMENTS)})")
+    if executor not in ("deterministic", "realtime"):
+        raise ValueError(f"the Nancy experiments run in the deterministic or the realtime executor, not {executor!r}")
     names = sorted({n for e in wanted for n in EXPERIMENTS[e]})
-    series = run_all(names, workers)
+    if executor == "realtime":
+        series, results = run_all_realtime(names, pin=pin)
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "timing.md").write_text("| run | real-time verdict |\n|---|---|\n" + "".join(
+                f"| {n} | {r.verdict} |\n" for n, r in results.items()))
+    else:
+        series = run_all(names, workers)
     if out is not None:
         for e in wanted:
-            plot(e, series, out)
+            if all(n in series for n in EXPERIMENTS[e]):
+                plot(e, series, out)
     found = claims(series)
     write_table(found, out)
     return found

@@ -104,3 +104,19 @@ def test_the_periodic_bounds_are_two_sided():
     assert not run([0.4, 0.3, 0.2, 0.15, 0.12, 0.11])   # not below 0.1 at the 6th
     assert not run([0.4, 0.3, 0.05, 0.15, 0.12, 0.08])  # the 6th above the 3rd: not falling
     assert not run([0.4, 0.3, 0.2, 0.15, 0.12, 0.0])    # exactly nothing: not a measured run
+
+
+def test_each_runs_scenario_as_a_file_is_the_scenario_it_runs_in_memory(tmp_path):
+    """The real-time rig's processes read a run's scenario from a file (rig/nancy.py scenario_text): it loads to the
+    law parameters, the person and the unrecorded bus of `scenario_for`, for every run, a new table included."""
+    from rig import scenario as S
+    for name, run in nancy.RUNS.items():
+        path = tmp_path / f"{name}.toml"
+        path.write_text(nancy.scenario_text(run))
+        from_file, in_memory = S.load(path), nancy.scenario_for(run)
+        assert from_file.law_params == in_memory.law_params, name
+        assert from_file.human == in_memory.human, name
+        assert from_file.driver.record_bus is False and in_memory.driver.record_bus is False
+    text = nancy._set_in_table("[a]\nx = 1  # kept\n[a.b]\ny = 2\n", "a", {"x": 2.5, "z": [1.0, "q"], "w": True})
+    assert text == '[a]\nz = [1.0, "q"]\nw = true\nx = 2.5\n[a.b]\ny = 2\n'
+    assert nancy._set_in_table("[a]\n", "c.d", {"k": 1}) == "[a]\n\n[c.d]\nk = 1\n"
