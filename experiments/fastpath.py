@@ -39,6 +39,8 @@ class Trial:
 
 _UNSTABLE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS,
              mujoco.mjtWarning.mjWARN_BADCTRL)
+_UNSTABLE_SLICE = slice(min(map(int, _UNSTABLE)), max(map(int, _UNSTABLE)) + 1)   # the four are adjacent
+assert sorted(int(w) for w in _UNSTABLE) == list(range(_UNSTABLE_SLICE.start, _UNSTABLE_SLICE.stop))
 
 
 def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, trials: int,
@@ -78,35 +80,41 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
         nf = len(env.force(0.0, sim.q, sim.v, sim.qacc, x0, np.zeros_like(x0)))
         rec = {key: np.zeros((n, dim)) for key, dim in
                (("q", nv), ("v", nv), ("a", nv), ("x", len(x0)), ("xd", len(x0)), ("tau", nv), ("f", nf), ("fm", nf))}
+        r_q, r_v, r_a, r_x, r_xd, r_tau, r_f, r_fm = rec.values()
         logs: dict[str, list] = {}
+        joint = env.space == "joint"
+        dt, prepare, ee, force, law_step, sim_step = sim.dt, sim.prepare, sim.ee, env.force, law.step, sim.step
+        data, isfinite = sim.data, np.isfinite
+        warnings = data.warning.number[_UNSTABLE_SLICE]     # a live view of MuJoCo's counters
+        logged = hasattr(law, "log")
         for i in range(n):
-            t = i * sim.dt
-            sim.prepare()
-            q, v = sim.q, sim.v
-            x, x_dot = sim.ee()
-            f = env.force(t, q, v, sim.qacc, x, x_dot)
-            f_meas = f + (rng.uniform(-noise, noise, f.shape) if noise > 0 else 0.0)
+            t = i * dt
+            prepare()
+            q, v = data.qpos.copy(), data.qvel.copy()
+            x, x_dot = ee()
+            f = force(t, q, v, sim.qacc, x, x_dot)
+            f_meas = f + rng.uniform(-noise, noise, f.shape) if noise > 0 else f + 0.0
             try:
-                tau = np.asarray(law.step(Obs(i, t, q, v, x, x_dot, f_meas)), float)
+                tau = np.asarray(law_step(Obs(i, t, q, v, x, x_dot, f_meas)), float)
             except np.linalg.LinAlgError as exc:   # e.g. a Jacobian inverted at the arm's singular configuration
                 raise FloatingPointError(f"{law.name}: {exc} at trial {k}, t = {t:.3f} s, q = {np.round(q, 4)}") from None
-            if not np.all(np.isfinite(tau)):
+            if not isfinite(tau).all():
                 raise FloatingPointError(f"{law.name}: non-finite torque at trial {k}, t = {t:.3f} s")
             if delay:
                 pending.append(tau)
                 tau = pending.pop(0)
-            if env.space == "joint":
-                sim.step(tau, tau_env=-f)
+            if joint:
+                sim_step(tau, tau_env=-f)
             else:
-                sim.step(tau, f_env=-f)
-            if any(sim.data.warning[w].number for w in _UNSTABLE):   # MuJoCo reset the state to q = 0 and went on
+                sim_step(tau, f_env=-f)
+            if warnings.any():   # MuJoCo reset the state to q = 0 and went on
                 raise FloatingPointError(f"{law.name}: the plant's simulation went unstable (MuJoCo: a huge "
                                          f"torque, velocity or acceleration) at trial {k}, t = {t:.3f} s, "
                                          f"q = {np.round(q, 4)}, |tau| {np.abs(tau).max():.3g} N m")
-            for key, val in (("q", q), ("v", v), ("a", sim.qacc), ("x", x), ("xd", x_dot), ("tau", tau), ("f", f), ("fm", f_meas)):
-                rec[key][i] = val
-            for key, val in getattr(law, "log", {}).items():
-                logs.setdefault(key, []).append(np.array(val, float))
+            r_q[i], r_v[i], r_a[i], r_x[i], r_xd[i], r_tau[i], r_f[i], r_fm[i] = q, v, sim.qacc, x, x_dot, tau, f, f_meas
+            if logged:
+                for key, val in law.log.items():
+                    logs.setdefault(key, []).append(np.array(val, float))
         law.end_trial()
         trial = Trial(k, np.arange(n) * sim.dt, rec["q"], rec["v"], rec["a"], rec["x"], rec["xd"], rec["tau"],
                       rec["f"], rec["fm"], {key: np.array(v) for key, v in logs.items()},

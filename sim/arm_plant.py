@@ -31,6 +31,7 @@ class ArmSim:
         self._jp = np.zeros((3, self.nv))
         self._jr = np.zeros((3, self.nv))
         self._task = (0, 1) if name.startswith("planar2") else None
+        self._rows = None if self._task is None else np.array(self._task)
         self._ft = (self.model.sensor("ft_force").adr[0], self.model.sensor("ft_torque").adr[0])
         # Corke's asymmetric Coulomb friction (docs/reference/control.md §3.1), smoothed over COULOMB_WIDTH
         self.k_v = np.zeros(self.model.nu)
@@ -76,8 +77,8 @@ class ArmSim:
         mujoco.mj_jacSite(self.model, self.data, self._jp, self._jr, self._site)
         p = self.data.site_xpos[self._site].copy()
         pv = self._jp @ self.data.qvel
-        if self._task is not None:
-            return p[list(self._task)], pv[list(self._task)]
+        if self._rows is not None:
+            return p[self._rows], pv[self._rows]
         return p, pv
 
     @property
@@ -113,14 +114,13 @@ class ArmSim:
             self.model.actuator_biasprm[:, 2] = -k_v
             d.ctrl[:] = tau + k_v * d.qvel - friction
         d.qfrc_applied[:] = 0.0 if tau_env is None else tau_env
-        d.xfrc_applied[self._handle] = 0.0
+        xf = d.xfrc_applied[self._handle]
+        xf[:] = 0.0
         if f_env is not None:
-            f3 = np.zeros(3)
-            if self._task is not None:
-                f3[list(self._task)] = f_env
+            if self._rows is not None:
+                xf[self._rows] = f_env
             else:
-                f3[:] = f_env[:3]
-            d.xfrc_applied[self._handle, :3] = f3
+                xf[:3] = f_env[:3]
         v_before = d.qvel.copy()
         mujoco.mj_step2(self.model, d)
         # the acceleration the step realised (qacc is the explicit one, before the implicit velocity terms)
