@@ -106,7 +106,7 @@ class IterativeData:
     pending: object = None
 
 
-class _IterativeImpedanceLaw:
+class IterativeImpedanceLaw:
     """Common part: reference, impedance-error state, feedback K z_bar (2.22), and the learned table. The law's
     attributes are its parameters; everything it learns or filters is in `data` (IterativeData), as Pinocchio
     keeps a Model apart from its Data."""
@@ -223,7 +223,7 @@ def zero_phase_lowpass(x: np.ndarray, hz: float, dt: float) -> None:
         x[i] = x[i + 1] + a * (x[i] - x[i + 1])
 
 
-class LearningImpedanceRegressor(_IterativeImpedanceLaw):
+class LearningImpedanceRegressor(IterativeImpedanceLaw):
     """Law 1, §2.2: tau = tau_ct + tau_fb + tau_com + tau_e_hat (2.18) with tau_ct = Y theta_hat (2.19),
     tau_fb = -K z_bar (2.22), tau_com = -b_f sgn(z_bar) (2.24), and the learning law (2.26)
     theta_hat^k(t) = theta_hat^{k-1}(t) - S^-1 Y^T z_bar^k(t). Y from Pinocchio (control.model), theta^0 = 0.
@@ -252,7 +252,7 @@ class LearningImpedanceRegressor(_IterativeImpedanceLaw):
         return tau
 
 
-class LearningImpedanceBound(_IterativeImpedanceLaw):
+class LearningImpedanceBound(IterativeImpedanceLaw):
     """Law 2, §2.3: tau_0 = tau_ct,0 + tau_fb + tau_e_hat (2.45), tau_ct,0 = -Y_0 theta_hat_0 (2.46) with
     Y_0 = [||q_r''|| sgn(z_bar), ||q'|| ||q_r'|| sgn(z_bar), sgn(z_bar)] (2.47) and the learning law (2.48)
     theta_hat_0^k = theta_hat_0^{k-1} + S_0^-1 Y_0^T z_bar; theta_hat_0 estimates [k_M, k_C, k_G + b_f].
@@ -284,7 +284,7 @@ class LearningImpedanceBound(_IterativeImpedanceLaw):
         return tau
 
 
-class HighGainImpedance(_IterativeImpedanceLaw):
+class HighGainImpedance(IterativeImpedanceLaw):
     """Law 3, (2.53)-(2.55): tau_0 = -(K_1 ||q_r''|| + K_2 ||q'|| ||q_r'|| + K_3) sgn(z_bar) - K z_bar + tau_e_hat
     with known bounds k_1 >= k_M, k_2 >= k_C, k_3 >= k_G + b_f (Assumption 2). Not iterative: nothing is learned.
     `known_bounds(rm)` gives k_M, k_C, k_G of a model by sampling its workspace."""
@@ -369,7 +369,7 @@ class _Gaussians:
         return np.exp(-((u[None, :] - self.mu) ** 2).sum(axis=1) / self.var)
 
 
-class NNLearningImpedance(_IterativeImpedanceLaw):
+class NNLearningImpedance(IterativeImpedanceLaw):
     """Law 4, ch. 3: tau_nn = M_hat q_r'' + C_hat q_r' + G_hat (3.8) - K z_bar (2.22) - L B_hat (3.9) + tau_e_hat
     (3.7), each element of M, C, G an RBF network (3.1)-(3.6), learned pointwise across iterations by (3.10):
         Theta_M^k = Theta_M^{k-1} - S_M^-1 xi_M(q) z_bar q_r''^T,   Theta_C^k = ... - S_C^-1 xi_C(q, q') z_bar q_r'^T,

@@ -425,12 +425,12 @@ def sampled_loops(case: ArmCase, law, rm: cm.RobotModel, dt: float, delay: int =
     """The sampled loops of a built law of `case` (control/stability.py Loop), each with its gain and its bound at
     period dt and `delay` samples of command delay. A velocity feedback is a loop only where it is explicit
     (delay > 0: the fast path's simulator integrates it implicitly, sim/arm_plant.py set_velocity_gain)."""
-    from control.arm import AdaptiveImpedanceArm, PositionBasedArm
+    from control.arm import AdaptiveImpedanceArm, DerivativeFilter, PositionBasedArm
     from control.impedance_learning import ImpedanceLearning
     from control.laws import ZeroForceAdaptive
     loops = []
     name = getattr(law, "name", type(law).__name__)
-    if isinstance(law, L._IterativeImpedanceLaw):
+    if isinstance(law, L.IterativeImpedanceLaw):
         m_min = law.m_min if law.m_min is not None else L.min_inertia(rm)
         if delay > 0:
             loops.append(stability.first_order(name, "impedance-error feedback K z_bar", "(2.22)", law.k_fb / m_min, dt,
@@ -452,7 +452,7 @@ def sampled_loops(case: ArmCase, law, rm: cm.RobotModel, dt: float, delay: int =
         lam_x = np.linalg.inv(J @ np.linalg.solve(cm.mass_matrix(rm, rm.data(), q0), J.T))   # task-space inertia
         loops.append(stability.first_order(name, "feedback K_x z", "(5.13)", law.k_x / float(np.linalg.eigvalsh(lam_x).min()),
                                            dt, delay, "K_x", "Theorem 6: any K_x > 0"))
-        loops.append(stability.derivative_filter(name, 60.0, dt))
+        loops.append(stability.derivative_filter(name, DerivativeFilter().w, dt))   # x_0's, made at the first sample
         if law.intention:
             loops.append(stability.first_order(name, "intention estimate against the limb", "(5.9)",
                                                law.alpha * law.nodes * getattr(case.environment, "k_h", 0.0), dt,
