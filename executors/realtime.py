@@ -30,6 +30,9 @@ from core.histogram import DurationHistogram
 from core.transport import DECIMATED, BatchError, decode_batch, encode_batch
 from executors.deterministic import DeterministicExecutor
 
+_MAIN_THREAD = threading.main_thread().ident
+
+
 class Lateness:
     """Lateness of events (wall time run - model time due) and the control cycles that held a late one."""
 
@@ -105,7 +108,7 @@ class RealtimeRunner(DeterministicExecutor):
 
     # -- time: model time, paced -----------------------------------------------------------------
     def call_at(self, t_ns, fn, *args):
-        if threading.current_thread() is threading.main_thread():
+        if threading.get_ident() == _MAIN_THREAD:      # the runner's own thread: straight onto the heap
             return super().call_at(t_ns, fn, *args)
         timer = Timer()
         self._inbox.put(("timer", (t_ns, timer, fn, args)))

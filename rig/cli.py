@@ -653,9 +653,12 @@ def cmd_studies(args) -> int:
         for path in args.overrides or []:
             for name, ch in _case_overrides(Path(path)).items():
                 changes.setdefault(name, {}).update(ch)
-        if (args.executor != "deterministic" or args.pin or args.rt_priority is not None) and not args.nancy:
-            raise RigError("--executor, --rt-priority and --pin are options of --nancy (the arm studies run on the "
-                           "fast path; --rig runs them through the deterministic rig)")
+        if (args.executor != "deterministic" or args.pin or args.rt_priority is not None or args.retries) \
+                and not args.nancy:
+            raise RigError("--executor, --rt-priority, --pin and --retries are options of --nancy (the arm studies run "
+                           "on the fast path; --rig runs them through the deterministic rig)")
+        if args.retries and args.executor != "realtime":
+            raise RigError("--retries repeats a real-time run that did not keep its loop: give --executor realtime")
         if changes and args.nancy:
             raise RigError("--set and --overrides vary the arm cases; the Nancy experiments are scenarios "
                            "(edit their TOML)")
@@ -666,7 +669,8 @@ def cmd_studies(args) -> int:
                     import os
                     from rig.launcher import RT_PRIORITY_ENV
                     os.environ[RT_PRIORITY_ENV] = str(args.rt_priority)   # the rig's processes inherit it
-                claims = nancy.run(Path(args.out), names, workers=args.workers, executor=args.executor, pin=args.pin)
+                claims = nancy.run(Path(args.out), names, workers=args.workers, executor=args.executor, pin=args.pin,
+                                   retries=args.retries)
             elif args.rig:
                 from rig import hil_studies
                 claims = hil_studies.run(names, Path(args.out))
@@ -874,6 +878,8 @@ def parser() -> argparse.ArgumentParser:
                          "that does not keep its loop scores no claim; out/timing.md)")
     st.add_argument("--rt-priority", type=int, metavar="N", help="--nancy --executor realtime: SCHED_FIFO priority N")
     st.add_argument("--pin", action="store_true", help="--nancy --executor realtime: the loop's process on its own CPU")
+    st.add_argument("--retries", type=int, default=0, metavar="N", help="--nancy --executor realtime: run a run that "
+                    "did not keep its loop again, up to N times (every attempt in timing.md)")
     st.add_argument("--limits", action="store_true", help="print each law's sampled loops with their limits and "
                     "margins (docs/stability.md) instead of running; --only takes case names")
     st.add_argument("--set", action="append", metavar="CASE.PARAMETER=VALUE", help="vary an arm case (experiments/"

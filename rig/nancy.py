@@ -235,10 +235,14 @@ def execute(name: str, work: Path) -> tuple[str, Series, float]:
     return name, read_series(log, scn), time.perf_counter() - t
 
 
-def run_all_realtime(names=None, work: Path | None = None, pin: bool = False, progress: bool = True):
+def run_all_realtime(names=None, work: Path | None = None, pin: bool = False, progress: bool = True,
+                     retries: int = 0):
     """The named runs (all when None) one after another through the real-time rig: ({name: Series} of the runs that
-    kept their loop, {name: RealtimeResult} of every run). An invalid run's series is left out, so no claim is scored
-    on it."""
+    kept their loop, {name: [RealtimeResult of each attempt]}). A run that did not keep its loop is run again, up to
+    `retries` times (a host's slow minute is not the rig's result; every attempt is reported); an invalid run's
+    series is left out, so no claim is scored on it."""
+    if retries < 0:
+        raise ValueError(f"retries must be >= 0, got {retries}")
     names = list(RUNS) if names is None else list(names)
     unknown = set(names) - set(RUNS)
     if unknown:
@@ -246,13 +250,15 @@ def run_all_realtime(names=None, work: Path | None = None, pin: bool = False, pr
     series, results = {}, {}
     with tempfile.TemporaryDirectory() as d:
         for i, n in enumerate(names):
-            name, sr, wall, res = execute_realtime(n, Path(work or d), pin)
-            results[name] = res
-            if res.valid:
-                series[name] = sr
-            if progress:
-                print(f"  [{i + 1}/{len(names)}] {name}: {sr.duration:.1f} s in {wall:.1f} s wall; {res.verdict}",
-                      file=sys.stderr, flush=True)
+            for attempt in range(retries + 1):
+                name, sr, wall, res = execute_realtime(n, Path(work or d), pin)
+                results.setdefault(name, []).append(res)
+                if progress:
+                    print(f"  [{i + 1}/{len(names)}] {name} (attempt {attempt + 1}): {sr.duration:.1f} s in "
+                          f"{wall:.1f} s wall; {res.verdict}", file=sys.stderr, flush=True)
+                if res.valid:
+                    series[name] = sr
+                    break
     return series, results
 
 
@@ -457,10 +463,10 @@ def _plot_ch4(s: dict[str, Series], names, out: Path, plt) -> Path:
 
 
 def run(out: Path | None, experiments=None, workers: int | None = None, executor: str = "deterministic",
-        pin: bool = False) -> list[Claim]:
+        pin: bool = False, retries: int = 0) -> list[Claim]:
     """Run the named experiments (all when empty), write their figures and table.md under `out`, return the claims.
-    executor "realtime": through the real-time rig, one run after another; a run that did not keep its loop scores
-    no claim (the runs' verdicts in out/timing.md)."""
+    executor "realtime": through the real-time rig, one run after another, an invalid one again up to `retries`
+    times; a run that did not keep its loop scores no claim (every attempt's verdict in out/timing.md)."""
     wanted = list(experiments or EXPERIMENTS)
     unknown = set(wanted) - set(EXPERIMENTS)
     if unknown:
@@ -469,11 +475,11 @@ def run(out: Path | None, experiments=None, workers: int | None = None, executor
         raise ValueError(f"the Nancy experiments run in the deterministic or the realtime executor, not {executor!r}")
     names = sorted({n for e in wanted for n in EXPERIMENTS[e]})
     if executor == "realtime":
-        series, results = run_all_realtime(names, pin=pin)
+        series, results = run_all_realtime(names, pin=pin, retries=retries)
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
-            (out / "timing.md").write_text("| run | real-time verdict |\n|---|---|\n" + "".join(
-                f"| {n} | {r.verdict} |\n" for n, r in results.items()))
+            (out / "timing.md").write_text("| run | attempt | real-time verdict |\n|---|---|---|\n" + "".join(
+                f"| {n} | {k} | {r.verdict} |\n" for n, rs in results.items() for k, r in enumerate(rs, 1)))
     else:
         series = run_all(names, workers)
     if out is not None:
