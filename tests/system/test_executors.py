@@ -80,3 +80,29 @@ def test_an_overloaded_realtime_run_is_reported_invalid_with_its_missed_cycles(r
     assert 1000 <= cycles <= 2200 and missed > 0.1 * cycles
     assert "the impedance run is invalid" in out.stderr
     assert "RMS T Nm" not in out.stdout        # no metrics table for an invalid run
+
+
+def test_a_nancy_run_through_the_realtime_rig_is_scored_only_when_it_kept_its_loop(tmp_path, monkeypatch):
+    """rig/nancy.py through the real-time rig: the run's scenario goes to the processes as a file, on ports of its
+    own, and comes back with a verdict; its series is scored only if the loop kept real time. A retry runs an invalid
+    run again and reports both attempts. Host-independent: the test checks the bookkeeping either way."""
+    from rig import nancy
+    seen = []
+    real = nancy.execute_realtime
+
+    def recorded(name, work, pin=False):
+        out = real(name, work, pin)
+        seen.append(out[3])
+        return out
+    monkeypatch.setattr(nancy, "execute_realtime", recorded)
+    series, results = nancy.run_all_realtime(["ch6-p2p-zero_force"], work=tmp_path, progress=False, retries=1)
+    attempts = results["ch6-p2p-zero_force"]
+    assert attempts == seen and 1 <= len(attempts) <= 2
+    assert all(a.verdict.startswith("valid" if a.valid else "INVALID") for a in attempts)
+    assert len(attempts) == 1 or not attempts[0].valid          # retried only after an invalid attempt
+    assert ("ch6-p2p-zero_force" in series) == attempts[-1].valid
+    if attempts[-1].valid:
+        s = series["ch6-p2p-zero_force"]
+        assert 6000 <= len(s.t_w) <= 8000 and s.finite            # 7 s of wrenches at ~1 kHz from the log
+        assert 0.05 < s.rms() < 0.3                              # the deterministic run: 0.119 N m
+    assert (tmp_path / "ch6-p2p-zero_force.toml").exists()
