@@ -178,12 +178,12 @@ def _set_in_table(text: str, table: str, changes: dict) -> str:
     if head is None:
         return text.rstrip("\n") + f"\n\n[{table}]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in changes.items())
     end = next((i for i in range(head + 1, len(lines)) if lines[i].lstrip().startswith("[")), len(lines))
-    todo = dict(changes)
+    remaining = dict(changes)
     for i in range(head + 1, end):
         key = lines[i].split("=", 1)[0].strip()
-        if "=" in lines[i] and key in todo:
-            lines[i] = f"{key} = {_toml_value(todo.pop(key))}"
-    lines[head + 1:head + 1] = [f"{k} = {_toml_value(v)}" for k, v in todo.items()]
+        if "=" in lines[i] and key in remaining:
+            lines[i] = f"{key} = {_toml_value(remaining.pop(key))}"
+    lines[head + 1:head + 1] = [f"{k} = {_toml_value(v)}" for k, v in remaining.items()]
     return "\n".join(lines) + "\n"
 
 
