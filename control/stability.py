@@ -104,9 +104,9 @@ def phase_crossover_gain(G: Callable[[np.ndarray], np.ndarray]) -> tuple[float, 
     if phase[k] > -math.pi:
         return math.inf, math.inf
     lo, hi = w[max(k - 1, 0)], w[k]
-    for _ in range(60):           # bisection between the grid points around the crossover
-        mid = math.sqrt(lo * hi)
-        p = float(np.unwrap(np.angle(G(1j * np.array([w[0], mid]))))[-1]) - math.pi / 2
+    for _ in range(60):           # bisection between the grid points around the crossover, where G's phase is
+        mid = math.sqrt(lo * hi)  # near -90 deg: np.angle needs no unwrapping there
+        p = float(np.angle(G(1j * np.array([mid])))[0]) - math.pi / 2
         lo, hi = (mid, hi) if p > -math.pi else (lo, mid)
     return hi / float(abs(G(1j * np.array([hi]))[0])), hi
 
