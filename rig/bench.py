@@ -389,6 +389,44 @@ def _fastpath(quick: bool) -> None:
               f"alone in the same loop (law and logging cost {plant_only / with_law:.2f} x)")
 
 
+LOOP_COMPONENTS = ("sim", "controller", "human", "driver")   # the fast loop and the person, no recorder
+
+
+def runner_overhead(seconds: float, rounds: int = 2) -> list[tuple[float, float, int, int]]:
+    """CPU per 1 ms of the fast loop's components with the person (no recorder, no bus log), in the deterministic
+    executor and in the real-time runner in this process without zenoh, alternated `rounds` times so that each pair
+    is measured in the same minute: [(deterministic us, real-time us, missed cycles, cycles)] per round."""
+    from executors.realtime import RealtimeRunner
+    from rig.assembly import build, run_deterministic
+    from rig.scenario import load
+    name, law = "nancy_ch6_point_to_point", "zero_force"
+    out = []
+    for _ in range(rounds):
+        scn = load(name)
+        scn.duration, scn.driver.record_bus = seconds, False
+        with tempfile.TemporaryDirectory() as d:
+            t = time.process_time()
+            run_deterministic(scn, law, Path(d) / "b.mcap", services=LOOP_COMPONENTS)
+            det = (time.process_time() - t) / (seconds + 1.0) * 1e3      # + the boot margin the executor runs
+        scn = load(name)
+        scn.driver.record_bus = False
+        runner = RealtimeRunner(scn.rig_id, None, seed=scn.seed, process="loop", lead_s=scn.realtime.lead,
+                                cycle_s=scn.period, overrun_s=scn.overrun_s, bitrate=scn.bus.bitrate,
+                                latency=scn.latency.message)
+        runner.add(*[build(scn, n, law, None) for n in LOOP_COMPONENTS])
+        t, t0 = time.process_time(), runner.now_ns()
+        runner.run(time.time_ns() + int((seconds + 1.0) * 1e9))
+        rt = (time.process_time() - t) / ((runner.now_ns() - t0) / 1e9) * 1e3   # per ms of the model time covered
+        out.append((det, rt, runner.lateness.missed, runner.lateness.cycles))
+    return out
+
+
+def _runner(quick: bool) -> None:
+    for det, rt, missed, cycles in runner_overhead(2.0 if quick else 5.0):
+        print(f"fast loop + person, CPU per 1 ms: deterministic {det:.0f} us, real-time runner in-process {rt:.0f} us "
+              f"(x {rt / det:.2f} in the same minute; {missed} of {cycles} cycles missed at normal priority)")
+
+
 def _ati(quick: bool) -> None:
     r = ft_rates(0.5 if quick else 2.0)
     print(f"ATI Mini40 (NETCANOEM READ_SG, 1 Mbit/s): bus-time limit {r['limit_worst_hz']:.0f} Hz worst-case stuffing / "
@@ -539,7 +577,8 @@ def _may_fifo() -> bool:
 
 
 # the parts in the order they run, quickest first
-PARTS = {"deterministic": _deterministic, "fastpath": _fastpath, "ati": _ati, "sync": _sync, "arms": _arms,
+PARTS = {"deterministic": _deterministic, "fastpath": _fastpath, "runner": _runner, "ati": _ati, "sync": _sync,
+         "arms": _arms,
          "lockstep": _lockstep, "realtime": _realtime, "hog": _hog}
 
 
