@@ -68,8 +68,13 @@ def test_a_move_past_the_travel_limit_stops_the_tuning_with_the_drive_disabled(s
     scn, s, motor = session
     with pytest.raises(TuningError, match="travel limit|0xFF09"):
         Tuner(s.node, motor, Limits(travel=0.01)).run()
-    s.network.bus.advance(0.5)     # a fault reaction (the drive's own quick-stop ramp) runs to its end
-    assert _disabled(s.node)
+    # the drive's own quick-stop ramp runs to its end: up to 2 s of drive time, in 0.1 s steps (a fresh-clone CI on a
+    # host running at half its usual speed once found it still ramping after a single 0.5 s advance)
+    for _ in range(20):
+        s.network.bus.advance(0.1)
+        if _disabled(s.node):
+            break
+    assert _disabled(s.node), f"statusword {s.node.sdo[0x6041].raw:#06x} after 2 s"
     assert s.node.sdo[0x607D][2].raw == 2 ** 31 - 1          # the software limits restored
 
 
