@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from control import stability
 from control.interface import Observation, Output
 from control.signals import low_pass, min_jerk, smooth_sign
 
@@ -120,8 +121,9 @@ def periodic_contraction(gamma: float, k_h: float) -> float:
 
 
 def check_periodic_learning(gamma: float, k_h: float, where: str) -> None:
-    """Refuse, in one line, a periodic learning gain that diverges against the limb it will meet."""
-    if not gamma * k_h < 2.0:
+    """Refuse, in one line, a periodic learning gain that diverges against the limb it will meet (the bound:
+    control/stability.py `periodic`)."""
+    if not stability.periodic("zero_force", gamma, k_h).stable:
         raise ValueError(f"{where}: (6.14) with gamma {gamma:g} against a limb of stiffness {k_h:g} has gamma K_h = "
                          f"{gamma * k_h:.3g} >= 2: the force grows by {periodic_contraction(gamma, k_h):.3g} x per "
                          f"period; choose gamma < {2.0 / k_h:.3g} (< {1.0 / k_h:.3g} for no overshoot)")
@@ -289,6 +291,16 @@ class ZeroForceAdaptive:
     def reset(self, data=None):
         """Start afresh (or from `data`, a snapshot of this law's data)."""
         object.__setattr__(self, "data", self.new_data() if data is None else data)
+
+    def estimate_loop(self, k_h: float, dt: float, delay: int, law: str = "zero_force") -> stability.Loop:
+        """The sampled loop of the intention estimate against a limb of stiffness K_h: per period for (6.14), else
+        x_h_hat' = -gamma f ((6.24): gamma on each of the nodes, which share one centre) with f = K_h (x - x_h) and
+        `delay` samples between a measurement and its command."""
+        if self.intention == "periodic":
+            return stability.periodic(law, self.gamma, k_h)
+        nodes, eq, th = (self.nodes, "(6.24)", "Theorem 9") if self.intention == "rbf" else (1, "(6.8)", "Theorem 7")
+        return stability.first_order(law, "intention estimate against the limb", eq, self.gamma * nodes * k_h, dt,
+                                     delay, "gamma", f"{th}: any gamma > 0")
 
     def _make_estimator(self, x: float, dt: float):
         if self.intention == "periodic":

@@ -413,11 +413,17 @@ def build_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float | None = Non
     samples between a measurement and its command (0: the fast path, whose simulator integrates a law's velocity
     feedback implicitly; 1: the rig, where the command of a sample acts at the next SYNC)."""
     dt = case.dt if dt is None else dt
+    obj = _tuned_law(case, law, rm, dt)
+    stability.refuse(sampled_loops(case, obj, rm, dt, delay), f"case {case.name}, law {law} at dt = {dt:g} s")
+    return obj
+
+
+def _tuned_law(case: ArmCase, law: str, rm: cm.RobotModel, dt: float):
+    """The law with the chapter's parameters and the case's tuning set on it, before any guard."""
     obj = _build_law(case, law, rm, dt)
     for attr, value in case.tuning.items():
         if hasattr(obj, attr):
             setattr(obj, attr, value)
-    stability.refuse(sampled_loops(case, obj, rm, dt, delay), f"case {case.name}, law {law} at dt = {dt:g} s")
     return obj
 
 
@@ -467,19 +473,17 @@ def sampled_loops(case: ArmCase, law, rm: cm.RobotModel, dt: float, delay: int =
         for zf in law.outer.values():
             if not isinstance(zf, ZeroForceAdaptive):
                 continue
-            if zf.intention == "periodic":   # a table updated once per period: no per-sample integrator
-                loops.append(stability.periodic(name, zf.gamma, k_h))
+            estimate = zf.estimate_loop(k_h, dt, delay, name)
+            loops.append(estimate)
+            if estimate.dimensionless:   # (6.14): a table updated once per period, no per-sample integrator
                 continue
-            nodes, eq, th = (zf.nodes, "(6.24)", "Theorem 9") if zf.intention == "rbf" else (1, "(6.8)", "Theorem 7")
-            a = zf.gamma * nodes * k_h
-            loops.append(stability.first_order(name, "intention estimate against the limb", eq, a, dt, delay, "gamma",
-                                               f"{th}: any gamma > 0"))
             # ... and through the inner loop, on the arm's slowest axis (the largest eigenvalue of M at the start)
             q0 = np.array(_q_start(case.plant), float)
             m_max = float(np.linalg.eigvalsh(cm.mass_matrix(rm, rm.data(), q0)).max())
             G = stability.pd_tracking(m_max, law.k_d, law.lam, law.data.qf.w, dt, delay)
-            loops.append(stability.through_position_loop(name, "intention estimate through the inner loop", eq, a, G,
-                                                         "gamma", f"{th}: any gamma > 0 (x tracks x_d exactly)"))
+            loops.append(stability.through_position_loop(name, "intention estimate through the inner loop",
+                                                         estimate.equation, estimate.gain, G, "gamma",
+                                                         f"{estimate.theorem} (x tracks x_d exactly)"))
     return loops
 
 
@@ -542,10 +546,7 @@ def limits(names=None) -> list[str]:
         dt, delay = (ARM_CONTROL_PERIOD_S, 1) if rig else (c.dt, 0)
         rm = law_model(c)
         for law in c.laws:
-            obj = _build_law(c, law, rm, dt)
-            for attr, value in c.tuning.items():
-                if hasattr(obj, attr):
-                    setattr(obj, attr, value)
+            obj = _tuned_law(c, law, rm, dt)    # unguarded: a loop beyond its limit is printed, not refused
             for lp in sampled_loops(c, obj, rm, dt, delay):
                 where = "per period" if lp.quantity == "gamma K_h" else f"dt {dt * 1e3:g} ms, delay {delay}"
                 rows.append(f"| {name} | {law} | {lp.name} | {lp.equation} | {lp.quantity} = {lp.product:.3g} "

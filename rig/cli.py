@@ -639,10 +639,10 @@ def cmd_studies(args) -> int:
     from experiments import cases
     try:
         changes = cases.parse_settings(args.set or [])
+        for path in args.overrides or []:
+            for name, ch in _case_overrides(Path(path)).items():
+                changes.setdefault(name, {}).update(ch)
         if args.limits:
-            for path in args.overrides or []:
-                for name, ch in _case_overrides(Path(path)).items():
-                    changes.setdefault(name, {}).update(ch)
             with cases.overrides(changes):
                 rows = cases.limits([n for n in names if n in cases.CASES] or None)
             print(cases.LIMITS_HEADER)
@@ -650,9 +650,6 @@ def cmd_studies(args) -> int:
             print(f"{len(rows)} loops, the smallest margin {min(float(r.split('|')[7]) for r in rows):.3g} "
                   f"(docs/stability.md)")
             return 0
-        for path in args.overrides or []:
-            for name, ch in _case_overrides(Path(path)).items():
-                changes.setdefault(name, {}).update(ch)
         if (args.executor != "deterministic" or args.pin or args.rt_priority is not None or args.retries) \
                 and not args.nancy:
             raise RigError("--executor, --rt-priority, --pin and --retries are options of --nancy (the arm studies run "

@@ -285,10 +285,7 @@ def load(path: Path | str) -> Scenario:
             if law.intention == "periodic":
                 check_periodic_learning(law.gamma, human.stiffness, "[controller.params.zero_force]")
             else:   # x_h_hat' = -gamma f against the limb, with the rig's sample of command delay
-                stability.refuse([stability.first_order(
-                    "zero_force", "intention estimate against the limb", "(6.24)" if law.intention == "rbf" else "(6.8)",
-                    law.gamma * (law.nodes if law.intention == "rbf" else 1) * human.stiffness, period, 1, "gamma",
-                    "Theorems 7, 9: any gamma > 0")], "[controller.params.zero_force]")
+                stability.refuse([law.estimate_loop(human.stiffness, period, 1)], "[controller.params.zero_force]")
         except ValueError as exc:
             raise ScenarioError(f"{path}: {exc}") from None
     bus = _take(raw.get("bus", {}), BusConfig, "bus", path)
