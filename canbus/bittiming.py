@@ -34,21 +34,23 @@ def _stuff_step(v: int, n: int, s: int, b: int) -> tuple[int, int, int]:
     return v, n, s
 
 
-def _stuff_table():
-    """(last bit, run length, byte) -> (last bit, run length, stuff bits), MSB first."""
-    table = {}
+def _stuff_table(width: int) -> list:
+    """Stuffing over `width` bits, MSB first, as one lookup: index (state << width) | bits, where state = 8 * last
+    level + run length, gives (next state, stuff bits)."""
+    table = [None] * (16 << width)
     for v in (0, 1):
         for n in range(6):
-            for byte in range(256):
+            for bits in range(1 << width):
                 lv, ln, s = v, n, 0
-                for i in range(7, -1, -1):
-                    lv, ln, s = _stuff_step(lv, ln, s, (byte >> i) & 1)
-                table[(v, n, byte)] = (lv, ln, s)
+                for i in range(width - 1, -1, -1):
+                    lv, ln, s = _stuff_step(lv, ln, s, (bits >> i) & 1)
+                table[(8 * v + n) << width | bits] = (8 * lv + ln, s)
     return table
 
 
 _CRC_TABLE = _crc_table()
-_STUFF_TABLE = _stuff_table()
+_STUFF_BYTE = _stuff_table(8)    # a data byte, or the CRC's low byte
+_STUFF_CRC_TOP = _stuff_table(7)  # the CRC's top 7 bits
 _BITS_CACHE: dict = {}
 TRAILER_BITS = 13  # CRC delimiter 1, ACK slot + delimiter 2, EOF 7, IFS 3: never stuffed
 
@@ -95,14 +97,15 @@ def frame_bits(arbitration_id: int, dlc: int, data: bytes = b"", extended: bool 
     if head is None:
         head = _HEAD_CACHE[hk] = _head(arbitration_id, dlc, extended, remote)
     crc, v, n, s, length = head
-    table, stuff = _CRC_TABLE, _STUFF_TABLE
+    table, stuff = _CRC_TABLE, _STUFF_BYTE
+    state = 8 * v + n
     for byte in payload:
         crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ byte) & 0xFF]
-        v, n, ds = stuff[(v, n, byte)]
+        state, ds = stuff[state << 8 | byte]
         s += ds
-    for i in range(14, 7, -1):            # the CRC field is stuffed too: its top 7 bits, then its low byte
-        v, n, s = _stuff_step(v, n, s, (crc >> i) & 1)
-    v, n, ds = stuff[(v, n, crc & 0xFF)]
+    state, ds = _STUFF_CRC_TOP[state << 7 | crc >> 8]   # the CRC field is stuffed too: its top 7 bits, then its low byte
+    s += ds
+    state, ds = stuff[state << 8 | (crc & 0xFF)]
     total = length + 8 * len(payload) + 15 + s + ds + TRAILER_BITS
     if len(_BITS_CACHE) > 50_000:
         _BITS_CACHE.clear()

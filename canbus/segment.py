@@ -39,6 +39,7 @@ class CanSegment:
         self.bitrate = bitrate
         self.faults = Faults()
         self._nodes: dict[int, object] = {}
+        self._receivers: tuple = ()          # (node, deliver, receive_own) of every attached node, in attach order
         self._next_node = 0
         self._pending: list[tuple] = []
         self._queued: dict[int, int] = {}   # node -> its frames in _pending
@@ -57,12 +58,24 @@ class CanSegment:
         node_id = self._next_node
         self._next_node += 1
         self._nodes[node_id] = (deliver, receive_own)
+        self._update_receivers()
         return node_id
+
+    def retarget(self, node_id: int, deliver) -> None:
+        """The node's frames go to `deliver` from now on (a port with one handler hands the segment that handler)."""
+        if node_id in self._nodes:
+            self._nodes[node_id] = (deliver, self._nodes[node_id][1])
+            self._update_receivers()
+
+    def _update_receivers(self) -> None:
+        # a new tuple each time: a delivery in progress goes on over the nodes it started with
+        self._receivers = tuple((n, d, own) for n, (d, own) in self._nodes.items())
 
     def detach(self, node_id: int) -> None:
         """The node leaves: it hears nothing more; what it already queued still goes out, as from a controller's
         transmit queue (a driver's last quick stop, sent as its process ends, is not lost to the race)."""
         self._nodes.pop(node_id, None)
+        self._update_receivers()
 
     def submit(self, node_id: int, msg: can.Message) -> bool:
         """Queue a frame for the bus; False (and counted as dropped) when the node is bus-off or its transmit queue
@@ -141,7 +154,7 @@ class CanSegment:
         out = can.Message(timestamp=t_end / 1e9, arbitration_id=msg.arbitration_id, data=msg.data, dlc=msg.dlc,
                           is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
                           channel=self.name)
-        for node_id, (deliver, own) in list(self._nodes.items()):
+        for node_id, deliver, own in self._receivers:
             if node_id != sender or own:
                 deliver(out)
 
@@ -171,3 +184,5 @@ class SegmentPort:
 
     def on_frame(self, handler) -> None:
         self._handlers.append(handler)
+        # one handler (the usual case): the segment calls it directly, without the fan-out
+        self.segment.retarget(self.node_id, handler if len(self._handlers) == 1 else self._deliver)

@@ -196,6 +196,7 @@ class CanFrameType:
     _TAIL = struct.Struct("<I???B8s")
 
     def __init__(self):
+        self._layouts: dict[str, tuple[struct.Struct, bytes]] = {}
         self.fields = [("stamp_ns", "int64"), ("seq", "uint32"), ("frame_id", "string"), ("id", "uint32"),
                        ("is_rtr", "bool"), ("is_extended", "bool"), ("is_error", "bool"), ("dlc", "uint8"),
                        ("data", "uint8[]")]
@@ -212,11 +213,22 @@ class CanFrameType:
         if not 0 <= msg.stamp_ns < 2 ** 31 * 1_000_000_000 or len(msg.data) > 8 or not 0 <= msg.dlc <= 15:
             raise SchemaError(f"{self.name}: stamp {msg.stamp_ns}, {len(msg.data)} data bytes, dlc {msg.dlc}")
         sec, nsec = divmod(int(msg.stamp_ns), 1_000_000_000)
-        frame_id = msg.frame_id.encode("utf-8") + b"\x00"
-        buf = bytearray(struct.pack("<iII", sec, nsec, len(frame_id)) + frame_id)
-        _align(buf, 4)
-        buf += self._TAIL.pack(msg.id, msg.is_rtr, msg.is_extended, msg.is_error, msg.dlc, bytes(msg.data).ljust(8, b"\0"))
-        return CDR_LE_HEADER + bytes(buf)
+        layout = self._layouts.get(msg.frame_id)
+        if layout is None:
+            layout = self._layout(msg.frame_id)
+        fmt, frame_id = layout
+        return fmt.pack(CDR_LE_HEADER, sec, nsec, len(frame_id), frame_id, msg.id, msg.is_rtr, msg.is_extended, msg.is_error,
+                        msg.dlc, bytes(msg.data).ljust(8, b"\0"))
+
+    def _layout(self, frame_id: str) -> tuple[struct.Struct, bytes]:
+        """The whole payload as one struct for a channel name: CDR header, stamp, frame_id (NUL-ended, padded to 4),
+        then the fixed tail; one per channel, cached."""
+        raw = frame_id.encode("utf-8") + b"\x00"
+        pad = (-(12 + len(raw))) % 4
+        layout = (struct.Struct(f"<4siII{len(raw)}s{pad}xI???B8s"), raw)
+        if len(self._layouts) < 64:
+            self._layouts[frame_id] = layout
+        return layout
 
     def decode(self, payload: bytes):
         try:

@@ -10,6 +10,7 @@ import numpy as np
 from plants import INITIAL_Q, mjcf_path
 from plants.arms import puma_joint_friction
 from core.conventions import CONTROL_PERIOD_S
+from sim.plant import ft_rows, ft_wrench
 
 
 class ArmSim:
@@ -32,7 +33,7 @@ class ArmSim:
         self._jr = np.zeros((3, self.nv))
         self._task = (0, 1) if name.startswith("planar2") else None
         self._rows = None if self._task is None else np.array(self._task)
-        self._ft = (self.model.sensor("ft_force").adr[0], self.model.sensor("ft_torque").adr[0])
+        self._ft = ft_rows(self.model)
         # Corke's asymmetric Coulomb friction (docs/reference/control.md §3.1), smoothed over COULOMB_WIDTH
         self.k_v = np.zeros(self.model.nu)
         self._coulomb = None
@@ -92,8 +93,7 @@ class ArmSim:
     def sensor_wrench(self) -> np.ndarray:
         """The wrench the handle applies to its F/T sensor in the sensor frame (ATI convention: minus MuJoCo's
         parent-on-child reading), as of the last step."""
-        f, t = self._ft
-        return -np.concatenate([self.data.sensordata[f:f + 3], self.data.sensordata[t:t + 3]])
+        return ft_wrench(self.data, self._ft)
 
     def step(self, tau: np.ndarray, tau_env: np.ndarray | None = None, f_env: np.ndarray | None = None) -> None:
         """Finish the step begun by `prepare` with motor torques `tau`; the environment acts by the joint torque `tau_env` (what it

@@ -147,8 +147,10 @@ class Transducer:
         for i, v in self.stuck.items():
             raw[i] = v
         sg = np.rint(raw)
-        status = (A.ST_ADC_TOO_HIGH if (sg > 32767).any() else 0) | (A.ST_ADC_TOO_LOW if (sg < -32768).any() else 0)
-        return np.clip(sg, -32768, 32767).astype(int), status
+        status = (A.ST_ADC_TOO_HIGH if sg.max() > 32767 else 0) | (A.ST_ADC_TOO_LOW if sg.min() < -32768 else 0)
+        if status:
+            sg = np.clip(sg, -32768, 32767)
+        return sg.astype(int), status
 
     # faults ------------------------------------------------------------------------------------------
     def stick(self, gauge: int, value: float | None = None) -> None:

@@ -16,6 +16,18 @@ from plants.params import WristParams
 from plants.wrist import wrist_mjcf
 
 
+def ft_rows(model: mujoco.MjModel) -> np.ndarray:
+    """The sensordata indices of the F/T sensor's force, then its torque (sensors `ft_force`, `ft_torque`)."""
+    f, t = model.sensor("ft_force").adr[0], model.sensor("ft_torque").adr[0]
+    return np.r_[f:f + 3, t:t + 3]
+
+
+def ft_wrench(data: mujoco.MjData, rows: np.ndarray) -> np.ndarray:
+    """The wrench the tool side applies to the sensor, in the sensor frame (ATI convention): MuJoCo's force/torque
+    sensors report what the parent exerts on the child subtree, so minus that."""
+    return -data.sensordata[rows]
+
+
 class WristPlant:
     """The wrist's physics: `step(tau_motor, tau_human)` advances one physics step (joint torques, N m)."""
 
@@ -26,9 +38,7 @@ class WristPlant:
         self._hand = self.model.body("hand").id
         self._jnt_qpos = self.model.joint("wrist").qposadr[0]
         self._jnt_dof = self.model.joint("wrist").dofadr[0]
-        f_adr = self.model.sensor("ft_force").adr[0]
-        t_adr = self.model.sensor("ft_torque").adr[0]
-        self._ft = (f_adr, t_adr)
+        self._ft = ft_rows(self.model)
         self._site = self.model.site("ft_sensor").id
         self.tau_human = 0.0
 
@@ -58,12 +68,8 @@ class WristPlant:
         mujoco.mj_step(self.model, d)
 
     def sensor_wrench(self) -> np.ndarray:
-        """Wrench the tool side (plate + hand) applies to the sensor, in the sensor frame (ATI convention).
-
-        MuJoCo's force/torque sensors report what the parent exerts on the child subtree: minus that.
-        """
-        f_adr, t_adr = self._ft
-        return -np.concatenate([self.data.sensordata[f_adr:f_adr + 3], self.data.sensordata[t_adr:t_adr + 3]])
+        """Wrench the tool side (plate + hand) applies to the sensor, in the sensor frame (ATI convention)."""
+        return ft_wrench(self.data, self._ft)
 
     def reset(self, q: float = 0.0) -> None:
         mujoco.mj_resetData(self.model, self.data)
