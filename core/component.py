@@ -209,6 +209,4 @@ class ComponentContext:
 class WallClock:
     """The only place the rig reads the wall clock: CLOCK_REALTIME in ns (comparable across processes)."""
 
-    @staticmethod
-    def now_ns() -> int:
-        return time.time_ns()
+    now_ns = staticmethod(time.time_ns)   # the C function itself: the real-time loop reads it twice per event

@@ -40,7 +40,7 @@ class DurationHistogram:
         self.max_ns = 0
 
     def add(self, ns: int) -> None:
-        self.counts[_bin(ns)] += 1
+        self.counts[ns // 1000 if 0 <= ns < 2_000_000 else _bin(ns)] += 1   # the 1 us bins without a call
         self.n += 1
         if ns > self.max_ns:
             self.max_ns = ns

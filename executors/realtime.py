@@ -109,7 +109,7 @@ class RealtimeRunner(DeterministicExecutor):
     # -- time: model time, paced -----------------------------------------------------------------
     def call_at(self, t_ns, fn, *args):
         if threading.get_ident() == _MAIN_THREAD:      # the runner's own thread: straight onto the heap
-            return super().call_at(t_ns, fn, *args)
+            return self._push(t_ns, Timer(), fn, args)
         timer = Timer()
         self._inbox.put(("timer", (t_ns, timer, fn, args)))
         return timer
@@ -220,9 +220,9 @@ class RealtimeRunner(DeterministicExecutor):
             if self.transport is not None and self.batch_s > 0:
                 self.call_every(int(self.batch_s * 1e9), self._flush_batch)
         heap, clock, lateness, inbox = self._heap, self.clock, self.lateness, self._inbox
-        pop = heapq.heappop
+        pop, now_ns, add_lateness = heapq.heappop, clock.now_ns, lateness.add
         while not self._stop.is_set():
-            now = clock.now_ns()
+            now = now_ns()
             if until_ns is not None and now >= until_ns:
                 break
             horizon = now + self.lead_ns
@@ -232,9 +232,9 @@ class RealtimeRunner(DeterministicExecutor):
                 if timer.cancelled:
                     continue
                 self._t = t
-                lateness.add(t, now - t)
+                add_lateness(t, now - t)
                 fn(*args)
-                now = clock.now_ns()
+                now = now_ns()
                 horizon = now + self.lead_ns
             # with a lead, sleep until half of it is due at once: a batch of events per wake-up, not one
             wake = (heap[0][0] - self.lead_ns // 2) if heap else now + 50_000_000
