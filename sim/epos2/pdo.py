@@ -110,18 +110,27 @@ class Pdo:
                 data = self._tpdo_sampled.get(n) if trans == 252 else None
                 self.dev.send(cob, data if data is not None else self._tpdo_data(n))
 
+    def _event_driven(self) -> list[tuple[int, int, int]]:
+        """(TxPDO number, COB-ID, inhibit time in ns) of the valid event-driven TxPDOs (254/255), as the
+        communication objects say now."""
+        tables = self._tables()
+        hit = tables.get("event")
+        if hit is None:
+            v = self.dev.od.value
+            hit = tables["event"] = [(n, v(0x1800 + n, 1), v(0x1800 + n, 3) * 100_000) for n in range(4)
+                                     if not v(0x1800 + n, 1) & 0x80000000 and v(0x1800 + n, 2) >= 254]
+        return hit
+
     def event_tpdos(self) -> None:
         """Event-driven TxPDOs (254/255): sent on a change of their data, not sooner than the inhibit time."""
-        v = self.dev.od.value
+        events = self._event_driven()
+        if not events:
+            return
         now = self.dev.ctx.now_ns()
-        for n in range(4):
-            cob = v(0x1800 + n, 1)
-            if cob & 0x80000000 or v(0x1800 + n, 2) < 254:
-                continue
+        for n, cob, inhibit_ns in events:
             data = self._tpdo_data(n)
             if data == self._tpdo_last.get(n):
                 continue
-            inhibit_ns = v(0x1800 + n, 3) * 100_000
             if now - self._tpdo_sent_ns.get(n, -inhibit_ns) < inhibit_ns:
                 continue
             self._tpdo_last[n] = data
