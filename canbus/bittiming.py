@@ -67,8 +67,9 @@ def _bit(crc: int, v: int, n: int, s: int, b: int) -> tuple[int, int, int, int]:
 _HEAD_CACHE: dict = {}
 
 
-def _head(arbitration_id: int, dlc: int, extended: bool, remote: bool) -> tuple[int, int, int, int, int]:
-    """CRC register, stuffing state and length after SOF .. DLC of a frame (the part its data does not change)."""
+def _head(arbitration_id: int, dlc: int, extended: bool, remote: bool) -> tuple[int, int, int, int]:
+    """CRC register, stuffing state (8 * last level + run length), stuff bits and length after SOF .. DLC of a frame
+    (the part its data does not change)."""
     if extended:
         # SOF(0) + 11 id + SRR + IDE + 18 id + RTR + r1 + r0 + DLC
         bits = ((arbitration_id >> 18) & 0x7FF) << 20 | 1 << 19 | 1 << 18 | (arbitration_id & 0x3FFFF)
@@ -81,7 +82,7 @@ def _head(arbitration_id: int, dlc: int, extended: bool, remote: bool) -> tuple[
     crc, v, n, s = 0, 1, 0, 0                          # the bus idles recessive before SOF
     for i in range(length - 1, -1, -1):
         crc, v, n, s = _bit(crc, v, n, s, (bits >> i) & 1)
-    return crc, v, n, s, length
+    return crc, 8 * v + n, s, length
 
 
 def frame_bits(arbitration_id: int, dlc: int, data: bytes = b"", extended: bool = False, remote: bool = False) -> int:
@@ -96,9 +97,8 @@ def frame_bits(arbitration_id: int, dlc: int, data: bytes = b"", extended: bool 
     head = _HEAD_CACHE.get(hk)
     if head is None:
         head = _HEAD_CACHE[hk] = _head(arbitration_id, dlc, extended, remote)
-    crc, v, n, s, length = head
+    crc, state, s, length = head
     table, stuff = _CRC_TABLE, _STUFF_BYTE
-    state = 8 * v + n
     for byte in payload:
         crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ byte) & 0xFF]
         state, ds = stuff[state << 8 | byte]
