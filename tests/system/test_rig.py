@@ -22,8 +22,14 @@ def _wait(pred, timeout, what):
         time.sleep(0.05)
 
 
+SPLIT_PERIOD_S = 0.004   # the split placement keeps 250 Hz on 2 cores (`./run bench`: up to 333 Hz, one node); at 1 kHz
+                         # a 1.6x host leaves the driver without commands, in its safe state
+
+
 def test_outside_canopen_master_and_zenoh_subscriber_join_a_running_rig(rig_scenario, tmp_path, realtime_host):
+    rig_scenario.write_text(rig_scenario.read_text().replace("period = 0.001", f"period = {SPLIT_PERIOD_S}"))
     scn = load(rig_scenario)
+    assert scn.period == SPLIT_PERIOD_S
     with RigProcesses(scn, "impedance", tmp_path / "rig.mcap", placement="split") as rig:
         sub = ZenohTransport(scn.zenoh_endpoint)
         states = []
@@ -43,8 +49,11 @@ def test_outside_canopen_master_and_zenoh_subscriber_join_a_running_rig(rig_scen
                 assert node.sdo[0x1018][1].raw == E.VENDOR_ID
                 assert node.sdo[0x1018][2].raw == E.PRODUCT_CODE
                 assert node.sdo[0x1008].raw == "EPOS2 70/10"   # segmented upload
-                time.sleep(0.5)
-                assert seen["sync"] > 100 and seen["tpdo1"] > 100
+                seen.update(sync=0, tpdo1=0)
+                time.sleep(1.0)
+                cycles = 1.0 / SPLIT_PERIOD_S   # the master hears every SYNC and TxPDO1 of that second, none twice
+                assert 0.7 * cycles < seen["sync"] <= 1.1 * cycles + 1, seen
+                assert 0.7 * cycles < seen["tpdo1"] <= 1.1 * cycles + 1, seen
             finally:
                 network.disconnect()
         finally:
