@@ -38,8 +38,8 @@ class CanSegment:
         self.name = name
         self.bitrate = bitrate
         self.faults = Faults()
-        self._nodes: dict[int, object] = {}
-        self._receivers: tuple = ()          # (node, deliver, receive_own) of every attached node, in attach order
+        self._receivers: tuple = ()   # (node, deliver, receive_own) of every attached node, in attach order; a new
+                                      # tuple on each change, so a delivery in progress goes on over the nodes it began with
         self._next_node = 0
         self._pending: list[tuple] = []
         self._queued: dict[int, int] = {}   # node -> its frames in _pending
@@ -57,25 +57,17 @@ class CanSegment:
     def attach(self, deliver, receive_own: bool = False) -> int:
         node_id = self._next_node
         self._next_node += 1
-        self._nodes[node_id] = (deliver, receive_own)
-        self._update_receivers()
+        self._receivers += ((node_id, deliver, receive_own),)
         return node_id
 
     def retarget(self, node_id: int, deliver) -> None:
         """The node's frames go to `deliver` from now on (a port with one handler hands the segment that handler)."""
-        if node_id in self._nodes:
-            self._nodes[node_id] = (deliver, self._nodes[node_id][1])
-            self._update_receivers()
-
-    def _update_receivers(self) -> None:
-        # a new tuple each time: a delivery in progress goes on over the nodes it started with
-        self._receivers = tuple((n, d, own) for n, (d, own) in self._nodes.items())
+        self._receivers = tuple((n, deliver if n == node_id else d, own) for n, d, own in self._receivers)
 
     def detach(self, node_id: int) -> None:
         """The node leaves: it hears nothing more; what it already queued still goes out, as from a controller's
         transmit queue (a driver's last quick stop, sent as its process ends, is not lost to the race)."""
-        self._nodes.pop(node_id, None)
-        self._update_receivers()
+        self._receivers = tuple(r for r in self._receivers if r[0] != node_id)
 
     def submit(self, node_id: int, msg: can.Message) -> bool:
         """Queue a frame for the bus; False (and counted as dropped) when the node is bus-off or its transmit queue

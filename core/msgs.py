@@ -225,7 +225,7 @@ class CanFrameType:
         then the fixed tail; one per channel, cached."""
         raw = frame_id.encode("utf-8") + b"\x00"
         pad = (-(12 + len(raw))) % 4
-        layout = (struct.Struct(f"<4siII{len(raw)}s{pad}xI???B8s"), raw)
+        layout = (struct.Struct(f"<4siII{len(raw)}s{pad}x" + self._TAIL.format.lstrip("<")), raw)
         if len(self._layouts) < 64:
             self._layouts[frame_id] = layout
         return layout

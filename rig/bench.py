@@ -396,8 +396,7 @@ def runner_overhead(seconds: float, rounds: int = 2) -> list[tuple[float, float,
     """CPU per 1 ms of the fast loop's components with the person (no recorder, no bus log), in the deterministic
     executor and in the real-time runner in this process without zenoh, alternated `rounds` times so that each pair
     is measured in the same minute: [(deterministic us, real-time us, missed cycles, cycles)] per round."""
-    from executors.realtime import RealtimeRunner
-    from rig.assembly import build, run_deterministic
+    from rig.assembly import build, realtime_runner, run_deterministic
     from rig.scenario import load
     name, law = "nancy_ch6_point_to_point", "zero_force"
     out = []
@@ -410,9 +409,7 @@ def runner_overhead(seconds: float, rounds: int = 2) -> list[tuple[float, float,
             det = (time.process_time() - t) / (seconds + 1.0) * 1e3      # + the boot margin the executor runs
         scn = load(name)
         scn.driver.record_bus = False
-        runner = RealtimeRunner(scn.rig_id, None, seed=scn.seed, process="loop", lead_s=scn.realtime.lead,
-                                cycle_s=scn.period, overrun_s=scn.overrun_s, bitrate=scn.bus.bitrate,
-                                latency=scn.latency.message)
+        runner = realtime_runner(scn, None, "loop")
         runner.add(*[build(scn, n, law, None) for n in LOOP_COMPONENTS])
         t, t0 = time.process_time(), runner.now_ns()
         runner.run(time.time_ns() + int((seconds + 1.0) * 1e9))

@@ -226,7 +226,7 @@ def cmd_service(args) -> int:
             time.sleep(0.1)
         session.close()
         return 0
-    from executors.realtime import RealtimeRunner
+    from rig.assembly import realtime_runner
     from core.transport import ZenohTransport
     from rig.placement import COMPONENTS
     from rig.placement import Process
@@ -250,11 +250,8 @@ def cmd_service(args) -> int:
     from rig.security import user_of
     transport = ZenohTransport(scn.zenoh_endpoint, service=proc.name, rig_id=scn.rig_id,
                                security=_security(args, user_of(args.name), scn))
-    runner = RealtimeRunner(scn.rig_id, transport, seed=scn.seed, process=proc.name, batch_s=proc.batch_s,
-                            can_factory=None if in_process_can else (lambda _channel: scn.bus.open()),
-                            lead_s=scn.realtime.lead if in_process_can else 0.0,   # a bus outside: no run-ahead
-                            cycle_s=scn.period, overrun_s=scn.overrun_s, bitrate=scn.bus.bitrate,
-                            latency=scn.latency.message)
+    runner = realtime_runner(scn, transport, proc.name, lead=in_process_can, batch_s=proc.batch_s,
+                             can_factory=None if in_process_can else (lambda _channel: scn.bus.open()))
     if args.name == "canbus":
         from canbus.rigcan import CanHub
         comps = [CanHub(listen=args.listen or scn.bus.channel, bitrate=scn.bus.bitrate)]
