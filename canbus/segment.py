@@ -38,8 +38,9 @@ class CanSegment:
         self.name = name
         self.bitrate = bitrate
         self.faults = Faults()
-        self._receivers: tuple = ()   # (node, deliver, receive_own) of every attached node, in attach order; a new
-                                      # tuple on each change, so a delivery in progress goes on over the nodes it began with
+        self._receivers: tuple = ()   # (node, deliver, receive_own, accepted ids or None) of every attached node, in
+                                      # attach order; a new tuple on each change, so a delivery in progress goes on
+                                      # over the nodes it began with
         self._next_node = 0
         self._pending: list[tuple] = []
         self._queued: dict[int, int] = {}   # node -> its frames in _pending
@@ -57,12 +58,18 @@ class CanSegment:
     def attach(self, deliver, receive_own: bool = False) -> int:
         node_id = self._next_node
         self._next_node += 1
-        self._receivers += ((node_id, deliver, receive_own),)
+        self._receivers += ((node_id, deliver, receive_own, None),)
         return node_id
 
     def retarget(self, node_id: int, deliver) -> None:
         """The node's frames go to `deliver` from now on (a port with one handler hands the segment that handler)."""
-        self._receivers = tuple((n, deliver if n == node_id else d, own) for n, d, own in self._receivers)
+        self._receivers = tuple((n, deliver if n == node_id else d, own, ids) for n, d, own, ids in self._receivers)
+
+    def accept(self, node_id: int, ids) -> None:
+        """The node's acceptance filter: only frames with these identifiers reach it (None: all), as a CAN
+        controller's acceptance filter keeps from its software the frames it has no use for."""
+        ids = None if ids is None else frozenset(ids)
+        self._receivers = tuple((n, d, own, ids if n == node_id else a) for n, d, own, a in self._receivers)
 
     def detach(self, node_id: int) -> None:
         """The node leaves: it hears nothing more; what it already queued still goes out, as from a controller's
@@ -146,8 +153,9 @@ class CanSegment:
         out = can.Message(timestamp=t_end / 1e9, arbitration_id=msg.arbitration_id, data=msg.data, dlc=msg.dlc,
                           is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
                           channel=self.name)
-        for node_id, deliver, own in self._receivers:
-            if node_id != sender or own:
+        arb = msg.arbitration_id
+        for node_id, deliver, own, accepted in self._receivers:
+            if (node_id != sender or own) and (accepted is None or arb in accepted):
                 deliver(out)
 
     def load(self) -> float:
@@ -178,3 +186,6 @@ class SegmentPort:
         self._handlers.append(handler)
         # one handler (the usual case): the segment calls it directly, without the fan-out
         self.segment.retarget(self.node_id, handler if len(self._handlers) == 1 else self._deliver)
+
+    def accept(self, ids) -> None:
+        self.segment.accept(self.node_id, ids)

@@ -182,8 +182,11 @@ class Context:
 
     # -- CAN and randomness ----------------------------------------------------------------------
     def can(self, channel: str, node: str | None = None):
-        """A CAN port on `channel` with `send(can.Message)` and `on_frame(handler(msg))`; each `node` name is its
-        own controller on the segment (frames it sends are not delivered back to it)."""
+        """A CAN port on `channel` with `send(can.Message)`, `on_frame(handler(msg))` and `accept(ids)`; each `node`
+        name is its own controller on the segment (frames it sends are not delivered back to it). `accept` names the
+        identifiers the port's handlers act on (None: all), a superset: the port may deliver others too (a real
+        bus does), and a handler still ignores what is not its own; the modelled segment and the lockstep then skip
+        the rest."""
         raise NotImplementedError
 
     def rng(self, name: str) -> np.random.Generator:

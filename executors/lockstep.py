@@ -10,7 +10,10 @@ executor's, event for event, so the payloads are byte-identical to a determinist
 seed, whatever the host's load; only the speed depends on it.
 
 Frames that one segment delivery hands to several processes go out together and are answered in parallel; a
-component that declares itself a sink (`Component.sink`, the recorder) gets its messages without a reply.
+process of sinks only (`Component.sink`, the recorder) gets its messages in batches of up to `SINK_BATCH`, each
+with its model time, and never replies: it cannot change the schedule, so it need not be waited for, and one
+socket write and one wake-up carry a few hundred messages. Anything else due for that process sends its batch
+first, so its calls keep their order.
 
 Wire format: 4-byte little-endian length + pickle, on a Unix stream socket in a directory only the user can open
 (the coordinator creates it mode 0700); the peers are the user's own processes.
@@ -31,6 +34,7 @@ from core.component import Component, ComponentContext, Context, Timer
 from executors.deterministic import DeterministicExecutor
 
 _LEN = struct.Struct("<I")
+SINK_BATCH = 256   # messages per batch to a process of sinks
 
 
 class LockstepError(RuntimeError):
@@ -92,6 +96,9 @@ class _HostPort:
 
     def on_frame(self, handler) -> None:
         self.handlers.append(handler)
+
+    def accept(self, ids) -> None:
+        self.host._effects.append(("A", self.port_id, None if ids is None else tuple(sorted(ids))))
 
 
 class LockstepHost(Context):
@@ -174,17 +181,20 @@ class LockstepHost(Context):
             c.setup(ComponentContext(self, c.name))
             return ("effects", [self._take()])
         if kind == "calls":
-            _, t, calls, want_reply = req
+            _, t, calls = req
             self._t = t
             out = []
             for call in calls:
                 self._call(call)
                 out.append(self._take())
-            if not want_reply:
-                if any(out):
-                    raise LockstepError(f"{self.process}: a sink component reacted to a message")
-                return None
             return ("effects", out)
+        if kind == "sink":
+            for t, call in req[1]:
+                self._t = t
+                self._call(call)
+                if self._effects:
+                    raise LockstepError(f"{self.process}: a sink component reacted to a message")
+            return None
         raise LockstepError(f"unknown lockstep request {kind!r}")
 
     def _call(self, call) -> None:
@@ -225,6 +235,13 @@ class _Remote:
         self.sinks = sinks
         self.buf = bytearray()
         self.ports: dict[int, SegmentPort] = {}
+        self.sink_batch: list[tuple[int, tuple]] = []   # (model time, call) not yet sent to a process of sinks
+
+    def send_sinks(self) -> None:
+        """Send what is gathered for this process of sinks (no reply)."""
+        if self.sink_batch:
+            batch, self.sink_batch = self.sink_batch, []
+            _send(self.conn, ("sink", batch))
 
 
 class _LockstepSegment(CanSegment):
@@ -295,8 +312,11 @@ class LockstepCoordinator(DeterministicExecutor):
         """Run `call` in its host now (a sink's: sent without waiting for a reply), or, while one frame's deliveries
         are gathered, with the others of that frame."""
         if sink:
-            _send(r.conn, ("calls", self._t, [call], False))
+            r.sink_batch.append((self._t, call))
+            if len(r.sink_batch) >= SINK_BATCH:
+                r.send_sinks()
             return
+        r.send_sinks()
         self._queue.append((r, call))
         if not self._gathering:
             self._flush()
@@ -309,7 +329,7 @@ class LockstepCoordinator(DeterministicExecutor):
         for slot, (r, call) in enumerate(queue):
             by_remote.setdefault(id(r), [r, []])[1].append((slot, call))
         for r, items in by_remote.values():     # every host works at once ...
-            _send(r.conn, ("calls", self._t, [c for _, c in items], True))
+            _send(r.conn, ("calls", self._t, [c for _, c in items]))
         results: list = [None] * len(queue)
         for r, items in by_remote.values():     # ... and its effects are applied in the order of the calls
             self.round_trips += 1
@@ -343,12 +363,15 @@ class LockstepCoordinator(DeterministicExecutor):
                     r.ports[eff[1]] = port
                 elif kind == "F":
                     r.ports[eff[1]].send(_message(eff[2], None))
+                elif kind == "A":
+                    r.ports[eff[1]].accept(eff[2])
                 else:
                     raise LockstepError(f"unknown effect {kind!r} from {'+'.join(r.names)}")
 
     def finish(self):
         for r in self.remotes:
             try:
+                r.send_sinks()
                 _send(r.conn, ("finish",))
                 while _recv(r.conn, r.buf)[0] != "done":
                     pass

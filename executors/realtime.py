@@ -328,6 +328,9 @@ class BusPort:
     def on_frame(self, handler) -> None:
         self._handlers.append(handler)
 
+    def accept(self, ids) -> None:
+        """Every frame of a real bus is delivered (the components' handlers ignore the others)."""
+
     def on_error(self, handler) -> None:
         """`handler(text)` once, when the bus fails."""
         self._error_handlers.append(handler)

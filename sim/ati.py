@@ -197,6 +197,11 @@ class _Board:
         self.transducer.seed_rng(ctx.rng(f"ati-{type(self).__name__}"))
         self.transducer.power_on(ctx.now_ns())
         port.on_frame(self._on_frame)
+        port.accept(self.request_ids())
+
+    def request_ids(self) -> frozenset:
+        """The identifiers the board answers on (its acceptance filter)."""
+        raise NotImplementedError
 
     @property
     def on_bus(self) -> bool:
@@ -309,6 +314,7 @@ class AtiNetCanOem(_Board):
     def power_cycle(self) -> None:
         """Power off and on: the stored base id and bit rate take effect, the status clears."""
         self.base_id, self.bitrate = self.pending_base_id, self.pending_bitrate
+        self.port.accept(self.request_ids())
         self.active = 0
         self.status = 0 if self.cal else A.ST_BAD_ACTIVE_CALIBRATION
         if self.cal:
@@ -326,6 +332,9 @@ class AtiNetCanOem(_Board):
             return counts(3.3 * r / (r + 10e3))
         return counts({A.DIAG_MID_VSG: 1.65, A.DIAG_UNUSED: 0.0, A.DIAG_POWER: self.supply_V / 2,
                        A.DIAG_DAC: 1.65, A.DIAG_GROUND: 0.0}[index])
+
+    def request_ids(self) -> frozenset:
+        return frozenset(A.can_id(self.base_id, op) for op in A.REQUEST_OPCODES)
 
     def on_request(self, cob: int, data: bytes) -> None:
         op = A.opcode_of(self.base_id, cob)
@@ -425,6 +434,9 @@ class NetFtCan(_Board):
         c = self.M @ (sg - self.factory_offsets) - self.bias_counts
         sample = int((self.ctx.now_ns() - self.transducer.t_power_ns) * self.transducer.p.adc_rate_hz / 1e9)
         return np.rint(c).astype(np.int64), status, sample
+
+    def request_ids(self) -> frozenset:
+        return frozenset({self.base})
 
     def on_request(self, cob: int, data: bytes) -> None:
         if cob != self.base or len(data) != 1:

@@ -14,7 +14,7 @@ from canopen.sdo.exceptions import SdoAbortedError
 from devices import epos2 as E
 from sim.epos2.cia402 import Cia402
 from sim.epos2.dictionary import PDO_COMM, PDO_MAP, Dictionary
-from sim.epos2.drive import Drive
+from sim.epos2.drive import OVER_CURRENT_FACTOR, Drive, StoredValues
 from sim.epos2.emcy import Emcy
 from sim.epos2.modes import IPM_BUFFER, IPM_ENABLED, Modes
 from sim.epos2.nmt import Nmt
@@ -22,7 +22,6 @@ from sim.epos2.pdo import Pdo
 from sim.epos2.recorder import DataRecorder
 
 REGULATOR_NS = int(E.REGULATOR_PERIOD_S["position"] * 1e9)   # velocity and position regulators: 1 ms
-OVER_CURRENT_FACTOR = 1.5  # hardware over-current trip at this multiple of 0x6410:2 [assumed]
 
 
 class _SdoLink:
@@ -52,7 +51,9 @@ class Epos2Emulator:
         self.sdo_delay_s = sdo_delay_s
         self.serial_number = serial_number
         self.can_passive_boot = can_passive_boot
-        self.od = Dictionary(node_id, self._live_value, self._check_write, self._on_write)
+        self.port = None
+        self.od = Dictionary(node_id, self._live_value, self._check_write, self._on_write, watched=StoredValues.OBJECTS,
+                             on_comm_change=self._comm_changed)
         self.sdo = SdoServer(E.COB_SDO_RX + node_id, E.COB_SDO_TX + node_id, self.od)
         self.sdo.network = _SdoLink(self._send_msg)
         self.nmt = Nmt(self)
@@ -96,6 +97,22 @@ class Epos2Emulator:
         self.port = port
         port.on_frame(self.on_frame)
         self.power_on()
+
+    def accepted_ids(self) -> frozenset:
+        """The identifiers `on_frame` acts on, as the communication objects say now: NMT, SYNC (0x1005), its SDO
+        requests, every node's heartbeat (the heartbeat consumer 0x1016; its own id for node guarding) and the
+        COB-IDs of its RxPDOs and TxPDOs (remote requests), valid or not (CiA 301 §7.3)."""
+        v = self.od.value
+        ids = {E.COB_NMT, v(0x1005) & 0x7FF, E.COB_SDO_RX + self.node_id}
+        ids.update(range(E.COB_HEARTBEAT + 1, E.COB_HEARTBEAT + 128))
+        for n in range(4):
+            ids.add(v(0x1400 + n, 1) & 0x7FF)
+            ids.add(v(0x1800 + n, 1) & 0x7FF)
+        return frozenset(ids)
+
+    def _comm_changed(self) -> None:
+        if self.port is not None:
+            self.port.accept(self.accepted_ids())
 
     def _send_msg(self, msg: can.Message, sdo: bool = False) -> None:
         if self.muted or self.is_bus_off or self.nmt.state is None and msg.arbitration_id != E.COB_HEARTBEAT + self.node_id:
@@ -318,7 +335,9 @@ class Epos2Emulator:
         else:
             self._held_demand = 0.0
             self._regulator_ns = REGULATOR_NS   # the first step after enabling runs the regulators
-        if c.power_stage_on and self.modes.mode != E.MODE_HOMING and not (v(0x607D, 1) <= d.position_qc <= v(0x607D, 2)):
+        k = d.stored()
+        if c.power_stage_on and self.modes.mode != E.MODE_HOMING \
+                and not (k.position_min_qc <= d.position_qc <= k.position_max_qc):
             c.fault(0xFF09)   # software position limit (not while homing: the reference is not set yet)
         demand = d.limit(demand, dt)
         d.current_demand = demand
@@ -326,7 +345,7 @@ class Epos2Emulator:
         if self._overcurrent:
             self._overcurrent = False
             d.current = math.copysign(OVER_CURRENT_FACTOR * 1.01 * v(0x6410, 2) / 1000.0, d.current or 1.0)
-        if abs(d.current) > OVER_CURRENT_FACTOR * v(0x6410, 2) / 1000.0:
+        if abs(d.current) > d.stored().trip_a:
             c.fault(0x2310)
             d.trip()
         d.average_current(dt)

@@ -16,12 +16,16 @@ class Dictionary:
     sub-index). `live` answers the objects whose value the drive computes; `on_write(index, sub, value)` gets every
     accepted write after it is stored."""
 
-    def __init__(self, node_id: int, live, check_write, on_write):
+    def __init__(self, node_id: int, live, check_write, on_write, watched: frozenset = frozenset(),
+                 on_comm_change=lambda: None):
         self.object_dictionary = E.load_od(node_id)
         self.data_store: dict[int, dict[int, bytes]] = {}
         self._cache: dict = {}
         self._vars: dict = {}
         self.comm_generation = 0   # changes with every write to a communication object (< 0x2000): PDO tables
+        self.generation = 0        # changes with every write to a `watched` object: values the drive derives once
+        self._watched = watched
+        self._on_comm_change = on_comm_change   # called after every change of a communication object
         self._live = live
         self._check_write = check_write
         self._on_write = on_write
@@ -48,8 +52,11 @@ class Dictionary:
         """The drive sets an object itself (no checks, no side effects)."""
         self.data_store.setdefault(index, {})[sub] = self.var(index, sub).encode_raw(value)
         self._cache.pop((index, sub), None)
+        if index in self._watched:
+            self.generation += 1
         if index < 0x2000:
             self.comm_generation += 1
+            self._on_comm_change()
 
     def clear(self, below: int | None = None) -> None:
         """Forget the stored values: all of them (power-on), or the communication objects below `below`."""
@@ -57,7 +64,9 @@ class Dictionary:
             if below is None or index < below:
                 del self.data_store[index]
         self._cache.clear()
+        self.generation += 1
         self.comm_generation += 1
+        self._on_comm_change()
 
     def _find(self, index: int, sub: int) -> ODVariable:
         obj = self._vars.get((index, sub))
@@ -105,6 +114,9 @@ class Dictionary:
         self._check_write(index, subindex, value)
         self._cache.pop((index, subindex), None)
         self.data_store.setdefault(index, {})[subindex] = bytes(data)
+        if index in self._watched:
+            self.generation += 1
         if index < 0x2000:
             self.comm_generation += 1
+            self._on_comm_change()
         self._on_write(index, subindex, value)

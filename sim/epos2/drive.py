@@ -15,12 +15,65 @@ from devices import epos2 as E
 
 VELOCITY_WINDOW_S = 1e-3  # the drive's velocity measurement window
 RAD_S_PER_RPM = 2 * math.pi / 60.0
+OVER_CURRENT_FACTOR = 1.5  # hardware over-current trip at this multiple of 0x6410:2 [assumed]
+
+
+class StoredValues:
+    """The stored objects the drive reads on every physics step (current limits and gains, position limits),
+    converted once per write to one of them (`Dictionary.generation` counts writes to `OBJECTS`) instead of on
+    every step."""
+
+    OBJECTS = frozenset({0x6410, 0x607D, 0x60F6})   # motor data (current limits), software position limits, gains
+    __slots__ = ("generation", "thermal_tau_s", "hot_a2", "continuous_a", "peak_a", "trip_a", "position_min_qc",
+                 "position_max_qc", "kp", "ki")
+
+    def __init__(self, od):
+        v = od.value
+        self.generation = od.generation
+        self.thermal_tau_s = max(v(0x6410, 5), 1) * 0.1
+        i_cont, i_peak = v(0x6410, 1), v(0x6410, 2)
+        self.hot_a2 = (i_cont / 1000.0) ** 2
+        self.continuous_a, self.peak_a = i_cont / 1000.0, i_peak / 1000.0
+        self.trip_a = OVER_CURRENT_FACTOR * i_peak / 1000.0
+        self.position_min_qc, self.position_max_qc = v(0x607D, 1), v(0x607D, 2)
+        self.kp = v(0x60F6, 1) * E.GAIN_UNITS["current_p"]
+        self.ki = v(0x60F6, 2) * E.GAIN_UNITS["current_i"]
+
+
+class StepTiming:
+    """What a physics step of `dt` needs from the motor and the drive's clocks, derived once per step length."""
+
+    __slots__ = ("dt", "span", "velocity_avg_gain", "current_avg_gain", "current_samples", "h", "decay")
+
+    def __init__(self, p, dt: float):
+        self.dt = dt
+        self.span = max(1, int(round(VELOCITY_WINDOW_S / dt)))
+        self.velocity_avg_gain = 1 - math.exp(-2 * math.pi * 5.0 * dt)
+        self.current_avg_gain = 1 - math.exp(-2 * math.pi * 50.0 * dt)
+        self.current_samples = dt * p.current_loop.rate_hz
+        self.h = 1.0 / p.current_loop.rate_hz
+        self.decay = math.exp(-p.motor.resistance / p.motor.inductance * self.h)
 
 
 class Drive:
     def __init__(self, dev):
         self.dev = dev
+        self._stored: StoredValues | None = None
+        self._timing: StepTiming | None = None
         self.reset()
+
+    def stored(self) -> StoredValues:
+        """The step's values of the objects as they are stored now."""
+        k, od = self._stored, self.dev.od
+        if k is None or k.generation != od.generation:
+            k = self._stored = StoredValues(od)
+        return k
+
+    def timing(self, dt: float) -> StepTiming:
+        t = self._timing
+        if t is None or t.dt != dt:
+            t = self._timing = StepTiming(self.dev.p, dt)
+        return t
 
     def reset(self) -> None:
         self.current = 0.0            # A, winding current
@@ -52,22 +105,26 @@ class Drive:
 
     def sense(self, q_joint: float, dt: float, encoder_ok: bool) -> bool:
         """Read the encoder at joint angle q; returns whether the index pulse passed since the last tick."""
+        dev = self.dev
         if encoder_ok:
-            self.raw_qc = math.floor(q_joint * self.dev.p.quadcounts_per_rad + 0.5)
+            self.raw_qc = math.floor(q_joint * dev.p.quadcounts_per_rad + 0.5)
         raw = self.raw_qc
-        turn = self.dev.qc_per_turn
-        index_crossed = self._prev_raw is not None and raw // turn != self._prev_raw // turn
+        turn = dev.qc_per_turn
+        prev = self._prev_raw
+        index_crossed = prev is not None and raw // turn != prev // turn
         # velocity actual: the count difference over 1 ms, whatever the physics step (ref. §1.4: 1 qc/ms resolution)
+        k = self.timing(dt)
         hist = self._raw_history
         hist.append(raw)
-        span = max(1, int(round(VELOCITY_WINDOW_S / dt)))
-        if len(hist) > span + 1:
+        n = len(hist)
+        if n > k.span + 1:
             del hist[0]
-        if len(hist) > 1:
-            self.velocity_rpm = int(round((raw - hist[0]) / ((len(hist) - 1) * dt) * 60.0 / turn))
+            n -= 1
+        if n > 1:
+            self.velocity_rpm = int(round((raw - hist[0]) / ((n - 1) * dt) * 60.0 / turn))
         self._prev_raw = raw
         self.position_qc = raw - self._offset_qc
-        self.velocity_avg_rpm += (1 - math.exp(-2 * math.pi * 5.0 * dt)) * (self.velocity_rpm - self.velocity_avg_rpm)
+        self.velocity_avg_rpm += k.velocity_avg_gain * (self.velocity_rpm - self.velocity_avg_rpm)
         return index_crossed
 
     def position_loop(self, demand, dt: float) -> float:
@@ -111,16 +168,15 @@ class Drive:
 
     def current_limit(self) -> float:
         """A: the peak limit 0x6410:2, or the continuous 0x6410:1 while the winding is hot."""
-        v = self.dev.od.value
-        return (v(0x6410, 1) if self._thermal > (v(0x6410, 1) / 1000.0) ** 2 else v(0x6410, 2)) / 1000.0
+        k = self.stored()
+        return k.continuous_a if self._thermal > k.hot_a2 else k.peak_a
 
     def limit(self, demand: float, dt: float) -> float:
         """Peak limit 0x6410:2, reduced to the continuous limit 0x6410:1 while the winding's I^2 (low-passed with
         0x6410:5) is above Icont^2."""
-        v, c = self.dev.od.value, self.dev.cia402
-        tau_th = max(v(0x6410, 5), 1) * 0.1
-        self._thermal += (self.current ** 2 - self._thermal) * dt / tau_th
-        limit = self.current_limit()
+        c, k = self.dev.cia402, self.stored()
+        self._thermal += (self.current ** 2 - self._thermal) * dt / k.thermal_tau_s
+        limit = k.continuous_a if self._thermal > k.hot_a2 else k.peak_a
         if abs(demand) > limit:
             c.status_bits |= E.SW_INTERNAL_LIMIT
             return math.copysign(limit, demand)
@@ -129,10 +185,9 @@ class Drive:
 
     def current_loop(self, demand: float, omega_motor: float, dt: float, enabled: bool) -> None:
         """PI (0x60F6) at current_loop.rate_hz on L di/dt = v - R i - Ke w, exact zero-order-hold per step."""
-        p, v = self.dev.p, self.dev.od.value
-        m = p.motor
+        m, t = self.dev.p.motor, self.timing(dt)
         # the regulator's own 10 kHz clock: as many samples as have fallen due in this physics step
-        self._current_clock += dt * p.current_loop.rate_hz
+        self._current_clock += t.current_samples
         n = int(self._current_clock + 1e-9)
         self._current_clock -= n
         recorder = self.dev.recorder
@@ -142,23 +197,25 @@ class Drive:
             for _ in range(n if recorder.status else 0):
                 recorder.sample()
             return
-        kp = v(0x60F6, 1) * E.GAIN_UNITS["current_p"]
-        ki = v(0x60F6, 2) * E.GAIN_UNITS["current_i"]
-        h = 1.0 / p.current_loop.rate_hz
+        k = self.stored()
+        kp, ki, h, a = k.kp, k.ki, t.h, t.decay
         back_emf = m.torque_constant * omega_motor  # Ke = Kt in SI
+        supply, resistance = m.supply_voltage, m.resistance
         i = self.current
-        a = math.exp(-m.resistance / m.inductance * h)
+        integral = self._i_integral
         for _ in range(n):
             err = demand - i
-            u = kp * err + self._i_integral + back_emf
-            if abs(u) > m.supply_voltage:
-                u = math.copysign(m.supply_voltage, u)
+            u = kp * err + integral + back_emf
+            if abs(u) > supply:
+                u = math.copysign(supply, u)
             else:
-                self._i_integral += ki * err * h
-            i = a * i + (1 - a) * (u - back_emf) / m.resistance
+                integral += ki * err * h
+            i = a * i + (1 - a) * (u - back_emf) / resistance
             if recorder.status:
                 self.current = i
+                self._i_integral = integral
                 recorder.sample()
+        self._i_integral = integral
         self.current = i
 
     def trip(self) -> None:
@@ -167,4 +224,4 @@ class Drive:
         self._i_integral = 0.0
 
     def average_current(self, dt: float) -> None:
-        self.current_avg_ma += (1 - math.exp(-2 * math.pi * 50.0 * dt)) * (self.current * 1000 - self.current_avg_ma)
+        self.current_avg_ma += self.timing(dt).current_avg_gain * (self.current * 1000 - self.current_avg_ma)

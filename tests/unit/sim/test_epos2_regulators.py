@@ -77,3 +77,27 @@ def test_the_position_integrator_holds_while_the_output_is_at_the_current_limit(
     small = SimpleNamespace(p=100.0, v=0.0, a=0.0)      # 0.1 A: the integrator runs again
     d.position_loop(small, 1e-3)
     assert d._pos_integral > 0.0
+
+
+def test_the_values_the_drive_converts_once_are_the_stored_ones_after_every_write(drive):
+    """StoredValues reads exactly the objects whose writes renew it, and a write through SDO or by the drive is
+    seen at the next step (the current limit, the trip and the current gains)."""
+    from sim.epos2.drive import StoredValues
+    read = set()
+    value = drive.od.value
+    drive.od.value = lambda index, sub=0: read.add(index) or value(index, sub)
+    try:
+        StoredValues(drive.od)
+    finally:
+        del drive.od.value
+    assert read == StoredValues.OBJECTS
+    d = drive.drive
+    before = d.stored()
+    assert d.stored() is before                        # unchanged objects: converted once
+    _set(drive, 0x6410, 2, 1500)
+    assert d.stored().peak_a == 1.5 and d.stored().trip_a == pytest.approx(2.25, rel=1e-12)
+    drive.od.store(0x60F6, 1, 321)
+    assert d.stored().kp == 321 * E.GAIN_UNITS["current_p"]
+    kept = d.stored()
+    _set(drive, 0x2030, 0, 100)                        # the current set-point is not one of them: kept
+    assert d.stored() is kept
