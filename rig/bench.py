@@ -477,19 +477,23 @@ def _print_rig(r: dict) -> None:
     print("  peak RSS MiB: " + ", ".join(f"{n} {v:.0f}" for n, v in r["rss_mib"].items()))
 
 
-def lockstep_speed(seconds: float) -> tuple[float, bool]:
+def lockstep_speed(seconds: float) -> tuple[float, bool, float, float]:
     """The wrist scenario through the lockstep executor, one process per component: simulated s per wall s of the
-    run (start-up excluded), and whether its payloads equal the deterministic executor's."""
+    run (start-up excluded), whether its payloads equal the deterministic executor's, the round trips to the
+    components' processes per 1 ms of model time, and the deterministic executor's speed on the same scenario
+    measured just before (the host's minute in both)."""
     from rig.assembly import run_deterministic
     from rig.launcher import run_lockstep
     from rig.scenario import load
     scn = load(DEFAULT_SCENARIO)
     scn.duration = seconds
     with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
         run_deterministic(scn, "zero_force", Path(d) / "det.mcap")
+        det_speed = (seconds + 1.0) / (time.perf_counter() - t)
         co = run_lockstep(scn, "zero_force", Path(d) / "ls.mcap", progress=False)
         same = _payloads(Path(d) / "det.mcap") == _payloads(Path(d) / "ls.mcap")
-    return (seconds + 1.0) / co.wall_s, same
+    return (seconds + 1.0) / co.wall_s, same, co.round_trips / ((seconds + 1.0) * 1e3), det_speed
 
 
 def _payloads(path: Path) -> list:
@@ -512,9 +516,10 @@ def _realtime(quick: bool) -> None:
 
 
 def _lockstep(quick: bool) -> None:
-    speed, same = lockstep_speed(1.0 if quick else 4.0)
-    print(f"lockstep executor, wrist at 1 kHz, one process per component: {speed:.2f} x real time; payloads "
-          f"{'identical to' if same else 'DIFFERENT from'} the deterministic executor's")
+    speed, same, trips, det = lockstep_speed(1.0 if quick else 4.0)
+    print(f"lockstep executor, wrist at 1 kHz, one process per component: {speed:.2f} x real time "
+          f"({speed / det:.2f} x the deterministic executor's {det:.2f} x, same minute), {trips:.1f} round trips per "
+          f"1 ms; payloads {'identical to' if same else 'DIFFERENT from'} the deterministic executor's")
 
 
 class CpuHog:
