@@ -265,7 +265,11 @@ def sync_rate_limits(quick: bool, env=None) -> list[dict]:
         for period in ladder:
             if period < t_worst:  # the driver refuses it (max_bus_load 1.0 here)
                 break
-            ok, missed, cycles = _no_missed_rig(n, period, 2.0 if quick else 4.0, env)
+            try:
+                ok, missed, cycles = _no_missed_rig(n, period, 2.0 if quick else 4.0, env)
+            except RuntimeError as exc:   # the host could not bring this rung up: it ends the ladder, not the bench
+                print(f"  {exc}")
+                break
             rungs.append((1 / period, missed, cycles))
             if ok:
                 rig_best = 1 / period  # the ladder rises: the last rung without a miss
