@@ -8,18 +8,11 @@ import pytest
 
 from devices import ati as A
 from devices import epos2 as E
-from executors.deterministic import DeterministicExecutor
-from sim.world import SimWorld
 
 
 @pytest.fixture
-def world():
-    ex = DeterministicExecutor("acc", seed=1)
-    w = SimWorld()
-    ex.add(w)
-    ex.run(int((E.BOOT_TIME_S + 0.01) * 1e9))
-    w.ex = ex
-    return w
+def world(booted_world):
+    return booted_world
 
 
 def _sent(port):

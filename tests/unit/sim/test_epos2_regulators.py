@@ -9,17 +9,11 @@ from types import SimpleNamespace
 import pytest
 
 from devices import epos2 as E
-from executors.deterministic import DeterministicExecutor
-from sim.world import SimWorld
 
 
 @pytest.fixture
-def drive():
-    ex = DeterministicExecutor("reg", seed=1)
-    world = SimWorld()
-    ex.add(world)
-    ex.run(int((E.BOOT_TIME_S + 0.01) * 1e9))
-    return world.epos
+def drive(booted_world):
+    return booted_world.epos
 
 
 def _set(epos, index, sub, value):
