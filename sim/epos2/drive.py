@@ -174,9 +174,9 @@ class Drive:
     def limit(self, demand: float, dt: float) -> float:
         """Peak limit 0x6410:2, reduced to the continuous limit 0x6410:1 while the winding's I^2 (low-passed with
         0x6410:5) is above Icont^2."""
-        c, k = self.dev.cia402, self.stored()
-        self._thermal += (self.current ** 2 - self._thermal) * dt / k.thermal_tau_s
-        limit = k.continuous_a if self._thermal > k.hot_a2 else k.peak_a
+        c = self.dev.cia402
+        self._thermal += (self.current ** 2 - self._thermal) * dt / self.stored().thermal_tau_s
+        limit = self.current_limit()
         if abs(demand) > limit:
             c.status_bits |= E.SW_INTERNAL_LIMIT
             return math.copysign(limit, demand)
