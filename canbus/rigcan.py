@@ -24,6 +24,9 @@ DEFAULT_CHANNEL = f"127.0.0.1:{DEFAULT_PORT}"
 
 _REC = struct.Struct("<QqIBB8s")  # seq, t_ns, arbitration id, flags (1 ext, 2 rtr, 4 err), dlc, data
 REC_SIZE = _REC.size
+FILTER = 0x80          # flags of a client's acceptance-filter record (not a frame): see `filter_records`
+FILTER_ALL = 0xFFFF    # its arbitration-id field: accept every frame
+FILTER_CHUNKS = 32     # otherwise the field is the chunk k of a 2048-bit map, the data its 64 bits (ids 64k .. 64k+63)
 
 
 def _pack(msg: can.Message, seq: int, t_ns: int) -> bytes:
@@ -36,6 +39,39 @@ def _unpack(rec: bytes, channel: str) -> tuple[int, can.Message]:
     return seq, can.Message(timestamp=t_ns / 1e9, arbitration_id=arb, is_extended_id=bool(flags & 1),
                             is_remote_frame=bool(flags & 2), is_error_frame=bool(flags & 4), dlc=dlc,
                             data=data[:dlc] if not flags & 2 else b"", channel=channel)
+
+
+def filter_records(ids) -> bytes:
+    """A client's acceptance filter on the wire: the identifiers (0..0x7FF) it wants as a 2048-bit map in
+    FILTER_CHUNKS records, or one FILTER_ALL record for None (every frame)."""
+    if ids is None:
+        return _REC.pack(0, 0, FILTER_ALL, FILTER, 0, bytes(8))
+    bits = 0
+    for i in ids:
+        if not 0 <= i <= 0x7FF:
+            raise ValueError(f"acceptance filter ids are 11-bit, got {i:#x}")
+        bits |= 1 << i
+    raw = bits.to_bytes(256, "little")
+    return b"".join(_REC.pack(0, 0, k, FILTER, 8, raw[8 * k:8 * k + 8]) for k in range(FILTER_CHUNKS))
+
+
+class _FilterReader:
+    """The hub's side of `filter_records`: gathers the chunks, returns the id set (or None: all) once complete."""
+
+    def __init__(self):
+        self.bits = 0
+
+    def add(self, chunk: int, data: bytes):
+        if chunk == FILTER_ALL:
+            self.bits = 0
+            return None, True
+        if not 0 <= chunk < FILTER_CHUNKS:
+            raise ValueError(f"acceptance filter chunk {chunk} outside 0..{FILTER_CHUNKS - 1}")
+        self.bits |= int.from_bytes(data, "little") << (64 * chunk)
+        if chunk < FILTER_CHUNKS - 1:
+            return None, False
+        ids, self.bits = frozenset(i for i in range(2048) if self.bits >> i & 1), 0
+        return ids, True
 
 
 def parse_channel(channel: str | None) -> tuple[str, int]:
@@ -71,6 +107,15 @@ class RigCanBus(can.BusABC):
             self._seq += 1
             try:
                 self._sock.sendall(_pack(msg, self._seq, int((msg.timestamp or 0) * 1e9)))
+            except OSError as exc:
+                raise can.CanOperationError(f"rig CAN hub connection lost: {exc}") from None
+
+    def accept(self, ids) -> None:
+        """The rig's segment routes by identifier: from now on the hub sends this client only frames with these
+        11-bit identifiers (None: all), as a CAN controller's acceptance filter (canbus/segment.py `accept`)."""
+        with self._send_lock:
+            try:
+                self._sock.sendall(filter_records(None if ids is None else sorted(ids)))
             except OSError as exc:
                 raise can.CanOperationError(f"rig CAN hub connection lost: {exc}") from None
 
@@ -168,6 +213,7 @@ class CanHub(Component):
 
         post(attach)
         buf = bytearray()
+        filters = _FilterReader()
         try:
             while self._running and not client.closed:
                 if not select.select([conn], [], [], 0.2)[0]:
@@ -180,8 +226,15 @@ class CanHub(Component):
                     break
                 buf.extend(chunk)
                 while len(buf) >= REC_SIZE:
-                    _, msg = _unpack(bytes(buf[:REC_SIZE]), self.segment.name)
+                    rec = bytes(buf[:REC_SIZE])
                     del buf[:REC_SIZE]
+                    _, _, arb, flags, _, data = _REC.unpack(rec)
+                    if flags & FILTER:
+                        ids, done = filters.add(arb, data)
+                        if done:
+                            post(lambda ids=ids: self.segment.accept(holder["id"], ids))
+                        continue
+                    _, msg = _unpack(rec, self.segment.name)
                     post(lambda m=msg: self.segment.submit(holder["id"], m))
         except OSError:
             pass

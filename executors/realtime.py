@@ -329,7 +329,14 @@ class BusPort:
         self._handlers.append(handler)
 
     def accept(self, ids) -> None:
-        """Every frame of a real bus is delivered (the components' handlers ignore the others)."""
+        """The rig's segment (`rigcan`) routes by identifier; any other bus delivers every frame and the
+        components' handlers ignore the others."""
+        accept = getattr(self.bus, "accept", None)
+        if accept is not None:
+            try:
+                accept(ids)
+            except can.CanError as exc:
+                self._fail(f"send: {exc}")
 
     def on_error(self, handler) -> None:
         """`handler(text)` once, when the bus fails."""

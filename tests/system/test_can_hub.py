@@ -108,3 +108,36 @@ def test_a_flooding_client_loses_its_own_frames_past_its_transmit_queue():
         assert 0 < seg.frames <= elapsed_s * seg.bitrate / 111 + TX_QUEUE
         assert seg.dropped == 5000 - (seg.frames - 1) - sum(seg._queued.values())
         assert waited < 1.0
+
+
+def test_the_hub_sends_a_client_with_an_acceptance_filter_only_its_identifiers():
+    """`RigCanBus.accept` (what an emulator's port calls): the hub routes by identifier, the other clients still
+    get every frame, and accept(None) restores all."""
+    with _Hub() as h:
+        sender, filtered, everything = (can.Bus(interface="rigcan", channel=h.channel) for _ in range(3))
+        try:
+            filtered.accept({0x080, 0x181})
+            assert wait_for(lambda: any(ids is not None for *_, ids in h.hub.segment._receivers), 5.0)
+
+            def burst(cobs):
+                for cob in cobs:
+                    sender.send(can.Message(arbitration_id=cob, data=bytes(2), is_extended_id=False))
+
+            def drain(bus, n):
+                got = []
+                t0 = time.monotonic()
+                while len(got) < n and time.monotonic() - t0 < 5.0:
+                    m = bus.recv(0.1)
+                    if m is not None:
+                        got.append(m.arbitration_id)
+                return got
+            burst((0x080, 0x181, 0x281, 0x7F0, 0x181))
+            assert drain(everything, 5) == [0x080, 0x181, 0x281, 0x7F0, 0x181]
+            assert drain(filtered, 3) == [0x080, 0x181, 0x181]
+            filtered.accept(None)
+            assert wait_for(lambda: all(ids is None for *_, ids in h.hub.segment._receivers), 5.0)
+            burst((0x7F0,))
+            assert drain(filtered, 1) == [0x7F0] and drain(everything, 1) == [0x7F0]
+        finally:
+            for bus in (sender, filtered, everything):
+                bus.shutdown()

@@ -25,3 +25,19 @@ def test_a_port_with_a_filter_hears_only_its_identifiers_and_the_others_hear_all
     sender.send(can.Message(arbitration_id=0x7F0, data=bytes(2), is_extended_id=False))
     ex.run(int(0.01e9))
     assert heard["filtered"] == [0x080, 0x181, 0x7F0] and seg.frames == 5
+
+
+def test_a_filter_crosses_the_hub_connection_whole():
+    """rigcan's filter records: the id set the client names is the one the hub applies; None is all; ids past
+    11 bits are refused."""
+    import pytest
+    from canbus.rigcan import _REC, REC_SIZE, _FilterReader, filter_records
+    for ids in ({0x000, 0x080, 0x181, 0x7FF}, set(range(0x701, 0x780)), set(), None):
+        raw, reader, out = filter_records(ids), _FilterReader(), []
+        for k in range(0, len(raw), REC_SIZE):
+            _, _, arb, flags, _, data = _REC.unpack(raw[k:k + REC_SIZE])
+            out.append(reader.add(arb, data))
+        assert [done for _, done in out] == [False] * (len(out) - 1) + [True]
+        assert out[-1][0] == (None if ids is None else frozenset(ids))
+    with pytest.raises(ValueError, match="11-bit"):
+        filter_records({0x800})
