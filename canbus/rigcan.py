@@ -35,7 +35,11 @@ def _pack(msg: can.Message, seq: int, t_ns: int) -> bytes:
 
 
 def _unpack(rec: bytes, channel: str) -> tuple[int, can.Message]:
-    seq, t_ns, arb, flags, dlc, data = _REC.unpack(rec)
+    return _from_fields(_REC.unpack(rec), channel)
+
+
+def _from_fields(fields: tuple, channel: str) -> tuple[int, can.Message]:
+    seq, t_ns, arb, flags, dlc, data = fields
     return seq, can.Message(timestamp=t_ns / 1e9, arbitration_id=arb, is_extended_id=bool(flags & 1),
                             is_remote_frame=bool(flags & 2), is_error_frame=bool(flags & 4), dlc=dlc,
                             data=data[:dlc] if not flags & 2 else b"", channel=channel)
@@ -115,7 +119,7 @@ class RigCanBus(can.BusABC):
         11-bit identifiers (None: all), as a CAN controller's acceptance filter (canbus/segment.py `accept`)."""
         with self._send_lock:
             try:
-                self._sock.sendall(filter_records(None if ids is None else sorted(ids)))
+                self._sock.sendall(filter_records(ids))
             except OSError as exc:
                 raise can.CanOperationError(f"rig CAN hub connection lost: {exc}") from None
 
@@ -226,15 +230,14 @@ class CanHub(Component):
                     break
                 buf.extend(chunk)
                 while len(buf) >= REC_SIZE:
-                    rec = bytes(buf[:REC_SIZE])
+                    fields = _REC.unpack_from(buf)
                     del buf[:REC_SIZE]
-                    _, _, arb, flags, _, data = _REC.unpack(rec)
-                    if flags & FILTER:
-                        ids, done = filters.add(arb, data)
+                    if fields[3] & FILTER:
+                        ids, done = filters.add(fields[2], fields[5])
                         if done:
                             post(lambda ids=ids: self.segment.accept(holder["id"], ids))
                         continue
-                    _, msg = _unpack(rec, self.segment.name)
+                    _, msg = _from_fields(fields, self.segment.name)
                     post(lambda m=msg: self.segment.submit(holder["id"], m))
         except OSError:
             pass
