@@ -1,8 +1,7 @@
-# Logins and access control for docker-compose.yml (docs/safety.md): make the credentials once,
-#   rig security init security     (without rig on the host: docker compose run --rm -v ./security:/app/security
-#                                   recorder security init security)
-# then bring the rig up with them:
-#   docker compose -f docker-compose.yml -f compose.secure.yml up
+# Logins and access control for docker-compose.yml (docs/safety.md), written by `rig compose --secure`.
+# Make the credentials once: rig security init security
+#   (without rig on the host: docker compose run --rm -v ./security:/app/security recorder security init security)
+# then bring the rig up with them: docker compose -f docker-compose.yml -f compose.secure.yml up
 # The router (zenohd) checks every session's user and password against security/users.txt and enforces the rules by
 # role in security/router.json5; each rig process logs in as itself with security/credentials.json.
 x-secure: &secure

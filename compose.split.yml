@@ -1,14 +1,15 @@
 # The real-time executor with one process per component and the virtual CAN hub between sim and driver (the
-# `split` placement of rig/placement.py; the commands of rig/launcher.py `plan`, checked by tests/unit/rig/test_compose.py):
-# docker compose -f compose.split.yml up. The placement for components across containers or hosts; on a small host
-# every message and frame crossing a socket costs more than the 1 kHz loop has (`./run bench`).
+# `split` placement of rig/placement.py; the commands of rig/launcher.py `plan`, written by `rig compose --placement
+# split`, checked by tests/unit/rig/test_compose.py): docker compose -f compose.split.yml up. The placement for
+# components across containers or hosts; on a small host every message and frame crossing a socket costs more than
+# the 1 kHz loop has (`./run bench`).
 x-rig: &rig
   build: .
   image: nancy-rig:latest
   volumes:
     - ./logs:/app/logs
   environment:
-    - RIG_RT_PRIORITY=${RIG_RT_PRIORITY:-}
+    - RIG_RT_PRIORITY=${RIG_RT_PRIORITY:-}   # e.g. RIG_RT_PRIORITY=10 docker compose up: SCHED_FIFO processes
   cap_add: [SYS_NICE]
 
 services:

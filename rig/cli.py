@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from rig.placement import PLACEMENTS
+from rig.placement import GROUP_SEP, groups as placement_groups
 from rig.scenario import DEFAULT_SCENARIO
 
 LOGS = Path("logs")   # relative to where the command runs
@@ -56,13 +56,27 @@ def cmd_security(args) -> int:
     from rig.scenario import load
     from rig.security import ROUTER_CONFIG, SecurityError, generate
     scn = load(args.scenario)
+    placements = [*(args.placement or []), scn.realtime.placement]   # users for their processes too
     try:
-        users = generate(args.dir, scn.rig_id)
+        users = generate(args.dir, scn.rig_id, placements=placements)
     except (SecurityError, OSError) as exc:
         raise RigError(str(exc)) from None
     print(f"zenoh credentials for rig {scn.rig_id!r} in {args.dir}: {len(users) - 1} users and the router; "
           f"use them with --security {args.dir} (or ${SECURITY_ENV}); compose: {ROUTER_CONFIG} with "
           f"docker compose -f docker-compose.yml -f compose.secure.yml up")
+    return 0
+
+
+def cmd_compose(args) -> int:
+    """A compose file (or its secure override) for a placement, from the launcher's plan (rig/compose.py)."""
+    from rig.compose import compose_text, secure_text
+    text = secure_text(args.placement) if args.secure else compose_text(args.placement)
+    if args.out:
+        Path(args.out).write_text(text)
+        use = f"-f COMPOSE_FILE -f {args.out}" if args.secure else f"-f {args.out}"
+        print(f"wrote {args.out}: docker compose {use} up", file=sys.stderr)
+    else:
+        sys.stdout.write(text)
     return 0
 
 
@@ -701,6 +715,15 @@ def _law_options(p) -> None:
     p.add_argument("--set", action="append", metavar="NAME=VALUE", help="a parameter of the law (repeatable)")
 
 
+def _placement(text: str) -> str:
+    """--placement: a named placement or groups of components (rig/placement.py), checked here."""
+    try:
+        placement_groups(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def _port_options(p) -> None:
     _security_option(p)
     p.add_argument("--zenoh-port", type=int, metavar="N",
@@ -725,8 +748,9 @@ def parser() -> argparse.ArgumentParser:
                    "last CPU, the other processes on the rest ($RIG_CPUS per process)")
     r.add_argument("--hardware", action="store_true",
                    help="real drive and sensor on the scenario's [bus]: router, recorder, controller, driver only")
-    r.add_argument("--placement", choices=PLACEMENTS, help="real-time executor: which components share a process "
-                   "(fastloop: sim, controller, driver in one; split: one per component); default: the scenario's [realtime]")
+    r.add_argument("--placement", type=_placement, help="real-time and lockstep executors: which components share a "
+                   "process (fastloop: sim, controller, driver in one; split: one per component; or groups as "
+                   f"sim,driver{GROUP_SEP}controller, the others alone); default: the scenario's [realtime]")
     r.add_argument("--out", default=str(LOGS))
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.add_argument("--no-plot", action="store_true")
@@ -734,7 +758,7 @@ def parser() -> argparse.ArgumentParser:
     r.set_defaults(fn=cmd_run)
     d = sub.add_parser("demo", help="the point-to-point wrist experiment, both laws, through all rig processes")
     d.add_argument("--executor", choices=EXECUTORS, default="deterministic")
-    d.add_argument("--placement", choices=PLACEMENTS)
+    d.add_argument("--placement", type=_placement, help="as for rig run")
     d.add_argument("--out", default=str(LOGS))
     d.add_argument("--quiet", action="store_true")
     d.add_argument("--no-plot", action="store_true")
@@ -764,8 +788,18 @@ def parser() -> argparse.ArgumentParser:
                                          "per process and the rules by role (docs/safety.md)")
     sc.add_argument("action", choices=("init",))
     sc.add_argument("dir", help="the credentials directory (created, mode 0700)")
-    sc.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="for the rig id")
+    sc.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="for the rig id (and a user per process of "
+                                                                       "its [realtime] placement)")
+    sc.add_argument("--placement", type=_placement, action="append", help="a user per process of this placement "
+                    "too (groups as sim,driver/controller; the named placements always have theirs; repeatable)")
     sc.set_defaults(fn=cmd_security)
+    co = sub.add_parser("compose", help="write the docker compose file of a placement: the launcher's processes "
+                                        "and commands (docker-compose.yml and compose.split.yml are its output)")
+    co.add_argument("--placement", type=_placement, default="fastloop",
+                    help="fastloop (default), split, or groups as sim,driver/controller")
+    co.add_argument("--secure", action="store_true", help="the override with the logins instead (compose.secure.yml)")
+    co.add_argument("--out", metavar="FILE", help="write here instead of standard output")
+    co.set_defaults(fn=cmd_compose)
     tu = sub.add_parser("tune", help="regulation tuning of the scenario's EPOS2 axis through CANopen: identification, "
                                      "gains, verification steps, a plot, a DCF (emulated drive unless --hardware)")
     tu.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO))

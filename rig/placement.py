@@ -10,6 +10,13 @@ The component code is the same in every placement; a process hosts any set of th
 * `split`: one process per component and the CAN hub between sim and driver: the design card's picture, the one
   for components across hosts or containers, and the one whose every message and frame crosses a socket
   (on 2 cores it does not keep 1 kHz: `./run bench`).
+* any grouping, written as groups of components separated by "/", the components of a group by ",":
+  `sim,driver/controller` hosts the world and the driver together (the CAN segment in their process) and the
+  controller, the recorder and the human emulator each alone. A component the spec does not name runs alone; one
+  the run does not have (the sim of a hardware run, the human of an arm case) is left out.
+
+A process exports its messages in batches (every `[realtime] batch` s) when it holds every fast-loop component
+of the run: nobody outside it then needs them within the cycle.
 """
 from __future__ import annotations
 
@@ -19,20 +26,47 @@ COMPONENTS = ("recorder", "sim", "controller", "human", "driver")   # start orde
 HARDWARE_COMPONENTS = ("recorder", "controller", "driver")
 PLACEMENTS = ("fastloop", "split")
 FAST_LOOP = ("sim", "controller", "driver")
+GROUP_SEP = "/"     # between the processes of a placement spec; "," between the components of one
+
+
+def groups(placement: str) -> tuple[tuple[str, ...], ...]:
+    """The component groups a placement names: () for split, the fast loop for fastloop, else the spec's groups
+    ("sim,driver/controller" -> (("sim", "driver"), ("controller",))). Raises ValueError on a bad spec."""
+    if placement == "split":
+        return ()
+    if placement == "fastloop":
+        return (FAST_LOOP,)
+    known = f"{', '.join(PLACEMENTS)} nor groups of the components {', '.join(COMPONENTS)} (sim,driver{GROUP_SEP}controller)"
+    if not isinstance(placement, str) or not placement.strip():
+        raise ValueError(f"placement {placement!r} is not one of {known}")
+    out, seen = [], set()
+    for part in placement.split(GROUP_SEP):
+        group = tuple(n.strip() for n in part.split(","))
+        bad = [n for n in group if n not in COMPONENTS]
+        if bad and GROUP_SEP not in placement and "," not in placement:
+            raise ValueError(f"placement {placement!r} is not one of {known}")
+        if bad:
+            raise ValueError(f"placement {placement!r}: {', '.join(repr(n) for n in bad)} is not a component "
+                             f"({', '.join(COMPONENTS)})")
+        twice = sorted(seen.intersection(group)) or sorted({n for n in group if group.count(n) > 1})
+        if twice:
+            raise ValueError(f"placement {placement!r}: {', '.join(twice)} in more than one place")
+        seen.update(group)
+        out.append(group)
+    return tuple(out)
 
 
 @dataclass
 class RealtimeConfig:
     """`[realtime]` of a scenario: the placement and the bounds that make a real-time run valid."""
-    placement: str = "fastloop"      # fastloop (sim, controller, driver in one process) or split (one per component)
+    placement: str = "fastloop"      # fastloop, split, or processes like "sim,driver/controller" (docs/architecture.md §3)
     batch: float = 0.02              # s: side consumers get the fast loop's messages this often
     lead: float = 0.001              # s an in-process event may run before its time (no real bus in the process)
     overrun: float | None = None     # s of lateness that makes a control cycle missed (default: one control period)
     max_missed: float = 0.01         # fraction of missed control cycles above which the run is invalid
 
     def __post_init__(self):
-        if self.placement not in PLACEMENTS:
-            raise ValueError(f"placement {self.placement!r} is not one of {', '.join(PLACEMENTS)}")
+        groups(self.placement)
         if not 0 <= self.batch <= 1.0:
             raise ValueError(f"batch {self.batch} s is outside 0 .. 1 s")
         if not 0 <= self.lead <= 0.005:
@@ -61,15 +95,17 @@ class Process:
 
 def processes(components: tuple[str, ...], cfg: RealtimeConfig, placement: str | None = None) -> list[Process]:
     """The processes of a run, in start order (the recorder first, the driver's last), for the scenario's set of
-    components (rig/launcher.py `services_for` or `hardware_services`)."""
-    placement = placement or cfg.placement
-    if placement not in PLACEMENTS:
-        raise ValueError(f"unknown placement {placement!r} (known: {', '.join(PLACEMENTS)})")
-    if placement == "split":
-        return [Process((c,)) for c in components]
-    fast = tuple(c for c in components if c in FAST_LOOP)
-    side = [Process((c,)) for c in components if c not in FAST_LOOP]
-    return side + [Process(fast, batch_s=cfg.batch)]
+    components (rig/launcher.py `services_for` or `hardware_services`), grouped as the placement says."""
+    spec = groups(placement or cfg.placement)
+    members: list[tuple[str, ...]] = []
+    for c in components:
+        group = next((g for g in spec if c in g), (c,))
+        m = tuple(n for n in components if n in group)   # a process's components in start order
+        if m not in members:
+            members.append(m)
+    members.sort(key=lambda m: "driver" in m)   # the driver's process last: it starts the cycle
+    fast = {c for c in components if c in FAST_LOOP}
+    return [Process(m, batch_s=cfg.batch if fast and fast <= set(m) else 0.0) for m in members]
 
 
 def needs_hub(procs: list[Process]) -> bool:

@@ -46,17 +46,26 @@ def user_of(process: str) -> str:
     return "+".join(n for n in process.split(",") if n)
 
 
-def roles() -> dict[str, tuple[str, ...]]:
-    """Every user a rig may need -> the roles (components) it holds: each process of each placement, for the
-    simulated and the hardware set of components, the CAN hub, and the operator, viewer and monitor tools."""
+def roles(placements=()) -> dict[str, tuple[str, ...]]:
+    """Every user a rig may need -> the roles (components) it holds: each process of each named placement and of
+    `placements` (groups as rig/placement.py writes them), for the simulated and the hardware set of components,
+    the CAN hub, and the operator, viewer and monitor tools."""
     out = {}
     for comps in (COMPONENTS, HARDWARE_COMPONENTS, tuple(c for c in COMPONENTS if c != "human")):
-        for placement in PLACEMENTS:
+        for placement in (*PLACEMENTS, *placements):
             for p in processes(comps, RealtimeConfig(), placement):
                 out[p.name] = p.components
     for tool in ("canbus", "operator", "viewer", "monitor"):
         out[tool] = (tool,)
     return out
+
+
+def role_of(user: str) -> tuple[str, ...] | None:
+    """The roles a user name holds ("sim+driver" -> ("sim", "driver"); a tool its own), None for no rig user."""
+    if user in ROLE_TOPICS and user not in COMPONENTS:
+        return (user,)
+    parts = tuple(user.split("+"))
+    return parts if parts and all(p in COMPONENTS for p in parts) and len(set(parts)) == len(parts) else None
 
 
 def _keys(rig_id: str, ts) -> list[str]:
@@ -97,16 +106,17 @@ def acl(rig_id: str, users: dict[str, tuple[str, ...]]) -> dict:
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
-def generate(directory: Path | str, rig_id: str, listen: str = "tcp/0.0.0.0:7447") -> dict[str, str]:
+def generate(directory: Path | str, rig_id: str, listen: str = "tcp/0.0.0.0:7447", placements=()) -> dict[str, str]:
     """New credentials in `directory` (created, mode 0700; files 0600): credentials.json (rig id, user -> password),
     users.txt (the router's dictionary) and router.json5 (a zenohd configuration for compose, the users' file at
-    /security). Existing credentials are refused: delete them to make new ones. Returns user -> password."""
+    /security), with a user for each process of the named placements and of `placements`. Existing credentials
+    are refused: delete them to make new ones. Returns user -> password."""
     d = Path(directory)
     if (d / CREDENTIALS).exists():
         raise SecurityError(f"{d / CREDENTIALS} exists: delete the directory's credentials to make new ones")
     d.mkdir(parents=True, exist_ok=True)
     os.chmod(d, 0o700)
-    users = roles()
+    users = roles(placements)
     passwords = {u: secrets.token_urlsafe(24) for u in ["router", *users]}
 
     def write(name: str, text: str):
@@ -150,4 +160,4 @@ def router(directory: Path | str, rig_id: str) -> Security:
     """The router's: its login, the users' file it checks every session against, the access-control rules."""
     users = _credentials(directory, rig_id)
     return Security(user="router", password=users["router"], users_file=str(Path(directory) / USERS_FILE),
-                    acl=acl(rig_id, {u: r for u, r in roles().items() if u in users}))
+                    acl=acl(rig_id, {u: r for u in users if (r := role_of(u)) is not None}))

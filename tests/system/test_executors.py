@@ -10,7 +10,7 @@ from mcap.reader import make_reader
 from core import msgs, topics
 from core.transport import ZenohTransport
 from rig.assembly import run_deterministic
-from rig.launcher import RigProcesses, run_lockstep
+from rig.launcher import RigProcesses, run_lockstep, run_realtime
 from rig.scenario import load
 
 
@@ -30,6 +30,31 @@ def test_lockstep_with_one_process_per_component_gives_the_deterministic_payload
     topics_seen = {t for t, *_ in det}
     assert {"nancy/wrist/joint/wrist/state", "nancy/wrist/truth/wrist", "nancy/wrist/human/intent"} <= topics_seen
     assert len(det) > 5000 and ls == det       # every message: topic, log and publish time, sequence, payload bytes
+
+
+def test_lockstep_with_components_grouped_by_the_placement_gives_the_same_payloads(rig_scenario, tmp_path):
+    scn = load(rig_scenario)
+    scn.duration = 1.0
+    run_deterministic(scn, "zero_force", tmp_path / "det.mcap")
+    co = run_lockstep(scn, "zero_force", tmp_path / "lockstep.mcap", progress=False,
+                      placement="sim,driver/controller,human")
+    assert sorted(r.names for r in co.remotes) == [["controller", "human"], ["recorder"], ["sim", "driver"]]
+    det, ls = _messages(tmp_path / "det.mcap"), _messages(tmp_path / "lockstep.mcap")
+    assert len(det) > 5000 and ls == det
+
+
+def test_a_grouping_placement_runs_the_person_in_the_loops_process(rig_scenario, tmp_path):
+    scn = load(rig_scenario)
+    scn.duration = 1.5
+    log = tmp_path / "grouped.mcap"
+    outputs = run_realtime(scn, "impedance", log, progress=False, placement="sim,controller,driver,human")
+    assert list(outputs) == ["router", "recorder", "sim,controller,human,driver"]
+    by = {}
+    for t, _, _, _, data in _messages(log):
+        by.setdefault(t, []).append(data)
+    stats = {msgs.ExecutorStats.decode(p).process for t, ps in by.items() if "/executor/" in t for p in ps}
+    assert stats == {"recorder", "sim+controller+human+driver"}
+    assert len(by["nancy/wrist/joint/wrist/state"]) > 500 and len(by["nancy/wrist/human/intent"]) > 100
 
 
 def test_fastloop_run_records_every_cycle_and_step_and_outside_viewers_get_decimated_keys(rig_scenario, tmp_path, realtime_host):

@@ -39,6 +39,32 @@ def test_compose_services_match_the_launchers_plan(placement, path):
         assert "sim,controller,driver" in dict(plan) and "canbus" not in dict(plan)
 
 
+@pytest.mark.parametrize("path, placement, secure", [("docker-compose.yml", "fastloop", False),
+                                                    ("compose.split.yml", "split", False),
+                                                    ("compose.secure.yml", "fastloop", True)])
+def test_the_shipped_compose_files_are_what_rig_compose_writes(path, placement, secure):
+    from rig.compose import compose_text, secure_text
+    want = secure_text(placement) if secure else compose_text(placement)
+    assert (ROOT / path).read_text() == want, f"{path} differs: rig compose --placement {placement} --out {path}"
+
+
+def test_rig_compose_writes_any_placement_with_the_launchers_processes_and_commands(tmp_path):
+    from rig.cli import main
+    from rig.compose import secure_text
+    from rig.scenario import load
+    out = tmp_path / "pair.yml"
+    assert main(["compose", "--placement", "sim,driver/controller", "--out", str(out)]) == 0
+    services = yaml.safe_load(out.read_text())["services"]
+    plan = launcher.plan(load(ROOT / "scenarios/wrist_point_to_point.toml"), placement="sim,driver/controller")
+    assert [n for n, _ in plan] == ["router", "recorder", "controller", "human", "sim,driver"]   # the bus in sim+driver
+    assert list(services) == ["zenoh", "recorder", "controller", "human", "sim-driver"]
+    assert services["sim-driver"]["depends_on"] == ["zenoh", "recorder", "controller", "human"]
+    assert services["sim-driver"]["command"][:2] == ["service", "sim,driver"]
+    assert "--batch" not in services["sim-driver"]["command"]   # the controller outside needs every message at once
+    secure = yaml.safe_load(secure_text("sim,driver/controller"))["services"]
+    assert set(secure) == set(services)
+
+
 def test_dockerfile_copies_every_package_and_installs_it_plainly():
     from tests.unit.test_layers import LAYERS
     text = (ROOT / "Dockerfile").read_text()

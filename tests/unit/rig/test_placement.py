@@ -1,4 +1,6 @@
 """Placement is configuration: the processes each placement makes of a scenario's components."""
+import re
+
 import pytest
 
 from rig.launcher import plan
@@ -39,5 +41,55 @@ def test_realtime_section_is_checked(tmp_path):
     scn = load(ok)
     assert scn.realtime.placement == "split" and scn.overrun_s == 0.002
     assert load(DEFAULT_SCENARIO).overrun_s == load(DEFAULT_SCENARIO).period   # default: one control period
-    with pytest.raises(ValueError, match="unknown placement"):
+    with pytest.raises(ValueError, match="placement 'cluster' is not one of fastloop, split nor groups"):
         processes(("sim",), RealtimeConfig(), "cluster")
+
+
+def test_any_grouping_is_a_placement_and_the_others_run_alone():
+    from rig.placement import COMPONENTS, HARDWARE_COMPONENTS, groups
+    assert groups("sim, driver/controller") == (("sim", "driver"), ("controller",))
+    procs = processes(COMPONENTS, RealtimeConfig(), "driver,sim/controller")
+    # start order kept inside a process and across them, the driver's process last (it starts the cycle)
+    assert [p.components for p in procs] == [("recorder",), ("controller",), ("human",), ("sim", "driver")]
+    assert procs[-1].in_process_can and not needs_hub(procs)
+    assert [p.batch_s for p in procs] == [0.0] * 4           # the controller outside needs the loop's messages at once
+    procs = processes(COMPONENTS, RealtimeConfig(batch=0.05), "sim,controller,driver,human")
+    assert [(p.components, p.batch_s) for p in procs] == [(("recorder",), 0.0),
+                                                          (("sim", "controller", "human", "driver"), 0.05)]
+    # the same spec for a hardware run: the components it does not have are left out
+    procs = processes(HARDWARE_COMPONENTS, RealtimeConfig(), "sim,controller,driver/human")
+    assert [(p.components, p.batch_s) for p in procs] == [(("recorder",), 0.0), (("controller", "driver"), 0.02)]
+    sim_alone = processes(COMPONENTS, RealtimeConfig(), "controller,driver")
+    assert needs_hub(sim_alone) and [p.name for p in sim_alone][-1] == "controller+driver"
+    # the named placements are groupings too
+    assert [p.components for p in processes(COMPONENTS, RealtimeConfig(), "sim,controller,driver")] == \
+        [p.components for p in processes(COMPONENTS, RealtimeConfig(), "fastloop")]
+
+
+@pytest.mark.parametrize("spec, error", [
+    ("sim/sim", "placement 'sim/sim': sim in more than one place"),
+    ("sim,driver,sim", "sim in more than one place"),
+    ("canbus/sim", "'canbus' is not a component (recorder, sim, controller, human, driver)"),
+    ("sim,,driver", "'' is not a component"),
+    ("", "placement '' is not one of fastloop, split"),
+    (3, "placement 3 is not one of fastloop, split"),
+])
+def test_a_bad_grouping_is_refused_in_one_line(spec, error, tmp_path):
+    from rig.placement import groups
+    with pytest.raises(ValueError, match=re.escape(error)):
+        groups(spec)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(DEFAULT_SCENARIO.read_text() + f'\n[realtime]\nplacement = {spec!r}\n'.replace("'", '"'))
+    with pytest.raises(ScenarioError, match=r"\[realtime\] placement") as info:
+        load(bad)
+    assert "\n" not in str(info.value)
+
+
+def test_the_cli_takes_a_grouping_and_refuses_a_bad_one(capsys):
+    from rig.cli import parser
+    args = parser().parse_args(["run", "scenarios/wrist_point_to_point.toml", "--executor", "lockstep",
+                                "--placement", "sim,driver/controller,human"])
+    assert args.placement == "sim,driver/controller,human"
+    with pytest.raises(SystemExit):
+        parser().parse_args(["run", "x.toml", "--placement", "sim/ati"])
+    assert "--placement: placement 'sim/ati': 'ati' is not a component" in capsys.readouterr().err
