@@ -6,7 +6,7 @@ end-effector Jacobian, and the Slotine-Li regressor Y(q, q', q_r', q_r'') of Pro
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +22,12 @@ class RobotModel:
     ee_frame: int
     task_rows: tuple[int, ...]   # rows of the LOCAL_WORLD_ALIGNED 6xN Jacobian that span the task space
     name: str
+    task_index: object = field(init=False, repr=False, compare=False)   # task_rows as an index: a slice where they are contiguous
+
+    def __post_init__(self):
+        r = self.task_rows
+        contiguous = list(r) == list(range(r[0], r[0] + len(r)))
+        object.__setattr__(self, "task_index", slice(r[0], r[0] + len(r)) if contiguous else np.array(r))
 
     @property
     def nv(self) -> int:
@@ -82,7 +88,7 @@ def gravity(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
 
 def jacobian(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
     """J(q) of (2.2): end-effector Jacobian in the world-aligned frame, task rows only."""
-    return jacobian_full(rm, d, q)[list(rm.task_rows)]
+    return jacobian_full(rm, d, q)[rm.task_index]
 
 
 def jacobian_full(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
@@ -96,7 +102,7 @@ def ee_pose(rm: RobotModel, d: pin.Data, q) -> tuple[np.ndarray, np.ndarray]:
     pin.framesForwardKinematics(rm.pin_model, d, np.asarray(q, float))
     pose = d.oMf[rm.ee_frame]
     p = pose.translation
-    return (p[list(rm.task_rows)].copy() if max(rm.task_rows) < 3 else p.copy()), pose.rotation.copy()
+    return (p[rm.task_index].copy() if max(rm.task_rows) < 3 else p.copy()), pose.rotation.copy()
 
 
 def ee_position(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
@@ -109,7 +115,7 @@ def jacobian_dot_times_v(rm: RobotModel, d: pin.Data, q, v) -> np.ndarray:
     q, v = np.asarray(q, float), np.asarray(v, float)
     pin.forwardKinematics(rm.pin_model, d, q, v, np.zeros_like(v))
     a = pin.getFrameClassicalAcceleration(rm.pin_model, d, rm.ee_frame, pin.LOCAL_WORLD_ALIGNED)
-    return np.concatenate([a.linear, a.angular])[list(rm.task_rows)]
+    return np.concatenate([a.linear, a.angular])[rm.task_index]
 
 
 def true_parameters(rm: RobotModel) -> np.ndarray:

@@ -29,7 +29,8 @@ class LogWriter:
             self._writer.add_metadata("scenario", {k: str(v) for k, v in metadata.items()})
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._seq: dict[str, int] = {}
+        self._keys: dict[str, list] = {}   # key -> [channel id, its type's stamp_of, messages so far]
+        self._add = self._writer.add_message
         self.messages = 0
         self.malformed = 0
         self._file.flush()
@@ -49,14 +50,17 @@ class LogWriter:
     def write(self, key: str, payload: bytes, log_time_ns: int) -> None:
         """Log the payload bytes as they came; one too short to carry a stamp, or with a negative one, is kept
         too, with the log time as its publish time, and counted in `malformed`."""
-        cid = self.channel_for(key)
-        self._seq[key] = self._seq.get(key, 0) + 1
-        stamp = topics.msgtype_for_key(key).stamp_of(payload) if len(payload) >= 12 else -1
+        k = self._keys.get(key)
+        if k is None:
+            k = self._keys[key] = [self.channel_for(key), topics.msgtype_for_key(key).stamp_of, 0]
+        k[2] += 1
+        if log_time_ns < 0:
+            log_time_ns = 0
+        stamp = k[1](payload) if len(payload) >= 12 else -1
         if stamp < 0:
             self.malformed += 1
-            stamp = max(log_time_ns, 0)
-        self._writer.add_message(cid, log_time=max(log_time_ns, 0), data=payload, publish_time=stamp,
-                                 sequence=self._seq[key])
+            stamp = log_time_ns
+        self._add(k[0], log_time_ns, payload, stamp, k[2])
         self.messages += 1
 
     def flush(self) -> None:

@@ -66,8 +66,11 @@ class DeterministicExecutor(Context):
         else:
             t = max(self._t + self._hop(), self._last_delivery.get(keyexpr, 0))
             self._last_delivery[keyexpr] = t
-        for h in self._route(keyexpr):
-            self.call_at(t, _deliver, h, keyexpr, payload, t)
+        if t < self._t:
+            t = self._t
+        heap, order = self._heap, self._order
+        for h in self._route(keyexpr):   # straight onto the heap: a delivery is never cancelled
+            heapq.heappush(heap, (t, next(order), _DELIVERY, h, (keyexpr, payload, t)))
 
     def _listen(self, pattern, handler):
         self._subs.append((pattern, handler))
@@ -102,8 +105,7 @@ class DeterministicExecutor(Context):
             c.finish()
 
 
-def _deliver(handler, key, payload, t):
-    handler(key, payload, t)
+_DELIVERY = Timer()   # the timer of every message delivery: never cancelled
 
 
 def run_for(executor: DeterministicExecutor, seconds: float, components: Iterable[Component], progress=None):

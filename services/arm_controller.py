@@ -20,6 +20,7 @@ a fresh F/T bias at that time of every trial (BiasRequest on wrench/<sensor>/bia
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -84,14 +85,23 @@ def flatten_log(log: dict) -> tuple[list[str], list[float]]:
     """A law's logged signals as names and numbers ("z_bar[0]", ...)."""
     names, values = [], []
     for key, val in log.items():
-        arr = np.atleast_1d(np.asarray(val, float)).ravel()
+        if type(val) is float:
+            names.append(key)
+            values.append(val)
+            continue
+        arr = np.asarray(val, float).ravel()
         if arr.size == 1:
             names.append(key)
             values.append(float(arr[0]))
         else:
-            names += [f"{key}[{i}]" for i in range(arr.size)]
-            values += [float(v) for v in arr]
+            names += _element_names(key, arr.size)
+            values += arr.tolist()
     return names, values
+
+
+@functools.lru_cache(maxsize=1024)
+def _element_names(key: str, n: int) -> list[str]:
+    return [f"{key}[{i}]" for i in range(n)]
 
 
 @dataclass(frozen=True)
@@ -190,7 +200,7 @@ class ArmControllerService(Component):
 
     def interaction_force(self, R: np.ndarray, wr) -> np.ndarray:
         """The thesis's f in the task rows from the sensor's reading (R: the sensor frame in the world)."""
-        return (-R @ np.array([wr.force_x, wr.force_y, wr.force_z]))[list(self.rm.task_rows)]
+        return (-R @ np.array([wr.force_x, wr.force_y, wr.force_z]))[self.rm.task_index]
 
     def _step(self, stamp_ns: int, states, wr):
         if self.k == 0 or self.i >= self.n:

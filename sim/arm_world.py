@@ -84,7 +84,8 @@ class ArmWorld(Component):
         sim, dt = self.sim, self.drive.physics_dt
         sim.prepare()
         q, v = sim.q, sim.v
-        tau = np.array([drv.control_tick(q[j], v[j], dt) for j, drv in enumerate(self.drives)])
+        qs, vs = q.tolist(), v.tolist()   # the drives' arithmetic on Python floats: the same values, ~3x faster per op
+        tau = np.array([drv.control_tick(qs[j], vs[j], dt) for j, drv in enumerate(self.drives)])
         x, x_dot = sim.ee()
         t_env = self.env_time(self.ctx.now_ns())
         env = self.environment
