@@ -18,6 +18,8 @@ ratios where they compare.
    deterministic executor speed as a multiple of real time per case, and the CPU time each component spends per
    control period (the arm world's physics and drives, the driver, the arm controller) against the period:
    the budget that decides whether the one-process-per-component real-time executor keeps up in real time.
+6. `--only instructions` (needs valgrind): the deterministic executor's instructions per ms of model time for the
+   wrist and the ch. 6 arm, counted by callgrind: the one cost figure that does not move with the host's minute.
 """
 from __future__ import annotations
 
@@ -582,21 +584,68 @@ def _may_fifo() -> bool:
         return False
 
 
+INSTRUCTION_CASES = (("wrist_point_to_point", "zero_force"), ("arm_ch6_zero_force", "zero_force_p2p"))
+_COUNT_RUN = """import sys, tempfile
+from pathlib import Path
+from rig.assembly import run_deterministic
+from rig.scenario import load
+scn = load(sys.argv[1]); scn.duration = float(sys.argv[3])
+with tempfile.TemporaryDirectory() as d:
+    run_deterministic(scn, sys.argv[2], Path(d) / "b.mcap")
+"""
+
+
+def instructions_per_ms(scenario: str, law: str, seconds: float = 0.5) -> float:
+    """Instructions the deterministic executor spends per ms of model time on a scenario (recorder included),
+    counted by valgrind's callgrind: a run of `seconds` less a run of none (the same imports, build and boot),
+    both at once on two cores. Instruction counts do not depend on the host's load or clock."""
+    import re
+    import shutil
+    import subprocess
+    import sys
+    if shutil.which("valgrind") is None:
+        raise RuntimeError("valgrind is not installed (apt install valgrind)")
+    import os
+    env = dict(os.environ, PYTHONHASHSEED="0")   # the same dict layouts in both runs and in every session
+    runs = [subprocess.Popen(["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", sys.executable, "-c",
+                              _COUNT_RUN, scenario, law, str(s)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                             text=True, env=env) for s in (seconds, 0.0)]
+    counts = []
+    for p in runs:
+        err = p.communicate()[1]
+        m = re.search(r"Collected : (\d+)", err)
+        if p.returncode or not m:
+            raise RuntimeError(f"callgrind run failed ({p.returncode}): {err.strip().splitlines()[-1:]}")
+        counts.append(int(m.group(1)))
+    return (counts[0] - counts[1]) / (seconds * 1e3)
+
+
+def _instructions(quick: bool) -> None:
+    for scenario, law in INSTRUCTION_CASES:
+        n = instructions_per_ms(scenario, law, 0.25 if quick else 0.5)
+        print(f"deterministic executor, {scenario} ({law}): {n / 1e6:.3f} M instructions per ms of model time "
+              f"(callgrind, host-independent)")
+
+
 # the parts in the order they run, quickest first
 PARTS = {"deterministic": _deterministic, "fastpath": _fastpath, "runner": _runner, "ati": _ati, "sync": _sync,
          "arms": _arms,
          "lockstep": _lockstep, "realtime": _realtime, "hog": _hog}
+ON_REQUEST = {"instructions": _instructions}   # parts only `--only` runs (slow, and need a tool of their own)
 
 
 def main(quick: bool = False, only=(), soak_s: float | None = None) -> int:
-    unknown = set(only) - set(PARTS)
+    unknown = set(only) - set(PARTS) - set(ON_REQUEST)
     if unknown:
-        raise ValueError(f"unknown benchmark {', '.join(sorted(unknown))} (known: {', '.join(PARTS)})")
+        raise ValueError(f"unknown benchmark {', '.join(sorted(unknown))} (known: {', '.join([*PARTS, *ON_REQUEST])})")
     print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
     if soak_s is not None:
         soak(soak_s)
         return 0
     for name, part in PARTS.items():
         if not only or name in only:
+            part(quick)
+    for name, part in ON_REQUEST.items():
+        if name in only:
             part(quick)
     return 0

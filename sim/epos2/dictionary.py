@@ -2,6 +2,8 @@
 EDS's objects (devices/epos2.py), the stored values, the drive's live values, and the checks a write passes."""
 from __future__ import annotations
 
+import struct
+
 from canopen.objectdictionary import NUMBER_TYPES, ODVariable
 from canopen.sdo.exceptions import SdoAbortedError
 
@@ -9,6 +11,7 @@ from devices import epos2 as E
 
 PDO_COMM = frozenset(range(0x1400, 0x1404)) | frozenset(range(0x1800, 0x1804))
 PDO_MAP = frozenset(range(0x1600, 0x1604)) | frozenset(range(0x1A00, 0x1A04))
+_PACK_CODES = {0x02: "b", 0x03: "h", 0x04: "l", 0x05: "B", 0x06: "H", 0x07: "L"}   # CiA 301 INTEGER8 .. UNSIGNED32
 
 
 class Dictionary:
@@ -98,6 +101,35 @@ class Dictionary:
             if v is not None:
                 return obj.encode_raw(v)
         return obj.encode_raw("" if obj.data_type == E.VSTRING else 0)  # no EDS default: the power-on value is 0
+
+    def live_packer(self, entries):
+        """`b"".join(get_data(i, s) for i, s, _ in entries)` as one struct.pack, for a PDO mapping of live integer
+        objects: a function returning the bytes, or None where `get_data` would do otherwise (a value that is not
+        live now, or outside the object's range or type: the caller then takes `get_data`). None for a mapping with
+        another kind of object."""
+        objs = [self._find(i, s) for i, s, _ in entries]
+        if not objs or any(o.data_type not in _PACK_CODES for o in objs):
+            return None
+        packer = struct.Struct("<" + "".join(_PACK_CODES[o.data_type] for o in objs))
+        keys = [(i, s, -(1 << 64) if o.min is None else o.min, 1 << 64 if o.max is None else o.max)
+                for (i, s, _), o in zip(entries, objs)]
+        live = self._live
+
+        def pack():
+            values = []
+            for i, s, lo, hi in keys:
+                v = live(i, s)
+                if v is None:
+                    return None
+                v = int(v)
+                if not lo <= v <= hi:
+                    return None
+                values.append(v)
+            try:
+                return packer.pack(*values)
+            except struct.error:
+                return None
+        return pack
 
     def set_data(self, index: int, subindex: int, data: bytes, check_writable: bool = False) -> None:
         obj = self._find(index, subindex)

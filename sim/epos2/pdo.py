@@ -77,27 +77,45 @@ class Pdo:
             off += size
 
     def _tpdo_data(self, n: int) -> bytes:
-        return b"".join(self.dev.od.get_data(i, s) for i, s, _ in self.mapping(0x1A00 + n))
+        tables = self._tables()
+        key = ("pack", n)
+        pack = tables.get(key, False)
+        if pack is False:
+            pack = tables[key] = self.dev.od.live_packer(self.mapping(0x1A00 + n))
+        data = pack() if pack is not None else None
+        if data is None:
+            data = b"".join(self.dev.od.get_data(i, s) for i, s, _ in self.mapping(0x1A00 + n))
+        return data
+
+    def _synchronous(self) -> list[tuple[int, int, int]]:
+        """(TxPDO number, COB-ID, transmission type) of the valid TxPDOs a SYNC concerns (types 0..240 and 252),
+        as the communication objects say now."""
+        tables = self._tables()
+        hit = tables.get("sync")
+        if hit is None:
+            v = self.dev.od.value
+            hit = tables["sync"] = [(n, v(0x1800 + n, 1) & 0x7FF, v(0x1800 + n, 2)) for n in range(4)
+                                    if not v(0x1800 + n, 1) & 0x80000000 and (v(0x1800 + n, 2) <= 240
+                                                                             or v(0x1800 + n, 2) == 252)]
+        return hit
 
     def on_sync(self) -> None:
-        v, send = self.dev.od.value, self.dev.send
+        send = self.dev.send
         self.sync_count += 1
-        for n, data in sorted(self._pending_rpdo.items()):
-            self._apply_rpdo(n, data)
-        self._pending_rpdo.clear()
-        for n in range(4):
-            cob = v(0x1800 + n, 1)
-            if cob & 0x80000000:
-                continue
-            trans = v(0x1800 + n, 2)
-            if 1 <= trans <= 240 and self.sync_count % trans == 0:
-                send(cob & 0x7FF, self._tpdo_data(n))
+        if self._pending_rpdo:
+            for n, data in sorted(self._pending_rpdo.items()):
+                self._apply_rpdo(n, data)
+            self._pending_rpdo.clear()
+        for n, cob, trans in self._synchronous():
+            if 1 <= trans <= 240:
+                if self.sync_count % trans == 0:
+                    send(cob, self._tpdo_data(n))
             elif trans == 0:
                 data = self._tpdo_data(n)
                 if data != self._tpdo_last.get(n):
                     self._tpdo_last[n] = data
-                    send(cob & 0x7FF, data)
-            elif trans == 252:
+                    send(cob, data)
+            else:   # 252: sampled at the SYNC, sent on its remote frame
                 self._tpdo_sampled[n] = self._tpdo_data(n)
 
     def on_remote(self, cob: int) -> None:
