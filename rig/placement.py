@@ -15,8 +15,9 @@ The component code is the same in every placement; a process hosts any set of th
   controller, the recorder and the human emulator each alone. A component the spec does not name runs alone; one
   the run does not have (the sim of a hardware run, the human of an arm case) is left out.
 
-A process exports its messages in batches (every `[realtime] batch` s) when it holds every fast-loop component
-of the run: nobody outside it then needs them within the cycle.
+A process a group made exports its messages in batches (every `[realtime] batch` s) when it holds every
+fast-loop component of the run: nobody outside it then needs them within the cycle. A component left alone (every
+one of `split`) sends each message at once.
 """
 from __future__ import annotations
 
@@ -98,14 +99,17 @@ def processes(components: tuple[str, ...], cfg: RealtimeConfig, placement: str |
     components (rig/launcher.py `services_for` or `hardware_services`), grouped as the placement says."""
     spec = groups(placement or cfg.placement)
     members: list[tuple[str, ...]] = []
+    grouped: set[tuple[str, ...]] = set()     # the processes a group of the spec made (not a component left alone)
     for c in components:
-        group = next((g for g in spec if c in g), (c,))
-        m = tuple(n for n in components if n in group)   # a process's components in start order
+        group = next((g for g in spec if c in g), None)
+        m = tuple(n for n in components if n in (group or (c,)))   # a process's components in start order
         if m not in members:
             members.append(m)
+            if group is not None:
+                grouped.add(m)
     members.sort(key=lambda m: "driver" in m)   # the driver's process last: it starts the cycle
     fast = {c for c in components if c in FAST_LOOP}
-    return [Process(m, batch_s=cfg.batch if fast and fast <= set(m) else 0.0) for m in members]
+    return [Process(m, batch_s=cfg.batch if m in grouped and fast and fast <= set(m) else 0.0) for m in members]
 
 
 def needs_hub(procs: list[Process]) -> bool:

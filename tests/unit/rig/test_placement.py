@@ -61,6 +61,11 @@ def test_any_grouping_is_a_placement_and_the_others_run_alone():
     assert [(p.components, p.batch_s) for p in procs] == [(("recorder",), 0.0), (("controller", "driver"), 0.02)]
     sim_alone = processes(COMPONENTS, RealtimeConfig(), "controller,driver")
     assert needs_hub(sim_alone) and [p.name for p in sim_alone][-1] == "controller+driver"
+    # a component left alone sends every message at once, even where it is the run's whole fast loop (a world
+    # without its driver, for an outside master); a group of it batches, as fastloop always did
+    assert [p.batch_s for p in processes(("recorder", "sim"), RealtimeConfig(), "split")] == [0.0, 0.0]
+    assert [p.batch_s for p in processes(("recorder", "sim"), RealtimeConfig(), "controller,driver")] == [0.0, 0.0]
+    assert [p.batch_s for p in processes(("recorder", "sim"), RealtimeConfig(), "fastloop")] == [0.0, 0.02]
     # the named placements are groupings too
     assert [p.components for p in processes(COMPONENTS, RealtimeConfig(), "sim,controller,driver")] == \
         [p.components for p in processes(COMPONENTS, RealtimeConfig(), "fastloop")]
