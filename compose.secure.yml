@@ -16,5 +16,4 @@ services:
     volumes:
       - ./security:/security:ro
   recorder: *secure
-  human: *secure
-  sim-controller-driver: *secure
+  sim-controller-human-driver: *secure

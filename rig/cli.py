@@ -749,7 +749,7 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--hardware", action="store_true",
                    help="real drive and sensor on the scenario's [bus]: router, recorder, controller, driver only")
     r.add_argument("--placement", type=_placement, help="real-time and lockstep executors: which components share a "
-                   "process (fastloop: sim, controller, driver in one; split: one per component; or groups as "
+                   "process (fastloop: sim, controller, driver and human in one; split: one per component; or groups as "
                    f"sim,driver{GROUP_SEP}controller, the others alone); default: the scenario's [realtime]")
     r.add_argument("--out", default=str(LOGS))
     r.add_argument("--quiet", action="store_true", help="no progress line")
@@ -772,7 +772,7 @@ def parser() -> argparse.ArgumentParser:
     dv.set_defaults(fn=cmd_devices)
     s = sub.add_parser("service", help="run one process of the real-time executor (used by the launcher and docker compose)")
     s.add_argument("name", help="router, canbus, or the components the process hosts, comma-separated "
-                                "(sim, driver, controller, human, recorder; e.g. sim,controller,driver)")
+                                "(sim, driver, controller, human, recorder; e.g. sim,controller,human,driver)")
     s.add_argument("--lockstep", metavar="SOCKET", help="lockstep executor: serve the coordinator on this Unix socket")
     s.add_argument("--batch", type=float, default=0.0, metavar="S",
                    help="send this process's messages to the others in one zenoh sample every S s (0: each at once)")

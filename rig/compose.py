@@ -22,12 +22,12 @@ CAN_PORT = 29536
 HEADERS = {
     "fastloop": """\
 # The real-time executor's processes in the fast-loop placement (rig/placement.py), the commands of rig/launcher.py
-# `plan`, written by `rig compose` (tests/unit/rig/test_compose.py checks it): sim, controller and driver in one
-# process, the recorder and the human emulator beside it on batched messages. One process per component: docker
-# compose -f compose.split.yml up; another placement: rig compose --placement 'sim,driver/controller' > my.yml.
+# `plan`, written by `rig compose` (tests/unit/rig/test_compose.py checks it): sim, controller, driver and the human
+# emulator in one process, the recorder beside it on batched messages. One process per component: docker compose
+# -f compose.split.yml up; another placement: rig compose --placement 'sim,driver/controller' > my.yml.
 # `docker compose up` brings up the Nancy wrist rig with zero-force regulation; logs land in ./logs. Another
 # scenario and law: RIG_SCENARIO=scenarios/arm_ch6_zero_force.toml RIG_LAW=zero_force_p2p docker compose up
-# (an arm scenario's human service has nothing to do: its limb is physics in sim).
+# (an arm scenario's human emulator has nothing to do: its limb is physics in sim).
 # For a real CAN bus: remove sim from the fast-loop command and point [bus] at socketcan/can0 with network_mode: host.
 """,
     "split": """\

@@ -4,9 +4,10 @@ The component code is the same in every placement; a process hosts any set of th
 (in-process messages and CAN frames, no sockets, no copies) and talks to the other processes over zenoh.
 
 * `fastloop` (default): sim, controller and driver, the 1 kHz loop, in one process with the CAN segment model
-  in-process; the recorder and the human emulator run beside it and get its messages in batches every
-  `batch` s (one zenoh sample instead of ~5 per millisecond). On hardware: controller and driver in one
-  process on the real bus.
+  in-process, and the human emulator with them (its messages at 1 kHz cost the loop more over zenoh than its
+  work does in the process, and there it runs on model time: docs/benchmarks.md); the recorder runs beside it
+  and gets its messages in batches every `batch` s (one zenoh sample instead of ~10 per millisecond). On
+  hardware: controller and driver in one process on the real bus.
 * `split`: one process per component and the CAN hub between sim and driver: the design card's picture, the one
   for components across hosts or containers, and the one whose every message and frame crosses a socket
   (on 2 cores it does not keep 1 kHz: `./run bench`).
@@ -27,16 +28,17 @@ COMPONENTS = ("recorder", "sim", "controller", "human", "driver")   # start orde
 HARDWARE_COMPONENTS = ("recorder", "controller", "driver")
 PLACEMENTS = ("fastloop", "split")
 FAST_LOOP = ("sim", "controller", "driver")
+FASTLOOP = FAST_LOOP + ("human",)   # the fastloop placement's process: the loop and the person who pushes it
 GROUP_SEP = "/"     # between the processes of a placement spec; "," between the components of one
 
 
 def groups(placement: str) -> tuple[tuple[str, ...], ...]:
-    """The component groups a placement names: () for split, the fast loop for fastloop, else the spec's groups
+    """The component groups a placement names: () for split, FASTLOOP for fastloop, else the spec's groups
     ("sim,driver/controller" -> (("sim", "driver"), ("controller",))). Raises ValueError on a bad spec."""
     if placement == "split":
         return ()
     if placement == "fastloop":
-        return (FAST_LOOP,)
+        return (FASTLOOP,)
     known = f"{', '.join(PLACEMENTS)} nor groups of the components {', '.join(COMPONENTS)} (sim,driver{GROUP_SEP}controller)"
     if not isinstance(placement, str) or not placement.strip():
         raise ValueError(f"placement {placement!r} is not one of {known}")

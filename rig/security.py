@@ -4,7 +4,7 @@ recorder, a viewer or the launcher's monitor only subscribe (docs/safety.md).
 
 `generate(dir, rig_id)` writes the credentials (`rig security init`); `session(dir, user, rig_id)` is one process's
 zenoh login, `router(dir, rig_id)` the router's (the users' file and the rules). Every process of every placement
-(rig/placement.py) has its user, named as the process ("sim+controller+driver"); the rules give each user the
+(rig/placement.py) has its user, named as the process ("sim+controller+human+driver"); the rules give each user the
 topics of the components it hosts (ROLE_TOPICS), its batch key and its liveliness token; everyone may subscribe.
 """
 from __future__ import annotations

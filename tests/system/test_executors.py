@@ -43,17 +43,17 @@ def test_lockstep_with_components_grouped_by_the_placement_gives_the_same_payloa
     assert len(det) > 5000 and ls == det
 
 
-def test_a_grouping_placement_runs_the_person_in_the_loops_process(rig_scenario, tmp_path):
+def test_a_grouping_placement_runs_the_person_beside_the_loop(rig_scenario, tmp_path):
     scn = load(rig_scenario)
     scn.duration = 1.5
     log = tmp_path / "grouped.mcap"
-    outputs = run_realtime(scn, "impedance", log, progress=False, placement="sim,controller,driver,human")
-    assert list(outputs) == ["router", "recorder", "sim,controller,human,driver"]
+    outputs = run_realtime(scn, "impedance", log, progress=False, placement="sim,controller,driver/human")
+    assert list(outputs) == ["router", "recorder", "human", "sim,controller,driver"]
     by = {}
     for t, _, _, _, data in _messages(log):
         by.setdefault(t, []).append(data)
     stats = {msgs.ExecutorStats.decode(p).process for t, ps in by.items() if "/executor/" in t for p in ps}
-    assert stats == {"recorder", "sim+controller+human+driver"}
+    assert stats == {"recorder", "human", "sim+controller+driver"}
     assert len(by["nancy/wrist/joint/wrist/state"]) > 500 and len(by["nancy/wrist/human/intent"]) > 100
 
 
@@ -62,7 +62,7 @@ def test_fastloop_run_records_every_cycle_and_step_and_outside_viewers_get_decim
     log = tmp_path / "fast.mcap"
     seen = []
     with RigProcesses(scn, "impedance", log) as rig:     # the scenario's placement: fastloop
-        assert list(rig.procs) == ["router", "recorder", "human", "sim,controller,driver"]
+        assert list(rig.procs) == ["router", "recorder", "sim,controller,human,driver"]
         viewer = ZenohTransport(scn.zenoh_endpoint)
         try:
             viewer.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint="wrist"),
@@ -86,7 +86,7 @@ def test_fastloop_run_records_every_cycle_and_step_and_outside_viewers_get_decim
     truth = sorted(msgs.Truth.decode(p).stamp_ns for p in by["nancy/wrist/truth/wrist"])
     assert {b - a for a, b in zip(truth, truth[1:])} == {1_000_000}     # every physics step, 1 ms apart, none skipped
     stats = {msgs.ExecutorStats.decode(p).process for t, ps in by.items() if "/executor/" in t for p in ps}
-    assert stats == {"recorder", "human", "sim+controller+driver"}
+    assert stats == {"recorder", "sim+controller+human+driver"}
     intents = [msgs.HumanIntent.decode(p) for p in by["nancy/wrist/human/intent"]]
     assert max(i.intention for i in intents) > 0.05     # the human's script started from the driver's ready event
 
@@ -100,7 +100,7 @@ def test_an_overloaded_realtime_run_is_reported_invalid_with_its_missed_cycles(r
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 1, out.stdout + out.stderr
     verdict = next(line for line in out.stdout.splitlines() if line.startswith(("INVALID", "valid")))
-    assert verdict.startswith("INVALID: sim+controller+driver missed "), verdict
+    assert verdict.startswith("INVALID: sim+controller+human+driver missed "), verdict
     missed, cycles = (int(x) for x in verdict.split("missed ")[1].split(" control")[0].split(" of "))
     assert 1000 <= cycles <= 2200 and missed > 0.1 * cycles
     assert "the impedance run is invalid" in out.stderr

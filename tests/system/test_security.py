@@ -75,8 +75,8 @@ def test_only_a_peer_in_its_role_gets_a_command_or_a_state_through(creds):
             time.sleep(0.05)
             t.put(key, f"{user}".encode())
         allowed = {
-            cmd: {"controller", "sim+controller+driver", "controller+driver"},
-            state: {"driver", "sim+controller+driver", "controller+driver"},
+            cmd: {"controller", "sim+controller+human+driver", "sim+controller+driver", "controller+driver"},
+            state: {"driver", "sim+controller+human+driver", "sim+controller+driver", "controller+driver"},
             ack: {"operator"},
         }
         assert wait_for(lambda: sum(len(v) for v in got.values()) >= sum(len(v) for v in allowed.values()), 10.0)
@@ -92,7 +92,7 @@ def test_only_a_peer_in_its_role_gets_a_command_or_a_state_through(creds):
 
 @pytest.mark.slow
 def test_the_rig_runs_and_records_every_topic_with_security_on(rig_scenario, creds, tmp_path):
-    """The fast-loop placement (router, recorder, human, sim+controller+driver) with logins and access control: every
+    """The fast-loop placement (router, recorder, sim+controller+human+driver) with logins and access control: every
     topic of a run without security reaches the log (the run's timing on this host is not what is checked)."""
     from rig.launcher import RigProcesses
     from rig.scenario import load
@@ -105,7 +105,7 @@ def test_the_rig_runs_and_records_every_topic_with_security_on(rig_scenario, cre
         watcher = ZenohTransport(scn.zenoh_endpoint, security=security.session(creds, "monitor", RIG))
         states = []
         try:
-            watcher.subscribe(topics.key(RIG, topics.EXECUTOR, process="sim+controller+driver"),
+            watcher.subscribe(topics.key(RIG, topics.EXECUTOR, process="sim+controller+human+driver"),
                               lambda k, p: states.append(p), decimated=True)   # a batching process's copies
             assert wait_for(lambda: len(states) >= 30, 60.0)   # 3 s of the loop's 10 Hz stats
         finally:
@@ -113,8 +113,8 @@ def test_the_rig_runs_and_records_every_topic_with_security_on(rig_scenario, cre
     messages, _ = read_log(log)
     seen = {m.topic.split("/", 2)[2] for m in messages}
     want = {"joint/wrist/state", "wrench/wrist_ft", "command/wrist", "controller/state", "truth/wrist", "clock",
-            "human/intent", "human/feel", "driver/status", "can/can0/frames", "executor/human", "executor/recorder",
-            "executor/sim+controller+driver"}
+            "human/intent", "human/feel", "driver/status", "can/can0/frames", "executor/recorder",
+            "executor/sim+controller+human+driver"}
     assert want <= seen, sorted(want - seen)
     states = [msgs.JointState.decode(m.data) for m in messages if m.topic.endswith("joint/wrist/state")]
     assert len(states) >= 1000   # the loop ran for seconds and its states reached the recorder

@@ -137,7 +137,8 @@ class PeerGone(Component):
                                                    msgs.Peer(process=self.process, alive=False)))
 
 
-@pytest.mark.parametrize("process, safe", [("controller", True), ("sim+controller+driver", True), ("human", False)])
+@pytest.mark.parametrize("process, safe", [("controller", True), ("sim+controller+human+driver", True),
+                                           ("human", False)])
 def test_the_controllers_process_leaving_stops_the_drive_at_once(process, safe):
     """Across processes the commands' absence shows only after command_timeout_s; the controller's zenoh session
     closing shows at once (tests/system/test_fault_campaign.py measures it through zenoh)."""

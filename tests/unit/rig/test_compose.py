@@ -36,7 +36,7 @@ def test_compose_services_match_the_launchers_plan(placement, path):
                                      program=())  # the image's ENTRYPOINT is `rig`
         assert argv == want, name
     if placement == "fastloop":   # the default placement holds the 1 kHz loop in one process, no CAN hub
-        assert "sim,controller,driver" in dict(plan) and "canbus" not in dict(plan)
+        assert "sim,controller,human,driver" in dict(plan) and "canbus" not in dict(plan)
 
 
 @pytest.mark.parametrize("path, placement, secure", [("docker-compose.yml", "fastloop", False),

@@ -9,13 +9,15 @@ from rig.placement import Process, RealtimeConfig, needs_hub, processes
 from rig.scenario import DEFAULT_SCENARIO, ScenarioError, load
 
 
-def test_fastloop_puts_the_1khz_loop_in_one_process_with_the_bus_and_the_side_consumers_beside_it():
+def test_fastloop_puts_the_1khz_loop_and_the_person_in_one_process_with_the_bus_and_the_recorder_beside_it():
     scn = load(DEFAULT_SCENARIO)
     procs = processes(services_for(scn), scn.realtime)
-    assert [p.components for p in procs] == [("recorder",), ("human",), ("sim", "controller", "driver")]
-    assert [p.batch_s for p in procs] == [0.0, 0.0, 0.02]
+    assert [p.components for p in procs] == [("recorder",), ("sim", "controller", "human", "driver")]
+    assert [p.batch_s for p in procs] == [0.0, 0.02]
     assert procs[-1].in_process_can and not needs_hub(procs)
-    assert [n for n, _ in plan(scn)] == ["router", "recorder", "human", "sim,controller,driver"]
+    assert [n for n, _ in plan(scn)] == ["router", "recorder", "sim,controller,human,driver"]
+    arm = processes(("recorder", "sim", "controller", "driver"), scn.realtime)   # an arm case: no person
+    assert [p.components for p in arm] == [("recorder",), ("sim", "controller", "driver")]
 
 
 def test_split_is_one_process_per_component_with_the_can_hub_between_sim_and_driver():
@@ -53,9 +55,9 @@ def test_any_grouping_is_a_placement_and_the_others_run_alone():
     assert [p.components for p in procs] == [("recorder",), ("controller",), ("human",), ("sim", "driver")]
     assert procs[-1].in_process_can and not needs_hub(procs)
     assert [p.batch_s for p in procs] == [0.0] * 4           # the controller outside needs the loop's messages at once
-    procs = processes(COMPONENTS, RealtimeConfig(batch=0.05), "sim,controller,driver,human")
-    assert [(p.components, p.batch_s) for p in procs] == [(("recorder",), 0.0),
-                                                          (("sim", "controller", "human", "driver"), 0.05)]
+    procs = processes(COMPONENTS, RealtimeConfig(batch=0.05), "sim,controller,driver/human")
+    assert [(p.components, p.batch_s) for p in procs] == [(("recorder",), 0.0), (("human",), 0.0),
+                                                          (("sim", "controller", "driver"), 0.05)]
     # the same spec for a hardware run: the components it does not have are left out
     procs = processes(HARDWARE_COMPONENTS, RealtimeConfig(), "sim,controller,driver/human")
     assert [(p.components, p.batch_s) for p in procs] == [(("recorder",), 0.0), (("controller", "driver"), 0.02)]
@@ -67,7 +69,7 @@ def test_any_grouping_is_a_placement_and_the_others_run_alone():
     assert [p.batch_s for p in processes(("recorder", "sim"), RealtimeConfig(), "controller,driver")] == [0.0, 0.0]
     assert [p.batch_s for p in processes(("recorder", "sim"), RealtimeConfig(), "fastloop")] == [0.0, 0.02]
     # the named placements are groupings too
-    assert [p.components for p in processes(COMPONENTS, RealtimeConfig(), "sim,controller,driver")] == \
+    assert [p.components for p in processes(COMPONENTS, RealtimeConfig(), "sim,controller,driver,human")] == \
         [p.components for p in processes(COMPONENTS, RealtimeConfig(), "fastloop")]
 
 

@@ -17,7 +17,8 @@ def _puts(acl: dict, user: str) -> set[str]:
 
 def test_every_named_user_carries_its_roles_in_its_name():
     users = security.roles()
-    assert {"sim+controller+driver", "driver", "controller+driver", "canbus", "monitor"} <= set(users)
+    assert {"sim+controller+human+driver", "sim+controller+driver", "driver", "controller+driver", "canbus",
+            "monitor"} <= set(users)
     for user, comps in users.items():
         assert security.role_of(user) == comps, user
     assert security.role_of("router") is None and security.role_of("sim+ati") is None
