@@ -32,29 +32,29 @@ def test_a_hung_service_fails_the_run(rig_scenario, tmp_path):
     run = subprocess.Popen([sys.executable, "-m", "rig", "run", str(rig_scenario), "--executor", "realtime",
                             "--law", "impedance", "--no-plot", "--quiet", "--out", str(tmp_path)],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    human = None
+    side = None
     try:
-        def find_human():
-            nonlocal human
-            human = next((c for c in _children(run.pid) if " service human " in _cmdline(c)), None)
-            return human is not None or run.poll() is not None
-        assert wait_for(find_human, 40.0, 0.2) and human is not None, "no human service started"
+        def find_side():
+            nonlocal side
+            side = next((c for c in _children(run.pid) if " service recorder " in _cmdline(c)), None)
+            return side is not None or run.poll() is not None
+        assert wait_for(find_side, 40.0, 0.2) and side is not None, "no recorder service started"
         # the run is under way: a second of joint states in its log
         assert wait_for(lambda: any(log_count(p, "joint/wrist/state") > 1000 for p in tmp_path.glob("*.mcap")), 60.0, 0.5)
         t_stop = time.monotonic()
-        os.kill(human, signal.SIGSTOP)       # the person's process hangs
+        os.kill(side, signal.SIGSTOP)        # the recorder's process, beside the loop, hangs
         out, _ = run.communicate(timeout=60)
         elapsed = time.monotonic() - t_stop
         assert run.returncode != 0, out
-        assert "alive but silent" in out and "human" in out, out
+        assert "alive but silent" in out and "recorder" in out, out
         assert elapsed < 15                   # failed within seconds, everything stopped (not the 20 s experiment)
-        assert not Path(f"/proc/{human}").exists() or "Z" in Path(f"/proc/{human}/stat").read_text().split()[2]
+        assert not Path(f"/proc/{side}").exists() or "Z" in Path(f"/proc/{side}/stat").read_text().split()[2]
     finally:
         if run.poll() is None:
             run.kill()
             run.wait()
-        if human is not None and Path(f"/proc/{human}").exists():
+        if side is not None and Path(f"/proc/{side}").exists():
             try:
-                os.kill(human, signal.SIGKILL)
+                os.kill(side, signal.SIGKILL)
             except ProcessLookupError:
                 pass
