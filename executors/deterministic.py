@@ -47,7 +47,8 @@ class DeterministicExecutor(Context):
         return self._push(t_ns, Timer(), fn, args)
 
     def _push(self, t_ns: int, timer: Timer, fn, args) -> Timer:
-        """The one way onto the heap: never before now, ties in the order they came."""
+        """Onto the heap, never before now, ties in the order they came (`_transmit` pushes its deliveries the same
+        way without a timer of their own)."""
         heapq.heappush(self._heap, (max(t_ns, self._t), next(self._order), timer, fn, args))
         return timer
 

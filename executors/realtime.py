@@ -123,6 +123,9 @@ class RealtimeRunner(DeterministicExecutor):
 
     # -- messages: in-process delivery, export to other processes --------------------------------
     def _transmit(self, keyexpr, payload, msgtype):
+        if threading.get_ident() != _MAIN_THREAD:   # a library's thread: the runner's own thread delivers it
+            self._inbox.put(("call", (self._transmit, (keyexpr, payload, msgtype), self.clock.now_ns())))
+            return
         super()._transmit(keyexpr, payload, msgtype)
         if self.transport is None:
             return

@@ -599,13 +599,13 @@ def instructions_per_ms(scenario: str, law: str, seconds: float = 0.5) -> float:
     """Instructions the deterministic executor spends per ms of model time on a scenario (recorder included),
     counted by valgrind's callgrind: a run of `seconds` less a run of none (the same imports, build and boot),
     both at once on two cores. Instruction counts do not depend on the host's load or clock."""
+    import os
     import re
     import shutil
     import subprocess
     import sys
     if shutil.which("valgrind") is None:
         raise RuntimeError("valgrind is not installed (apt install valgrind)")
-    import os
     env = dict(os.environ, PYTHONHASHSEED="0")   # the same dict layouts in both runs and in every session
     runs = [subprocess.Popen(["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", sys.executable, "-c",
                               _COUNT_RUN, scenario, law, str(s)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
