@@ -15,10 +15,10 @@ from tests.conftest import free_port, wait_for
 
 
 class _Hub:
-    def __init__(self):
+    def __init__(self, bitrate: int = 1_000_000):
         self.channel = f"127.0.0.1:{free_port()}"
         self.runner = RealtimeRunner("hubtest", None, process="canbus")
-        self.hub = CanHub(listen=self.channel)
+        self.hub = CanHub(listen=self.channel, bitrate=bitrate)
         self.runner.add(self.hub)
         self.thread = threading.Thread(target=self.runner.run, daemon=True)
 
@@ -52,14 +52,17 @@ def test_a_client_that_stops_reading_is_dropped_and_the_bus_goes_on():
         t = threading.Thread(target=read, daemon=True)
         t.start()
         try:
+            # how soon the kernel's buffers fill depends on the host's speed; the hub's clock starts when they have
+            # (it holds frames, then drops them): from there it waits SLOW_CLIENT_S, and no longer
             t0 = time.monotonic()
-            sent = 0
-            while time.monotonic() - t0 < SLOW_CLIENT_S + 2.0 and not h.hub.disconnected:
+            t_full = None
+            while time.monotonic() - t0 < 20.0 and not h.hub.disconnected:
                 for _ in range(20):
                     sender.send(can.Message(arbitration_id=0x6A0, data=bytes(8), is_extended_id=False))
-                    sent += 1
+                if t_full is None and h.hub.dropped_to_clients:
+                    t_full = time.monotonic()
                 time.sleep(0.002)
-            t_dropped = time.monotonic() - t0
+            t_dropped = time.monotonic()
             n_before = len(got)
             for _ in range(50):   # the bus still carries frames to the client that reads
                 sender.send(can.Message(arbitration_id=0x6A1, data=bytes(2), is_extended_id=False))
@@ -70,7 +73,8 @@ def test_a_client_that_stops_reading_is_dropped_and_the_bus_goes_on():
             sender.shutdown()
             reader.shutdown()
         assert h.hub.disconnected == 1 and h.hub.dropped_to_clients > 0
-        assert SLOW_CLIENT_S < t_dropped < SLOW_CLIENT_S + 2.0
+        assert t_full is not None
+        assert 0.5 * SLOW_CLIENT_S < t_dropped - t_full < SLOW_CLIENT_S + 1.0
         assert n_before > 1000   # the reading client had every frame meanwhile, or those the flood did not lose
         stalled.settimeout(2.0)
         data = b""
@@ -83,7 +87,8 @@ def test_a_client_that_stops_reading_is_dropped_and_the_bus_goes_on():
 
 
 def test_a_flooding_client_loses_its_own_frames_past_its_transmit_queue():
-    with _Hub() as h:
+    # at 125 kbit/s (~1 100 frames/s) the flood outruns the bus however slowly the host hands the hub its frames
+    with _Hub(bitrate=125_000) as h:
         flood = can.Bus(interface="rigcan", channel=h.channel)
         other = can.Bus(interface="rigcan", channel=h.channel)
         try:
