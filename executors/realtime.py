@@ -30,8 +30,6 @@ from core.histogram import DurationHistogram
 from core.transport import DECIMATED, BatchError, decode_batch, encode_batch
 from executors.deterministic import DeterministicExecutor
 
-_MAIN_THREAD = threading.main_thread().ident
-
 
 class Lateness:
     """Lateness of events (wall time run - model time due) and the control cycles that held a late one."""
@@ -93,6 +91,7 @@ class RealtimeRunner(DeterministicExecutor):
         self.lateness = Lateness(int(cycle_s * 1e9), int((cycle_s if overrun_s is None else overrun_s) * 1e9))
         self.stats_period_s = stats_period_s
         self._t = clock.now_ns()
+        self._owner = threading.get_ident()   # the thread that runs the events: the builder's, then run()'s
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._can_factory = can_factory
         self._can_ports: dict = {}
@@ -108,7 +107,7 @@ class RealtimeRunner(DeterministicExecutor):
 
     # -- time: model time, paced -----------------------------------------------------------------
     def call_at(self, t_ns, fn, *args):
-        if threading.get_ident() == _MAIN_THREAD:      # the runner's own thread: straight onto the heap
+        if threading.get_ident() == self._owner:      # the runner's own thread: straight onto the heap
             return self._push(t_ns, Timer(), fn, args)
         timer = Timer()
         self._inbox.put(("timer", (t_ns, timer, fn, args)))
@@ -123,7 +122,7 @@ class RealtimeRunner(DeterministicExecutor):
 
     # -- messages: in-process delivery, export to other processes --------------------------------
     def _transmit(self, keyexpr, payload, msgtype):
-        if threading.get_ident() != _MAIN_THREAD:   # a library's thread: the runner's own thread delivers it
+        if threading.get_ident() != self._owner:   # a library's thread: the runner's own thread delivers it
             self._inbox.put(("call", (self._transmit, (keyexpr, payload, msgtype), self.clock.now_ns())))
             return
         super()._transmit(keyexpr, payload, msgtype)
@@ -213,7 +212,8 @@ class RealtimeRunner(DeterministicExecutor):
         self._inbox.put(("wake", None))
 
     def run(self, until_ns: int | None = None):
-        """Run due events until `until_ns` (wall clock) or `stop()`."""
+        """Run due events until `until_ns` (wall clock) or `stop()`, on the calling thread (it owns the heap from now on)."""
+        self._owner = threading.get_ident()
         for port in self._can_ports.values():
             port.start()
         if not self._stats_armed:
@@ -288,6 +288,7 @@ class RealtimeRunner(DeterministicExecutor):
             self._push(*item)
 
     def finish(self):
+        self._owner = threading.get_ident()   # run() has returned: whoever ends the run owns the heap now
         for c in self.components:
             try:
                 c.finish()

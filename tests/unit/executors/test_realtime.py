@@ -1,5 +1,6 @@
 """The real-time executor keeps model time per event (a stalled host makes events late, never skips or stretches
 a step) and counts the lateness; batches and the lateness histogram are exact where they can be."""
+import threading
 import time
 
 import pytest
@@ -55,6 +56,42 @@ def test_the_runner_publishes_its_timing_as_executor_stats():
     assert last.process == "sim+driver" and last.components == ["sim"]
     assert last.events > 50 and 0 <= last.missed_cycles <= last.cycles
     assert 0 <= last.lateness_p50_us <= last.lateness_p99_us <= last.lateness_max_us
+
+
+def test_a_runner_on_any_thread_delivers_its_own_publications_and_those_of_other_threads():
+    """The thread that calls run() owns the heap (not necessarily the main thread: an application embedding the
+    runner, or the CAN hub's tests): its publications are delivered at once, another thread's through the inbox,
+    on the runner's thread, and neither circles the inbox (a publication that re-posted itself forever held the GIL
+    and starved every other thread)."""
+    got = []
+    runner = RealtimeRunner("t", None, process="sim", cycle_s=0.001, stats_period_s=0.01)
+    runner.subscribe(runner.key(topics.EXECUTOR, process="sim"), lambda k, m: got.append(("stats", threading.get_ident())))
+    key = runner.key(topics.EVENTS, source="test")
+    runner.subscribe(key, lambda k, m: got.append(("event", threading.get_ident())))
+    plant = _Plant()
+    runner.add(plant)
+    owner = {}
+
+    def run():
+        owner["id"] = threading.get_ident()
+        runner.run(until_ns=runner.clock.now_ns() + 200_000_000)
+    t = threading.Thread(target=run)
+    t.start()
+    time.sleep(0.05)
+    sends = 0
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < 0.05:   # this thread keeps the GIL's other users honest: it must get its turns
+        runner.publish(key, msgs.Event(level=1, source="test", code="from_another_thread", text="a library's thread"))
+        sends += 1
+        time.sleep(0.001)
+    t.join(5)
+    runner.finish()
+    assert not t.is_alive()
+    stats = [tid for kind, tid in got if kind == "stats"]
+    events = [tid for kind, tid in got if kind == "event"]
+    assert 10 <= len(stats) <= 21 and set(stats) == {owner["id"]}      # every 10 ms of 200 ms, on the runner's thread
+    assert 20 <= sends <= 50 and len(events) == sends and set(events) == {owner["id"]}
+    assert 180 <= len(plant.times) <= 201                               # the plant was not starved either
 
 
 def test_batches_round_trip_and_a_malformed_one_is_refused_whole():
