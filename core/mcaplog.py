@@ -8,14 +8,185 @@ most that much; `read_log` falls back to a non-seeking, in-file-order read that 
 from __future__ import annotations
 
 import io
+import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
-from mcap.writer import CompressionType, Writer
 
 from core import topics
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+# record opcodes of the MCAP specification (mcap.dev/spec)
+_HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _MESSAGE_INDEX, _CHUNK_INDEX = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x08
+_STATISTICS, _METADATA, _METADATA_INDEX, _SUMMARY_OFFSET, _DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
+_ATTACHMENT_INDEX = 0x0A
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")   # opcode, record length, channel id, sequence, log time, publish time
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+
+
+def _record(opcode: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", opcode, len(body)) + body
+
+
+def _string(text: str) -> bytes:
+    raw = text.encode()
+    return _U32.pack(len(raw)) + raw
+
+
+def _string_map(items: dict) -> bytes:
+    body = b"".join(_string(k) + _string(v) for k, v in items.items())
+    return _U32.pack(len(body)) + body
+
+
+class McapWriter:
+    """An MCAP writer (mcap.dev/spec) for the recorder: chunked, zstd, message and chunk indexes, statistics,
+    summary offsets and CRCs, the bytes `mcap.writer.Writer` writes with its defaults for the same calls (no
+    attachments, no data-section CRC), with a message path of one struct pack (~1 us against ~5 us): the recorder
+    logs every message of the rig. tests/unit/core/test_mcap_writer.py holds it to mcap's Writer, byte for byte."""
+
+    def __init__(self, stream, chunk_size: int = 1024 * 1024):
+        self._stream = stream
+        self._pos = 0
+        self.chunk_size = chunk_size
+        self._schemas: list[bytes] = []
+        self._channels: list[bytes] = []
+        self._metadata_index: list[bytes] = []
+        self._chunk_index: list[bytes] = []
+        self._counts: dict[int, int] = {}      # channel id -> messages, in the order of each channel's first message
+        self.message_count = 0
+        self._start = self._end = 0            # log time span of the file
+        self.chunk_count = 0
+        self._chunk = bytearray()              # the open chunk's records
+        self._chunk_messages = 0
+        self._chunk_start = self._chunk_end = 0
+        self._indexes: dict[int, list[int]] = {}   # channel id -> [log time, offset in the chunk, ...] of the open chunk
+
+    def _write(self, data: bytes) -> None:
+        self._stream.write(data)
+        self._pos += len(data)
+
+    def start(self, profile: str = "", library: str = "") -> None:
+        self._write(MCAP_MAGIC + _record(_HEADER, _string(profile) + _string(library)))
+
+    def add_metadata(self, name: str, data: dict) -> None:
+        rec = _record(_METADATA, _string(name) + _string_map(data))
+        self._metadata_index.append(_record(_METADATA_INDEX, _U64.pack(self._pos) + _U64.pack(len(rec)) + _string(name)))
+        self._write(rec)
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        sid = len(self._schemas) + 1
+        rec = _record(_SCHEMA, _U16.pack(sid) + _string(name) + _string(encoding) + _U32.pack(len(data)) + data)
+        self._schemas.append(rec)
+        self._add_to_chunk(rec)
+        return sid
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+        cid = len(self._channels) + 1
+        rec = _record(_CHANNEL, _U16.pack(cid) + _U16.pack(schema_id) + _string(topic) + _string(message_encoding)
+                      + _U32.pack(0))
+        self._channels.append(rec)
+        self._add_to_chunk(rec)
+        return cid
+
+    def _add_to_chunk(self, rec: bytes) -> None:
+        self._chunk += rec
+        if len(self._chunk) > self.chunk_size:
+            self._finish_chunk()
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        if self.message_count:
+            if log_time < self._start:
+                self._start = log_time
+        else:
+            self._start = log_time
+        if log_time > self._end:
+            self._end = log_time
+        self.message_count += 1
+        counts = self._counts
+        counts[channel_id] = counts.get(channel_id, 0) + 1
+        chunk = self._chunk
+        if self._chunk_messages:
+            if log_time < self._chunk_start:
+                self._chunk_start = log_time
+        else:
+            self._chunk_start = log_time
+        if log_time > self._chunk_end:
+            self._chunk_end = log_time
+        self._chunk_messages += 1
+        index = self._indexes.get(channel_id)
+        if index is None:
+            index = self._indexes[channel_id] = []
+        index += (log_time, len(chunk))
+        chunk += _MESSAGE_HEAD.pack(_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
+        chunk += data
+        if len(chunk) > self.chunk_size:
+            self._finish_chunk()
+
+    def _finish_chunk(self) -> None:
+        if not self._chunk_messages:
+            return
+        self.chunk_count += 1
+        raw = bytes(self._chunk)
+        packed = zstandard.compress(raw)
+        chunk = _record(_CHUNK, struct.pack("<QQQI", self._chunk_start, self._chunk_end, len(raw), zlib.crc32(raw))
+                        + _string("zstd") + _U64.pack(len(packed)) + packed)
+        chunk_start = self._pos
+        self._write(chunk)
+        offsets, records = [], []
+        at = self._pos
+        for cid, entries in self._indexes.items():
+            offsets.append(_U16.pack(cid) + _U64.pack(at))
+            rec = _record(_MESSAGE_INDEX, _U16.pack(cid) + _U32.pack(len(entries) * 8)
+                          + struct.pack(f"<{len(entries)}Q", *entries))
+            records.append(rec)
+            at += len(rec)
+        index_bytes = b"".join(records)
+        self._write(index_bytes)
+        self._chunk_index.append(_record(_CHUNK_INDEX, struct.pack("<QQQQ", self._chunk_start, self._chunk_end,
+                                                                    chunk_start, len(chunk))
+                                         + _U32.pack(len(offsets) * 10) + b"".join(offsets)
+                                         + _U64.pack(len(index_bytes)) + _string("zstd")
+                                         + _U64.pack(len(packed)) + _U64.pack(len(raw))))
+        self._chunk = bytearray()
+        self._chunk_messages = 0
+        self._chunk_start = self._chunk_end = 0
+        self._indexes = {}
+
+    def flush(self) -> None:
+        """Close the open chunk (if it holds a message) and flush the stream: a killed writer loses nothing before."""
+        self._finish_chunk()
+        self._stream.flush()
+
+    def finish(self) -> None:
+        """The data end, the summary (schemas, channels, statistics, chunk, attachment and metadata indexes, their
+        offsets) and the footer with the summary's CRC. The stream stays open."""
+        self._finish_chunk()
+        self._write(_record(_DATA_END, _U32.pack(0)))
+        summary_start = self._pos
+        summary, offsets = bytearray(), []
+        stats = _record(_STATISTICS, struct.pack("<QHIIII", self.message_count, len(self._schemas), len(self._channels),
+                                                 0, len(self._metadata_index), self.chunk_count)
+                        + struct.pack("<QQ", self._start, self._end) + _U32.pack(len(self._counts) * 10)
+                        + b"".join(_U16.pack(c) + _U64.pack(n) for c, n in self._counts.items()))
+        for opcode, group in ((_SCHEMA, self._schemas), (_CHANNEL, self._channels), (_STATISTICS, [stats]),
+                              (_CHUNK_INDEX, self._chunk_index), (_ATTACHMENT_INDEX, []),
+                              (_METADATA_INDEX, self._metadata_index)):
+            begin = len(summary)
+            for rec in group:
+                summary += rec
+            offsets.append(_record(_SUMMARY_OFFSET, struct.pack("<BQQ", opcode, summary_start + begin,
+                                                                len(summary) - begin)))
+        offset_start = summary_start + len(summary)
+        for rec in offsets:
+            summary += rec
+        footer_head = struct.pack("<BQQQ", _FOOTER, 20, summary_start, offset_start)
+        crc = zlib.crc32(footer_head, zlib.crc32(summary))
+        self._write(bytes(summary) + footer_head + _U32.pack(crc) + MCAP_MAGIC)
 
 
 class LogWriter:
@@ -23,7 +194,7 @@ class LogWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = McapWriter(self._file, chunk_size=chunk_size)
         self._writer.start(profile="ros2", library="nancy-rig")
         if metadata:
             self._writer.add_metadata("scenario", {k: str(v) for k, v in metadata.items()})
@@ -65,7 +236,6 @@ class LogWriter:
 
     def flush(self) -> None:
         self._writer.flush()
-        self._file.flush()
 
     def close(self) -> None:
         self._writer.finish()
@@ -81,9 +251,6 @@ class LogMessage:
 
     def decode(self):
         return topics.msgtype_for_key(self.topic).decode(self.data)
-
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 class LogError(RuntimeError):

@@ -438,6 +438,37 @@ def _ati(quick: bool) -> None:
           f"board turnaround assumed); driver with one EPOS2 axis, no lost reply up to {r['driver_hz']:.0f} Hz")
 
 
+def log_writer_cost(messages: int, rounds: int = 3) -> list[tuple[float, float]]:
+    """CPU per logged message, us: the recorder's writer (core/mcaplog.py McapWriter) and mcap's own Writer, which
+    writes the same bytes, alternated `rounds` times in this process (120-byte payloads on 8 channels, 256 kB chunks,
+    zstd, the summary included)."""
+    import io
+    from mcap.writer import CompressionType, Writer
+    from core.mcaplog import McapWriter
+    payload = bytes(120)
+
+    def cost(make) -> float:
+        w = make(io.BytesIO())
+        w.start("ros2", "bench")
+        sid = w.register_schema("s", "ros2msg", b"")
+        cids = [w.register_channel(f"t{i}", "cdr", sid) for i in range(8)]
+        add = w.add_message
+        t = time.process_time()
+        for i in range(messages):
+            add(cids[i & 7], i * 1000, payload, i * 1000, i)
+        w.finish()
+        return (time.process_time() - t) / messages * 1e6
+    return [(cost(lambda f: McapWriter(f, chunk_size=256 * 1024)),
+             cost(lambda f: Writer(f, chunk_size=256 * 1024, compression=CompressionType.ZSTD))) for _ in range(rounds)]
+
+
+def _logwriter(quick: bool) -> None:
+    rows = log_writer_cost(30_000 if quick else 200_000)
+    print("MCAP writer (recorder), CPU per message: " + ", ".join(f"{ours:.2f} us against mcap's Writer {theirs:.2f} us "
+                                                                 f"({theirs / ours:.1f} x)" for ours, theirs in rows)
+          + "; the same bytes")
+
+
 def _sync(quick: bool) -> None:
     from rig.launcher import RT_PRIORITY_ENV
     fifo = _may_fifo()
@@ -628,7 +659,7 @@ def _instructions(quick: bool) -> None:
 
 
 # the parts in the order they run, quickest first
-PARTS = {"deterministic": _deterministic, "fastpath": _fastpath, "runner": _runner, "ati": _ati, "sync": _sync,
+PARTS = {"deterministic": _deterministic, "logwriter": _logwriter, "fastpath": _fastpath, "runner": _runner, "ati": _ati, "sync": _sync,
          "arms": _arms,
          "lockstep": _lockstep, "realtime": _realtime, "hog": _hog}
 ON_REQUEST = {"instructions": _instructions}   # parts only `--only` runs (slow, and need a tool of their own)
