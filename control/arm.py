@@ -14,6 +14,7 @@ of e and f, which we convert here.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -50,6 +51,7 @@ class PositionBasedData:
     q_d: np.ndarray | None = None
     x_hold: np.ndarray | None = None
     qf: DerivativeFilter = field(default_factory=DerivativeFilter)
+    Y: np.ndarray | None = None   # the regressor's workspace, rewritten every sample
 
 
 class PositionBasedArm:
@@ -84,20 +86,21 @@ class PositionBasedArm:
 
     def step(self, obs):
         st = self.data
-        x_d = np.array(obs.x, float)
         if st.x_hold is None:
-            st.x_hold = x_d.copy()
+            st.x_hold = np.array(obs.x, float)
             st.q_d = obs.q.copy()
-        x_d[:] = st.x_hold
-        outs = {}
+            st.Y = np.empty((self.rm.nv, self.rm.n_params))
+        x_d = st.x_hold.copy()
+        first = None
         for axis, law in self.outer.items():
             out = law.step(Observation(t=obs.t, x=float(obs.x[axis]), x_dot=float(obs.x_dot[axis]),
                                        f=float(obs.f[axis])), self.dt)
             x_d[axis] = out.x_d
-            outs[axis] = out
+            if first is None:
+                first = out
         # q_d: one Gauss-Newton step of the inverse kinematics per sample (the integral of J^-1 x_d' of §6.3)
-        J = cm.jacobian(self.rm, self.d, st.q_d)
-        st.q_d = st.q_d + np.linalg.solve(J, x_d - cm.ee_position(self.rm, self.d, st.q_d))
+        J, x_of_q_d = cm.jacobian_and_position(self.rm, self.d, st.q_d)
+        st.q_d = st.q_d + cm.solve(J, x_d - x_of_q_d)
         q_d, dq_d, ddq_d = st.qf.step(st.q_d, self.dt)
         e = obs.q - q_d
         v_r = dq_d - self.lam * e
@@ -106,15 +109,14 @@ class PositionBasedArm:
         if self.desired_regressor:
             # the measured q' enters Y through q_r'' = q_d'' - Lambda (q' - q_d') and s alike: their noise is
             # correlated, Y^T s has a bias ~ Lambda |n|^2 and theta drifts; on the desired trajectory it has none
-            Y = cm.slotine_li_regressor(self.rm, self.d, q_d, dq_d, dq_d, ddq_d)
+            Y = cm.slotine_li_regressor(self.rm, self.d, q_d, dq_d, dq_d, ddq_d, out=st.Y)
         else:
-            Y = cm.slotine_li_regressor(self.rm, self.d, obs.q, obs.v, v_r, a_r)
+            Y = cm.slotine_li_regressor(self.rm, self.d, obs.q, obs.v, v_r, a_r, out=st.Y)
         tau = Y @ st.theta - self.k_d * s
         st.theta -= (self.gamma * (Y.T @ s) + self.leakage * st.theta) * self.dt
-        first = next(iter(outs.values()), None)
-        self.log = {"x_d": x_d.copy(), "e_1": (x_d - obs.x).copy(), "q_err": e,
-                    "theta_norm": float(np.linalg.norm(st.theta)),
-                    **({k: v for k, v in first.params.items()} if first is not None else {})}
+        theta = st.theta
+        self.log = {"x_d": x_d, "e_1": x_d - obs.x, "q_err": e, "theta_norm": math.sqrt(theta @ theta),
+                    **(first.params if first is not None else {})}
         return tau
 
 

@@ -40,7 +40,7 @@ class ImpedanceFilter:
         if m_x <= 0 or c_x < 0 or g_x < 0:
             raise ValueError(f"impedance model needs M_x > 0, C_x >= 0, G_x >= 0 (got {m_x}, {c_x}, {g_x})")
         self.m_x, self.c_x, self.g_x = m_x, c_x, g_x
-        self.z = np.zeros(2)  # f', f''
+        self.z = (0.0, 0.0)  # f', f''
         self._dt = None
 
     def _discretise(self, dt: float):
@@ -49,16 +49,19 @@ class ImpedanceFilter:
         aug = np.zeros((3, 3))
         aug[:2, :2], aug[:2, 2] = a * dt, b * dt
         e = _expm(aug)
-        self._ad, self._bd, self._dt = e[:2, :2], e[:2, 2], dt
+        self._ad, self._bd, self._dt = tuple(e[:2, :2].ravel().tolist()), tuple(e[:2, 2].tolist()), dt
 
     def step(self, f: float, dt: float) -> float:
+        """z <- A_d z + B_d f on Python floats (a 2-state update: numpy's per-call cost is most of it)."""
         if self._dt is None or abs(dt - self._dt) > 1e-9:
             self._discretise(dt)
-        self.z = self._ad @ self.z + self._bd * f
-        return float(self.z[0])
+        (a00, a01, a10, a11), (b0, b1), (z0, z1) = self._ad, self._bd, self.z
+        f = float(f)
+        self.z = (a00 * z0 + a01 * z1 + b0 * f, a10 * z0 + a11 * z1 + b1 * f)
+        return self.z[0]
 
     def reset(self):
-        self.z[:] = 0.0
+        self.z = (0.0, 0.0)
 
 
 @dataclass

@@ -6,6 +6,7 @@ end-effector Jacobian, and the Slotine-Li regressor Y(q, q', q_r', q_r'') of Pro
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -96,6 +97,27 @@ def jacobian_full(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
     return np.array(J).reshape(6, rm.nv)  # a 1-DOF model comes back as a vector
 
 
+def jacobian_and_position(rm: RobotModel, d: pin.Data, q) -> tuple[np.ndarray, np.ndarray]:
+    """J(q) of (2.2) and phi(q) of (2.1) from one kinematics pass: computeFrameJacobian also places the frame
+    (the same values `jacobian` and `ee_position` give, at a third of the cost)."""
+    J = pin.computeFrameJacobian(rm.pin_model, d, np.asarray(q, float), rm.ee_frame, pin.LOCAL_WORLD_ALIGNED)
+    p = d.oMf[rm.ee_frame].translation
+    return np.array(J).reshape(6, rm.nv)[rm.task_index], (p[rm.task_index].copy() if max(rm.task_rows) < 3 else p.copy())
+
+
+def solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with A x = b; a 2x2 system in closed form (numpy's LAPACK call costs ~10 us of overhead on it, which the
+    2-DOF arm pays every sample; agrees with np.linalg.solve to rounding), any other through np.linalg.solve."""
+    if A.shape == (2, 2):
+        a, b_, c, d = A.ravel().tolist()
+        det = a * d - b_ * c
+        if det == 0.0 or not math.isfinite(det):
+            raise np.linalg.LinAlgError("Singular matrix")
+        u, w = b.tolist()
+        return np.array([(d * u - b_ * w) / det, (a * w - c * u) / det])
+    return np.linalg.solve(A, b)
+
+
 def ee_pose(rm: RobotModel, d: pin.Data, q) -> tuple[np.ndarray, np.ndarray]:
     """phi(q) of (2.1) (task rows of the translation for planar plants) and the orientation of the end-effector
     frame (the handle's F/T sensor frame) in the world, from one forward-kinematics pass."""
@@ -125,18 +147,31 @@ def true_parameters(rm: RobotModel) -> np.ndarray:
     return np.concatenate(inertial + [np.asarray(m.armature, float)])
 
 
-def slotine_li_regressor(rm: RobotModel, d: pin.Data, q, v, v_r, a_r) -> np.ndarray:
+def slotine_li_regressor(rm: RobotModel, d: pin.Data, q, v, v_r, a_r, out: np.ndarray | None = None) -> np.ndarray:
     """Y with Y theta = M(q) q_r'' + C(q, q') q_r' + G(q) (Property 3 in the form (2.19) uses).
 
     Pinocchio's regressor gives Y(q, v, a) theta = M a + C(q, v) v + G. The Christoffel C satisfies
     C(q, v) w = C(q, w) v, so C(q, q') q_r' = [h(q, q'+q_r') - h(q, q'-q_r')] / 4 with h(q, v) = C(q, v) v;
     hence Y = Y(q, 0, q_r'') + [Y(q, q'+q_r', 0) - Y(q, q'-q_r', 0)] / 4 (gravity cancels in the difference).
-    The last nv columns carry the armature: diag(q_r'').
+    The last nv columns carry the armature: diag(q_r''). `out` (nv x n_params), if given, receives Y (a law that
+    calls this every sample keeps one).
     """
     m = rm.pin_model
-    q, v, v_r, a_r = (np.asarray(x, float) for x in (q, v, v_r, a_r))
-    z = np.zeros(m.nv)
-    y_ma = pin.computeJointTorqueRegressor(m, d, q, z, a_r).copy()
+    nv = m.nv
+    q, v, v_r, a_r = np.asarray(q, float), np.asarray(v, float), np.asarray(v_r, float), np.asarray(a_r, float)
+    if out is None:
+        out = np.empty((nv, rm.n_params))
+    body = out[:, :-nv]
+    z = np.zeros(nv)
+    body[:] = pin.computeJointTorqueRegressor(m, d, q, z, a_r)
     y_p = pin.computeJointTorqueRegressor(m, d, q, v + v_r, z).copy()
-    y_m = pin.computeJointTorqueRegressor(m, d, q, v - v_r, z)
-    return np.hstack([y_ma + (y_p - y_m) / 4.0, np.diag(a_r)])
+    y_p -= pin.computeJointTorqueRegressor(m, d, q, v - v_r, z)
+    y_p /= 4.0
+    body += y_p
+    armature = out[:, -nv:]
+    armature[:] = 0.0
+    armature[_DIAG.get(nv) or _DIAG.setdefault(nv, (np.arange(nv), np.arange(nv)))] = a_r
+    return out
+
+
+_DIAG: dict = {}   # nv -> the diagonal's indices

@@ -112,9 +112,9 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
                                          f"torque, velocity or acceleration) at trial {k}, t = {t:.3f} s, "
                                          f"q = {np.round(q, 4)}, |tau| {np.abs(tau).max():.3g} N m")
             r_q[i], r_v[i], r_a[i], r_x[i], r_xd[i], r_tau[i], r_f[i], r_fm[i] = q, v, sim.qacc, x, x_dot, tau, f, f_meas
-            if logged:
+            if logged:   # a copy of what the law exposes (a float is one already)
                 for key, val in law.log.items():
-                    logs.setdefault(key, []).append(np.array(val, float))
+                    logs.setdefault(key, []).append(val if isinstance(val, float) else np.array(val, float))
         law.end_trial()
         trial = Trial(k, np.arange(n) * sim.dt, rec["q"], rec["v"], rec["a"], rec["x"], rec["xd"], rec["tau"],
                       rec["f"], rec["fm"], {key: np.array(v) for key, v in logs.items()},
