@@ -99,7 +99,7 @@ class PositionBasedArm:
             if first is None:
                 first = out
         # q_d: one Gauss-Newton step of the inverse kinematics per sample (the integral of J^-1 x_d' of §6.3)
-        J, x_of_q_d = cm.jacobian_and_position(self.rm, self.d, st.q_d)
+        x_of_q_d, _, J = cm.ee_kinematics(self.rm, self.d, st.q_d)
         st.q_d = st.q_d + cm.solve(J, x_d - x_of_q_d)
         q_d, dq_d, ddq_d = st.qf.step(st.q_d, self.dt)
         e = obs.q - q_d

@@ -97,12 +97,14 @@ def jacobian_full(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
     return np.array(J).reshape(6, rm.nv)  # a 1-DOF model comes back as a vector
 
 
-def jacobian_and_position(rm: RobotModel, d: pin.Data, q) -> tuple[np.ndarray, np.ndarray]:
-    """J(q) of (2.2) and phi(q) of (2.1) from one kinematics pass: computeFrameJacobian also places the frame
-    (the same values `jacobian` and `ee_position` give, at a third of the cost)."""
+def ee_kinematics(rm: RobotModel, d: pin.Data, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """phi(q) of (2.1), the end-effector frame's orientation and J(q) of (2.2) from one kinematics pass:
+    computeFrameJacobian also places the frame (the values `ee_pose` and `jacobian` give, at a third of the cost)."""
     J = pin.computeFrameJacobian(rm.pin_model, d, np.asarray(q, float), rm.ee_frame, pin.LOCAL_WORLD_ALIGNED)
-    p = d.oMf[rm.ee_frame].translation
-    return np.array(J).reshape(6, rm.nv)[rm.task_index], (p[rm.task_index].copy() if max(rm.task_rows) < 3 else p.copy())
+    pose = d.oMf[rm.ee_frame]
+    p = pose.translation
+    return ((p[rm.task_index].copy() if max(rm.task_rows) < 3 else p.copy()), pose.rotation.copy(),
+            np.array(J).reshape(6, rm.nv)[rm.task_index])
 
 
 def solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:

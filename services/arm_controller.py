@@ -216,8 +216,7 @@ class ArmControllerService(Component):
         if self.i == self.i_rebias:
             self.ctx.publish(self.k_bias, msgs.BiasRequest(samples=0))   # 0: the driver's bias_samples
         q = np.array([s.position for s in states])
-        x, R = cm.ee_pose(self.rm, self.d, q)
-        J = cm.jacobian(self.rm, self.d, q)
+        x, R, J = cm.ee_kinematics(self.rm, self.d, q)
         f_task = self.interaction_force(R, wr)
         tau_e = J.T @ f_task
         f = f_task if self.plan.space == "task" else tau_e   # what the law measures: task force or tau_e of (2.4)

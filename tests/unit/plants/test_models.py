@@ -65,6 +65,36 @@ def test_slotine_li_regressor_reproduces_dynamics(name):
         q, v, v_r, a_r = (rng.uniform(-2, 2, rm.nv) for _ in range(4))
         ref = cm.mass_matrix(rm, d, q) @ a_r + cm.coriolis(rm, d, q, v) @ v_r + cm.gravity(rm, d, q)
         assert _rel(cm.slotine_li_regressor(rm, d, q, v, v_r, a_r) @ theta, ref) < 1e-9
+        work = np.full((rm.nv, rm.n_params), np.nan)   # a law's workspace holds the last sample's Y, or anything
+        assert np.array_equal(cm.slotine_li_regressor(rm, d, q, v, v_r, a_r, out=work),
+                              cm.slotine_li_regressor(rm, d, q, v, v_r, a_r))
+
+
+@pytest.mark.parametrize("name", ["planar2_ch6", "puma560"])
+def test_one_kinematics_pass_gives_the_pose_and_the_jacobian_of_their_own_functions(name):
+    rm = cm.load(name)
+    d = rm.data()
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        q = rng.uniform(-2, 2, rm.nv)
+        x, R, J = cm.ee_kinematics(rm, d, q)
+        x_ref, R_ref = cm.ee_pose(rm, rm.data(), q)
+        assert np.array_equal(x, x_ref) and np.array_equal(R, R_ref)
+        assert np.array_equal(J, cm.jacobian(rm, rm.data(), q))
+
+
+def test_the_closed_form_2x2_solve_agrees_with_lapack_and_refuses_a_singular_matrix():
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        A, b = rng.uniform(-1, 1, (2, 2)), rng.uniform(-1, 1, 2)
+        if np.linalg.cond(A) > 1e6:
+            continue
+        ref = np.linalg.solve(A, b)
+        assert np.abs(cm.solve(A, b) - ref).max() <= 1e-12 * np.linalg.cond(A) * np.abs(ref).max()
+    A3 = rng.uniform(-1, 1, (3, 3))
+    assert np.array_equal(cm.solve(A3, np.ones(3)), np.linalg.solve(A3, np.ones(3)))   # any other size: LAPACK's
+    with pytest.raises(np.linalg.LinAlgError):
+        cm.solve(np.array([[1.0, 2.0], [2.0, 4.0]]), np.ones(2))
 
 
 def test_planar_arm_mass_matrix_is_the_thesis_formula():
