@@ -99,7 +99,7 @@ def jacobian_full(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
 
 def ee_kinematics(rm: RobotModel, d: pin.Data, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """phi(q) of (2.1), the end-effector frame's orientation and J(q) of (2.2) from one kinematics pass:
-    computeFrameJacobian also places the frame (the values `ee_pose` and `jacobian` give, at a third of the cost)."""
+    computeFrameJacobian also places the frame (the values `ee_pose` and `jacobian` give, in one pass instead of two)."""
     J = pin.computeFrameJacobian(rm.pin_model, d, np.asarray(q, float), rm.ee_frame, pin.LOCAL_WORLD_ALIGNED)
     pose = d.oMf[rm.ee_frame]
     p = pose.translation
@@ -108,8 +108,8 @@ def ee_kinematics(rm: RobotModel, d: pin.Data, q) -> tuple[np.ndarray, np.ndarra
 
 
 def solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """x with A x = b; a 2x2 system in closed form (numpy's LAPACK call costs ~10 us of overhead on it, which the
-    2-DOF arm pays every sample; agrees with np.linalg.solve to rounding), any other through np.linalg.solve."""
+    """x with A x = b; a 2x2 system in closed form (np.linalg.solve costs ~5.8 us on it, this ~1.2 us, and the 2-DOF
+    arm pays it every sample; agrees with np.linalg.solve to rounding), any other through np.linalg.solve."""
     if A.shape == (2, 2):
         a, b_, c, d = A.ravel().tolist()
         det = a * d - b_ * c
@@ -170,10 +170,5 @@ def slotine_li_regressor(rm: RobotModel, d: pin.Data, q, v, v_r, a_r, out: np.nd
     y_p -= pin.computeJointTorqueRegressor(m, d, q, v - v_r, z)
     y_p /= 4.0
     body += y_p
-    armature = out[:, -nv:]
-    armature[:] = 0.0
-    armature[_DIAG.get(nv) or _DIAG.setdefault(nv, (np.arange(nv), np.arange(nv)))] = a_r
+    out[:, -nv:] = np.diag(a_r)
     return out
-
-
-_DIAG: dict = {}   # nv -> the diagonal's indices

@@ -58,8 +58,8 @@ class McapWriter:
         self._metadata_index: list[bytes] = []
         self._chunk_index: list[bytes] = []
         self._counts: dict[int, int] = {}      # channel id -> messages, in the order of each channel's first message
-        self.message_count = 0
-        self._start = self._end = 0            # log time span of the file
+        self.message_count = 0                 # in the chunks written so far
+        self._start = self._end = 0            # log time span of those chunks
         self.chunk_count = 0
         self._chunk = bytearray()              # the open chunk's records
         self._chunk_messages = 0
@@ -99,25 +99,16 @@ class McapWriter:
             self._finish_chunk()
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
-        if self.message_count:
-            if log_time < self._start:
-                self._start = log_time
-        else:
-            self._start = log_time
-        if log_time > self._end:
-            self._end = log_time
-        self.message_count += 1
+        if not self._chunk_messages:
+            self._chunk_start = self._chunk_end = log_time
+        elif log_time < self._chunk_start:
+            self._chunk_start = log_time
+        elif log_time > self._chunk_end:
+            self._chunk_end = log_time
+        self._chunk_messages += 1
         counts = self._counts
         counts[channel_id] = counts.get(channel_id, 0) + 1
         chunk = self._chunk
-        if self._chunk_messages:
-            if log_time < self._chunk_start:
-                self._chunk_start = log_time
-        else:
-            self._chunk_start = log_time
-        if log_time > self._chunk_end:
-            self._chunk_end = log_time
-        self._chunk_messages += 1
         index = self._indexes.get(channel_id)
         if index is None:
             index = self._indexes[channel_id] = []
@@ -130,6 +121,12 @@ class McapWriter:
     def _finish_chunk(self) -> None:
         if not self._chunk_messages:
             return
+        # the file's statistics from the chunk's: its span and its messages
+        if self.message_count:
+            self._start, self._end = min(self._start, self._chunk_start), max(self._end, self._chunk_end)
+        else:
+            self._start, self._end = self._chunk_start, self._chunk_end
+        self.message_count += self._chunk_messages
         self.chunk_count += 1
         raw = bytes(self._chunk)
         packed = zstandard.compress(raw)
