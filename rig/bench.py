@@ -398,13 +398,34 @@ def _fastpath(quick: bool) -> None:
 LOOP_COMPONENTS = ("sim", "controller", "human", "driver")   # the fast loop and the person, no recorder
 
 
+LOOP_CASE = ("nancy_ch6_point_to_point", "zero_force")
+
+
+def realtime_loop_cost(seconds: float) -> tuple[float, int, int]:
+    """CPU per 1 ms of model time of the fast loop's components with the person (no recorder, no bus log) in the
+    real-time runner in this process, without zenoh, for `seconds` after the 1 s boot: (us, missed cycles, cycles).
+    What the fast-loop process needs at least, on this host now."""
+    from rig.assembly import build, realtime_runner
+    from rig.scenario import load
+    name, law = LOOP_CASE
+    scn = load(name)
+    scn.driver.record_bus = False
+    runner = realtime_runner(scn, None, "loop")
+    runner.add(*[build(scn, n, law, None) for n in LOOP_COMPONENTS])
+    t, t0 = time.process_time(), runner.now_ns()
+    runner.run(time.time_ns() + int((seconds + 1.0) * 1e9))
+    us = (time.process_time() - t) / ((runner.now_ns() - t0) / 1e9) * 1e3   # per ms of the model time covered
+    return us, runner.lateness.missed, runner.lateness.cycles
+
+
 def runner_overhead(seconds: float, rounds: int = 2) -> list[tuple[float, float, int, int]]:
     """CPU per 1 ms of the fast loop's components with the person (no recorder, no bus log), in the deterministic
-    executor and in the real-time runner in this process without zenoh, alternated `rounds` times so that each pair
-    is measured in the same minute: [(deterministic us, real-time us, missed cycles, cycles)] per round."""
-    from rig.assembly import build, realtime_runner, run_deterministic
+    executor and in the real-time runner in this process without zenoh (`realtime_loop_cost`), alternated `rounds`
+    times so that each pair is measured in the same minute: [(deterministic us, real-time us, missed cycles, cycles)]
+    per round."""
+    from rig.assembly import run_deterministic
     from rig.scenario import load
-    name, law = "nancy_ch6_point_to_point", "zero_force"
+    name, law = LOOP_CASE
     out = []
     for _ in range(rounds):
         scn = load(name)
@@ -413,14 +434,7 @@ def runner_overhead(seconds: float, rounds: int = 2) -> list[tuple[float, float,
             t = time.process_time()
             run_deterministic(scn, law, Path(d) / "b.mcap", services=LOOP_COMPONENTS)
             det = (time.process_time() - t) / (seconds + 1.0) * 1e3      # + the boot margin the executor runs
-        scn = load(name)
-        scn.driver.record_bus = False
-        runner = realtime_runner(scn, None, "loop")
-        runner.add(*[build(scn, n, law, None) for n in LOOP_COMPONENTS])
-        t, t0 = time.process_time(), runner.now_ns()
-        runner.run(time.time_ns() + int((seconds + 1.0) * 1e9))
-        rt = (time.process_time() - t) / ((runner.now_ns() - t0) / 1e9) * 1e3   # per ms of the model time covered
-        out.append((det, rt, runner.lateness.missed, runner.lateness.cycles))
+        out.append((det, *realtime_loop_cost(seconds)))
     return out
 
 

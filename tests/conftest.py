@@ -19,27 +19,29 @@ def rig_scenario(tmp_path):
     return path
 
 
-REALTIME_MIN_SPEED = 1.6   # x real time of the deterministic rig (bus recorded) below which the 1 kHz wall-clock loop cannot keep up
+REALTIME_MAX_LOOP_US = 600   # CPU per 1 ms cycle of the fast loop in one process above which 1 kHz cannot be kept
 
 
 @pytest.fixture(scope="session")
-def realtime_host(tmp_path_factory):
-    """Skip a test whose assertions need the real-time rig to keep its 1 kHz loop, on a host too slow for it: the
-    deterministic rig's speed on 2 s of the wrist (boot included, the bus recorded) measures the host: where it ran
-    at ~2.2x (2.9x without the bus frames) the real-time tests passed and the loop needed ~600 us of CPU per 1 ms
-    cycle; on the same 2-vCPU machine another day it ran at 1.15x, the loop needed ~1 050 us and every real-time
-    run missed every cycle, with the code of either day. The threshold lies between; the number is printed."""
-    import time
+def realtime_host():
+    """Skip a test whose assertions need the real-time rig to keep its 1 kHz loop, on a host too slow for it now.
+    The measure is what the loop itself needs: the fast loop's components and the person in the real-time runner
+    in this process for 1 s (rig/bench.py `realtime_loop_cost`), so a change that makes the code cheaper lets the
+    tests run where they now can (the deterministic executor's speed, the former measure, rose 16-19 % with the
+    recorder's own MCAP writer while the loop's cost barely moved, and the tests ran where they could not pass).
+    On 12-18 this cost was 527-576 us without the person, and the real-time tests passed (the loop kept 1 kHz with
+    0.04 % of cycles missed); on 12-23 and 12-24 it was 754-850 us with the person, and every real-time run missed
+    7 % of its cycles or more; in that hour's CI the former gate let the real-time tests run and 5 of 25 failed,
+    while this cost measured 724-735 us (and once below 650 us, after which a real-time test failed). The threshold
+    lies below, with a margin for the host's changes from minute to minute; the number is printed."""
     import drivers.driver, rig.assembly, services.controller, services.human, services.recorder, sim.world  # noqa: F401 (imports not timed)
-    d = tmp_path_factory.mktemp("host")
-    t = time.perf_counter()
-    short_log(d, "impedance", duration=1.0)
-    speed = 2.0 / (time.perf_counter() - t)   # 1 s of experiment + the 1 s boot margin
-    print(f"\nhost: the deterministic rig runs at {speed:.2f}x real time")
-    if speed < REALTIME_MIN_SPEED:
-        pytest.skip(f"this host runs the deterministic rig at {speed:.2f}x real time (< {REALTIME_MIN_SPEED}x): the "
-                    f"real-time rig cannot keep its 1 kHz loop here, so this test would measure the host")
-    return speed
+    from rig.bench import realtime_loop_cost
+    us, missed, cycles = realtime_loop_cost(1.0)
+    print(f"\nhost: the fast loop needs {us:.0f} us of CPU per 1 ms cycle here ({missed} of {cycles} cycles missed)")
+    if us > REALTIME_MAX_LOOP_US:
+        pytest.skip(f"this host needs {us:.0f} us of CPU per 1 ms cycle for the fast loop (> {REALTIME_MAX_LOOP_US} "
+                    f"us): the real-time rig cannot keep its 1 kHz loop here, so this test would measure the host")
+    return us
 
 
 def wait_for(condition, timeout_s: float, every_s: float = 0.05) -> bool:

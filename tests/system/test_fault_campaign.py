@@ -24,7 +24,7 @@ def _consumer_ms(scn) -> float:
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory, realtime_host):
     """The campaign's rig; on a host too slow for the real-time rig (tests/conftest.py `realtime_host`, the measured
-    speed printed) its 7 processes stall past the watchdogs before and after the fault and the bounds measure the
+    cost printed) its 7 processes stall past the watchdogs before and after the fault and the bounds measure the
     host: skipped there, as the other wall-clock tests are."""
     work = tmp_path_factory.mktemp("campaign")
     return campaign_scenario(SCENARIO, work), work
