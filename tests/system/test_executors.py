@@ -102,7 +102,7 @@ def test_an_overloaded_realtime_run_is_reported_invalid_with_its_missed_cycles(r
     verdict = next(line for line in out.stdout.splitlines() if line.startswith(("INVALID", "valid")))
     assert verdict.startswith("INVALID: sim+controller+human+driver missed "), verdict
     missed, cycles = (int(x) for x in verdict.split("missed ")[1].split(" control")[0].split(" of "))
-    # the overloaded loop covers as much of the 2.5 s (boot included) as the host gives it: 500-2 000 cycles seen
+    # the overloaded loop covers as much of the 2.5 s (boot included) as the host gives it (500, 700, 800 on slow hosts)
     assert 200 <= cycles <= 2200 and missed > 0.1 * cycles
     assert "the impedance run is invalid" in out.stderr
     assert "RMS T Nm" not in out.stdout        # no metrics table for an invalid run
