@@ -150,8 +150,7 @@ class McapWriter:
                                          + _U64.pack(len(index_bytes)) + _string("zstd")
                                          + _U64.pack(len(packed)) + _U64.pack(len(raw))))
         self._chunk = bytearray()
-        self._chunk_messages = 0
-        self._chunk_start = self._chunk_end = 0
+        self._chunk_messages = 0   # the next message sets the span
         self._indexes = {}
 
     def flush(self) -> None:

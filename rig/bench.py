@@ -415,6 +415,7 @@ def realtime_loop_cost(seconds: float) -> tuple[float, int, int]:
     t, t0 = time.process_time(), runner.now_ns()
     runner.run(time.time_ns() + int((seconds + 1.0) * 1e9))
     us = (time.process_time() - t) / ((runner.now_ns() - t0) / 1e9) * 1e3   # per ms of the model time covered
+    runner.finish()   # the components' own ends (the driver's last quick stop), not timed
     return us, runner.lateness.missed, runner.lateness.cycles
 
 

@@ -34,8 +34,7 @@ def realtime_host():
     7 % of its cycles or more; in that hour's CI the former gate let the real-time tests run and 5 of 25 failed,
     while this cost measured 724-735 us (and once below 650 us, after which a real-time test failed). The threshold
     lies below, with a margin for the host's changes from minute to minute; the number is printed."""
-    import drivers.driver, rig.assembly, services.controller, services.human, services.recorder, sim.world  # noqa: F401 (imports not timed)
-    from rig.bench import realtime_loop_cost
+    from rig.bench import realtime_loop_cost   # it times the run only, not the imports or the build
     us, missed, cycles = realtime_loop_cost(1.0)
     print(f"\nhost: the fast loop needs {us:.0f} us of CPU per 1 ms cycle here ({missed} of {cycles} cycles missed)")
     if us > REALTIME_MAX_LOOP_US:
