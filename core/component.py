@@ -125,9 +125,10 @@ class Context:
         self._transmit(keyexpr, payload, msg.msgtype)
         return payload
 
-    def publish_raw(self, keyexpr: str, payload: bytes) -> None:
-        """Send a payload as it is (stamp and sequence included): a replay of recorded messages."""
-        self._transmit(keyexpr, payload, topics.msgtype_for_key(keyexpr))
+    def publish_raw(self, keyexpr: str, payload: bytes, msgtype: msgs.MsgType | None = None) -> None:
+        """Send a payload as it is (stamp and sequence included): a replay of recorded messages, or one a component
+        encoded itself (`msgtype`: its type, else the key's)."""
+        self._transmit(keyexpr, payload, msgtype or topics.msgtype_for_key(keyexpr))
 
     def subscribe(self, pattern: str, handler: Callable, raw: bool = False, latest: bool = False) -> None:
         """Subscribe; `handler(key, msg)` gets decoded messages, or `handler(key, payload, t_ns)` with raw=True.
@@ -199,7 +200,7 @@ class ComponentContext:
     def __init__(self, base: Context, owner: str):
         self._base = base
         self._owner = owner
-        for name in ("now_ns", "call_at", "call_every", "post", "publish", "subscribe", "key", "can", "rng"):
+        for name in ("now_ns", "call_at", "call_every", "post", "publish", "publish_raw", "subscribe", "key", "can", "rng"):
             setattr(self, name, getattr(base, name))   # bound once: the hot calls skip __getattr__
 
     def __getattr__(self, item):

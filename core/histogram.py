@@ -6,6 +6,8 @@ from itertools import accumulate
 
 _FINE, _MID, _COARSE = 2000, 1800, 980   # 1 us bins to 2 ms, 10 us to 20 ms, 1 ms to 1 s; one bin beyond
 N_BINS = _FINE + _MID + _COARSE + 1
+_BLOCK_BITS = 6
+BLOCK = 1 << _BLOCK_BITS   # bins per block
 
 
 def _bin(ns: int) -> int:
@@ -30,17 +32,22 @@ def _middle_us(b: int) -> float:
 
 
 class DurationHistogram:
-    """Durations in ns; `percentile_us(q)` to the bin's resolution (1 us below 2 ms), never above the maximum."""
+    """Durations in ns; `percentile_us(q)` to the bin's resolution (1 us below 2 ms), never above the maximum. The
+    bins are counted in blocks of `BLOCK` as well, so percentiles walk ~80 block sums and one block, not every bin:
+    a real-time loop reads them every 0.1 s."""
 
-    __slots__ = ("counts", "n", "max_ns")
+    __slots__ = ("counts", "blocks", "n", "max_ns")
 
     def __init__(self):
         self.counts = [0] * N_BINS
+        self.blocks = [0] * ((N_BINS + BLOCK - 1) // BLOCK)
         self.n = 0
         self.max_ns = 0
 
     def add(self, ns: int) -> None:
-        self.counts[ns // 1000 if 0 <= ns < 2_000_000 else _bin(ns)] += 1   # the 1 us bins without a call
+        b = ns // 1000 if 0 <= ns < 2_000_000 else _bin(ns)   # the 1 us bins without a call
+        self.counts[b] += 1
+        self.blocks[b >> _BLOCK_BITS] += 1
         self.n += 1
         if ns > self.max_ns:
             self.max_ns = ns
@@ -49,8 +56,19 @@ class DurationHistogram:
         return self.percentiles_us(q)[0]
 
     def percentiles_us(self, *qs: float) -> list[float]:
-        """Several percentiles from one cumulative pass."""
+        """Several percentiles: each the middle of the bin holding the ceil(q/100 n)-th smallest duration."""
         if not self.n:
             return [0.0] * len(qs)
-        cum = list(accumulate(self.counts))
-        return [min(_middle_us(min(bisect_left(cum, q / 100 * self.n), N_BINS - 1)), self.max_ns / 1e3) for q in qs]
+        cum = list(accumulate(self.blocks))
+        out = []
+        for q in qs:
+            target = max(q / 100 * self.n, 1)   # at least the smallest duration
+            k = bisect_left(cum, target)
+            if k >= len(cum):
+                b = N_BINS - 1
+            else:
+                lo = k << _BLOCK_BITS
+                inside = list(accumulate(self.counts[lo:lo + BLOCK], initial=cum[k - 1] if k else 0))
+                b = min(lo + bisect_left(inside, target, 1) - 1, N_BINS - 1)
+            out.append(min(_middle_us(b), self.max_ns / 1e3))
+        return out

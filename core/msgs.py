@@ -210,15 +210,25 @@ class CanFrameType:
         return self.cls(**kw)
 
     def encode(self, msg) -> bytes:
-        if not 0 <= msg.stamp_ns < 2 ** 31 * 1_000_000_000 or len(msg.data) > 8 or not 0 <= msg.dlc <= 15:
-            raise SchemaError(f"{self.name}: stamp {msg.stamp_ns}, {len(msg.data)} data bytes, dlc {msg.dlc}")
-        sec, nsec = divmod(int(msg.stamp_ns), 1_000_000_000)
-        layout = self._layouts.get(msg.frame_id)
+        return self.pack(msg.stamp_ns, msg.frame_id, msg.id, msg.is_rtr, msg.is_extended, msg.is_error, msg.dlc, msg.data)
+
+    def encode_can(self, stamp_ns: int, frame_id: str, frame) -> bytes:
+        """The payload of a python-can `can.Message` seen on the bus at `stamp_ns` (the bus log's path: no message
+        object in between); the same bytes as `encode` of the equal CanFrame."""
+        return self.pack(stamp_ns, frame_id, frame.arbitration_id, frame.is_remote_frame, frame.is_extended_id,
+                         frame.is_error_frame, frame.dlc, b"" if frame.is_remote_frame else frame.data[:8])
+
+    def pack(self, stamp_ns: int, frame_id: str, ident: int, is_rtr: bool, is_extended: bool, is_error: bool, dlc: int,
+             data) -> bytes:
+        if not 0 <= stamp_ns < 2 ** 31 * 1_000_000_000 or len(data) > 8 or not 0 <= dlc <= 15:
+            raise SchemaError(f"{self.name}: stamp {stamp_ns}, {len(data)} data bytes, dlc {dlc}")
+        sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+        layout = self._layouts.get(frame_id)
         if layout is None:
-            layout = self._layout(msg.frame_id)
-        fmt, frame_id = layout
-        return fmt.pack(CDR_LE_HEADER, sec, nsec, len(frame_id), frame_id, msg.id, msg.is_rtr, msg.is_extended, msg.is_error,
-                        msg.dlc, bytes(msg.data).ljust(8, b"\0"))
+            layout = self._layout(frame_id)
+        fmt, raw_id = layout
+        return fmt.pack(CDR_LE_HEADER, sec, nsec, len(raw_id), raw_id, ident, is_rtr, is_extended, is_error, dlc,
+                        bytes(data).ljust(8, b"\0"))
 
     def _layout(self, frame_id: str) -> tuple[struct.Struct, bytes]:
         """The whole payload as one struct for a channel name: CDR header, stamp, frame_id (NUL-ended, padded to 4),

@@ -625,7 +625,4 @@ class Driver(Component):
     def _on_bus_frame(self, msg):
         """A frame on the bus, for the log (ROS 2 can_msgs/msg/Frame, stamped with the time it was on the bus)."""
         self.bus_frames += 1
-        self.ctx.publish(self.k_frames, msgs.CanFrame(
-            stamp_ns=self.ctx.now_ns(), frame_id=self.cfg.channel, id=msg.arbitration_id,
-            is_rtr=msg.is_remote_frame, is_extended=msg.is_extended_id, is_error=msg.is_error_frame,
-            dlc=msg.dlc, data=b"" if msg.is_remote_frame else bytes(msg.data[:8])))
+        self.ctx.publish_raw(self.k_frames, msgs.CanFrame.encode_can(self.ctx.now_ns(), self.cfg.channel, msg), msgs.CanFrame)

@@ -10,8 +10,8 @@ threshold invalid).
 Components of one process exchange messages and CAN frames in-process (the same heap, the modelled latency, the
 CAN segment model of canbus/segment.py). Messages to and from other processes go over the transport (zenoh),
 each at once (`batch_s = 0`) or collected into one sample every `batch_s` for the other runners (side consumers of
-the fast loop: recorder, human emulator), with each key's latest message beside it for outside viewers (a plain
-zenoh subscriber then sees every key at 1 / batch_s). A real CAN bus (`can_factory`) is read by a thread that only feeds the inbox.
+the fast loop: recorder, human emulator), and each key's latest message every `view_s` for outside viewers (a plain
+zenoh subscriber then sees every key at 1 / view_s: 10 Hz by default). A real CAN bus (`can_factory`) is read by a thread that only feeds the inbox.
 """
 from __future__ import annotations
 
@@ -29,6 +29,8 @@ from core.component import Timer, WallClock
 from core.histogram import DurationHistogram
 from core.transport import DECIMATED, BatchError, decode_batch, encode_batch
 from executors.deterministic import DeterministicExecutor
+
+VIEW_S = 0.1   # s between a batching process's latest-message copies for plain zenoh subscribers (10 Hz)
 
 
 class Lateness:
@@ -81,12 +83,13 @@ class RealtimeRunner(DeterministicExecutor):
     def __init__(self, rig_id: str, transport=None, seed: int = 0, can_factory: Callable[[str], object] | None = None,
                  clock=WallClock, process: str = "rig", batch_s: float = 0.0, lead_s: float = 0.0,
                  cycle_s: float = 0.001, overrun_s: float | None = None, stats_period_s: float = 0.1,
-                 msg_latency_ns: int = 100_000, bitrate: int = 1_000_000, latency=None):
+                 msg_latency_ns: int = 100_000, bitrate: int = 1_000_000, latency=None, view_s: float = VIEW_S):
         super().__init__(rig_id, seed, msg_latency_ns=msg_latency_ns, bitrate=bitrate, latency=latency)
         self.transport = transport
         self.clock = clock
         self.process = process
         self.batch_s = batch_s
+        self.view_s = view_s
         self.lead_ns = int(lead_s * 1e9)
         self.lateness = Lateness(int(cycle_s * 1e9), int((cycle_s if overrun_s is None else overrun_s) * 1e9))
         self.stats_period_s = stats_period_s
@@ -177,10 +180,13 @@ class RealtimeRunner(DeterministicExecutor):
         self._import_batches()
 
     def _flush_batch(self):
-        """The batch for the other runners, and each key's latest message, decimated, for outside viewers."""
+        """The batch for the other runners."""
         if self._outbox:
             data, self._outbox = encode_batch(self._outbox), []
             self.transport.put(self._batch_key, data)
+
+    def _flush_view(self):
+        """Each key's latest message since the last view, decimated, for outside viewers."""
         latest, self._latest = self._latest, {}
         for key, (payload, msgtype) in latest.items():
             self.transport.put(key, payload, msgtype, attachment=DECIMATED)
@@ -222,6 +228,7 @@ class RealtimeRunner(DeterministicExecutor):
                 self.call_every(int(self.stats_period_s * 1e9), self._publish_stats)
             if self.transport is not None and self.batch_s > 0:
                 self.call_every(int(self.batch_s * 1e9), self._flush_batch)
+                self.call_every(int(self.view_s * 1e9), self._flush_view)
         heap, clock, lateness, inbox = self._heap, self.clock, self.lateness, self._inbox
         pop, now_ns, add_lateness = heapq.heappop, clock.now_ns, lateness.add
         while not self._stop.is_set():
@@ -297,6 +304,7 @@ class RealtimeRunner(DeterministicExecutor):
         if self.transport is not None and self.batch_s > 0:
             try:
                 self._flush_batch()
+                self._flush_view()
             except Exception:
                 traceback.print_exc()
         for port in self._can_ports.values():

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from executors.realtime import VIEW_S
+
 COMPONENTS = ("recorder", "sim", "controller", "human", "driver")   # start order; the driver last
 HARDWARE_COMPONENTS = ("recorder", "controller", "driver")
 PLACEMENTS = ("fastloop", "split")
@@ -64,6 +66,7 @@ class RealtimeConfig:
     """`[realtime]` of a scenario: the placement and the bounds that make a real-time run valid."""
     placement: str = "fastloop"      # fastloop, split, or processes like "sim,driver/controller" (docs/architecture.md §3)
     batch: float = 0.02              # s: side consumers get the fast loop's messages this often
+    view: float = VIEW_S             # s: a plain zenoh subscriber gets each batched key's latest message this often
     lead: float = 0.001              # s an in-process event may run before its time (no real bus in the process)
     overrun: float | None = None     # s of lateness that makes a control cycle missed (default: one control period)
     max_missed: float = 0.01         # fraction of missed control cycles above which the run is invalid
@@ -72,6 +75,8 @@ class RealtimeConfig:
         groups(self.placement)
         if not 0 <= self.batch <= 1.0:
             raise ValueError(f"batch {self.batch} s is outside 0 .. 1 s")
+        if not 0.001 <= self.view <= 10.0:
+            raise ValueError(f"view {self.view} s is outside 0.001 .. 10 s")
         if not 0 <= self.lead <= 0.005:
             raise ValueError(f"lead {self.lead} s is outside 0 .. 5 ms")
         if self.overrun is not None and not 0 < self.overrun <= 1.0:

@@ -76,7 +76,7 @@ def test_fastloop_run_records_every_cycle_and_step_and_outside_viewers_get_decim
         finally:
             viewer.close()
         assert all(rig.alive().values())
-    assert 20 <= rate <= 60      # one decimated copy per key and batch (every 20 ms), not 1 kHz
+    assert 5 <= rate <= 15       # one decimated copy per key and view ([realtime] view, 0.1 s), not 1 kHz
     by = {}
     for t, _, _, _, data in _messages(log):
         by.setdefault(t, []).append(data)

@@ -41,6 +41,10 @@ def test_a_can_frame_is_ros2s_can_msgs_frame(frame):
         frame["id"], frame.get("is_rtr", False), frame.get("is_extended", False), frame.get("is_error", False), frame["dlc"])
     assert bytes(oracle.data) == frame["data"].ljust(8, b"\0")
     assert msgs.CanFrame.decode(payload) == msg and msgs.CanFrame.stamp_of(payload) == 12_345_678_901
+    seen = can.Message(arbitration_id=frame["id"], data=frame["data"] or None, dlc=frame["dlc"],
+                       is_extended_id=frame.get("is_extended", False), is_remote_frame=frame.get("is_rtr", False),
+                       is_error_frame=frame.get("is_error", False))
+    assert msgs.CanFrame.encode_can(12_345_678_901, "can0", seen) == payload   # the bus log's path: the same bytes
     with pytest.raises(msgs.SchemaError):
         msgs.CanFrame.decode(payload[:-1])
 

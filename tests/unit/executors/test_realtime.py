@@ -1,14 +1,17 @@
 """The real-time executor keeps model time per event (a stalled host makes events late, never skips or stretches
 a step) and counts the lateness; batches and the lateness histogram are exact where they can be."""
+import math
 import threading
 import time
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from core import msgs, topics
 from core.component import Component
-from core.histogram import DurationHistogram
-from core.transport import BatchError, decode_batch, encode_batch
+from core.histogram import DurationHistogram, _bin, _middle_us
+from core.transport import DECIMATED, BatchError, decode_batch, encode_batch
 from executors.realtime import RealtimeRunner
 
 
@@ -118,3 +121,60 @@ def test_duration_histogram_percentiles_to_its_resolution():
     h.add(5_000_000_000)
     assert h.percentile_us(100) == 5_000_000.0                 # beyond 1 s: the maximum itself
     assert DurationHistogram().percentile_us(99) == 0.0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.one_of(st.integers(-10, 2_100_000), st.integers(0, 1_200_000_000)), min_size=1, max_size=300),
+       st.lists(st.floats(0, 100), min_size=1, max_size=4))
+def test_duration_histogram_percentiles_equal_the_sorted_samples_bins(durations, qs):
+    """Oracle: sort the samples' bins, take the ceil(q/100 n)-th (the block sums only make the walk shorter)."""
+    h = DurationHistogram()
+    for ns in durations:
+        h.add(ns)
+    bins = sorted(_bin(ns) if ns >= 0 else 0 for ns in durations)
+    want = [min(_middle_us(bins[max(math.ceil(q / 100 * len(bins)), 1) - 1]), max(0, max(durations)) / 1e3) for q in qs]
+    assert h.percentiles_us(*qs) == want
+    assert sum(h.blocks) == sum(h.counts) == h.n == len(durations)
+
+
+class _RecordingTransport:
+    """What ZenohTransport gives the runner, recording each put: (key, payload, attachment)."""
+
+    def __init__(self):
+        self.puts = []
+
+    def subscribe(self, *a, **k):
+        pass
+
+    def put(self, key, payload, msgtype=None, attachment=None):
+        self.puts.append((key, payload, attachment))
+
+
+def test_a_batching_runner_exports_every_message_in_batches_and_each_keys_latest_at_the_view_period():
+    tr = _RecordingTransport()
+    runner = RealtimeRunner("t", tr, process="loop", stats_period_s=None, batch_s=0.02, view_s=0.1, lead_s=0.001)
+
+    class Source(Component):
+        name = "sim"
+
+        def setup(self, ctx):
+            self.ctx, self.n = ctx, 0
+            ctx.call_every(1_000_000, self.tick)
+
+        def tick(self):
+            self.n += 1
+            for joint in ("a", "b"):
+                self.ctx.publish(self.ctx.key(topics.JOINT_STATE, joint=joint), msgs.JointState(name=joint, position=self.n))
+    src = Source()
+    runner.add(src)
+    runner.run(until_ns=runner.clock.now_ns() + 500_000_000)
+    runner.finish()
+    batches = [decode_batch(p) for k, p, a in tr.puts if k == topics.batch_key("t", "loop")]
+    views = [(k, p) for k, p, a in tr.puts if a == DECIMATED]
+    entries = [e for b in batches for e in b]
+    assert len(entries) == 2 * src.n and 20 <= len(batches) <= 27          # every message, every 20 ms
+    assert [e[2] for e in entries if e[0].endswith("/a/state")] == sorted(
+        (e[2] for e in entries if e[0].endswith("/a/state")), key=lambda p: msgs.JointState.decode(p).position)
+    per_key = {k: [msgs.JointState.decode(p).position for kk, p in views if kk == k] for k, _ in views}
+    assert len(per_key) == 2 and all(4 <= len(v) <= 7 for v in per_key.values())   # every 0.1 s and at the end
+    assert all(v == sorted(v) and v[-1] == src.n for v in per_key.values())       # the newest, the last one last
