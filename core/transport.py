@@ -106,15 +106,38 @@ class BatchError(ValueError):
     """A batch payload that does not parse."""
 
 
+class BatchWriter:
+    """A batch built as its messages come: per entry a `<HqI` head, the UTF-8 key, the payload bytes (`take` joins
+    them), so a process's export costs it a little per message instead of a burst every batch."""
+
+    __slots__ = ("_parts", "_keys", "n")
+
+    def __init__(self):
+        self._parts: list = []
+        self._keys: dict[str, bytes] = {}
+        self.n = 0
+
+    def add(self, key: str, t_ns: int, payload: bytes) -> None:
+        k = self._keys.get(key)
+        if k is None:
+            k = key.encode()
+            if len(self._keys) < 4096:
+                self._keys[key] = k
+        self._parts += (_ENTRY.pack(len(k), t_ns, len(payload)), k, payload)
+        self.n += 1
+
+    def take(self) -> bytes:
+        """The batch of every entry added since the last `take`."""
+        data, self._parts, self.n = b"".join(self._parts), [], 0
+        return data
+
+
 def encode_batch(entries) -> bytes:
-    """(key, t_ns, payload) triples -> one payload: per entry a `<HqI` head, the UTF-8 key, the payload bytes."""
-    out = bytearray()
+    """(key, t_ns, payload) triples -> one batch payload."""
+    w = BatchWriter()
     for key, t_ns, payload in entries:
-        k = key.encode()
-        out += _ENTRY.pack(len(k), t_ns, len(payload))
-        out += k
-        out += payload
-    return bytes(out)
+        w.add(key, t_ns, payload)
+    return w.take()
 
 
 def decode_batch(data: bytes) -> list[tuple[str, int, bytes]]:

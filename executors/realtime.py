@@ -27,7 +27,7 @@ import can
 from core import msgs, topics
 from core.component import Timer, WallClock
 from core.histogram import DurationHistogram
-from core.transport import DECIMATED, BatchError, decode_batch, encode_batch
+from core.transport import DECIMATED, BatchError, BatchWriter, decode_batch
 from executors.deterministic import DeterministicExecutor
 
 VIEW_S = 0.1   # s between a batching process's latest-message copies for plain zenoh subscribers (10 Hz)
@@ -99,7 +99,7 @@ class RealtimeRunner(DeterministicExecutor):
         self._can_factory = can_factory
         self._can_ports: dict = {}
         self._stop = threading.Event()
-        self._outbox: list = []
+        self._outbox = BatchWriter()
         self._latest: dict = {}
         self._batch_key = topics.batch_key(rig_id, process)
         self._importing_batches = False
@@ -132,7 +132,7 @@ class RealtimeRunner(DeterministicExecutor):
         if self.transport is None:
             return
         if self.batch_s > 0:
-            self._outbox.append((keyexpr, self._t, payload))
+            self._outbox.add(keyexpr, self._t, payload)
             self._latest[keyexpr] = (payload, msgtype)
         else:
             self.transport.put(keyexpr, payload, msgtype)
@@ -181,9 +181,8 @@ class RealtimeRunner(DeterministicExecutor):
 
     def _flush_batch(self):
         """The batch for the other runners."""
-        if self._outbox:
-            data, self._outbox = encode_batch(self._outbox), []
-            self.transport.put(self._batch_key, data)
+        if self._outbox.n:
+            self.transport.put(self._batch_key, self._outbox.take())
 
     def _flush_view(self):
         """Each key's latest message since the last view, decimated, for outside viewers."""

@@ -1,6 +1,7 @@
 """The real-time executor keeps model time per event (a stalled host makes events late, never skips or stretches
 a step) and counts the lateness; batches and the lateness histogram are exact where they can be."""
 import math
+import struct
 import threading
 import time
 
@@ -101,6 +102,7 @@ def test_batches_round_trip_and_a_malformed_one_is_refused_whole():
     entries = [(topics.key("w", topics.JOINT_STATE, joint="wrist"), 123_456_789, msgs.JointState.encode(msgs.JointState(name="wrist"))),
                ("nancy/w/clock", -5, b""), ("nancy/w/é", 2**62, bytes(range(256)))]
     data = encode_batch(entries)
+    assert data == b"".join(struct.pack("<HqI", len(k.encode()), t, len(p)) + k.encode() + p for k, t, p in entries)
     assert decode_batch(data) == entries
     assert decode_batch(b"") == []
     for bad in (data[:-1], data[:5], data + b"\x01", b"\xff\xff" + data[2:]):
