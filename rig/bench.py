@@ -527,6 +527,21 @@ def _print_rig(r: dict) -> None:
     print("  CPU per cycle (us, /proc): " + ", ".join(f"{n} {v:.0f}" for n, v in r["cpu_us"].items()) +
           f"; total {sum(r['cpu_us'].values()):.0f} of the {2 * r['period_ms'] * 1e3:.0f} two cores give")
     print("  peak RSS MiB: " + ", ".join(f"{n} {v:.0f}" for n, v in r["rss_mib"].items()))
+    if r["fifo"]:
+        print(f"  {rt_throttling()}")
+
+
+def rt_throttling(root: str = "/proc/sys/kernel") -> str:
+    """The kernel's real-time throttling (Documentation/scheduler/sched-rt-group.rst): SCHED_FIFO tasks get
+    sched_rt_runtime_us of every sched_rt_period_us; a loop that needs more stops for the rest of the period."""
+    try:
+        runtime, period = (int(Path(root, f"sched_rt_{k}_us").read_text()) for k in ("runtime", "period"))
+    except (OSError, ValueError):
+        return "RT throttling: unknown (no /proc/sys/kernel/sched_rt_*_us)"
+    if runtime < 0:
+        return "RT throttling: off (sched_rt_runtime_us -1)"
+    return (f"RT throttling: SCHED_FIFO gets {runtime / period:.0%} of each {period / 1e6:g} s (sched_rt_runtime_us "
+            f"{runtime}); a loop needing more of its CPU stops for the remaining {(period - runtime) / 1e3:.0f} ms")
 
 
 def lockstep_speed(seconds: float) -> tuple[float, bool, float, float]:
@@ -558,13 +573,15 @@ def _payloads(path: Path) -> list:
 def _realtime(quick: bool) -> None:
     from rig.launcher import RT_PRIORITY_ENV
     seconds = 4.0 if quick else 10.0
-    fifo = {RT_PRIORITY_ENV: "10"} if _may_fifo() else None
-    for period, placement, arm, env, pin in ((0.001, "fastloop", False, None, False), (0.001, "fastloop", False, fifo, True),
-                                             (0.002, "fastloop", False, None, False), (0.00125, "fastloop", True, None, False),
-                                             (0.00125, "fastloop", True, fifo, True), (0.001, "split", False, None, False)):
-        if env is None and pin:
+    may_fifo = _may_fifo()
+    for period, placement, arm, fifo, pin in ((0.001, "fastloop", False, False, False), (0.001, "fastloop", False, False, True),
+                                              (0.001, "fastloop", False, True, True), (0.002, "fastloop", False, False, False),
+                                              (0.00125, "fastloop", True, False, False), (0.00125, "fastloop", True, True, True),
+                                              (0.001, "split", False, False, False)):
+        if fifo and not may_fifo:
+            print(f"real-time executor at {period * 1e3:g} ms, SCHED_FIFO: not measured (needs root or CAP_SYS_NICE)")
             continue
-        _print_rig(rig_run(period, seconds, placement, arm, env=env, pin=pin))
+        _print_rig(rig_run(period, seconds, placement, arm, env={RT_PRIORITY_ENV: "10"} if fifo else None, pin=pin))
 
 
 def _lockstep(quick: bool) -> None:
