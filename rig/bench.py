@@ -519,7 +519,8 @@ def _print_rig(r: dict) -> None:
     for p in (t.processes if t else []):
         print(f"  {p.process:<22} missed cycles {p.missed}/{p.cycles} ({100 * p.missed_fraction:.2f} %), longest "
               f"burst {p.longest_burst}, lateness p50 {p.lateness_p50_us:.0f} us p99 {p.lateness_p99_us:.0f} us "
-              f"max {p.lateness_max_us:.0f} us")
+              f"max {p.lateness_max_us:.0f} us" + ("" if p.in_loop or r["placement"] == "split" else
+                                                   " (a side consumer on batched data: not the loop's verdict)"))
     print(f"  driver (model time): commands applied per SYNC {r['commands_per_sync']:.3f}, sensor-to-command p50 "
           f"{r['latency_p50_us']:.0f} us p99 {r['latency_p99_us']:.0f} us; SYNC period p50 {r['period_p50_us']:.1f} us "
           f"p99 {r['period_p99_us']:.1f} us; cycles without their sensor set {r['driver_missed']}/{r['driver_cycles']}; "
@@ -702,13 +703,33 @@ def main(quick: bool = False, only=(), soak_s: float | None = None) -> int:
     if unknown:
         raise ValueError(f"unknown benchmark {', '.join(sorted(unknown))} (known: {', '.join([*PARTS, *ON_REQUEST])})")
     print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
+    start_ms = host_reference_ms()
+    print(f"host speed at the start: {start_ms:.0f} ms for {HOST_REFERENCE_ADDS:,} Python additions")
     if soak_s is not None:
         soak(soak_s)
-        return 0
-    for name, part in PARTS.items():
-        if not only or name in only:
-            part(quick)
-    for name, part in ON_REQUEST.items():
-        if name in only:
-            part(quick)
+    else:
+        for name, part in PARTS.items():
+            if not only or name in only:
+                part(quick)
+        for name, part in ON_REQUEST.items():
+            if name in only:
+                part(quick)
+    end_ms = host_reference_ms()
+    print(f"host speed at the end: {end_ms:.0f} ms for {HOST_REFERENCE_ADDS:,} Python additions ({end_ms / start_ms:.2f} x "
+          f"the start's time: above 1, the host slowed during the run)")
     return 0
+
+
+HOST_REFERENCE_ADDS = 3_000_000
+
+
+def host_reference_ms(rounds: int = 3) -> float:
+    """The fastest of `rounds` timings of a fixed pure-Python loop, ms: how fast this host runs the interpreter now
+    (on this VM it doubles and halves within the hour), so that rows measured at different times can be compared."""
+    best = float("inf")
+    for _ in range(rounds):
+        t, total = time.perf_counter(), 0
+        for i in range(HOST_REFERENCE_ADDS):
+            total += i
+        best = min(best, time.perf_counter() - t)
+    return best * 1e3
