@@ -88,6 +88,8 @@ class RealtimeRunner(DeterministicExecutor):
         self.transport = transport
         self.clock = clock
         self.process = process
+        if batch_s > 0 and not view_s > 0:
+            raise ValueError(f"view_s {view_s} s: a batching runner's latest-message copies need a period > 0")
         self.batch_s = batch_s
         self.view_s = view_s
         self.lead_ns = int(lead_s * 1e9)

@@ -180,3 +180,8 @@ def test_a_batching_runner_exports_every_message_in_batches_and_each_keys_latest
     per_key = {k: [msgs.JointState.decode(p).position for kk, p in views if kk == k] for k, _ in views}
     assert len(per_key) == 2 and all(4 <= len(v) <= 7 for v in per_key.values())   # every 0.1 s and at the end
     assert all(v == sorted(v) and v[-1] == src.n for v in per_key.values())       # the newest, the last one last
+
+
+def test_a_batching_runner_refuses_a_view_period_of_zero():
+    with pytest.raises(ValueError, match="view_s"):
+        RealtimeRunner("t", _RecordingTransport(), batch_s=0.02, view_s=0.0)

@@ -100,3 +100,9 @@ def test_the_cli_takes_a_grouping_and_refuses_a_bad_one(capsys):
     with pytest.raises(SystemExit):
         parser().parse_args(["run", "x.toml", "--placement", "sim/ati"])
     assert "--placement: placement 'sim/ati': 'ati' is not a component" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("view", [0.0, -0.1, 11.0])
+def test_a_view_period_outside_its_range_is_refused(view):
+    with pytest.raises(ValueError, match=re.escape(f"view {view} s is outside 0.001 .. 10 s")):
+        RealtimeConfig(view=view)
