@@ -73,12 +73,12 @@ def test_a_runner_on_any_thread_delivers_its_own_publications_and_those_of_other
     key = runner.key(topics.EVENTS, source="test")
     runner.subscribe(key, lambda k, m: got.append(("event", threading.get_ident())))
     plant = _Plant()
-    runner.add(plant)
-    owner = {}
+    runner.add(plant)   # its steps from now on: the run ends 200 ms from here, however late its thread starts
+    owner, until = {}, runner.clock.now_ns() + 200_000_000
 
     def run():
         owner["id"] = threading.get_ident()
-        runner.run(until_ns=runner.clock.now_ns() + 200_000_000)
+        runner.run(until_ns=until)
     t = threading.Thread(target=run)
     t.start()
     time.sleep(0.05)
