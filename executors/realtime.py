@@ -11,7 +11,10 @@ Components of one process exchange messages and CAN frames in-process (the same 
 CAN segment model of canbus/segment.py). Messages to and from other processes go over the transport (zenoh),
 each at once (`batch_s = 0`) or collected into one sample every `batch_s` for the other runners (side consumers of
 the fast loop: recorder, human emulator), and each key's latest message every `view_s` for outside viewers (a plain
-zenoh subscriber then sees every key at 1 / view_s: 10 Hz by default). A real CAN bus (`can_factory`) is read by a thread that only feeds the inbox.
+zenoh subscriber then sees every key at 1 / view_s: 10 Hz by default). A real CAN bus (`can_factory`) is read by a
+thread that only feeds the inbox. With `spin_s`, a wait for the next event shorter than that is polled instead of
+slept: no wake-up to pay, and the interpreter's caches stay warm (for a loop with a CPU of its own, at normal
+priority: a SCHED_FIFO task that never sleeps is stopped by the kernel's RT throttling).
 """
 from __future__ import annotations
 
@@ -83,7 +86,8 @@ class RealtimeRunner(DeterministicExecutor):
     def __init__(self, rig_id: str, transport=None, seed: int = 0, can_factory: Callable[[str], object] | None = None,
                  clock=WallClock, process: str = "rig", batch_s: float = 0.0, lead_s: float = 0.0,
                  cycle_s: float = 0.001, overrun_s: float | None = None, stats_period_s: float = 0.1,
-                 msg_latency_ns: int = 100_000, bitrate: int = 1_000_000, latency=None, view_s: float = VIEW_S):
+                 msg_latency_ns: int = 100_000, bitrate: int = 1_000_000, latency=None, view_s: float = VIEW_S,
+                 spin_s: float = 0.0):
         super().__init__(rig_id, seed, msg_latency_ns=msg_latency_ns, bitrate=bitrate, latency=latency)
         self.transport = transport
         self.clock = clock
@@ -93,6 +97,7 @@ class RealtimeRunner(DeterministicExecutor):
         self.batch_s = batch_s
         self.view_s = view_s
         self.lead_ns = int(lead_s * 1e9)
+        self.spin_ns = int(spin_s * 1e9)
         self.lateness = Lateness(int(cycle_s * 1e9), int((cycle_s if overrun_s is None else overrun_s) * 1e9))
         self.stats_period_s = stats_period_s
         self._t = clock.now_ns()
@@ -251,9 +256,15 @@ class RealtimeRunner(DeterministicExecutor):
             wake = (heap[0][0] - self.lead_ns // 2) if heap else now + 50_000_000
             if until_ns is not None:
                 wake = min(wake, until_ns)
-            timeout = (wake - clock.now_ns()) / 1e9
-            try:
-                kind, item = inbox.get(timeout=timeout) if timeout > 0 else inbox.get_nowait()
+            wait_ns = wake - clock.now_ns()
+            if 0 < wait_ns <= self.spin_ns:   # a short wait polled, not slept: no wake-up, the caches stay warm
+                while inbox.empty() and now_ns() < wake:
+                    pass
+                if inbox.empty():
+                    continue
+                wait_ns = 0
+            try:   # a longer wait sleeps until the spin's share of it is left
+                kind, item = inbox.get(timeout=(wait_ns - self.spin_ns) / 1e9) if wait_ns > 0 else inbox.get_nowait()
             except queue.Empty:
                 continue
             self._handle(kind, item)

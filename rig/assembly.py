@@ -15,11 +15,13 @@ boot_margin_s = 1.0   # simulated s beyond the experiment: the driver boots in ~
 
 def realtime_runner(scn: Scenario, transport, process: str, lead: bool = True, **kw):
     """A real-time runner on the scenario's timing: its seed, control period, overrun bound, bus bit rate, message
-    latency and view period; `lead=False` for a process on a bus outside it (no run-ahead). `kw`: the runner's other options."""
+    latency and view period; `lead=False` for a process on a bus outside it or off the loop (no run-ahead, no spin).
+    `kw`: the runner's other options."""
     from executors.realtime import RealtimeRunner
     return RealtimeRunner(scn.rig_id, transport, seed=scn.seed, process=process,
                           lead_s=scn.realtime.lead if lead else 0.0, cycle_s=scn.period, overrun_s=scn.overrun_s,
-                          bitrate=scn.bus.bitrate, latency=scn.latency.message, view_s=scn.realtime.view, **kw)
+                          bitrate=scn.bus.bitrate, latency=scn.latency.message, view_s=scn.realtime.view,
+                          spin_s=scn.realtime.spin if lead else 0.0, **kw)
 
 
 def build(scn: Scenario, name: str, law: str, log_path: Path | None = None):

@@ -61,14 +61,15 @@ def _rss_kib(pid: int, field: str = "VmRSS:") -> int:
     return -1
 
 
-def _bench_scenario(d: Path, period_s: float, arm: bool):
+def _bench_scenario(d: Path, period_s: float, arm: bool, spin_s: float = 0.0):
     from rig.scenario import load, write_arm_scenario
+    extra = f'[zenoh]\nendpoint = "tcp/127.0.0.1:{_free()}"\n' + (f"\n[realtime]\nspin = {spin_s}\n" if spin_s else "")
     if arm:
         return write_arm_scenario(d / "bench.toml", "ch6-p2p-rig", ["zero_force_p2p"], trials=1, trial_s=600.0,
-                                  extra=f'[zenoh]\nendpoint = "tcp/127.0.0.1:{_free()}"')
+                                  extra=extra)
     text = DEFAULT_SCENARIO.read_text().replace("period = 0.001", f"period = {period_s}")
     text = text.replace('channel = "127.0.0.1:29536"', f'channel = "127.0.0.1:{_free()}"')
-    text += f'\n[zenoh]\nendpoint = "tcp/127.0.0.1:{_free()}"\n'
+    text += "\n" + extra
     (d / "bench.toml").write_text(text)
     return load(d / "bench.toml")
 
@@ -79,16 +80,17 @@ def _free() -> int:
 
 
 def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: bool = False, env=None,
-            soak_marks_s: tuple = (), pin: bool = False) -> dict:
+            soak_marks_s: tuple = (), pin: bool = False, spin_s: float = 0.0) -> dict:
     """The real-time executor for `seconds` of steady state (from 1 s after the first joint state): the executors'
     timing per process (ExecutorStats), the driver's view (commands per SYNC, sensor-to-command latency, SYNC
-    period), physics steps skipped, CPU per cycle per process from /proc, RSS."""
+    period), physics steps skipped, CPU per cycle per process from /proc, RSS. `spin_s`: the scenario's
+    `[realtime] spin`."""
     from core.transport import ZenohTransport
     from experiments.timing import timing
     from rig.launcher import RigProcesses, monitor_login
     law = "zero_force_p2p" if arm else "zero_force"
     with tempfile.TemporaryDirectory() as d:
-        scn = _bench_scenario(Path(d), period_s, arm)
+        scn = _bench_scenario(Path(d), period_s, arm, spin_s)
         log = Path(d) / "bench.mcap"
         with RigProcesses(scn, law, log, placement=placement, env=env, pin=pin) as rig:
             watch = ZenohTransport(scn.zenoh_endpoint, security=monitor_login(scn))
@@ -128,7 +130,7 @@ def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: b
     skipped = sum(round(g / (step_ns * truth_every)) - 1 for g in gaps)
     first, last = status[0], status[-1]
     span = (cmds[-1] - cmds[0]) / 1e9 if len(cmds) > 1 else float("nan")
-    return {"period_ms": period_s * 1e3, "placement": placement, "arm": arm, "pin": pin, "fifo": bool(env),
+    return {"period_ms": period_s * 1e3, "placement": placement, "arm": arm, "pin": pin, "fifo": bool(env), "spin_s": spin_s,
             "commands_per_sync": (len(cmds) - 1) / span * period_s if span else 0.0,
             "latency_p50_us": last.latency_p50_us, "latency_p99_us": last.latency_p99_us,
             "period_p50_us": last.period_p50_us, "period_p99_us": last.period_p99_us,
@@ -514,7 +516,9 @@ def _arms(quick: bool) -> None:
 def _print_rig(r: dict) -> None:
     what = "arm ch6 (2 EPOS2 + ATI)" if r["arm"] else "wrist (EPOS2 + ATI)"
     t = r["timing"]
-    how = ", ".join(x for x, on in (("SCHED_FIFO 10", r["fifo"]), ("pinned", r["pin"])) if on) or "normal priority"
+    how = ", ".join(x for x, on in (("SCHED_FIFO 10", r["fifo"]), ("pinned", r["pin"]),
+                                    (f"polling waits up to {r['spin_s'] * 1e3:g} ms (its CPU is the whole core)", r["spin_s"]))
+                    if on) or "normal priority"
     print(f"real-time executor, {what}, {r['period_ms']:g} ms period, placement {r['placement']}, {how}:")
     for p in (t.processes if t else []):
         print(f"  {p.process:<22} missed cycles {p.missed}/{p.cycles} ({100 * p.missed_fraction:.2f} %), longest "
@@ -575,14 +579,17 @@ def _realtime(quick: bool) -> None:
     from rig.launcher import RT_PRIORITY_ENV
     seconds = 4.0 if quick else 10.0
     may_fifo = _may_fifo()
-    for period, placement, arm, fifo, pin in ((0.001, "fastloop", False, False, False), (0.001, "fastloop", False, False, True),
-                                              (0.001, "fastloop", False, True, True), (0.002, "fastloop", False, False, False),
-                                              (0.00125, "fastloop", True, False, False), (0.00125, "fastloop", True, True, True),
-                                              (0.001, "split", False, False, False)):
+    for period, placement, arm, fifo, pin, spin in (
+            (0.001, "fastloop", False, False, False, 0.0), (0.001, "fastloop", False, False, True, 0.0),
+            (0.001, "fastloop", False, False, True, 0.001), (0.001, "fastloop", False, True, True, 0.0),
+            (0.002, "fastloop", False, False, False, 0.0), (0.00125, "fastloop", True, False, False, 0.0),
+            (0.00125, "fastloop", True, False, True, 0.001), (0.00125, "fastloop", True, True, True, 0.0),
+            (0.001, "split", False, False, False, 0.0)):
         if fifo and not may_fifo:
             print(f"real-time executor at {period * 1e3:g} ms, SCHED_FIFO: not measured (needs root or CAP_SYS_NICE)")
             continue
-        _print_rig(rig_run(period, seconds, placement, arm, env={RT_PRIORITY_ENV: "10"} if fifo else None, pin=pin))
+        _print_rig(rig_run(period, seconds, placement, arm, env={RT_PRIORITY_ENV: "10"} if fifo else None, pin=pin,
+                           spin_s=spin))
 
 
 def _lockstep(quick: bool) -> None:

@@ -261,6 +261,10 @@ def cmd_service(args) -> int:
               f"cycles ({scn.driver.command_timeout_s:g} s)", file=sys.stderr, flush=True)
         scn.driver.controller_loss_cycles = cycles
     in_process_can = proc.in_process_can and scn.bus.interface == "rigcan"
+    from rig.placement import spin_refusal
+    refusal = in_process_can and spin_refusal(scn.realtime, scn.path, fifo=os.sched_getscheduler(0) == os.SCHED_FIFO)
+    if refusal:
+        raise RigError(refusal)
     from rig.security import user_of
     transport = ZenohTransport(scn.zenoh_endpoint, service=proc.name, rig_id=scn.rig_id,
                                security=_security(args, user_of(args.name), scn))

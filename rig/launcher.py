@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from core import topics
-from rig.placement import services_for
+from rig.placement import services_for, spin_refusal
 from rig.scenario import Scenario
 
 READY_TIMEOUT_S = 30.0
@@ -141,6 +141,9 @@ class RigProcesses:
         self.outputs: dict[str, list[str]] = {}
         self.env = dict(os.environ, **(env or {}))
         self.env["PYTHONUNBUFFERED"] = "1"
+        refusal = spin_refusal(scn.realtime, scn.path, fifo=bool(self.env.get(RT_PRIORITY_ENV, "").strip()))
+        if refusal:
+            raise RuntimeError(refusal)
 
     def __enter__(self):
         try:

@@ -68,6 +68,7 @@ class RealtimeConfig:
     batch: float = 0.02              # s: side consumers get the fast loop's messages this often
     view: float = VIEW_S             # s: a plain zenoh subscriber gets each batched key's latest message this often
     lead: float = 0.001              # s an in-process event may run before its time (no real bus in the process)
+    spin: float = 0.0                # s: the loop's process polls, not sleeps, for waits up to this (0: off; pinned, not SCHED_FIFO)
     overrun: float | None = None     # s of lateness that makes a control cycle missed (default: one control period)
     max_missed: float = 0.01         # fraction of missed control cycles above which the run is invalid
 
@@ -77,12 +78,24 @@ class RealtimeConfig:
             raise ValueError(f"batch {self.batch} s is outside 0 .. 1 s")
         if not 0.001 <= self.view <= 10.0:
             raise ValueError(f"view {self.view} s is outside 0.001 .. 10 s")
+        if not 0 <= self.spin <= 0.005:
+            raise ValueError(f"spin {self.spin} s is outside 0 .. 5 ms")
         if not 0 <= self.lead <= 0.005:
             raise ValueError(f"lead {self.lead} s is outside 0 .. 5 ms")
         if self.overrun is not None and not 0 < self.overrun <= 1.0:
             raise ValueError(f"overrun {self.overrun} s is outside 0 .. 1 s")
         if not 0 <= self.max_missed < 1:
             raise ValueError(f"max_missed {self.max_missed} is a fraction in 0 .. 1")
+
+
+def spin_refusal(cfg: RealtimeConfig, where, fifo: bool) -> str | None:
+    """Why a run may not start with this spin and priority (None: it may): a loop that polls never sleeps, and the
+    kernel's RT throttling stops a SCHED_FIFO task that never sleeps for 50 ms every second."""
+    if cfg.spin and fifo:
+        return (f"{where}: [realtime] spin {cfg.spin:g} s under SCHED_FIFO: a loop that polls never sleeps, and the "
+                f"kernel's RT throttling stops it 50 ms every second; pin it at normal priority (--pin without "
+                f"--rt-priority), or set spin = 0")
+    return None
 
 
 @dataclass(frozen=True)

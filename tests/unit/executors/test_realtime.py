@@ -185,3 +185,34 @@ def test_a_batching_runner_exports_every_message_in_batches_and_each_keys_latest
 def test_a_batching_runner_refuses_a_view_period_of_zero():
     with pytest.raises(ValueError, match="view_s"):
         RealtimeRunner("t", _RecordingTransport(), batch_s=0.02, view_s=0.0)
+
+
+def _voluntary_switches_of_a_run(spin_s):
+    import resource
+    runner = RealtimeRunner("t", None, process="sim", cycle_s=0.001, lead_s=0.0, spin_s=spin_s, stats_period_s=None)
+    plant = _Quiet()
+    runner.add(plant)
+    until = runner.clock.now_ns() + 100_000_000
+    before = resource.getrusage(resource.RUSAGE_THREAD).ru_nvcsw
+    runner.run(until_ns=until)
+    return resource.getrusage(resource.RUSAGE_THREAD).ru_nvcsw - before, plant.steps
+
+
+class _Quiet(Component):
+    """Steps every 1 ms and does nothing else: the runner waits ~1 ms between events."""
+    name = "sim"
+
+    def setup(self, ctx):
+        self.steps = 0
+        ctx.call_every(1_000_000, self.tick)
+
+    def tick(self):
+        self.steps += 1
+
+
+def test_a_spinning_runner_polls_its_short_waits_instead_of_sleeping():
+    slept, steps_slept = _voluntary_switches_of_a_run(0.0)
+    spun, steps_spun = _voluntary_switches_of_a_run(0.002)
+    assert 95 <= steps_slept <= 101 and 95 <= steps_spun <= 101      # the same steps either way
+    assert slept >= 50            # a sleep and a wake-up for nearly every 1 ms step ...
+    assert spun <= 10             # ... and none while polling waits up to 2 ms

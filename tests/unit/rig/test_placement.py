@@ -106,3 +106,19 @@ def test_the_cli_takes_a_grouping_and_refuses_a_bad_one(capsys):
 def test_a_view_period_outside_its_range_is_refused(view):
     with pytest.raises(ValueError, match=re.escape(f"view {view} s is outside 0.001 .. 10 s")):
         RealtimeConfig(view=view)
+
+
+def test_spin_under_sched_fifo_is_refused_in_one_line_and_elsewhere_allowed(tmp_path):
+    from rig.launcher import RT_PRIORITY_ENV, RigProcesses
+    from rig.placement import spin_refusal
+    assert spin_refusal(RealtimeConfig(spin=0.001), "s.toml", fifo=False) is None
+    assert spin_refusal(RealtimeConfig(), "s.toml", fifo=True) is None
+    text = spin_refusal(RealtimeConfig(spin=0.001), "s.toml", fifo=True)
+    assert text.startswith("s.toml: [realtime] spin 0.001 s under SCHED_FIFO") and "\n" not in text
+    scn = load(DEFAULT_SCENARIO)
+    scn.realtime.spin = 0.001
+    with pytest.raises(RuntimeError, match=re.escape("[realtime] spin 0.001 s under SCHED_FIFO")):
+        RigProcesses(scn, "impedance", tmp_path / "x.mcap", env={RT_PRIORITY_ENV: "10"})
+    RigProcesses(scn, "impedance", tmp_path / "x.mcap", pin=True)   # pinned at normal priority: starts nothing yet
+    with pytest.raises(ValueError, match=re.escape("spin 0.01 s is outside 0 .. 5 ms")):
+        RealtimeConfig(spin=0.01)
