@@ -19,6 +19,7 @@ priority: a SCHED_FIFO task that never sleeps is stopped by the kernel's RT thro
 from __future__ import annotations
 
 import heapq
+import os
 import queue
 import threading
 import time
@@ -259,7 +260,8 @@ class RealtimeRunner(DeterministicExecutor):
             wait_ns = wake - clock.now_ns()
             if 0 < wait_ns <= self.spin_ns:   # a short wait polled, not slept: no wake-up, the caches stay warm
                 while inbox.empty() and now_ns() < wake:
-                    pass
+                    os.sched_yield()   # releases the GIL: a library thread (zenoh's callbacks) gets it in ~60 us,
+                                       # not after the 5 ms switch interval; no context switch with nothing to run
                 if inbox.empty():
                     continue
                 wait_ns = 0

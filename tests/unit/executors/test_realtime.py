@@ -216,3 +216,26 @@ def test_a_spinning_runner_polls_its_short_waits_instead_of_sleeping():
     assert 95 <= steps_slept <= 101 and 95 <= steps_spun <= 101      # the same steps either way
     assert slept >= 50            # a sleep and a wake-up for nearly every 1 ms step ...
     assert spun <= 10             # ... and none while polling waits up to 2 ms
+
+
+def test_a_spinning_runner_leaves_the_gil_to_library_threads():
+    """zenoh calls its callbacks on threads of its own: while the runner polls, they must get the GIL at once,
+    not after the interpreter's 5 ms switch interval."""
+    runner = RealtimeRunner("t", None, process="sim", cycle_s=0.001, lead_s=0.0, spin_s=0.002, stats_period_s=None)
+    runner.add(_Quiet())
+    delays, stop = [], threading.Event()
+
+    def library_thread():
+        while not stop.is_set():
+            t = time.perf_counter()
+            time.sleep(0.002)
+            delays.append(time.perf_counter() - t - 0.002)
+    th = threading.Thread(target=library_thread)
+    th.start()
+    try:
+        runner.run(until_ns=runner.clock.now_ns() + 300_000_000)
+    finally:
+        stop.set()
+        th.join(5)
+    delays.sort()
+    assert len(delays) >= 30 and delays[len(delays) // 2] < 0.0025   # a held GIL: ~5 ms each, ~60 waits
