@@ -20,9 +20,11 @@ def rig_scenario(tmp_path):
 
 
 REALTIME_MAX_LOOP_US = 600   # CPU per 1 ms cycle of the fast loop in one process above which 1 kHz cannot be kept
+REALTIME_GATE_REUSE_S = 20.0   # a measure this recent stands for the host now; an older one is taken again
+_gate: dict = {}
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture
 def realtime_host():
     """Skip a test whose assertions need the real-time rig to keep its 1 kHz loop, on a host too slow for it now.
     The measure is what the loop itself needs: the fast loop's components and the person in the real-time runner
@@ -33,10 +35,17 @@ def realtime_host():
     0.04 % of cycles missed); on 12-23 and 12-24 it was 754-850 us with the person, and every real-time run missed
     7 % of its cycles or more; in that hour's CI the former gate let the real-time tests run and 5 of 25 failed,
     while this cost measured 724-735 us (and once below 650 us, after which a real-time test failed). The threshold
-    lies below, with a margin for the host's changes from minute to minute; the number is printed."""
+    lies below, with a margin for the host's changes from minute to minute; the number is printed. The host is
+    measured again before a test when the last measure is more than REALTIME_GATE_REUSE_S old: this VM's speed
+    halves and doubles within minutes, and a gate taken once at the session's start let the fault campaign run
+    into a slow quarter of an hour (2 of its runs failed on a host's stall)."""
+    import time
     from rig.bench import realtime_loop_cost   # it times the run only, not the imports or the build
-    us, missed, cycles = realtime_loop_cost(1.0)
-    print(f"\nhost: the fast loop needs {us:.0f} us of CPU per 1 ms cycle here ({missed} of {cycles} cycles missed)")
+    if time.monotonic() - _gate.get("at", -1e9) > REALTIME_GATE_REUSE_S:
+        us, missed, cycles = realtime_loop_cost(1.0)
+        _gate.update(at=time.monotonic(), us=us)
+        print(f"\nhost: the fast loop needs {us:.0f} us of CPU per 1 ms cycle here ({missed} of {cycles} cycles missed)")
+    us = _gate["us"]
     if us > REALTIME_MAX_LOOP_US:
         pytest.skip(f"this host needs {us:.0f} us of CPU per 1 ms cycle for the fast loop (> {REALTIME_MAX_LOOP_US} "
                     f"us): the real-time rig cannot keep its 1 kHz loop here, so this test would measure the host")

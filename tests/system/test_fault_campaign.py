@@ -22,12 +22,17 @@ def _consumer_ms(scn) -> float:
 
 
 @pytest.fixture(scope="module")
-def campaign(tmp_path_factory, realtime_host):
-    """The campaign's rig; on a host too slow for the real-time rig (tests/conftest.py `realtime_host`, the measured
-    cost printed) its 7 processes stall past the watchdogs before and after the fault and the bounds measure the
-    host: skipped there, as the other wall-clock tests are."""
+def _campaign(tmp_path_factory):
     work = tmp_path_factory.mktemp("campaign")
     return campaign_scenario(SCENARIO, work), work
+
+
+@pytest.fixture
+def campaign(_campaign, realtime_host):
+    """The campaign's rig; on a host too slow for the real-time rig (tests/conftest.py `realtime_host`, the measured
+    cost printed, taken again before a fault when older than 20 s) its 7 processes stall past the watchdogs before
+    and after the fault and the bounds measure the host: skipped there, as the other wall-clock tests are."""
+    return _campaign
 
 
 def _run(campaign, name):
