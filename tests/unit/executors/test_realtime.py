@@ -175,8 +175,9 @@ def test_a_batching_runner_exports_every_message_in_batches_and_each_keys_latest
     views = [(k, p) for k, p, a in tr.puts if a == DECIMATED]
     entries = [e for b in batches for e in b]
     assert len(entries) == 2 * src.n and 20 <= len(batches) <= 27          # every message, every 20 ms
-    assert [e[2] for e in entries if e[0].endswith("/a/state")] == sorted(
-        (e[2] for e in entries if e[0].endswith("/a/state")), key=lambda p: msgs.JointState.decode(p).position)
+    for joint in ("a", "b"):   # each message once, in the order published
+        assert [msgs.JointState.decode(e[2]).position for e in entries if e[0].endswith(f"/{joint}/state")] == \
+            list(range(1, src.n + 1))
     per_key = {k: [msgs.JointState.decode(p).position for kk, p in views if kk == k] for k, _ in views}
     assert len(per_key) == 2 and all(4 <= len(v) <= 7 for v in per_key.values())   # every 0.1 s and at the end
     assert all(v == sorted(v) and v[-1] == src.n for v in per_key.values())       # the newest, the last one last
