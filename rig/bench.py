@@ -542,7 +542,7 @@ def rt_throttling(root: str = "/proc/sys/kernel") -> str:
     try:
         runtime, period = (int(Path(root, f"sched_rt_{k}_us").read_text()) for k in ("runtime", "period"))
     except (OSError, ValueError):
-        return "RT throttling: unknown (no /proc/sys/kernel/sched_rt_*_us)"
+        return f"RT throttling: unknown (no {root}/sched_rt_*_us)"
     if runtime < 0:
         return "RT throttling: off (sched_rt_runtime_us -1)"
     return (f"RT throttling: SCHED_FIFO gets {runtime / period:.0%} of each {period / 1e6:g} s (sched_rt_runtime_us "
