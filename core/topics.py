@@ -74,6 +74,10 @@ def _msgtype_for_key(keyexpr: str) -> msgs.MsgType:
     raise KeyError(keyexpr)
 
 
+VIEW_S = 0.1   # s between a batching process's latest-message copies on each of its keys: plain zenoh subscribers
+               # see every key at 10 Hz (executors/realtime.py; `[realtime] view`)
+
+
 def batch_key(rig_id: str, process: str) -> str:
     """Where a process publishes its batched messages (core/transport.py `encode_batch`). The `@batch` chunk is
     verbatim in zenoh: `nancy/<rig_id>/**` does not match it, so per-message subscribers never see batches."""

@@ -34,8 +34,6 @@ from core.histogram import DurationHistogram
 from core.transport import DECIMATED, BatchError, BatchWriter, decode_batch
 from executors.deterministic import DeterministicExecutor
 
-VIEW_S = 0.1   # s between a batching process's latest-message copies for plain zenoh subscribers (10 Hz)
-
 
 class Lateness:
     """Lateness of events (wall time run - model time due) and the control cycles that held a late one."""
@@ -87,7 +85,7 @@ class RealtimeRunner(DeterministicExecutor):
     def __init__(self, rig_id: str, transport=None, seed: int = 0, can_factory: Callable[[str], object] | None = None,
                  clock=WallClock, process: str = "rig", batch_s: float = 0.0, lead_s: float = 0.0,
                  cycle_s: float = 0.001, overrun_s: float | None = None, stats_period_s: float = 0.1,
-                 msg_latency_ns: int = 100_000, bitrate: int = 1_000_000, latency=None, view_s: float = VIEW_S,
+                 msg_latency_ns: int = 100_000, bitrate: int = 1_000_000, latency=None, view_s: float = topics.VIEW_S,
                  spin_s: float = 0.0):
         super().__init__(rig_id, seed, msg_latency_ns=msg_latency_ns, bitrate=bitrate, latency=latency)
         self.transport = transport

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from executors.realtime import VIEW_S
+from core.topics import VIEW_S
 
 COMPONENTS = ("recorder", "sim", "controller", "human", "driver")   # start order; the driver last
 HARDWARE_COMPONENTS = ("recorder", "controller", "driver")
