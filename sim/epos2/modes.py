@@ -80,7 +80,10 @@ class Modes:
         c.status_bits &= E.SW_HOMED | E.SW_INTERNAL_LIMIT
         self._ppm_target = self._ppm_next = None
         self.homing = None
-        c.hold_here()
+        if c.stop_ramp is None:
+            c.hold_here()
+        # else a quick stop, fault reaction or slow-down is decelerating to rest: it runs to its end, and the new mode
+        # takes over from there (holding here would end the ramp and leave a fault reaction active for ever)
 
     def controlword_bits(self, cw: int, rising: int) -> None:
         """Operation-mode controlword bits 4-6 and 8 in operation enabled."""

@@ -95,3 +95,19 @@ def test_the_values_the_drive_converts_once_are_the_stored_ones_after_every_writ
     kept = d.stored()
     _set(drive, 0x2030, 0, 100)                        # the current set-point is not one of them: kept
     assert d.stored() is kept
+
+
+@pytest.mark.parametrize("mode", [E.MODE_CURRENT, E.MODE_PROFILE_VELOCITY, E.MODE_POSITION])
+def test_a_mode_written_during_the_fault_reaction_lets_the_reaction_end_in_fault(booted_world, mode):
+    """A master that changes the mode of operation while the drive decelerates after a fault (a tuner cleaning up
+    after a software position limit) must not stop that deceleration half-way: the drive reaches Fault."""
+    epos, ex = booted_world.epos, booted_world.ex
+    for cw in (0x06, 0x07, 0x0F):
+        _set(epos, 0x6040, 0, cw)
+    ex.run(ex.now_ns() + 200_000_000)
+    assert E.sw_state(epos.statusword) == E.SW_OPERATION_ENABLED
+    epos.fault(0xFF09)
+    assert E.sw_state(epos.statusword) == E.SW_FAULT_REACTION_ENABLED
+    _set(epos, 0x6060, 0, mode)
+    ex.run(ex.now_ns() + 300_000_000)
+    assert E.sw_state(epos.statusword) == E.SW_FAULT, hex(epos.statusword)
