@@ -20,6 +20,7 @@ def rig_scenario(tmp_path):
 
 
 REALTIME_MAX_LOOP_US = 600   # CPU per 1 ms cycle of the fast loop in one process above which 1 kHz cannot be kept
+REALTIME_MAX_MISSED = 0.05   # fraction of that loop's cycles missed above which the host is not giving it the CPU now
 REALTIME_GATE_REUSE_S = 20.0   # a measure this recent stands for the host now; an older one is taken again
 _gate: dict = {}
 
@@ -38,17 +39,22 @@ def realtime_host():
     lies below, with a margin for the host's changes from minute to minute; the number is printed. The host is
     measured again before a test when the last measure is more than REALTIME_GATE_REUSE_S old: this VM's speed
     halves and doubles within minutes, and a gate taken once at the session's start let the fault campaign run
-    into a slow quarter of an hour (2 of its runs failed on a host's stall)."""
+    into a slow quarter of an hour (2 of its runs failed on a host's stall). A loop that needs little CPU but
+    still misses its cycles (1 665 of 1 916 at 587 us, a VM whose host gives it no time) skips too: there the
+    replay test failed on the tree before and after this change alike."""
     import time
     from rig.bench import realtime_loop_cost   # it times the run only, not the imports or the build
     if time.monotonic() - _gate.get("at", -1e9) > REALTIME_GATE_REUSE_S:
         us, missed, cycles = realtime_loop_cost(1.0)
-        _gate.update(at=time.monotonic(), us=us)
+        _gate.update(at=time.monotonic(), us=us, missed=missed, cycles=cycles)
         print(f"\nhost: the fast loop needs {us:.0f} us of CPU per 1 ms cycle here ({missed} of {cycles} cycles missed)")
-    us = _gate["us"]
+    us, missed, cycles = _gate["us"], _gate["missed"], _gate["cycles"]
     if us > REALTIME_MAX_LOOP_US:
         pytest.skip(f"this host needs {us:.0f} us of CPU per 1 ms cycle for the fast loop (> {REALTIME_MAX_LOOP_US} "
                     f"us): the real-time rig cannot keep its 1 kHz loop here, so this test would measure the host")
+    if missed > REALTIME_MAX_MISSED * cycles:
+        pytest.skip(f"the fast loop missed {missed} of {cycles} cycles here (> {REALTIME_MAX_MISSED:.0%}) at {us:.0f} us "
+                    f"of CPU per cycle: the host is not giving it the CPU now, so this test would measure the host")
     return us
 
 
