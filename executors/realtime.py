@@ -260,9 +260,7 @@ class RealtimeRunner(DeterministicExecutor):
                 while inbox.empty() and now_ns() < wake:
                     os.sched_yield()   # releases the GIL: a library thread (zenoh's callbacks) gets it in ~60 us,
                                        # not after the 5 ms switch interval; no context switch with nothing to run
-                if inbox.empty():
-                    continue
-                wait_ns = 0
+                wait_ns = 0            # what came, if anything, without waiting again
             try:   # a longer wait sleeps until the spin's share of it is left
                 kind, item = inbox.get(timeout=(wait_ns - self.spin_ns) / 1e9) if wait_ns > 0 else inbox.get_nowait()
             except queue.Empty:

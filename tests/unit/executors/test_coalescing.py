@@ -6,24 +6,7 @@ from __future__ import annotations
 from core import msgs
 from core.component import Component
 from executors.realtime import RealtimeRunner
-
-
-class FakeTransport:
-    """What ZenohTransport gives the runner: subscriptions whose callbacks the test calls (the zenoh thread)."""
-
-    def __init__(self):
-        self.subs = []
-
-    def subscribe(self, pattern, callback, **_):
-        self.subs.append((pattern, callback))
-
-    def put(self, *a, **k):
-        pass
-
-    def deliver(self, key, payload):
-        for pattern, cb in self.subs:
-            if pattern == key:
-                cb(key, payload)
+from tests.unit.executors.fake_transport import FakeTransport
 
 
 def test_a_flood_on_a_latest_subscription_is_coalesced_to_the_newest():

@@ -14,6 +14,7 @@ from core.component import Component
 from core.histogram import DurationHistogram, _bin, _middle_us
 from core.transport import DECIMATED, BatchError, decode_batch, encode_batch
 from executors.realtime import RealtimeRunner
+from tests.unit.executors.fake_transport import FakeTransport
 
 
 class _Plant(Component):
@@ -139,21 +140,8 @@ def test_duration_histogram_percentiles_equal_the_sorted_samples_bins(durations,
     assert sum(h.blocks) == sum(h.counts) == h.n == len(durations)
 
 
-class _RecordingTransport:
-    """What ZenohTransport gives the runner, recording each put: (key, payload, attachment)."""
-
-    def __init__(self):
-        self.puts = []
-
-    def subscribe(self, *a, **k):
-        pass
-
-    def put(self, key, payload, msgtype=None, attachment=None):
-        self.puts.append((key, payload, attachment))
-
-
 def test_a_batching_runner_exports_every_message_in_batches_and_each_keys_latest_at_the_view_period():
-    tr = _RecordingTransport()
+    tr = FakeTransport()
     runner = RealtimeRunner("t", tr, process="loop", stats_period_s=None, batch_s=0.02, view_s=0.1, lead_s=0.001)
 
     class Source(Component):
@@ -185,7 +173,7 @@ def test_a_batching_runner_exports_every_message_in_batches_and_each_keys_latest
 
 def test_a_batching_runner_refuses_a_view_period_of_zero():
     with pytest.raises(ValueError, match="view_s"):
-        RealtimeRunner("t", _RecordingTransport(), batch_s=0.02, view_s=0.0)
+        RealtimeRunner("t", FakeTransport(), batch_s=0.02, view_s=0.0)
 
 
 def _voluntary_switches_of_a_run(spin_s):
