@@ -170,5 +170,7 @@ def slotine_li_regressor(rm: RobotModel, d: pin.Data, q, v, v_r, a_r, out: np.nd
     y_p -= pin.computeJointTorqueRegressor(m, d, q, v - v_r, z)
     y_p /= 4.0
     body += y_p
-    out[:, -nv:] = np.diag(a_r)
+    arm = out[:, -nv:]
+    arm.fill(0.0)
+    arm.flat[::nv + 1] = a_r   # diag(q_r''), written in place
     return out

@@ -32,10 +32,12 @@ class ArmSim:
         self._jp = np.zeros((3, self.nv))
         self._jr = np.zeros((3, self.nv))
         self._task = (0, 1) if name.startswith("planar2") else None
-        self._rows = None if self._task is None else np.array(self._task)
+        self._rows = None if self._task is None else slice(self._task[0], self._task[-1] + 1)   # the task's rows, contiguous
+        assert self._task is None or self._task == tuple(range(self._rows.start, self._rows.stop))
         self._ft = ft_rows(self.model)
         # Corke's asymmetric Coulomb friction (docs/reference/control.md §3.1), smoothed over COULOMB_WIDTH
         self.k_v = np.zeros(self.model.nu)
+        self._k_v_on = False   # any K_v at all (the rig's arms have none: ctrl is then the torque itself)
         self._coulomb = None
         if name == "puma560" and coulomb:
             _, _, tc_pos, tc_neg = puma_joint_friction()
@@ -67,6 +69,7 @@ class ArmSim:
         studies use stays stable at 1 kHz; `step` subtracts K_v q' from ctrl, so the torque applied at the
         sample instant is still exactly the law's."""
         self.k_v = np.broadcast_to(np.asarray(k_v, float), (self.model.nu,)).copy()
+        self._k_v_on = bool(self.k_v.any())
         self.model.actuator_biasprm[:, 2] = -self.k_v   # `step` adds the friction's slope where the plant has one
 
     def prepare(self) -> None:
@@ -76,11 +79,10 @@ class ArmSim:
     def ee(self) -> tuple[np.ndarray, np.ndarray]:
         """End-effector position and velocity (task rows for the planar arm: x, y)."""
         mujoco.mj_jacSite(self.model, self.data, self._jp, self._jr, self._site)
-        p = self.data.site_xpos[self._site].copy()
-        pv = self._jp @ self.data.qvel
-        if self._rows is not None:
-            return p[self._rows], pv[self._rows]
-        return p, pv
+        rows = self._rows
+        if rows is not None:   # only the task's rows (x, y), copied out of MuJoCo's buffer
+            return self.data.site_xpos[self._site, rows].copy(), self._jp[rows] @ self.data.qvel
+        return self.data.site_xpos[self._site].copy(), self._jp @ self.data.qvel
 
     @property
     def planar(self) -> bool:
@@ -101,7 +103,7 @@ class ArmSim:
         handle's F/T sensor sees (xfrc_applied; docs/reference/control.md §1.3)."""
         d = self.data
         if self._coulomb is None:
-            d.ctrl[:] = tau + self.k_v * d.qvel
+            d.ctrl[:] = tau + self.k_v * d.qvel if self._k_v_on else tau
         else:
             # the smoothed Coulomb friction's slope (up to 2.7e4 N m s/rad on joint 1) integrated implicitly with the
             # law's K_v: explicitly, dt slope / M ~ 6 and the plant itself chattered near q' = 0 (torque TV in the

@@ -316,9 +316,10 @@ class Epos2Emulator:
         drive's own 1 ms clock whatever the physics step, holding their demand in between; in current mode the
         set-point goes to the current regulator every step (maxon App Notes §9.3; docs/tuning.md §2)."""
         c, d, v = self.cia402, self.drive, self.od.value
+        t = d.timing(dt)
         self._index_seen |= d.sense(q_joint, dt, encoder_ok=not self.encoder_failed)
         c.advance_enable()
-        self._regulator_ns += int(round(dt * 1e9))
+        self._regulator_ns += t.dt_ns
         demand = 0.0
         if c.power_stage_on:
             if c.stop_ramp is None and self.modes.mode == E.MODE_CURRENT:
@@ -341,7 +342,7 @@ class Epos2Emulator:
             c.fault(0xFF09)   # software position limit (not while homing: the reference is not set yet)
         demand = d.limit(demand, dt)
         d.current_demand = demand
-        d.current_loop(demand, q_dot_joint * self.p.gear.ratio, dt, enabled=c.power_stage_on)
+        d.current_loop(demand, q_dot_joint * t.gear_ratio, dt, enabled=c.power_stage_on)
         if self._overcurrent:
             self._overcurrent = False
             d.current = math.copysign(OVER_CURRENT_FACTOR * 1.01 * v(0x6410, 2) / 1000.0, d.current or 1.0)
@@ -351,4 +352,4 @@ class Epos2Emulator:
         d.average_current(dt)
         if self.nmt.state == E.NMT_STATE_OPERATIONAL:
             self.pdo.event_tpdos()
-        return d.current * self.p.torque_per_amp
+        return d.current * t.torque_per_amp

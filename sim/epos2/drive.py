@@ -43,10 +43,15 @@ class StoredValues:
 class StepTiming:
     """What a physics step of `dt` needs from the motor and the drive's clocks, derived once per step length."""
 
-    __slots__ = ("dt", "span", "velocity_avg_gain", "current_avg_gain", "current_samples", "h", "decay")
+    __slots__ = ("dt", "span", "velocity_avg_gain", "current_avg_gain", "current_samples", "h", "decay", "dt_ns",
+                 "qc_per_rad", "gear_ratio", "torque_per_amp")
 
     def __init__(self, p, dt: float):
         self.dt = dt
+        self.dt_ns = int(round(dt * 1e9))
+        self.qc_per_rad = p.quadcounts_per_rad          # the motor's constants, read once instead of every step
+        self.gear_ratio = p.gear.ratio
+        self.torque_per_amp = p.torque_per_amp
         self.span = max(1, int(round(VELOCITY_WINDOW_S / dt)))
         self.velocity_avg_gain = 1 - math.exp(-2 * math.pi * 5.0 * dt)
         self.current_avg_gain = 1 - math.exp(-2 * math.pi * 50.0 * dt)
@@ -105,15 +110,14 @@ class Drive:
 
     def sense(self, q_joint: float, dt: float, encoder_ok: bool) -> bool:
         """Read the encoder at joint angle q; returns whether the index pulse passed since the last tick."""
-        dev = self.dev
+        k = self.timing(dt)
         if encoder_ok:
-            self.raw_qc = math.floor(q_joint * dev.p.quadcounts_per_rad + 0.5)
+            self.raw_qc = math.floor(q_joint * k.qc_per_rad + 0.5)
         raw = self.raw_qc
-        turn = dev.qc_per_turn
+        turn = self.dev.qc_per_turn
         prev = self._prev_raw
         index_crossed = prev is not None and raw // turn != prev // turn
         # velocity actual: the count difference over 1 ms, whatever the physics step (ref. §1.4: 1 qc/ms resolution)
-        k = self.timing(dt)
         hist = self._raw_history
         hist.append(raw)
         n = len(hist)
@@ -174,9 +178,9 @@ class Drive:
     def limit(self, demand: float, dt: float) -> float:
         """Peak limit 0x6410:2, reduced to the continuous limit 0x6410:1 while the winding's I^2 (low-passed with
         0x6410:5) is above Icont^2."""
-        c = self.dev.cia402
-        self._thermal += (self.current ** 2 - self._thermal) * dt / self.stored().thermal_tau_s
-        limit = self.current_limit()
+        c, k = self.dev.cia402, self.stored()
+        self._thermal += (self.current ** 2 - self._thermal) * dt / k.thermal_tau_s
+        limit = k.continuous_a if self._thermal > k.hot_a2 else k.peak_a   # current_limit(), inline: every step
         if abs(demand) > limit:
             c.status_bits |= E.SW_INTERNAL_LIMIT
             return math.copysign(limit, demand)
@@ -203,6 +207,7 @@ class Drive:
         supply, resistance = m.supply_voltage, m.resistance
         i = self.current
         integral = self._i_integral
+        gain, recording = 1 - a, recorder.status   # nothing in the loop starts the recorder; a sample may end it
         for _ in range(n):
             err = demand - i
             u = kp * err + integral + back_emf
@@ -210,11 +215,12 @@ class Drive:
                 u = math.copysign(supply, u)
             else:
                 integral += ki * err * h
-            i = a * i + (1 - a) * (u - back_emf) / resistance
-            if recorder.status:
+            i = a * i + gain * (u - back_emf) / resistance
+            if recording:
                 self.current = i
                 self._i_integral = integral
                 recorder.sample()
+                recording = recorder.status
         self._i_integral = integral
         self.current = i
 

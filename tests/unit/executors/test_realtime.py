@@ -180,8 +180,8 @@ def _voluntary_switches_of_a_run(spin_s):
     import resource
     runner = RealtimeRunner("t", None, process="sim", cycle_s=0.001, lead_s=0.0, spin_s=spin_s, stats_period_s=None)
     plant = _Quiet()
-    runner.add(plant)
-    until = runner.clock.now_ns() + 100_000_000
+    until = runner.clock.now_ns() + 100_000_000   # read before its first step is scheduled: 101 steps at most, however
+    runner.add(plant)                             # late the add is
     before = resource.getrusage(resource.RUSAGE_THREAD).ru_nvcsw
     runner.run(until_ns=until)
     return resource.getrusage(resource.RUSAGE_THREAD).ru_nvcsw - before, plant.steps
