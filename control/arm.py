@@ -23,6 +23,7 @@ from control import model as cm
 from control.interface import Observation
 from control.laws import RBFIntention
 from control.learning import split_impedance
+from control.signals import spectral_norm
 
 
 class DerivativeFilter:
@@ -189,8 +190,9 @@ class AdaptiveImpedanceArm:
         J_dot = np.zeros_like(J) if st.J_prev is None else (J - st.J_prev) / self.dt
         st.J_prev = J
         Ji = np.linalg.inv(J)
-        nJi, nJit = np.linalg.norm(Ji, 2), np.linalg.norm(Ji.T, 2)
-        phi = np.array([nJit * nJi * (np.linalg.norm(a_r) + nJi * np.linalg.norm(J_dot, 2) * np.linalg.norm(v_r)),
+        nJi = spectral_norm(Ji)
+        nJit = nJi   # ||J^-T|| = ||J^-1||
+        phi = np.array([nJit * nJi * (np.linalg.norm(a_r) + nJi * spectral_norm(J_dot) * np.linalg.norm(v_r)),
                         nJit * nJi * np.linalg.norm(obs.v) * np.linalg.norm(v_r), nJit])
         a_j = 1.0 / (obs.t + 10.0) ** 2
         sigma = max(a_j, self.sigma_min)

@@ -41,7 +41,10 @@ from control.signals import smooth_sign
 
 def sat_sin(e: np.ndarray) -> np.ndarray:
     """Sin(e) of (4.7): sin(e) for |e| < pi/2, saturated at +-1 beyond."""
-    return np.sin(np.clip(e, -math.pi / 2, math.pi / 2))
+    return np.sin(np.minimum(np.maximum(e, -_HALF_PI), _HALF_PI))   # np.clip's values, without its wrapper's cost
+
+
+_HALF_PI = math.pi / 2
 
 
 def puma_task_trajectory(n: int, dt: float, t_f: float = 5.0, nv: int = 6):
@@ -150,16 +153,17 @@ class ImpedanceLearning:
         d.q_d = d.q_d + dt * d.dq_d
         # inner loop (4.26)-(4.28)
         e, de = d.q_d - obs.q, d.dq_d - obs.v
-        y = -de - self.mu * sat_sin(e)
+        sin_e = sat_sin(e)
+        y = -de - self.mu * sin_e
         eps = self.sign_eps
         if self.layer_mu is not None and eps > 0:
             # the switching term's slope k_hat / eps acts as velocity feedback on the sampled loop: kept within
             # layer_mu x the bound 2 M / dt (M: the apparent inertia m_x), as control.learning's sgn does
             eps = np.maximum(eps, d.k_hat * dt / (self.layer_mu * 2.0 * self.m_x))
         sg = smooth_sign(y, eps)
-        tau = self.k_p * sat_sin(e) + self.k_d * de - d.k_hat * sg + f
+        tau = self.k_p * sin_e + self.k_d * de - d.k_hat * sg + f
         # (4.28); with dead_zone > 0 the dead-zone modification: y sgn(y) >= 0 rectifies measurement noise
-        y_l = np.sign(y) * np.maximum(np.abs(y) - self.dead_zone, 0.0)
+        y_l = np.sign(y) * np.maximum(np.abs(y) - self.dead_zone, 0.0) if self.dead_zone != 0.0 else y
         d.k_hat += dt * self.s_inv * (y_l * sg)
         # the table update for the next iteration
         betterment_update(C, G, e_x, de_x, f, self.f_d, self.c, self.ab_c, self.ab_g, self.tracking_sign)

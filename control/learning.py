@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from control import model as cm
-from control.signals import smooth_sign
+from control.signals import smooth_sign, spectral_norm_sq
 from core.conventions import CONTROL_PERIOD_S
 
 
@@ -243,7 +243,7 @@ class LearningImpedanceRegressor(IterativeImpedanceLaw):
         theta = self.data.tables["theta"][obs.i]
         tau = Y @ theta - self.k_fb * z - self.b_f * self.sgn(z) + obs.f
 
-        gain = self.s_inv * self.rate_scale(self.s_inv * np.linalg.norm(Y, 2) ** 2)
+        gain = self.s_inv * self.rate_scale(self.s_inv * spectral_norm_sq(Y))
 
         def update(z_next, theta=theta, Y=Y):
             theta -= gain * (Y.T @ z_next)
@@ -275,7 +275,7 @@ class LearningImpedanceBound(IterativeImpedanceLaw):
         sg = self.sgn(z, float(np.abs(theta) @ scale))
         Y0 = np.column_stack([scale[0] * sg, scale[1] * sg, sg])
         tau = -Y0 @ theta - self.k_fb * z + obs.f
-        gain = self.s_inv * self.rate_scale(self.s_inv * np.linalg.norm(Y0, 2) ** 2)
+        gain = self.s_inv * self.rate_scale(self.s_inv * spectral_norm_sq(Y0))
 
         def update(z_next, theta=theta, Y0=Y0):
             theta += gain * (Y0.T @ z_next)
@@ -410,7 +410,7 @@ class NNLearningImpedance(IterativeImpedanceLaw):
         # the update's loop gain: dtau = -(s_M |xi_M|^2 |q_r''|^2 + s_C |xi_C|^2 |q_r'|^2 + s_G |xi_G|^2 + s_B |L|^2) z_bar
         xm2, xc2 = float(xm @ xm), float(xc @ xc)
         r = self.rate_scale(self.s_m * xm2 * float(a_r @ a_r) + self.s_c * xc2 * float(v_r @ v_r)
-                            + self.s_g * xm2 + self.s_b * np.linalg.norm(L, 2) ** 2)
+                            + self.s_g * xm2 + self.s_b * spectral_norm_sq(L))
         s_m, s_c, s_g, s_b = (r * x for x in (self.s_m, self.s_c, self.s_g, self.s_b))
 
         def update(zn, tm=tm, tc=tc, tg=tg, tb=tb, a_r=a_r, v_r=v_r, xm=xm, xc=xc, L=L):

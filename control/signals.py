@@ -35,3 +35,21 @@ def min_jerk(t, t_f: float = 1.0):
     dp = (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / t_f
     ddp = (60 * s - 180 * s ** 2 + 120 * s ** 3) / t_f ** 2
     return p, dp, ddp
+
+
+def spectral_norm_sq(a: np.ndarray) -> float:
+    """||A||_2^2, the largest eigenvalue of A A^T. For two rows (or two columns: the 2-DOF arm's regressors,
+    Jacobians and the ch. 2-3 bound matrices, every sample) in closed form from the 2x2 Gram matrix
+    [[p, r], [r, s]]: (p + s) / 2 + sqrt(((p - s) / 2)^2 + r^2), ~20x cheaper than the SVD np.linalg.norm(A, 2)
+    runs, and equal to it to rounding (both terms are >= 0: no cancellation); any other shape through the SVD."""
+    if a.ndim == 2 and 2 in a.shape:
+        u, w = (a[0], a[1]) if a.shape[0] == 2 else (a[:, 0], a[:, 1])
+        p, s, r = float(u @ u), float(w @ w), float(u @ w)
+        h = 0.5 * (p - s)
+        return 0.5 * (p + s) + math.sqrt(h * h + r * r)
+    return float(np.linalg.norm(a, 2)) ** 2
+
+
+def spectral_norm(a: np.ndarray) -> float:
+    """||A||_2 (see spectral_norm_sq)."""
+    return math.sqrt(spectral_norm_sq(a))

@@ -129,12 +129,28 @@ def _put(buf: bytearray, ftype: str, value) -> None:
                 _TEXT_CACHE[key] = hit
         buf.extend(hit)
         return
-    code, size = _PRIM[ftype[:-2]]
-    _align(buf, 4)
-    buf.extend(struct.pack("<I", len(value)))
-    if value:
-        _align(buf, size)
-        buf.extend(struct.pack(f"<{len(value)}{code}", *value))
+    code, size = _ARRAY_PRIM[ftype]
+    n = len(value)
+    pad = -len(buf) & 3
+    if pad:
+        buf += _ZEROS[pad]
+    buf += _COUNT.pack(n)
+    if n:
+        pad = -len(buf) & (size - 1)
+        if pad:
+            buf += _ZEROS[pad]
+        packer = _ARRAY_STRUCTS.get((code, n))
+        if packer is None:
+            packer = struct.Struct(f"<{n}{code}")
+            if len(_ARRAY_STRUCTS) < 1024:
+                _ARRAY_STRUCTS[(code, n)] = packer
+        buf += packer.pack(*value)
+
+
+_ARRAY_PRIM = {f"{t}[]": v for t, v in _PRIM.items()}   # "float64[]" -> ("d", 8)
+_ZEROS = tuple(bytes(k) for k in range(8))             # CDR padding
+_COUNT = struct.Struct("<I")                           # a sequence's length
+_ARRAY_STRUCTS: dict = {}                              # (code, n) -> the Struct of n elements
 
 
 def _put_text(buf: bytearray, ftype: str, value) -> None:

@@ -150,12 +150,12 @@ def write_trials(path, study: str, case: str, law_name: str, trials: list[Trial]
     try:
         for tr in trials:
             base = (tr.k - 1) * n
-            for i in range(len(tr.t)):
+            rows = zip(tr.t.tolist(), tr.q.tolist(), tr.v.tolist(), tr.x.tolist(), tr.tau.tolist(), tr.f.tolist(),
+                       tr.f_meas.tolist())   # whole arrays to lists at once: the same floats as row by row
+            for i, (t, q, v, x, tau, f, f_meas) in enumerate(rows):
                 stamp = int(round((base + i) * dt * 1e9))
-                writer.write(key, enc(msgs.TrialSample(
-                    stamp_ns=stamp, trial=tr.k, t=float(tr.t[i]), q=tr.q[i].tolist(), v=tr.v[i].tolist(),
-                    x=tr.x[i].tolist(), tau=tr.tau[i].tolist(), f=tr.f[i].tolist(), f_meas=tr.f_meas[i].tolist(),
-                    law=law_name)), stamp)
+                writer.write(key, enc(msgs.TrialSample(stamp_ns=stamp, trial=tr.k, t=t, q=q, v=v, x=x, tau=tau, f=f,
+                                                       f_meas=f_meas, law=law_name)), stamp)
     finally:
         writer.close()
     return writer.messages

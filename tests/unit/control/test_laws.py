@@ -9,7 +9,7 @@ import pytest
 
 from control.interface import Observation
 from control.laws import ImpedanceFilter, ImpedanceZeroStiffness, IntentionImpedance, ZeroForceAdaptive, make_law
-from control.signals import low_pass, smooth_sign
+from control.signals import low_pass, smooth_sign, spectral_norm, spectral_norm_sq
 
 
 def test_impedance_filter_is_the_exact_zero_order_hold_solution():
@@ -88,6 +88,20 @@ def test_make_law_names_what_it_knows():
         make_law("pid")
     with pytest.raises(ValueError, match=r"law 'impedance' has no parameter\(s\) K_x"):
         make_law("impedance", K_x=1.0)
+
+
+@pytest.mark.parametrize("shape", [(2, 22), (2, 3), (2, 2), (3, 2), (22, 2), (3, 3), (6, 6), (1, 5)])
+def test_the_spectral_norm_equals_the_svds(shape):
+    """The closed form of two rows or columns, and the SVD's path for the rest, against numpy's SVD norm: on random
+    matrices over twelve decades, rank-one ones, and zero."""
+    rng = np.random.default_rng(len(shape) * 100 + shape[0] * 10 + shape[1])
+    cases = [rng.normal(size=shape) * 10.0 ** rng.uniform(-6, 6) for _ in range(300)]
+    cases += [np.outer(rng.normal(size=shape[0]), rng.normal(size=shape[1])) for _ in range(30)]   # rank one
+    for a in cases:
+        ref = np.linalg.norm(a, 2)
+        assert abs(spectral_norm_sq(a) - ref ** 2) <= 1e-13 * ref ** 2, a
+        assert abs(spectral_norm(a) - ref) <= 1e-13 * ref, a
+    assert spectral_norm_sq(np.zeros(shape)) == 0.0
 
 
 def test_smooth_sign_and_low_pass():
