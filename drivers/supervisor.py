@@ -86,6 +86,15 @@ class SafetySupervisor:
                 return ax, why
         return None
 
+    def silent_node(self, axes, commandless_ns: int):
+        """At a command timeout: the first axis whose TxPDO1 has stayed away for >= 3 cycles (the cause of the missing
+        commands), with why, or None."""
+        for ax in axes:
+            if ax.silent_cycles >= 3:
+                return ax, (f"no TxPDO for {ax.silent_cycles} cycles, and so no command for "
+                            f"{commandless_ns / 1e6:.0f} ms")
+        return None
+
     def command_timeout(self, now: int, last_command_ns: int) -> bool:
         return now - last_command_ns > self.cfg.command_timeout_s * 1e9
 

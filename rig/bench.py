@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from core import topics
+from core import msgs, topics
 from rig.scenario import DEFAULT_SCENARIO
 from core.mcaplog import read_log
 
@@ -96,6 +96,10 @@ def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: b
             watch = ZenohTransport(scn.zenoh_endpoint, security=monitor_login(scn))
             seen = []
             watch.subscribe(topics.key(scn.rig_id, topics.DRIVER_STATUS), lambda k, p: seen.append(1), decimated=True)
+            stats = {}   # process -> its latest ExecutorStats (every 0.1 s), for the soak's progress lines
+            if soak_marks_s:
+                watch.subscribe(topics.key(scn.rig_id, topics.EXECUTOR, process="*"),
+                                lambda k, p: stats.__setitem__(k.rsplit("/", 1)[1], p), decimated=True)
             deadline = time.monotonic() + 30
             while not seen and time.monotonic() < deadline:
                 time.sleep(0.05)
@@ -107,7 +111,7 @@ def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: b
             for mark in soak_marks_s:
                 time.sleep(max(0.0, t0 + mark - time.monotonic()))
                 rss_marks[mark] = {n: _rss_kib(pid) for n, pid in pids.items()}
-                print(f"  soak: {mark:.0f} s", flush=True)
+                print(f"  soak: {mark:.0f} of {seconds:.0f} s; " + _soak_progress(stats, rss_marks[mark]), flush=True)
             time.sleep(max(0.0, t0 + seconds - time.monotonic()))
             wall = time.monotonic() - t0
             cpu = {n: (_cpu_s(pid) - cpu0[n]) / (wall / period_s) * 1e6 for n, pid in pids.items()}
@@ -631,12 +635,38 @@ def _hog(quick: bool) -> None:
         _lockstep(quick)
 
 
-def soak(seconds: float = 600.0) -> None:
-    """The real-time fast-loop placement for `seconds`: missed cycles, the longest burst, RSS growth from 60 s on."""
+def _soak_progress(stats: dict, rss_kib: dict) -> str:
+    """One progress line of the soak: each process's missed cycles so far (its latest ExecutorStats) and RSS."""
+    parts = []
+    for process, payload in sorted(stats.items()):
+        st = msgs.ExecutorStats.decode(payload)
+        parts.append(f"{process} missed {st.missed_cycles}/{st.cycles}, longest burst {st.longest_burst}")
+    return "; ".join(parts + ["RSS MiB " + ", ".join(f"{n} {v / 1024:.0f}" for n, v in rss_kib.items())])
+
+
+SOAK_SETUPS = ("fifo", "pin", "spin", "normal")   # SCHED_FIFO 10 pinned; pinned; pinned and polling; neither
+
+
+def resolve_soak_setup(setup: str | None) -> str:
+    """The soak's set-up, checked: the one named, or by default "fifo" where this user may run SCHED_FIFO."""
+    if setup is None:
+        return "fifo" if _may_fifo() else "normal"
+    if setup not in SOAK_SETUPS:
+        raise ValueError(f"soak set-up {setup!r} is not one of {', '.join(SOAK_SETUPS)}")
+    if setup == "fifo" and not _may_fifo():
+        raise ValueError("soak set-up fifo needs SCHED_FIFO (root or CAP_SYS_NICE); use pin, spin or normal")
+    return setup
+
+
+def soak(seconds: float = 600.0, setup: str | None = None) -> None:
+    """The real-time fast-loop placement for `seconds`: missed cycles, the longest burst, RSS growth from 60 s on,
+    with a progress line every minute. `setup`: one of SOAK_SETUPS; by default the documented real-time set-up
+    where the user may (SCHED_FIFO 10, the loop on its own CPU), else normal priority."""
     from rig.launcher import RT_PRIORITY_ENV
-    marks = (60.0,) if seconds > 90 else ()
-    fifo = _may_fifo()   # the documented real-time set-up where the user may: SCHED_FIFO 10, the loop on its own CPU
-    r = rig_run(0.001, seconds, "fastloop", soak_marks_s=marks, env={RT_PRIORITY_ENV: "10"} if fifo else None, pin=fifo)
+    setup = resolve_soak_setup(setup)
+    marks = tuple(float(m) for m in range(60, int(seconds), 60)) if seconds > 90 else ()
+    r = rig_run(0.001, seconds, "fastloop", soak_marks_s=marks, env={RT_PRIORITY_ENV: "10"} if setup == "fifo" else None,
+                pin=setup != "normal", spin_s=0.001 if setup == "spin" else 0.0)
     _print_rig(r)
     if marks:
         base = r["rss_marks"][60.0]
@@ -705,15 +735,17 @@ PARTS = {"deterministic": _deterministic, "logwriter": _logwriter, "fastpath": _
 ON_REQUEST = {"instructions": _instructions}   # parts only `--only` runs (slow, and need a tool of their own)
 
 
-def main(quick: bool = False, only=(), soak_s: float | None = None) -> int:
+def main(quick: bool = False, only=(), soak_s: float | None = None, soak_setup: str | None = None) -> int:
     unknown = set(only) - set(PARTS) - set(ON_REQUEST)
     if unknown:
         raise ValueError(f"unknown benchmark {', '.join(sorted(unknown))} (known: {', '.join([*PARTS, *ON_REQUEST])})")
+    if soak_s is not None:
+        soak_setup = resolve_soak_setup(soak_setup)   # a bad set-up refused before anything runs
     print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
     start_ms = host_reference_ms()
     print(f"host speed at the start: {start_ms:.0f} ms for {HOST_REFERENCE_ADDS:,} Python additions")
     if soak_s is not None:
-        soak(soak_s)
+        soak(soak_s, soak_setup)
     else:
         for name, part in PARTS.items():
             if not only or name in only:

@@ -595,8 +595,11 @@ def cmd_eds(args) -> int:
 
 def cmd_bench(args) -> int:
     from rig.bench import main as bench_main
+    if args.soak_setup is not None and args.soak is None:
+        raise RigError("--soak-setup is the soak's set-up: give --soak S as well")
     try:
-        return bench_main(quick=args.quick, only=[n for n in (args.only or "").split(",") if n], soak_s=args.soak)
+        return bench_main(quick=args.quick, only=[n for n in (args.only or "").split(",") if n], soak_s=args.soak,
+                          soak_setup=args.soak_setup)
     except ValueError as exc:
         raise RigError(str(exc)) from None
 
@@ -927,6 +930,10 @@ def parser() -> argparse.ArgumentParser:
                                   "named, instructions (the deterministic executor's instructions per ms, valgrind)")
     b.add_argument("--soak", type=float, metavar="S", help="only the real-time soak: S s of the fast loop (600: the "
                    "10-minute soak), missed-cycle bursts and RSS growth")
+    b.add_argument("--soak-setup", metavar="SETUP",
+                   help="the soak's real-time set-up: fifo (SCHED_FIFO 10, the loop pinned; the default where the user "
+                        "may), pin (pinned, normal priority), spin (pinned and polling its waits, [realtime] spin = "
+                        "0.001), normal")
     b.set_defaults(fn=cmd_bench)
     return p
 

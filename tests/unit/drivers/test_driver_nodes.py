@@ -288,6 +288,25 @@ def test_every_fault_injection_reaches_the_safe_state_within_bounded_cycles(faul
     assert bench.drives[2].state == node2_state
 
 
+def test_a_silent_node_is_reported_lost_even_when_the_command_timeout_runs_out_first():
+    """With the fault campaign's watchdogs (a 300 ms heartbeat consumer, 0.3 s of TxPDO silence) a node that stops
+    answering also stops the commands: the controller answers sensor sets, and there are none. The command timeout
+    (0.25 s) then runs out first; the driver names the cause, the lost node, not the symptom (it said
+    command_timeout, and across processes which of the two came first depended on the heartbeat's phase)."""
+    t_fault = int(1.0e9)
+    safety = ("node_lost", "command_timeout", "controller_lost", "drive_fault")
+
+    def hook(ex, bench, drv, cmd):
+        ex.call_at(t_fault, bench.drives[1].stop_answering)
+    ex, bench, drv, cmd = run([axis(1)], sine(0.2, 0.5, 0.3), 1.6, hook=hook, recover="never", heartbeat_ms=100,
+                              pdo_timeout_s=0.3)
+    events = [(t, e) for t, e in cmd.events if t >= t_fault and e.code in safety]
+    assert [e.code for _, e in events] == ["node_lost"], [(e.code, e.text) for _, e in events]
+    t, e = events[0]
+    assert 250 <= (t - t_fault) / 1e6 <= 250 + 3 and "no TxPDO for" in e.text and "no command for" in e.text
+    assert drv.state == "safe"
+
+
 def _states(ex, bench, trace):
     ex.call_every(1_000_000, lambda: trace.append((ex.now_ns(), {n: d.state for n, d in bench.drives.items()},
                                                    {n: d.current for n, d in bench.drives.items()})))
