@@ -170,9 +170,10 @@ class Drive:
             return integral
         return nxt
 
-    def current_limit(self) -> float:
-        """A: the peak limit 0x6410:2, or the continuous 0x6410:1 while the winding is hot."""
-        k = self.stored()
+    def current_limit(self, k: StoredValues | None = None) -> float:
+        """A: the peak limit 0x6410:2, or the continuous 0x6410:1 while the winding is hot (`k`: the stored values,
+        when the caller has them)."""
+        k = k or self.stored()
         return k.continuous_a if self._thermal > k.hot_a2 else k.peak_a
 
     def limit(self, demand: float, dt: float) -> float:
@@ -180,7 +181,7 @@ class Drive:
         0x6410:5) is above Icont^2."""
         c, k = self.dev.cia402, self.stored()
         self._thermal += (self.current ** 2 - self._thermal) * dt / k.thermal_tau_s
-        limit = k.continuous_a if self._thermal > k.hot_a2 else k.peak_a   # current_limit(), inline: every step
+        limit = self.current_limit(k)
         if abs(demand) > limit:
             c.status_bits |= E.SW_INTERNAL_LIMIT
             return math.copysign(limit, demand)
