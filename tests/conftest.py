@@ -69,11 +69,12 @@ def wait_for(condition, timeout_s: float, every_s: float = 0.05) -> bool:
     return True
 
 
-def log_count(path: Path, suffix: str) -> int:
-    """Messages on keys ending in `suffix` in a log being written (0 while it has none)."""
+def log_count(path: Path, suffix: str, but: str | None = None) -> int:
+    """Messages on keys ending in `suffix` (and not in `but`) in a log being written (0 while it has none), from one
+    read of the file: two reads would see different flushes of the writer."""
     from core.mcaplog import LogError, read_log
     try:
-        return sum(1 for m in read_log(path)[0] if m.topic.endswith(suffix))
+        return sum(1 for m in read_log(path)[0] if m.topic.endswith(suffix) and not (but and m.topic.endswith(but)))
     except (LogError, OSError):
         return 0
 

@@ -51,9 +51,9 @@ def test_a_log_replayed_into_a_recorder_comes_back_byte_for_byte_in_order(tmp_pa
         m = re.search(r"played (\d+) of (\d+) items.*p50 (\d+) us, p99 (\d+) us, max (\d+) us", done.stdout)
         assert m and m.group(1) == m.group(2), done.stdout
         print(done.stdout)
-        n = int(m.group(1))     # every replayed message reaches the recorder's log
-        assert wait_for(lambda: log_count(tmp_path / "replayed.mcap", "") - log_count(tmp_path / "replayed.mcap",
-                                                                                  "/executor/recorder") >= n, 30.0, 0.25)
+        n = int(m.group(1))     # every replayed message reaches the recorder's log (its own stats, which it adds
+        # every 0.1 s, counted out of the same read: two reads a flush apart had counted 2-5 messages short)
+        assert wait_for(lambda: log_count(tmp_path / "replayed.mcap", "", but="/executor/recorder") >= n, 30.0, 0.25)
         recorder.send_signal(signal.SIGINT)
         recorder.wait(timeout=30)
     finally:
