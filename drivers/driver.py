@@ -484,9 +484,10 @@ class Driver(Component):
 
     def _watchdogs(self, now):
         sup, c = self.supervisor, self.cfg
+        timed_out = self.state is DriverState.RUNNING and sup.command_timeout(now, self.last_command_ns)
         if self.state in WATCHED:
             lost = sup.lost_node(self.axes, now)
-            if lost is None and self.state is DriverState.RUNNING and sup.command_timeout(now, self.last_command_ns):
+            if lost is None and timed_out:
                 # the controller answers sensor sets, and a silent node leaves the driver none to publish: whichever
                 # watchdog runs out first, the node is what was lost (and is recovered as a lost node)
                 lost = sup.silent_node(self.axes, now - self.last_command_ns)
@@ -497,7 +498,7 @@ class Driver(Component):
                 self._safe_state(f"node {ax.cfg.node_id} lost")
                 self._schedule_recovery()
                 return
-        if self.state is DriverState.RUNNING and sup.command_timeout(now, self.last_command_ns):
+        if timed_out:
             self.ctx.event(2, "command_timeout", f"no valid command for {(now - self.last_command_ns) / 1e6:.0f} ms")
             self._safe_state("command timeout")
         elif self.state is DriverState.READY and sup.arming_timeout(now, self.ready_ns):
