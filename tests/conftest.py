@@ -40,8 +40,7 @@ def realtime_host():
     measured again before a test when the last measure is more than REALTIME_GATE_REUSE_S old: this VM's speed
     halves and doubles within minutes, and a gate taken once at the session's start let the fault campaign run
     into a slow quarter of an hour (2 of its runs failed on a host's stall). A loop that needs little CPU but
-    still misses its cycles (1 665 of 1 916 at 587 us, a VM whose host gives it no time) skips too: there the
-    replay test failed on the tree before and after this change alike."""
+    still misses its cycles (1 665 of 1 916 at 587 us, a VM whose host gives it no time) skips too."""
     import time
     from rig.bench import realtime_loop_cost   # it times the run only, not the imports or the build
     if time.monotonic() - _gate.get("at", -1e9) > REALTIME_GATE_REUSE_S:
