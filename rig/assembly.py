@@ -13,15 +13,16 @@ DETERMINISTIC_ORDER = ("recorder", "sim", "controller", "human", "driver")   # t
 boot_margin_s = 1.0   # simulated s beyond the experiment: the driver boots in ~0.6 s before the human starts
 
 
-def realtime_runner(scn: Scenario, transport, process: str, lead: bool = True, **kw):
+def realtime_runner(scn: Scenario, transport, process: str, lead: bool = True, spin: bool | None = None, **kw):
     """A real-time runner on the scenario's timing: its seed, control period, overrun bound, bus bit rate, message
-    latency and view period; `lead=False` for a process on a bus outside it or off the loop (no run-ahead, no spin).
-    `kw`: the runner's other options."""
+    latency and view period; `lead=False` for a process that must keep to the wall clock (no run-ahead),
+    `spin=False` for one off the loop (no polling; default: as `lead`). `kw`: the runner's other options."""
+    spin = lead if spin is None else spin
     from executors.realtime import RealtimeRunner
     return RealtimeRunner(scn.rig_id, transport, seed=scn.seed, process=process,
                           lead_s=scn.realtime.lead if lead else 0.0, cycle_s=scn.period, overrun_s=scn.overrun_s,
                           bitrate=scn.bus.bitrate, latency=scn.latency.message, view_s=scn.realtime.view,
-                          spin_s=scn.realtime.spin if lead else 0.0, **kw)
+                          spin_s=scn.realtime.spin if spin else 0.0, **kw)
 
 
 def build(scn: Scenario, name: str, law: str, log_path: Path | None = None):

@@ -268,7 +268,8 @@ def cmd_service(args) -> int:
     from rig.security import user_of
     transport = ZenohTransport(scn.zenoh_endpoint, service=proc.name, rig_id=scn.rig_id,
                                security=_security(args, user_of(args.name), scn))
-    runner = realtime_runner(scn, transport, proc.name, lead=in_process_can, batch_s=proc.batch_s,
+    runner = realtime_runner(scn, transport, proc.name, lead=in_process_can and proc.runs_ahead, spin=in_process_can,
+                             batch_s=proc.batch_s,
                              can_factory=None if in_process_can else (lambda _channel: scn.bus.open()))
     if args.name == "canbus":
         from canbus.rigcan import CanHub

@@ -67,7 +67,7 @@ class RealtimeConfig:
     placement: str = "fastloop"      # fastloop, split, or processes like "sim,driver/controller" (docs/architecture.md §3)
     batch: float = 0.02              # s: side consumers get the fast loop's messages this often
     view: float = VIEW_S             # s: a plain zenoh subscriber gets each batched key's latest message this often
-    lead: float = 0.001              # s an in-process event may run before its time (no real bus in the process)
+    lead: float = 0.01               # s the loop's process may run ahead of the wall clock (<= batch; docs/architecture.md §3)
     spin: float = 0.0                # s: the loop's process polls, not sleeps, for waits up to this (0: off; pinned, not SCHED_FIFO)
     overrun: float | None = None     # s of lateness that makes a control cycle missed (default: one control period)
     max_missed: float = 0.01         # fraction of missed control cycles above which the run is invalid
@@ -80,8 +80,9 @@ class RealtimeConfig:
             raise ValueError(f"view {self.view} s is outside 0.001 .. 10 s")
         if not 0 <= self.spin <= 0.005:
             raise ValueError(f"spin {self.spin} s is outside 0 .. 5 ms")
-        if not 0 <= self.lead <= 0.005:
-            raise ValueError(f"lead {self.lead} s is outside 0 .. 5 ms")
+        if not 0 <= self.lead <= self.batch:
+            raise ValueError(f"lead {self.lead} s is outside 0 .. batch ({self.batch:g} s): the loop may run ahead of "
+                             f"the wall clock only by what its side consumers cannot see")
         if self.overrun is not None and not 0 < self.overrun <= 1.0:
             raise ValueError(f"overrun {self.overrun} s is outside 0 .. 1 s")
         if not 0 <= self.max_missed < 1:
@@ -112,6 +113,13 @@ class Process:
     def in_process_can(self) -> bool:
         """The world and the driver share the process: the CAN segment is modelled in it (no hub)."""
         return "sim" in self.components and "driver" in self.components
+
+    @property
+    def runs_ahead(self) -> bool:
+        """Its events may run up to `[realtime] lead` before their time: it models the CAN segment and exports in
+        batches (it holds the whole fast loop), so nothing outside it sees the loop finer than a batch. A process
+        whose messages another one answers within the cycle (a partial group) keeps to the wall clock."""
+        return self.in_process_can and self.batch_s > 0
 
 
 def processes(components: tuple[str, ...], cfg: RealtimeConfig, placement: str | None = None) -> list[Process]:

@@ -30,6 +30,22 @@ def test_split_is_one_process_per_component_with_the_can_hub_between_sim_and_dri
     assert needs_hub([Process(("sim",))]) and not needs_hub([Process(("recorder",))])
 
 
+def test_only_the_process_holding_the_whole_loop_on_the_virtual_bus_runs_ahead_and_by_at_most_a_batch():
+    from rig.placement import COMPONENTS, HARDWARE_COMPONENTS
+    cfg = RealtimeConfig()
+    assert cfg.lead == 0.01 and cfg.lead <= cfg.batch
+    assert [p.runs_ahead for p in processes(COMPONENTS, cfg, "fastloop")] == [False, True]
+    # the controller outside answers the loop's sensor sets within the cycle: nobody runs ahead of it
+    assert not any(p.runs_ahead for p in processes(COMPONENTS, cfg, "driver,sim/controller"))
+    assert not any(p.runs_ahead for p in processes(COMPONENTS, cfg, "split"))
+    # on hardware the bus is real: the loop keeps to the wall clock
+    assert not any(p.runs_ahead for p in processes(HARDWARE_COMPONENTS, cfg, "fastloop"))
+    assert RealtimeConfig(lead=0.02).lead == 0.02 and RealtimeConfig(lead=0.0).lead == 0.0
+    for lead, batch in ((0.021, 0.02), (-0.001, 0.02), (0.002, 0.0)):
+        with pytest.raises(ValueError, match=re.escape(f"lead {lead} s is outside 0 .. batch ({batch:g} s)")):
+            RealtimeConfig(lead=lead, batch=batch)
+
+
 def test_realtime_section_is_checked(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(DEFAULT_SCENARIO.read_text() + '\n[realtime]\nplacement = "everywhere"\n')
