@@ -23,7 +23,7 @@ from control import model as cm
 from control.interface import Observation
 from control.laws import RBFIntention
 from control.learning import split_impedance
-from control.signals import spectral_norm
+from control.signals import norm, spectral_norm
 
 
 class DerivativeFilter:
@@ -192,11 +192,12 @@ class AdaptiveImpedanceArm:
         Ji = np.linalg.inv(J)
         nJi = spectral_norm(Ji)
         nJit = nJi   # ||J^-T|| = ||J^-1||
-        phi = np.array([nJit * nJi * (np.linalg.norm(a_r) + nJi * spectral_norm(J_dot) * np.linalg.norm(v_r)),
-                        nJit * nJi * np.linalg.norm(obs.v) * np.linalg.norm(v_r), nJit])
+        n_v_r = norm(v_r)
+        phi = np.array([nJit * nJi * (norm(a_r) + nJi * spectral_norm(J_dot) * n_v_r),
+                        nJit * nJi * norm(obs.v) * n_v_r, nJit])
         a_j = 1.0 / (obs.t + 10.0) ** 2
         sigma = max(a_j, self.sigma_min)
-        nz = float(np.linalg.norm(z))
+        nz = norm(z)
         robust = sum(st.k_hat[j] * phi[j] ** 2 / (phi[j] * nz + sigma) for j in range(3)) * z
         u = -self.k_x * z - robust + f
         st.k_hat += self.dt * (-a_j * st.k_hat + self.b * phi ** 2 * nz ** 2 / (phi * nz + sigma))

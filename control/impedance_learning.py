@@ -36,7 +36,7 @@ import numpy as np
 
 from control import model as cm
 from control.laws import betterment_update
-from control.signals import smooth_sign
+from control.signals import norm, smooth_sign
 
 
 def sat_sin(e: np.ndarray) -> np.ndarray:
@@ -145,7 +145,7 @@ class ImpedanceLearning:
         # learning (4.25) at this sample from (4.1)'s own error (module docstring); the cost on the measured motion
         e_x, de_x = q0 - d.q_d, dq0 - d.dq_d
         d.f_int += (f - self.f_d) * dt
-        d.cost[i] = float(np.linalg.norm(-self.c[0] * (q0 - obs.q) - self.c[1] * (dq0 - obs.v) + self.c[2] * d.f_int))
+        d.cost[i] = norm(-self.c[0] * (q0 - obs.q) - self.c[1] * (dq0 - obs.v) + self.c[2] * d.f_int)
         C, G = d.C[i], d.G[i]
         # outer loop: integrate the impedance model (4.1) for q_d with this trial's C_x^k(t), G_x^k(t)
         dd_qd = ddq0 + (C * (dq0 - d.dq_d) + G * (q0 - d.q_d) - f) / self.m_x

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from control import model as cm
-from control.signals import smooth_sign, spectral_norm_sq
+from control.signals import norm, smooth_sign, spectral_norm_sq
 from core.conventions import CONTROL_PERIOD_S
 
 
@@ -180,8 +180,8 @@ class IterativeImpedanceLaw:
         d = self.data
         if d.pending is not None:
             if self.dead_zone > 0:
-                norm = float(np.linalg.norm(z_bar))
-                z_bar = z_bar * (max(0.0, 1.0 - self.dead_zone / norm) if norm > 0 else 0.0)
+                size = norm(z_bar)
+                z_bar = z_bar * (max(0.0, 1.0 - self.dead_zone / size) if size > 0 else 0.0)
             d.pending(z_bar)
         d.pending = update
 
@@ -271,7 +271,7 @@ class LearningImpedanceBound(IterativeImpedanceLaw):
     def step(self, obs):
         z, v_r, a_r = self.data.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
         theta = self.data.tables["theta"][obs.i]
-        scale = np.array([np.linalg.norm(a_r), np.linalg.norm(obs.v) * np.linalg.norm(v_r), 1.0])
+        scale = np.array([norm(a_r), norm(obs.v) * norm(v_r), 1.0])
         sg = self.sgn(z, float(np.abs(theta) @ scale))
         Y0 = np.column_stack([scale[0] * sg, scale[1] * sg, sg])
         tau = -Y0 @ theta - self.k_fb * z + obs.f
@@ -298,7 +298,7 @@ class HighGainImpedance(IterativeImpedanceLaw):
 
     def step(self, obs):
         z, v_r, a_r = self.data.err.update(self.ref, obs.i, obs.q, obs.v, obs.f, self.dt)
-        gain = self.k_1 * np.linalg.norm(a_r) + self.k_2 * np.linalg.norm(obs.v) * np.linalg.norm(v_r) + self.k_3
+        gain = self.k_1 * norm(a_r) + self.k_2 * norm(obs.v) * norm(v_r) + self.k_3
         self.log = {"z_bar": z}
         return -gain * self.sgn(z, gain) - self.k_fb * z + obs.f
 
@@ -403,8 +403,9 @@ class NNLearningImpedance(IterativeImpedanceLaw):
         xm = self.xi_m(obs.q)
         xc = self.xi_c(np.concatenate([obs.q, obs.v]))
         tm, tc, tg, tb = (self.data.tables[key][obs.i] for key in ("M", "C", "G", "B"))
-        sg = self.sgn(z, float(np.abs(tb) @ [1.0, np.linalg.norm(a_r), np.linalg.norm(v_r)]))
-        L = np.column_stack([sg, sg * np.linalg.norm(a_r), sg * np.linalg.norm(v_r)])
+        n_a, n_v = norm(a_r), norm(v_r)
+        sg = self.sgn(z, float(np.abs(tb) @ [1.0, n_a, n_v]))
+        L = np.column_stack([sg, sg * n_a, sg * n_v])
         m_hat, c_hat, g_hat = tm @ xm, tc @ xc, tg @ xm
         tau = m_hat @ a_r + c_hat @ v_r + g_hat - self.k_fb * z - L @ tb + obs.f
         # the update's loop gain: dtau = -(s_M |xi_M|^2 |q_r''|^2 + s_C |xi_C|^2 |q_r'|^2 + s_G |xi_G|^2 + s_B |L|^2) z_bar
@@ -419,6 +420,6 @@ class NNLearningImpedance(IterativeImpedanceLaw):
             tg -= s_g * np.outer(zn, xm)
             tb += s_b * (L.T @ zn)
         self.learn_next(z, update)
-        self.log = {"z_bar": z, "norm_M": np.linalg.norm(tm), "norm_C": np.linalg.norm(tc),
-                    "norm_G": np.linalg.norm(tg), "norm_B": np.linalg.norm(tb)}
+        self.log = {"z_bar": z, "norm_M": norm(tm), "norm_C": norm(tc),
+                    "norm_G": norm(tg), "norm_B": norm(tb)}
         return tau

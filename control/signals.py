@@ -37,6 +37,13 @@ def min_jerk(t, t_f: float = 1.0):
     return p, dp, ddp
 
 
+def norm(x: np.ndarray) -> float:
+    """The Euclidean (Frobenius) norm, computed as np.linalg.norm(x) computes it, sqrt(x . x) over x in memory order,
+    so the same float, without its dispatch (~1 us instead of ~5 us on the laws' short vectors, every sample)."""
+    x = x.ravel(order="K")
+    return math.sqrt(x.dot(x))
+
+
 def spectral_norm_sq(a: np.ndarray) -> float:
     """||A||_2^2, the largest eigenvalue of A A^T. For two rows (or two columns: the 2-DOF arm's regressors,
     Jacobians and the ch. 2-3 bound matrices, every sample) in closed form from the 2x2 Gram matrix

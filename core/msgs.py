@@ -86,6 +86,67 @@ class MsgType:
             _put(buf, ftype, getattr(msg, fname))
         return CDR_LE_HEADER + bytes(buf)
 
+    def encode_many(self, n: int, **columns) -> list[bytes]:
+        """`n` messages at once (a log written in one go), the same bytes as `encode` of each. A column is an array of
+        n values for a fixed-size field, or of shape (n, k) for a sequence of k; any other value is every message's.
+        With every sequence's length and every text the same in all messages, the layout is the first one's, so the
+        first message's encoding is copied n times and the columns written into it."""
+        import numpy as np
+        types = dict(self.fields)
+        first, varying = {}, {}
+        for fname, value in columns.items():
+            ftype = types.get(fname)
+            if ftype is None:
+                raise SchemaError(f"{self.name}: no field {fname!r}")
+            array = ftype in _PRIM or ftype in _ARRAY_PRIM
+            if array and isinstance(value, np.ndarray) and value.ndim == (1 if ftype in _PRIM else 2) and len(value) == n:
+                varying[fname] = value
+                value = value[0].tolist() if n else value
+            first[fname] = value
+        if n <= 0:
+            return []
+        template = self.encode(self.cls(**first))
+        size = len(template)
+        out = np.empty((n, size), np.uint8)
+        out[:] = np.frombuffer(template, np.uint8)
+        offsets = self._offsets(first)
+        for fname, col in varying.items():
+            off, code = offsets[fname]
+            dt = np.dtype("<" + code)
+            col = col.reshape(n, -1)
+            if dt.kind in "iu":
+                if col.dtype.kind not in "iub" or col.size and (col.min() < np.iinfo(dt).min or col.max() > np.iinfo(dt).max):
+                    raise SchemaError(f"{self.name}: {fname} needs {dt} values")
+            out[:, off:off + dt.itemsize * col.shape[1]].view(dt)[:] = col
+        raw = out.tobytes()
+        return [raw[i:i + size] for i in range(0, n * size, size)]
+
+    def _offsets(self, msg: dict) -> dict:
+        """field -> (offset in the payload, struct code) of its values, for a message with these sequences and texts."""
+        out, off = {}, 0
+        for fname, ftype in self.fields[:len(self._fixed_names)]:
+            code, size = _PRIM[ftype]
+            off += (-off) % size
+            out[fname] = (4 + off, code)
+            off += size
+        for fname, ftype in self._tail:
+            value = msg.get(fname, "" if ftype == "string" else [])
+            off += (-off) % 4
+            if ftype == "string":
+                off += 4 + len(value.encode("utf-8")) + 1
+            elif ftype == "string[]":
+                off += 4
+                for item in value:
+                    off += (-off) % 4 + 4 + len(item.encode("utf-8")) + 1
+            else:
+                code, size = _ARRAY_PRIM[ftype]
+                off += 4
+                if len(value):
+                    off += (-off) % size
+                out[fname] = (4 + off, code)
+                off += size * len(value)
+        return out
+
     def decode(self, payload: bytes):
         if len(payload) < 4 + self._fixed_len or payload[:4] != CDR_LE_HEADER:
             raise SchemaError(f"{self.name}: payload of {len(payload)} bytes is not CDR_LE of this type")

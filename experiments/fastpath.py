@@ -146,16 +146,13 @@ def write_trials(path, study: str, case: str, law_name: str, trials: list[Trial]
     n = len(trials[0].t)
     dt = float(trials[0].t[1] - trials[0].t[0]) if n > 1 else 1e-3
     writer = LogWriter(path, metadata={"study": study, "case": case, "law": law_name, "trials": len(trials)})
-    enc = msgs.TrialSample.encode
     try:
         for tr in trials:
-            base = (tr.k - 1) * n
-            rows = zip(tr.t.tolist(), tr.q.tolist(), tr.v.tolist(), tr.x.tolist(), tr.tau.tolist(), tr.f.tolist(),
-                       tr.f_meas.tolist())   # whole arrays to lists at once: the same floats as row by row
-            for i, (t, q, v, x, tau, f, f_meas) in enumerate(rows):
-                stamp = int(round((base + i) * dt * 1e9))
-                writer.write(key, enc(msgs.TrialSample(stamp_ns=stamp, trial=tr.k, t=t, q=q, v=v, x=x, tau=tau, f=f,
-                                                       f_meas=f_meas, law=law_name)), stamp)
+            stamps = np.rint((((tr.k - 1) * n + np.arange(len(tr.t))) * dt) * 1e9).astype(np.int64)   # as round() does
+            payloads = msgs.TrialSample.encode_many(len(tr.t), stamp_ns=stamps, trial=tr.k, t=tr.t, q=tr.q, v=tr.v,
+                                                    x=tr.x, tau=tr.tau, f=tr.f, f_meas=tr.f_meas, law=law_name)
+            for stamp, payload in zip(stamps.tolist(), payloads):
+                writer.write(key, payload, stamp)
     finally:
         writer.close()
     return writer.messages

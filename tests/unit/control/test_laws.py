@@ -9,7 +9,7 @@ import pytest
 
 from control.interface import Observation
 from control.laws import ImpedanceFilter, ImpedanceZeroStiffness, IntentionImpedance, ZeroForceAdaptive, make_law
-from control.signals import low_pass, smooth_sign, spectral_norm, spectral_norm_sq
+from control.signals import low_pass, norm, smooth_sign, spectral_norm, spectral_norm_sq
 
 
 def test_impedance_filter_is_the_exact_zero_order_hold_solution():
@@ -102,6 +102,17 @@ def test_the_spectral_norm_equals_the_svds(shape):
         assert abs(spectral_norm_sq(a) - ref ** 2) <= 1e-13 * ref ** 2, a
         assert abs(spectral_norm(a) - ref) <= 1e-13 * ref, a
     assert spectral_norm_sq(np.zeros(shape)) == 0.0
+
+
+@pytest.mark.parametrize("shape", [(2,), (3,), (7,), (2, 2, 5), (6, 3)])
+def test_the_norm_is_numpys_to_the_bit(shape):
+    """signals.norm is the float np.linalg.norm gives (the laws' results do not change with it): vectors over twelve
+    decades, the NN law's 3-D tables, a transposed (non-contiguous) view, zero."""
+    rng = np.random.default_rng(sum(shape))
+    for _ in range(300):
+        a = rng.normal(size=shape) * 10.0 ** rng.uniform(-6, 6)
+        assert norm(a) == np.linalg.norm(a) and norm(a.T) == np.linalg.norm(a.T)
+    assert norm(np.zeros(shape)) == 0.0
 
 
 def test_smooth_sign_and_low_pass():

@@ -132,3 +132,33 @@ def test_segment_arbitration_order_timing_and_load():
     assert seg.frames == 3 and seg.arbitrations_lost == 2 + 1
     assert math.isclose(seg.busy_ns, t - 1000)
     assert 0 < seg.load() < 1
+
+
+@pytest.mark.parametrize("mt", [msgs.TrialSample, msgs.ArmTruth, msgs.ArmControllerState, msgs.JointState])
+def test_many_messages_at_once_are_the_bytes_of_each_encoded_alone(mt):
+    import numpy as np
+    rng = np.random.default_rng(7)
+    for n, k in ((1, 2), (5, 0), (37, 3), (200, 6)):
+        cols, fixed = {"stamp_ns": rng.integers(0, 2 ** 62, n)}, {}
+        for fname, ftype in mt.fields[2:]:
+            if ftype == "float64":
+                cols[fname] = rng.normal(size=n) * 10.0 ** rng.integers(-9, 9, n)
+            elif ftype == "float64[]":
+                cols[fname] = np.where(rng.random((n, k)) < 0.05, np.nan, rng.normal(size=(n, k)))
+            elif ftype in ("uint32", "int32", "uint8"):
+                cols[fname] = rng.integers(0, 200, n)
+            elif ftype == "string":
+                fixed[fname] = "position_based_zero_force"[:n % 25]
+            elif ftype == "string[]":
+                fixed[fname] = ["x_d", "C_h_hat"][:k % 3]
+            else:
+                fixed[fname] = msgs._DEFAULTS.get(ftype, 0)
+        many = mt.encode_many(n, **cols, **fixed)
+        alone = [mt.encode(mt(**{f: (c[i].tolist()) for f, c in cols.items()}, **fixed)) for i in range(n)]
+        assert many == alone
+        assert [mt.decode(p).stamp_ns for p in many] == cols["stamp_ns"].tolist()
+    assert msgs.TrialSample.encode_many(0, t=np.zeros(0)) == []
+    with pytest.raises(msgs.SchemaError, match="no field 'speed'"):
+        msgs.TrialSample.encode_many(2, speed=np.zeros(2))
+    with pytest.raises(msgs.SchemaError, match="trial needs uint32 values"):
+        msgs.TrialSample.encode_many(2, trial=np.array([1, -1]))
