@@ -17,6 +17,8 @@ import enum
 import struct
 from typing import Any
 
+import numpy as np
+
 PACKAGE = "nancy_msgs"
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
 
@@ -91,7 +93,6 @@ class MsgType:
         n values for a fixed-size field, or of shape (n, k) for a sequence of k; any other value is every message's.
         With every sequence's length and every text the same in all messages, the layout is the first one's, so the
         first message's encoding is copied n times and the columns written into it."""
-        import numpy as np
         types = dict(self.fields)
         first, varying = {}, {}
         for fname, value in columns.items():
