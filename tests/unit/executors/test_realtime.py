@@ -171,6 +171,30 @@ def test_a_batching_runner_exports_every_message_in_batches_and_each_keys_latest
     assert all(v == sorted(v) and v[-1] == src.n for v in per_key.values())       # the newest, the last one last
 
 
+def test_a_runner_with_a_lead_runs_events_early_but_never_more_than_the_lead():
+    """`lead_s`: an event runs once the wall clock is within the lead of its model time, never before; the runner
+    sleeps until half the lead is due, so most events run well ahead of their time (the lead is used)."""
+    lead_ns = 10_000_000
+    runner = RealtimeRunner("t", None, process="loop", stats_period_s=None, cycle_s=0.001, lead_s=lead_ns / 1e9)
+
+    class Ticker(Component):
+        name = "sim"
+
+        def setup(self, ctx):
+            self.ctx, self.ahead = ctx, []
+            ctx.call_every(1_000_000, self.tick)
+
+        def tick(self):
+            self.ahead.append(self.ctx.now_ns() - runner.clock.now_ns())   # model time minus wall clock
+    ticker = Ticker()
+    runner.add(ticker)
+    runner.run(until_ns=runner.clock.now_ns() + 300_000_000)
+    runner.finish()
+    assert len(ticker.ahead) >= 250
+    assert max(ticker.ahead) <= lead_ns                                    # never before its time minus the lead
+    assert sorted(ticker.ahead)[len(ticker.ahead) // 2] > lead_ns // 4     # the median event ran > 2.5 ms early
+
+
 def test_a_batching_runner_refuses_a_view_period_of_zero():
     with pytest.raises(ValueError, match="view_s"):
         RealtimeRunner("t", FakeTransport(), batch_s=0.02, view_s=0.0)
