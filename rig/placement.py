@@ -67,7 +67,7 @@ class RealtimeConfig:
     placement: str = "fastloop"      # fastloop, split, or processes like "sim,driver/controller" (docs/architecture.md §3)
     batch: float = 0.02              # s: side consumers get the fast loop's messages this often
     view: float = VIEW_S             # s: a plain zenoh subscriber gets each batched key's latest message this often
-    lead: float = 0.01               # s the loop's process may run ahead of the wall clock, 0 .. batch (only a process holding the whole fast loop; docs/architecture.md §3)
+    lead: float = 0.01               # s the whole fast loop's process may run ahead of the wall clock, 0 .. batch
     spin: float = 0.0                # s: the loop's process polls, not sleeps, for waits up to this (0: off; pinned, not SCHED_FIFO)
     overrun: float | None = None     # s of lateness that makes a control cycle missed (default: one control period)
     max_missed: float = 0.01         # fraction of missed control cycles above which the run is invalid
