@@ -49,10 +49,12 @@ class MsgType:
         self._fixed_names = [f for f, _ in fixed]
         self._tail = tail
         fmt, off = "<", 0
-        for _, ftype in fixed:
+        self._fixed_at = {}   # fixed field -> its offset in the payload (after the 4-byte CDR header)
+        for fname, ftype in fixed:
             code, size = _PRIM[ftype]
             pad = (-off) % size
             fmt += "x" * pad + code
+            self._fixed_at[fname] = 4 + off + pad
             off += pad + size
         self._fixed = struct.Struct(fmt)
         self._fixed_len = off
@@ -106,13 +108,19 @@ class MsgType:
             first[fname] = value
         if n <= 0:
             return []
-        template = self.encode(self.cls(**first))
+        msg = self.cls(**first)
+        template = self.encode(msg)
         size = len(template)
+        at = {fname: (self._fixed_at[fname], _PRIM[ftype][0]) for fname, ftype in self.fields if fname in self._fixed_at}
+        tail = bytearray(self._fixed_len)   # the tail laid out again by _put itself: where each sequence's values went
+        for fname, ftype in self._tail:
+            off = _put(tail, ftype, getattr(msg, fname))
+            if off is not None:
+                at[fname] = (4 + off, _ARRAY_PRIM[ftype][0])
         out = np.empty((n, size), np.uint8)
         out[:] = np.frombuffer(template, np.uint8)
-        offsets = self._offsets(first)
         for fname, col in varying.items():
-            off, code = offsets[fname]
+            off, code = at[fname]
             dt = np.dtype("<" + code)
             col = col.reshape(n, -1)
             if dt.kind in "iu":
@@ -121,32 +129,6 @@ class MsgType:
             out[:, off:off + dt.itemsize * col.shape[1]].view(dt)[:] = col
         raw = out.tobytes()
         return [raw[i:i + size] for i in range(0, n * size, size)]
-
-    def _offsets(self, msg: dict) -> dict:
-        """field -> (offset in the payload, struct code) of its values, for a message with these sequences and texts."""
-        out, off = {}, 0
-        for fname, ftype in self.fields[:len(self._fixed_names)]:
-            code, size = _PRIM[ftype]
-            off += (-off) % size
-            out[fname] = (4 + off, code)
-            off += size
-        for fname, ftype in self._tail:
-            value = msg.get(fname, "" if ftype == "string" else [])
-            off += (-off) % 4
-            if ftype == "string":
-                off += 4 + len(value.encode("utf-8")) + 1
-            elif ftype == "string[]":
-                off += 4
-                for item in value:
-                    off += (-off) % 4 + 4 + len(item.encode("utf-8")) + 1
-            else:
-                code, size = _ARRAY_PRIM[ftype]
-                off += 4
-                if len(value):
-                    off += (-off) % size
-                out[fname] = (4 + off, code)
-                off += size * len(value)
-        return out
 
     def decode(self, payload: bytes):
         if len(payload) < 4 + self._fixed_len or payload[:4] != CDR_LE_HEADER:
@@ -178,7 +160,9 @@ def _align(buf: bytearray, size: int) -> None:
 _TEXT_CACHE: dict = {}   # (type, alignment, value) -> encoded bytes: names and labels repeat every message
 
 
-def _put(buf: bytearray, ftype: str, value) -> None:
+def _put(buf: bytearray, ftype: str, value) -> int | None:
+    """Append one string or sequence field's CDR bytes; returns where a sequence's values start in `buf` (None for
+    texts)."""
     if ftype == "string" or ftype == "string[]":
         pad = len(buf) & 3
         key = (ftype, pad, value if ftype == "string" else tuple(value))
@@ -190,7 +174,7 @@ def _put(buf: bytearray, ftype: str, value) -> None:
             if len(_TEXT_CACHE) < 4096:   # texts that vary (event texts) stop being cached when it is full
                 _TEXT_CACHE[key] = hit
         buf.extend(hit)
-        return
+        return None
     code, size = _ARRAY_PRIM[ftype]
     n = len(value)
     pad = -len(buf) & 3
@@ -206,7 +190,10 @@ def _put(buf: bytearray, ftype: str, value) -> None:
             packer = struct.Struct(f"<{n}{code}")
             if len(_ARRAY_STRUCTS) < 1024:
                 _ARRAY_STRUCTS[(code, n)] = packer
+        start = len(buf)
         buf += packer.pack(*value)
+        return start
+    return len(buf)
 
 
 _ARRAY_PRIM = {f"{t}[]": v for t, v in _PRIM.items()}   # "float64[]" -> ("d", 8)
