@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import struct
+from collections import deque
 from dataclasses import dataclass, field
 
 import zenoh
@@ -59,8 +60,9 @@ class ZenohTransport:
         if service and rig_id:
             self._token = self.session.liveliness().declare_token(f"nancy/{rig_id}/alive/{service}")
         self._live_subs = []
+        self._matching = []
 
-    def put(self, key: str, payload: bytes, msgtype=None, attachment: bytes | None = None) -> None:
+    def _publisher(self, key: str, msgtype=None) -> zenoh.Publisher:
         pub = self._pubs.get(key)
         if pub is None:
             encoding = zenoh.Encoding("application/cdr").with_schema(msgtype.name) if msgtype is not None \
@@ -69,7 +71,18 @@ class ZenohTransport:
                 key, encoding=encoding, express=True, priority=zenoh.Priority.REAL_TIME,
                 congestion_control=zenoh.CongestionControl.BLOCK, allowed_destination=zenoh.Locality.REMOTE)
             self._pubs[key] = pub
-        pub.put(payload, attachment=attachment)
+        return pub
+
+    def put(self, key: str, payload: bytes, msgtype=None, attachment: bytes | None = None) -> None:
+        self._publisher(key, msgtype).put(payload, attachment=attachment)
+
+    def matching(self, key: str) -> "Matching":
+        """Whether subscribers in other processes match `key` (zenoh's matching listener on its publisher): they
+        go when they leave or when this process's link to the router is lost (after the lease)."""
+        pub = self._publisher(key)
+        m = Matching(pub.matching_status.matching)
+        self._matching.append(pub.declare_matching_listener(lambda status: m.update(status.matching)))
+        return m
 
     def subscribe(self, pattern: str, callback, decimated: bool = False) -> None:
         """`callback(key, payload)` for samples from other processes; a process's decimated copies of its batched
@@ -88,7 +101,7 @@ class ZenohTransport:
         self._live_subs.append(self.session.liveliness().declare_subscriber(pattern, on_sample, history=True))
 
     def close(self) -> None:
-        for s in self._subs + self._live_subs:
+        for s in self._subs + self._live_subs + self._matching:
             s.undeclare()
         if self._token is not None:
             self._token.undeclare()
@@ -98,17 +111,34 @@ class ZenohTransport:
 
 
 # --- batches: many messages of one process in one zenoh sample (side consumers of the fast loop) --------------------
-_ENTRY = struct.Struct("<HqI")   # key length, delivery time [ns], payload length
+# A batch: a `<4sQQ` head (BATCH_MAGIC, the sender's epoch, the batch's sequence number from 1), then per entry a `<HqI`
+# head (key length, delivery time [ns], payload length), the UTF-8 key and the payload bytes.
+_HEAD = struct.Struct("<4sQQ")
+_ENTRY = struct.Struct("<HqI")
+BATCH_MAGIC = b"NBT1"
 MAX_BATCH_BYTES = 64 << 20
+KEEP_S = 5.0                 # s of batches sent that a sender keeps to send again: they may be lost in the lease (2 s)
+                             # before its link is seen gone
+MAX_HELD_BYTES = 128 << 20   # batches a sender holds while nobody matches (~90 s of the wrist's loop); beyond, the
+                             # oldest are dropped, and the receivers report them lost
+RESEND_BURST = 8             # held batches sent again per batch period on top of the new one (the backlog of a 3 s
+                             # outage is gone in ~1 s, without a burst that would stall the loop)
 
 
 class BatchError(ValueError):
     """A batch payload that does not parse."""
 
 
+@dataclass(frozen=True)
+class Batch:
+    epoch: int      # the sending runner's (random, per run of the process): a restarted sender starts a new sequence
+    seq: int        # 1, 2, ... per sender and epoch
+    entries: list   # (key, delivery time [ns], payload)
+
+
 class BatchWriter:
-    """A batch built as its messages come: per entry a `<HqI` head, the UTF-8 key, the payload bytes (`take` joins
-    them), so a process's export costs it a little per message instead of a burst every batch."""
+    """A batch built as its messages come (`take` joins them), so a process's export costs it a little per message
+    instead of a burst every batch."""
 
     __slots__ = ("_parts", "_keys", "n")
 
@@ -126,25 +156,30 @@ class BatchWriter:
         self._parts += (_ENTRY.pack(len(k), t_ns, len(payload)), k, payload)
         self.n += 1
 
-    def take(self) -> bytes:
+    def take(self, epoch: int = 0, seq: int = 1) -> bytes:
         """The batch of every entry added since the last `take`."""
-        data, self._parts, self.n = b"".join(self._parts), [], 0
+        data, self._parts, self.n = _HEAD.pack(BATCH_MAGIC, epoch, seq) + b"".join(self._parts), [], 0
         return data
 
 
-def encode_batch(entries) -> bytes:
+def encode_batch(entries, epoch: int = 0, seq: int = 1) -> bytes:
     """(key, t_ns, payload) triples -> one batch payload."""
     w = BatchWriter()
     for key, t_ns, payload in entries:
         w.add(key, t_ns, payload)
-    return w.take()
+    return w.take(epoch, seq)
 
 
-def decode_batch(data: bytes) -> list[tuple[str, int, bytes]]:
+def decode_batch(data: bytes) -> Batch:
     """The inverse of `encode_batch`; raises BatchError on a truncated or malformed batch (nothing half-delivered)."""
     if len(data) > MAX_BATCH_BYTES:
         raise BatchError(f"batch of {len(data)} bytes exceeds {MAX_BATCH_BYTES}")
-    out, off, n = [], 0, len(data)
+    if len(data) < _HEAD.size:
+        raise BatchError(f"batch of {len(data)} bytes has no {_HEAD.size}-byte head")
+    magic, epoch, seq = _HEAD.unpack_from(data)
+    if magic != BATCH_MAGIC:
+        raise BatchError(f"batch head {magic!r} is not {BATCH_MAGIC!r}")
+    out, off, n = [], _HEAD.size, len(data)
     mv = memoryview(data)
     while off < n:
         if off + _ENTRY.size > n:
@@ -160,4 +195,112 @@ def decode_batch(data: bytes) -> list[tuple[str, int, bytes]]:
         off += klen
         out.append((key, t_ns, bytes(mv[off:off + plen])))
         off += plen
-    return out
+    return Batch(epoch, seq, out)
+
+
+class Matching:
+    """Whether a publisher has subscribers now, and whether it lost them since `take_lost` was last asked (a loss and
+    a return between two looks are not missed). Set from zenoh's thread, read on the runner's."""
+
+    def __init__(self, matched: bool = False):
+        self.matched = matched
+        self._lost = False
+
+    def update(self, matched: bool) -> None:
+        if not matched:
+            self._lost = True
+        self.matched = matched
+
+    def take_lost(self) -> bool:
+        lost, self._lost = self._lost, False
+        return lost
+
+
+class BatchExport:
+    """A process's batches to the others, none lost to a router outage: each batch is numbered; the last KEEP_S of
+    those sent are kept, and when the subscribers go (they left, or the link to the router is lost) these and every
+    new batch are held (up to MAX_HELD_BYTES, the oldest dropped beyond) and sent again, in order, once subscribers
+    match again, RESEND_BURST per period on top of the new one. The receivers (`BatchReceipt`) drop what they had."""
+
+    def __init__(self, put, matching: Matching, keep: int, epoch: int, max_held_bytes: int = MAX_HELD_BYTES,
+                 burst: int = RESEND_BURST):
+        self._put, self._matching = put, matching
+        self._keep, self._burst, self._max_held = keep, burst, max_held_bytes
+        self.epoch = epoch
+        self.seq = 0
+        self._sent: deque = deque(maxlen=keep)   # (seq, data) of the last batches sent
+        self._queue: deque = deque()             # (seq, data) not sent yet, in order
+        self._queued_bytes = 0
+        self.held_since_s: float | None = None   # while batches are held: since when (the caller's clock)
+        self.dropped = 0                         # batches dropped past the bound, ever
+        self._outage = False                     # holding since the subscribers went (not before the first came)
+
+    @property
+    def unsent(self) -> int:
+        """Batches held or queued, not sent yet."""
+        return len(self._queue)
+
+    def push(self, writer: BatchWriter, now_s: float, final: bool = False) -> tuple[str, str] | None:
+        """Number and send the writer's batch (if it has entries), or hold it; `final`: everything held goes now, if
+        anyone matches. Returns (event code, text) when the export starts or ends holding after its subscribers
+        went."""
+        if writer.n:
+            self.seq += 1
+            data = writer.take(self.epoch, self.seq)
+            self._queue.append((self.seq, data))
+            self._queued_bytes += len(data)
+        m = self._matching
+        note = None
+        if m.take_lost() and not self._outage:
+            self._queue.extendleft(reversed(self._sent))   # what went out lately may not have arrived
+            self._queued_bytes += sum(len(d) for _, d in self._sent)
+            self._sent.clear()
+            self._outage = True
+            self.held_since_s = now_s
+            note = ("batches_held", "no subscriber matches this process's batches (they left, or the router is "
+                                    "unreachable): holding them to send again")
+        while self._queued_bytes > self._max_held and len(self._queue) > 1:
+            _, old = self._queue.popleft()
+            self._queued_bytes -= len(old)
+            self.dropped += 1
+        if not m.matched:
+            if self.held_since_s is None and self._queue:
+                self.held_since_s = now_s
+            return note
+        n = len(self._queue) if self.held_since_s is None or final else min(len(self._queue), 1 + self._burst)
+        for _ in range(n):
+            seq, data = self._queue.popleft()
+            self._queued_bytes -= len(data)
+            self._put(data)
+            self._sent.append((seq, data))
+        if self.held_since_s is not None and not self._queue:
+            if self._outage:   # (the first subscriber of a run is no news)
+                note = ("batches_resent", f"batches held for {now_s - self.held_since_s:.1f} s sent again" +
+                        (f"; {self.dropped} dropped past the {self._max_held >> 20} MiB bound" if self.dropped else ""))
+            self.held_since_s, self._outage = None, False
+        return note
+
+
+class BatchReceipt:
+    """A receiver's view of each sender's sequence: a batch it had already is dropped, a gap is counted as lost."""
+
+    def __init__(self):
+        self._last: dict[str, tuple[int, int]] = {}   # sender key -> (epoch, last seq)
+        self.duplicates = 0
+        self.lost = 0
+
+    def accept(self, key: str, batch: Batch) -> tuple[bool, int]:
+        """(whether to deliver the batch, how many of the sender's batches before it never came). The first batch of
+        a sender (or of its new epoch) starts its sequence here: what it sent before this receiver listened is not
+        counted."""
+        epoch, last = self._last.get(key, (None, 0))
+        if epoch != batch.epoch:
+            self._last[key] = (batch.epoch, batch.seq)
+            return True, 0
+        if batch.seq <= last:
+            self.duplicates += 1
+            return False, 0
+        gap = batch.seq - last - 1
+        self._last[key] = (epoch, batch.seq)
+        self.lost += gap
+        return True, gap

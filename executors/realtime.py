@@ -19,8 +19,10 @@ priority: a SCHED_FIFO task that never sleeps is stopped by the kernel's RT thro
 from __future__ import annotations
 
 import heapq
+import math
 import os
 import queue
+import sys
 import threading
 import time
 import traceback
@@ -31,7 +33,7 @@ import can
 from core import msgs, topics
 from core.component import Timer, WallClock
 from core.histogram import DurationHistogram
-from core.transport import DECIMATED, BatchError, BatchWriter, decode_batch
+from core.transport import DECIMATED, KEEP_S, BatchError, BatchExport, BatchReceipt, BatchWriter, decode_batch
 from executors.deterministic import DeterministicExecutor
 
 
@@ -106,6 +108,8 @@ class RealtimeRunner(DeterministicExecutor):
         self._can_ports: dict = {}
         self._stop = threading.Event()
         self._outbox = BatchWriter()
+        self._export: BatchExport | None = None   # made at the first batch (its publisher's matching status)
+        self._receipt = BatchReceipt()            # the other processes' batch sequences, as received here
         self._latest: dict = {}
         self._batch_key = topics.batch_key(rig_id, process)
         self._importing_batches = False
@@ -151,6 +155,8 @@ class RealtimeRunner(DeterministicExecutor):
         if pattern.split("/")[2:3] == [topics.PEER.suffix.split("/")[0]]:   # nancy/<rig>/alive/...: liveliness
             def on_token(key, alive):
                 process = key.rsplit("/", 1)[1]
+                if process == self.process:   # this process's own token goes with its link to the router: the
+                    return                    # others are lost to it, it is not (its batches are held meanwhile)
                 payload = msgs.Peer.encode(msgs.Peer(stamp_ns=clock.now_ns(), process=process, alive=alive))
                 inbox.put(("msg", (handler, key, payload, clock.now_ns())))
             self.transport.liveliness(pattern, on_token)
@@ -185,10 +191,17 @@ class RealtimeRunner(DeterministicExecutor):
         self.transport.subscribe(pattern, on_sample)
         self._import_batches()
 
-    def _flush_batch(self):
-        """The batch for the other runners."""
-        if self._outbox.n:
-            self.transport.put(self._batch_key, self._outbox.take())
+    def _flush_batch(self, final: bool = False):
+        """The batch for the other runners (core/transport.py `BatchExport`: held while no one matches, sent again)."""
+        if self._export is None:
+            if not self._outbox.n:
+                return
+            key = self._batch_key
+            self._export = BatchExport(lambda data: self.transport.put(key, data), self.transport.matching(key),
+                                       keep=math.ceil(KEEP_S / self.batch_s), epoch=int.from_bytes(os.urandom(8), "little"))
+        note = self._export.push(self._outbox, self.clock.now_ns() / 1e9, final)
+        if note is not None:
+            self.event(1, *note, source=self.process)
 
     def _flush_view(self):
         """Each key's latest message since the last view, decimated, for outside viewers."""
@@ -289,13 +302,20 @@ class RealtimeRunner(DeterministicExecutor):
         elif kind == "batch":
             key, payload, t = item
             try:
-                entries = decode_batch(payload)
+                batch = decode_batch(payload)
             except BatchError as exc:
                 self.bad_batches += 1
                 self.event(1, "bad_batch", f"dropped batch on {key}: {exc} (total {self.bad_batches})", source=self.process)
                 return
+            take, lost = self._receipt.accept(key, batch)
+            if lost:
+                self.event(2, "batches_lost", f"{lost} batch(es) of {key.rsplit('/', 1)[1]!r} before its batch "
+                                              f"{batch.seq} never came: their messages are missing here "
+                                              f"(total {self._receipt.lost})", source=self.process)
+            if not take:
+                return
             at = max(t, self._t)
-            for ekey, t_msg, epayload in entries:
+            for ekey, t_msg, epayload in batch.entries:
                 for h in self._route(ekey):
                     self.call_at(at, h, ekey, epayload, t_msg)
         elif kind == "call":
@@ -313,8 +333,11 @@ class RealtimeRunner(DeterministicExecutor):
                 traceback.print_exc()
         if self.transport is not None and self.batch_s > 0:
             try:
-                self._flush_batch()
+                self._flush_batch(final=True)
                 self._flush_view()
+                if self._export is not None and self._export.unsent:
+                    print(f"{self.process}: {self._export.unsent} batch(es) never sent: no subscriber matched at the "
+                          f"end", file=sys.stderr, flush=True)
             except Exception:
                 traceback.print_exc()
         for port in self._can_ports.values():

@@ -253,7 +253,7 @@ def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, comp
 def _has_state(batch: bytes, scn: Scenario) -> bool:
     from core.transport import decode_batch
     key = topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axis.joint)
-    return any(k == key for k, _, _ in decode_batch(batch))
+    return any(k == key for k, _, _ in decode_batch(batch).entries)
 
 
 def run_lockstep(scn: Scenario, law: str, log: Path, progress: bool = True, placement: str = "split"):

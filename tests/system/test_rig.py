@@ -124,3 +124,44 @@ def test_rig_devices_serves_an_outside_master_on_the_port_it_prints(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
+
+
+def test_the_fast_loop_goes_on_through_a_router_outage_and_its_log_has_no_gap(rig_scenario, tmp_path):
+    """The router stopped for 3 s (longer than the 2 s zenoh lease: every session loses it) while the fast loop runs
+    in one process: the loop holds its batches and sends them again once the router is back, the recorder drops the
+    ones it had, so every physics step's truth is in the log; the driver does not take its own process's token
+    going (its router link) for a lost controller and stays running."""
+    scn = load(rig_scenario)
+    log = tmp_path / "outage.mcap"
+    with RigProcesses(scn, "impedance", log, placement="fastloop") as rig:
+        sub = ZenohTransport(scn.zenoh_endpoint)
+        status = []
+        sub.subscribe(topics.key(scn.rig_id, topics.DRIVER_STATUS), lambda k, p: status.append(msgs.DriverStatus.decode(p)),
+                      decimated=True)
+        try:
+            _wait(lambda: status and status[-1].state == "running", 30, "the driver running")
+            time.sleep(1.0)
+            router = rig.procs["router"]
+            os.kill(router.pid, signal.SIGSTOP)
+            try:
+                time.sleep(3.0)
+            finally:
+                os.kill(router.pid, signal.SIGCONT)
+            n = len(status)
+            _wait(lambda: len(status) > n + 10, 30, "the driver's status after the outage")
+            time.sleep(2.0)
+        finally:
+            sub.close()
+        assert all(rig.alive().values())
+    messages, _ = read_log(log)
+    loop = "sim+controller+human+driver"
+    events = [m.decode() for m in messages if "/events/" in m.topic]
+    codes = [(e.source, e.code) for e in events]
+    assert (loop, "batches_held") in codes and (loop, "batches_resent") in codes, codes
+    assert not [e for e in events if e.code in ("batches_lost", "controller_lost")], codes
+    states = {m.decode().state for m in messages if m.topic == topics.key(scn.rig_id, topics.DRIVER_STATUS)}
+    assert states == {"configuring", "running"}, states
+    truth = sorted(m.decode().stamp_ns for m in messages if m.topic == topics.key(scn.rig_id, topics.TRUTH, joint="wrist"))
+    step_ns = int(scn.plant.physics_dt * 1e9)
+    gaps = [b - a for a, b in zip(truth, truth[1:])]
+    assert (truth[-1] - truth[0]) > 6e9 and max(gaps) == step_ns and min(gaps) == step_ns   # every step, once

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from core import msgs, topics
 from core.component import Component
 from core.histogram import DurationHistogram, _bin, _middle_us
-from core.transport import DECIMATED, BatchError, decode_batch, encode_batch
+from core.transport import DECIMATED, Batch, BatchError, decode_batch, encode_batch
 from executors.realtime import RealtimeRunner
 from tests.unit.executors.fake_transport import FakeTransport
 
@@ -102,11 +102,12 @@ def test_a_runner_on_any_thread_delivers_its_own_publications_and_those_of_other
 def test_batches_round_trip_and_a_malformed_one_is_refused_whole():
     entries = [(topics.key("w", topics.JOINT_STATE, joint="wrist"), 123_456_789, msgs.JointState.encode(msgs.JointState(name="wrist"))),
                ("nancy/w/clock", -5, b""), ("nancy/w/é", 2**62, bytes(range(256)))]
-    data = encode_batch(entries)
-    assert data == b"".join(struct.pack("<HqI", len(k.encode()), t, len(p)) + k.encode() + p for k, t, p in entries)
-    assert decode_batch(data) == entries
-    assert decode_batch(b"") == []
-    for bad in (data[:-1], data[:5], data + b"\x01", b"\xff\xff" + data[2:]):
+    data = encode_batch(entries, epoch=2**64 - 1, seq=7)
+    head = b"NBT1" + struct.pack("<QQ", 2**64 - 1, 7)
+    assert data == head + b"".join(struct.pack("<HqI", len(k.encode()), t, len(p)) + k.encode() + p for k, t, p in entries)
+    assert decode_batch(data) == Batch(2**64 - 1, 7, entries)
+    assert decode_batch(encode_batch([])) == Batch(0, 1, [])
+    for bad in (data[:-1], data[:25], data + b"\x01", head + b"\xff\xff" + data[22:], b"", head[:19], b"NBT0" + data[4:]):
         with pytest.raises(BatchError):
             decode_batch(bad)
 
@@ -159,7 +160,7 @@ def test_a_batching_runner_exports_every_message_in_batches_and_each_keys_latest
     runner.add(src)
     runner.run(until_ns=runner.clock.now_ns() + 500_000_000)
     runner.finish()
-    batches = [decode_batch(p) for k, p, a in tr.puts if k == topics.batch_key("t", "loop")]
+    batches = [decode_batch(p).entries for k, p, a in tr.puts if k == topics.batch_key("t", "loop")]
     views = [(k, p) for k, p, a in tr.puts if a == DECIMATED]
     entries = [e for b in batches for e in b]
     assert len(entries) == 2 * src.n and 20 <= len(batches) <= 27          # every message, every 20 ms

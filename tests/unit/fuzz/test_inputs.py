@@ -63,7 +63,7 @@ def test_every_decoder_returns_or_raises_schema_error(payload, name):
 @given(payload=st.binary(max_size=200))
 def test_the_batch_decoder_returns_or_raises_batch_error(payload):
     try:
-        for key, t_ns, data in decode_batch(payload):
+        for key, t_ns, data in decode_batch(payload).entries:
             assert isinstance(key, str) and isinstance(data, bytes)
     except BatchError:
         pass
