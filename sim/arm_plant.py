@@ -35,6 +35,16 @@ class ArmSim:
         self._rows = None if self._task is None else slice(self._task[0], self._task[-1] + 1)   # the task's rows, contiguous
         assert self._task is None or self._task == tuple(range(self._rows.start, self._rows.stop))
         self._ft = ft_rows(self.model)
+        # views into mjData's buffers, made once (MuJoCo's accessors build a new array object on every access, and
+        # a step reads or writes each of them a few times); the buffers live as long as `data`
+        d = self.data
+        self._qpos, self._qvel, self._ctrl, self._qfrc = d.qpos, d.qvel, d.ctrl, d.qfrc_applied
+        self._xf = d.xfrc_applied[self._handle]
+        self._x = d.site_xpos[self._site] if self._rows is None else d.site_xpos[self._site, self._rows]
+        self._jp_task = self._jp if self._rows is None else self._jp[self._rows]
+        ft = self._ft
+        contiguous = bool((np.diff(ft) == 1).all())
+        self._wrench = d.sensordata[ft[0]:ft[-1] + 1] if contiguous else None
         # Corke's asymmetric Coulomb friction (docs/reference/control.md §3.1), smoothed over COULOMB_WIDTH
         self.k_v = np.zeros(self.model.nu)
         self._k_v_on = False   # any K_v at all (the rig's arms have none: ctrl is then the torque itself)
@@ -57,11 +67,11 @@ class ArmSim:
 
     @property
     def q(self) -> np.ndarray:
-        return self.data.qpos.copy()
+        return self._qpos.copy()
 
     @property
     def v(self) -> np.ndarray:
-        return self.data.qvel.copy()
+        return self._qvel.copy()
 
     def set_velocity_gain(self, k_v) -> None:
         """The part -K_v q' of the torque a law commands is integrated implicitly (implicitfast treats the
@@ -79,10 +89,7 @@ class ArmSim:
     def ee(self) -> tuple[np.ndarray, np.ndarray]:
         """End-effector position and velocity (task rows for the planar arm: x, y)."""
         mujoco.mj_jacSite(self.model, self.data, self._jp, self._jr, self._site)
-        rows = self._rows
-        if rows is not None:   # only the task's rows (x, y), copied out of MuJoCo's buffer
-            return self.data.site_xpos[self._site, rows].copy(), self._jp[rows] @ self.data.qvel
-        return self.data.site_xpos[self._site].copy(), self._jp @ self.data.qvel
+        return self._x.copy(), self._jp_task @ self._qvel   # the planar arm's task rows (x, y) only
 
     @property
     def planar(self) -> bool:
@@ -95,7 +102,7 @@ class ArmSim:
     def sensor_wrench(self) -> np.ndarray:
         """The wrench the handle applies to its F/T sensor in the sensor frame (ATI convention: minus MuJoCo's
         parent-on-child reading), as of the last step."""
-        return ft_wrench(self.data, self._ft)
+        return ft_wrench(self.data, self._ft) if self._wrench is None else -self._wrench
 
     def step(self, tau: np.ndarray, tau_env: np.ndarray | None = None, f_env: np.ndarray | None = None) -> None:
         """Finish the step begun by `prepare` with motor torques `tau`; the environment acts by the joint torque `tau_env` (what it
@@ -103,27 +110,29 @@ class ArmSim:
         handle's F/T sensor sees (xfrc_applied; docs/reference/control.md §1.3)."""
         d = self.data
         if self._coulomb is None:
-            d.ctrl[:] = tau + self.k_v * d.qvel if self._k_v_on else tau
+            self._ctrl[:] = tau + self.k_v * self._qvel if self._k_v_on else tau
         else:
             # the smoothed Coulomb friction's slope (up to 2.7e4 N m s/rad on joint 1) integrated implicitly with the
             # law's K_v: explicitly, dt slope / M ~ 6 and the plant itself chattered near q' = 0 (torque TV in the
             # ch. 4 contact 2.4e3 N m on joint 2, 12 vs 1.1 N m of force ripple on joint 1 without friction)
             pos, neg = self._coulomb
-            s = np.tanh(d.qvel / self.COULOMB_WIDTH)
+            s = np.tanh(self._qvel / self.COULOMB_WIDTH)
             tc = np.where(s > 0, pos, neg)
             friction = tc * s
             k_v = self.k_v + tc * (1.0 - s * s) / self.COULOMB_WIDTH
             self.model.actuator_biasprm[:, 2] = -k_v
-            d.ctrl[:] = tau + k_v * d.qvel - friction
-        d.qfrc_applied[:] = 0.0 if tau_env is None else tau_env
-        xf = d.xfrc_applied[self._handle]
+            self._ctrl[:] = tau + k_v * self._qvel - friction
+        self._qfrc[:] = 0.0 if tau_env is None else tau_env
+        xf = self._xf
         xf[:] = 0.0
         if f_env is not None:
             if self._rows is not None:
                 xf[self._rows] = f_env
             else:
                 xf[:3] = f_env[:3]
-        v_before = d.qvel.copy()
+        dv = self._qvel.copy()
         mujoco.mj_step2(self.model, d)
         # the acceleration the step realised (qacc is the explicit one, before the implicit velocity terms)
-        self.qacc = (d.qvel - v_before) / self.dt
+        np.subtract(self._qvel, dv, out=dv)
+        dv /= self.dt
+        self.qacc = dv
