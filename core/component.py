@@ -73,6 +73,7 @@ class Context:
     def __init__(self, rig_id: str, seed: int = 0):
         self.rig_id = rig_id
         self.seed = seed
+        self.process = "rig"   # the OS process's name among the rig's (its liveliness token's, `topics.PEER`)
         self._seq = defaultdict(int)
         self.bad_payloads = 0
         self._owner = "rig"

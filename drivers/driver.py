@@ -572,8 +572,15 @@ class Driver(Component):
 
     def on_peer(self, key, peer):
         """A process left the rig (its zenoh session closed: it died or ended; a hung one after the lease): when it
-        hosts the controller, the commands are gone now, not after command_timeout_s."""
-        if not peer.alive and "controller" in peer.process.split("+") and self.state in COMMANDABLE:
+        hosts the controller, the commands are gone now, not after command_timeout_s. This process's own token going
+        is its link to the router lost: no operator, monitor or recorder reaches the driver any more."""
+        if peer.alive or self.state not in COMMANDABLE:
+            return
+        if peer.process == self.ctx.process:
+            self.ctx.event(2, "router_lost", f"this process ({peer.process!r}) lost its link to the rig's router: no "
+                                             f"operator, monitor or recorder reaches the driver")
+            self._safe_state("router lost")
+        elif "controller" in peer.process.split("+"):
             self.ctx.event(2, "controller_lost", f"the controller's process {peer.process!r} left the rig")
             self._safe_state("controller lost")
 

@@ -154,9 +154,7 @@ class RealtimeRunner(DeterministicExecutor):
         inbox, clock = self._inbox, self.clock
         if pattern.split("/")[2:3] == [topics.PEER.suffix.split("/")[0]]:   # nancy/<rig>/alive/...: liveliness
             def on_token(key, alive):
-                process = key.rsplit("/", 1)[1]
-                if process == self.process:   # this process's own token goes with its link to the router: the
-                    return                    # others are lost to it, it is not (its batches are held meanwhile)
+                process = key.rsplit("/", 1)[1]   # this process's own: its link to the router (Context.process)
                 payload = msgs.Peer.encode(msgs.Peer(stamp_ns=clock.now_ns(), process=process, alive=alive))
                 inbox.put(("msg", (handler, key, payload, clock.now_ns())))
             self.transport.liveliness(pattern, on_token)

@@ -186,7 +186,7 @@ def _enabled(sw: int) -> bool:
     return E.sw_state(sw) == E.SW_OPERATION_ENABLED
 
 
-DRIVER_CODES = ("human_lost", "controller_lost", "command_timeout", "node_lost", "node_rebooted", "bus_lost", "drive_fault",
+DRIVER_CODES = ("human_lost", "controller_lost", "router_lost", "command_timeout", "node_lost", "node_rebooted", "bus_lost", "drive_fault",
                 "drive_state", "foreign_nmt", "foreign_pdo", "foreign_sdo", "foreign_sync", "foreign_tpdo",
                 "foreign_master")
 

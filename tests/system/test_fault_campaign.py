@@ -68,7 +68,8 @@ def test_a_lost_controller_stops_the_drive_within_three_cycles_of_detection(camp
     scn, _ = campaign
     out = _run(campaign, name)
     # with the router gone the driver's events cannot leave its process: its quick stop on the bus shows it
-    assert out.detected_by in ("controller_lost", "command_timeout", "driver (its quick stop on the bus)"), out.row()
+    assert out.detected_by in ("controller_lost", "command_timeout", "driver (its quick stop on the bus)") or \
+        (out.detected_by == "router_lost" and name.endswith("router")), out.row()   # the driver's own link gone
     # across processes the driver watches the commands by command_timeout_s (docs/safety.md §1)
     # (counted from the last command that arrived, which a stalled host may have delivered well before the fault)
     assert 0 < out.detect_ms <= scn.driver.command_timeout_s * 1e3 + 150, out.row()

@@ -126,11 +126,12 @@ def test_rig_devices_serves_an_outside_master_on_the_port_it_prints(tmp_path):
             proc.wait(5)
 
 
-def test_the_fast_loop_goes_on_through_a_router_outage_and_its_log_has_no_gap(rig_scenario, tmp_path):
+def test_a_router_outage_makes_the_fast_loop_safe_and_its_log_has_no_gap(rig_scenario, tmp_path):
     """The router stopped for 3 s (longer than the 2 s zenoh lease: every session loses it) while the fast loop runs
-    in one process: the loop holds its batches and sends them again once the router is back, the recorder drops the
-    ones it had, so every physics step's truth is in the log; the driver does not take its own process's token
-    going (its router link) for a lost controller and stays running."""
+    in one process: the driver takes its safe state for the router link lost (its own process's token went; no
+    operator or recorder reached it), not for a lost controller; the loop holds its batches and sends them again
+    once the router is back, the recorder drops the ones it had, so every physics step's truth is in the log, and
+    the events of the outage with it."""
     scn = load(rig_scenario)
     log = tmp_path / "outage.mcap"
     with RigProcesses(scn, "impedance", log, placement="fastloop") as rig:
@@ -149,6 +150,7 @@ def test_the_fast_loop_goes_on_through_a_router_outage_and_its_log_has_no_gap(ri
                 os.kill(router.pid, signal.SIGCONT)
             n = len(status)
             _wait(lambda: len(status) > n + 10, 30, "the driver's status after the outage")
+            assert status[-1].state == "safe"
             time.sleep(2.0)
         finally:
             sub.close()
@@ -158,9 +160,10 @@ def test_the_fast_loop_goes_on_through_a_router_outage_and_its_log_has_no_gap(ri
     events = [m.decode() for m in messages if "/events/" in m.topic]
     codes = [(e.source, e.code) for e in events]
     assert (loop, "batches_held") in codes and (loop, "batches_resent") in codes, codes
+    assert ("driver", "router_lost") in codes, codes
     assert not [e for e in events if e.code in ("batches_lost", "controller_lost")], codes
-    states = {m.decode().state for m in messages if m.topic == topics.key(scn.rig_id, topics.DRIVER_STATUS)}
-    assert states == {"configuring", "running"}, states
+    states = [m.decode().state for m in messages if m.topic == topics.key(scn.rig_id, topics.DRIVER_STATUS)]
+    assert [s for i, s in enumerate(states) if i == 0 or s != states[i - 1]] == ["configuring", "running", "safe"]
     truth = sorted(m.decode().stamp_ns for m in messages if m.topic == topics.key(scn.rig_id, topics.TRUTH, joint="wrist"))
     step_ns = int(scn.plant.physics_dt * 1e9)
     gaps = [b - a for a, b in zip(truth, truth[1:])]

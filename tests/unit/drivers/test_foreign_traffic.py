@@ -137,16 +137,22 @@ class PeerGone(Component):
                                                    msgs.Peer(process=self.process, alive=False)))
 
 
-@pytest.mark.parametrize("process, safe", [("controller", True), ("sim+controller+human+driver", True),
-                                           ("human", False)])
-def test_the_controllers_process_leaving_stops_the_drive_at_once(process, safe):
+@pytest.mark.parametrize("process, code", [("controller", "controller_lost"),
+                                           ("sim+controller+human+driver", "controller_lost"),
+                                           ("rig", "router_lost"),   # the driver's own process: its router link
+                                           ("human", None)])
+def test_the_controllers_process_leaving_or_the_router_link_stops_the_drive_at_once(process, code):
     """Across processes the commands' absence shows only after command_timeout_s; the controller's zenoh session
-    closing shows at once (tests/system/test_fault_campaign.py measures it through zenoh)."""
+    closing shows at once (tests/system/test_fault_campaign.py measures it through zenoh). The driver's own process's
+    token going is its router link lost, named so (tests/system/test_rig.py: the router stopped)."""
     t_gone = int(1.0e9)
     ex, bench, drv, cmd = run([axis(1)], sine(0.1, 0.5, 0.3), 1.5,
                               hook=lambda ex, bench, drv, cmd: ex.add(PeerGone(process, 1.0)))
-    if safe:
-        assert _first(cmd, "controller_lost", t_gone) - t_gone <= 1_000_000   # within the cycle (the message hop)
-        assert drv.state == "safe" and drv.safe_reason == "controller lost" and not bench.drives[1].power_stage_on
+    codes = cmd.codes()
+    if code:
+        assert _first(cmd, code, t_gone) - t_gone <= 1_000_000   # within the cycle (the message hop)
+        assert drv.state == "safe" and drv.safe_reason == code.replace("_", " ") and not bench.drives[1].power_stage_on
+        other = "router_lost" if code == "controller_lost" else "controller_lost"
+        assert other not in codes
     else:
-        assert "controller_lost" not in cmd.codes() and drv.state == "running"
+        assert "controller_lost" not in codes and "router_lost" not in codes and drv.state == "running"

@@ -1,6 +1,5 @@
 """A process's batches across a router outage (core/transport.py): numbered, kept, held while no subscriber matches
-and sent again in order; a receiver delivers each batch once and counts the ones that never came. And a runner does
-not take its own liveliness token's loss (its router link) for the loss of its own process."""
+and sent again in order; a receiver delivers each batch once and counts the ones that never came."""
 from __future__ import annotations
 
 from core import msgs, topics
@@ -147,20 +146,3 @@ def test_a_runner_holds_its_batches_while_unmatched_and_reports_a_gap_it_receive
     lost = [t for c, t in watch.got if c == "batches_lost"]
     assert len(lost) == 1 and lost[0].startswith("1 batch(es) of 'human' before its batch 4 never came")
 
-
-def test_a_runner_does_not_take_its_own_tokens_loss_for_its_processs():
-    tr = FakeTransport()
-    runner = RealtimeRunner("t", tr, process="sim+controller+driver", stats_period_s=None)
-    seen = []
-
-    class Watch(Component):
-        name = "driver"
-
-        def setup(self, ctx):
-            ctx.subscribe(ctx.key(topics.PEER, process="*"), lambda k, p: seen.append((p.process, p.alive)))
-    runner.add(Watch())
-    tr.token("nancy/t/alive/sim+controller+driver", False)   # its link to the router is gone: its own token too
-    tr.token("nancy/t/alive/recorder", False)
-    runner.run(until_ns=runner.clock.now_ns() + 20_000_000)
-    runner.finish()
-    assert seen == [("recorder", False)]
