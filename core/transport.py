@@ -220,7 +220,9 @@ class BatchExport:
     """A process's batches to the others, none lost to a router outage: each batch is numbered; the last KEEP_S of
     those sent are kept, and when the subscribers go (they left, or the link to the router is lost) these and every
     new batch are held (up to MAX_HELD_BYTES, the oldest dropped beyond) and sent again, in order, once subscribers
-    match again, RESEND_BURST per period on top of the new one. The receivers (`BatchReceipt`) drop what they had."""
+    match again, RESEND_BURST per period on top of the new one. The receivers (`BatchReceipt`) drop what they had.
+    Before the first subscriber comes, only the last `keep` batches wait for it (a process whose batches no one
+    reads holds a few MB, not the bound)."""
 
     def __init__(self, put, matching: Matching, keep: int, epoch: int, max_held_bytes: int = MAX_HELD_BYTES,
                  burst: int = RESEND_BURST):
@@ -234,6 +236,7 @@ class BatchExport:
         self.held_since_s: float | None = None   # while batches are held: since when (the caller's clock)
         self.dropped = 0                         # batches dropped past the bound, ever
         self._outage = False                     # holding since the subscribers went (not before the first came)
+        self._matched_once = False               # until a first subscriber, only the last `keep` batches are held
 
     @property
     def unsent(self) -> int:
@@ -263,10 +266,14 @@ class BatchExport:
             _, old = self._queue.popleft()
             self._queued_bytes -= len(old)
             self.dropped += 1
+        while not self._matched_once and len(self._queue) > self._keep:   # before anyone listened: the last KEEP_S
+            _, old = self._queue.popleft()
+            self._queued_bytes -= len(old)
         if not m.matched:
             if self.held_since_s is None and self._queue:
                 self.held_since_s = now_s
             return note
+        self._matched_once = True
         n = len(self._queue) if self.held_since_s is None or final else min(len(self._queue), 1 + self._burst)
         for _ in range(n):
             seq, data = self._queue.popleft()

@@ -76,13 +76,14 @@ def test_past_the_bound_the_oldest_held_batches_are_dropped_and_the_receiver_cou
     assert receipt.lost == 5 and receipt.duplicates == 0                   # batches 4-8 never came
 
 
-def test_before_the_first_subscriber_batches_are_held_without_an_event_and_none_is_lost():
+def test_before_the_first_subscriber_the_last_batches_wait_for_it_without_an_event():
     puts, m = [], Matching(False)
     ex = BatchExport(puts.append, m, keep=3, epoch=5, burst=2)
-    assert [ex.push(_writer(i), 0.0) for i in range(1, 5)] == [None] * 4 and puts == []
+    assert [ex.push(_writer(i), 0.0) for i in range(1, 6)] == [None] * 5 and puts == []
+    assert ex.unsent == 3 and ex.dropped == 0        # the last `keep`: nobody has missed the others yet
     m.update(True)
     assert [ex.push(BatchWriter(), 0.0) for _ in range(2)] == [None, None]
-    assert [decode_batch(d).seq for d in puts] == [1, 2, 3, 4]
+    assert [decode_batch(d).seq for d in puts] == [3, 4, 5]
 
 
 def test_a_receiver_starts_each_senders_sequence_at_its_first_batch_and_a_new_epoch_at_its_own():
