@@ -119,8 +119,9 @@ BATCH_MAGIC = b"NBT1"
 MAX_BATCH_BYTES = 64 << 20
 KEEP_S = 5.0                 # s of batches sent that a sender keeps to send again: they may be lost in the lease (2 s)
                              # before its link is seen gone
-MAX_HELD_BYTES = 128 << 20   # batches a sender holds while nobody matches (~90 s of the wrist's loop); beyond, the
-                             # oldest are dropped, and the receivers report them lost
+MAX_HELD_BYTES = 128 << 20   # batches a sender holds while nobody matches (a whole rig's messages come to 1.2 MB/s
+                             # for the wrist, 1.6 for the arm: 110 and 85 s); beyond, the oldest are dropped, and the
+                             # receivers report them lost
 RESEND_BURST = 8             # held batches sent again per batch period on top of the new one (the backlog of a 3 s
                              # outage is gone in ~1 s, without a burst that would stall the loop)
 
