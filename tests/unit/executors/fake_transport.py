@@ -1,8 +1,27 @@
 """What ZenohTransport gives a real-time runner, without zenoh: subscriptions whose callbacks a test calls (as
-zenoh's thread would), and every put recorded."""
+zenoh's thread would), and every put recorded; and a component that publishes joint states every 1 ms."""
 from __future__ import annotations
 
+from core import msgs, topics
+from core.component import Component
 from core.transport import Matching
+
+
+class JointSource(Component):
+    """Every 1 ms, the n-th tick publishes position n on each of its joints' states."""
+    name = "sim"
+
+    def __init__(self, joints=("a",)):
+        self.joints = joints
+
+    def setup(self, ctx):
+        self.ctx, self.n = ctx, 0
+        ctx.call_every(1_000_000, self.tick)
+
+    def tick(self):
+        self.n += 1
+        for joint in self.joints:
+            self.ctx.publish(self.ctx.key(topics.JOINT_STATE, joint=joint), msgs.JointState(name=joint, position=self.n))
 
 
 class FakeTransport:

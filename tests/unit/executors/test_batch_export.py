@@ -6,7 +6,7 @@ from core import msgs, topics
 from core.component import Component
 from core.transport import BatchExport, BatchReceipt, BatchWriter, Matching, decode_batch
 from executors.realtime import RealtimeRunner
-from tests.unit.executors.fake_transport import FakeTransport
+from tests.unit.executors.fake_transport import FakeTransport, JointSource
 
 
 def _writer(i: int, size: int = 10) -> BatchWriter:
@@ -101,17 +101,6 @@ def test_a_runner_holds_its_batches_while_unmatched_and_reports_a_gap_it_receive
     tr = FakeTransport()
     runner = RealtimeRunner("t", tr, process="loop", stats_period_s=None, batch_s=0.02, view_s=0.1, lead_s=0.0)
 
-    class Source(Component):
-        name = "sim"
-
-        def setup(self, ctx):
-            self.ctx, self.n = ctx, 0
-            ctx.call_every(1_000_000, self.tick)
-
-        def tick(self):
-            self.n += 1
-            self.ctx.publish(self.ctx.key(topics.JOINT_STATE, joint="a"), msgs.JointState(name="a", position=self.n))
-
     class Events(Component):
         name = "watch"
 
@@ -119,7 +108,7 @@ def test_a_runner_holds_its_batches_while_unmatched_and_reports_a_gap_it_receive
             self.got = []
             ctx.subscribe(ctx.key(topics.JOINT_STATE, joint="b"), lambda k, m: None)   # listens: imports batches
             ctx.subscribe(ctx.key(topics.EVENTS, source="*"), lambda k, e: self.got.append((e.code, e.text)))
-    src, watch = Source(), Events()
+    src, watch = JointSource(), Events()
     runner.add(src, watch)
     key = topics.batch_key("t", "loop")
     runner.run(until_ns=runner.clock.now_ns() + 100_000_000)

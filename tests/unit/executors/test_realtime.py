@@ -14,7 +14,7 @@ from core.component import Component
 from core.histogram import DurationHistogram, _bin, _middle_us
 from core.transport import DECIMATED, Batch, BatchError, decode_batch, encode_batch
 from executors.realtime import RealtimeRunner
-from tests.unit.executors.fake_transport import FakeTransport
+from tests.unit.executors.fake_transport import FakeTransport, JointSource
 
 
 class _Plant(Component):
@@ -145,18 +145,7 @@ def test_a_batching_runner_exports_every_message_in_batches_and_each_keys_latest
     tr = FakeTransport()
     runner = RealtimeRunner("t", tr, process="loop", stats_period_s=None, batch_s=0.02, view_s=0.1, lead_s=0.001)
 
-    class Source(Component):
-        name = "sim"
-
-        def setup(self, ctx):
-            self.ctx, self.n = ctx, 0
-            ctx.call_every(1_000_000, self.tick)
-
-        def tick(self):
-            self.n += 1
-            for joint in ("a", "b"):
-                self.ctx.publish(self.ctx.key(topics.JOINT_STATE, joint=joint), msgs.JointState(name=joint, position=self.n))
-    src = Source()
+    src = JointSource(("a", "b"))
     runner.add(src)
     runner.run(until_ns=runner.clock.now_ns() + 500_000_000)
     runner.finish()
