@@ -154,7 +154,7 @@ class RealtimeRunner(DeterministicExecutor):
         inbox, clock = self._inbox, self.clock
         if pattern.split("/")[2:3] == [topics.PEER.suffix.split("/")[0]]:   # nancy/<rig>/alive/...: liveliness
             def on_token(key, alive):
-                process = key.rsplit("/", 1)[1]   # this process's own: its link to the router (Context.process)
+                process = key.rsplit("/", 1)[1]   # this process's own too: it goes with its router link
                 payload = msgs.Peer.encode(msgs.Peer(stamp_ns=clock.now_ns(), process=process, alive=alive))
                 inbox.put(("msg", (handler, key, payload, clock.now_ns())))
             self.transport.liveliness(pattern, on_token)

@@ -89,7 +89,7 @@ class ArmSim:
     def ee(self) -> tuple[np.ndarray, np.ndarray]:
         """End-effector position and velocity (task rows for the planar arm: x, y)."""
         mujoco.mj_jacSite(self.model, self.data, self._jp, self._jr, self._site)
-        return self._x.copy(), self._jp_task @ self._qvel   # the planar arm's task rows (x, y) only
+        return self._x.copy(), self._jp_task @ self._qvel   # the planar arm's task rows (x, y); else all three
 
     @property
     def planar(self) -> bool:
