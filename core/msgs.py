@@ -281,7 +281,8 @@ class CanFrameType:
         """The payload of a python-can `can.Message` seen on the bus at `stamp_ns` (the bus log's path: no message
         object in between); the same bytes as `encode` of the equal CanFrame."""
         return self.pack(stamp_ns, frame_id, frame.arbitration_id, frame.is_remote_frame, frame.is_extended_id,
-                         frame.is_error_frame, frame.dlc, b"" if frame.is_remote_frame else frame.data[:8])
+                         frame.is_error_frame, frame.dlc,
+                         b"" if frame.is_remote_frame else frame.data if len(frame.data) <= 8 else frame.data[:8])
 
     def pack(self, stamp_ns: int, frame_id: str, ident: int, is_rtr: bool, is_extended: bool, is_error: bool, dlc: int,
              data) -> bytes:
@@ -292,8 +293,10 @@ class CanFrameType:
         if layout is None:
             layout = self._layout(frame_id)
         fmt, raw_id = layout
+        if not isinstance(data, (bytes, bytearray)):
+            data = bytes(data)
         return fmt.pack(CDR_LE_HEADER, sec, nsec, len(raw_id), raw_id, ident, is_rtr, is_extended, is_error, dlc,
-                        bytes(data).ljust(8, b"\0"))
+                        data)   # `8s` pads with NUL bytes
 
     def _layout(self, frame_id: str) -> tuple[struct.Struct, bytes]:
         """The whole payload as one struct for a channel name: CDR header, stamp, frame_id (NUL-ended, padded to 4),
