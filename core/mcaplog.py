@@ -17,7 +17,7 @@ import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 
-from core import topics
+from core import msgs, topics
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -272,6 +272,28 @@ class LogReport:
         parts.append(f"{self.recovered} messages recovered" + (f", {self.lost} of {self.expected} lost"
                                                                 if self.expected is not None else ""))
         return "; ".join(parts)
+
+
+def sequence_gaps(messages) -> dict[str, int]:
+    """Per topic, the messages its publisher numbered (`seq`: 1, 2, ... per key and process) that the log does not
+    hold: the gaps between consecutive numbers, in file order. A number at or below the one before starts a new run
+    (the publisher restarted, or one more came, as each `rig acknowledge` does) and counts nothing. CAN frames carry
+    no number (can_msgs/msg/Frame); a key outside the rig's tree is not the rig's to count."""
+    last: dict[str, int] = {}
+    gaps: dict[str, int] = {}
+    for m in messages:
+        try:
+            numbered = topics.msgtype_for_key(m.topic) is not msgs.CanFrame and len(m.data) >= 16
+        except KeyError:
+            continue
+        if not numbered:
+            continue
+        seq = msgs.seq_of(m.data)
+        prev = last.get(m.topic)
+        if prev is not None and seq > prev + 1:
+            gaps[m.topic] = gaps.get(m.topic, 0) + seq - prev - 1
+        last[m.topic] = seq
+    return gaps
 
 
 def read_log(path: Path | str, topics_filter: list[str] | None = None) -> tuple[list[LogMessage], bool]:

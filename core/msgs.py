@@ -243,6 +243,12 @@ def stamp_of(payload: bytes) -> int:
     return struct.unpack_from("<q", payload, 4)[0]
 
 
+def seq_of(payload: bytes) -> int:
+    """The publisher's sequence number of any rig message but a CAN frame's (which carries none), read without
+    decoding."""
+    return struct.unpack_from("<I", payload, 12)[0]
+
+
 class CanFrameType:
     """ROS 2's `can_msgs/msg/Frame` (ros2_canopen / ros2 can_msgs), so ROS 2 tools and Foxglove read the bus channel
     as the frames they know: std_msgs/Header (stamp = the frame's time on the bus, frame_id = the CAN channel), id,

@@ -551,16 +551,19 @@ def cmd_report(args) -> int:
 
 
 def cmd_log(args) -> int:
-    from core.mcaplog import read_log, read_log_report, recover
+    from core.mcaplog import read_log, read_log_report, recover, sequence_gaps
     from experiments import bus_report
     if args.action == "info":
         messages, report = read_log_report(args.path)
         counts = {}
         for m in messages:
             counts[m.topic] = counts.get(m.topic, 0) + 1
+        gaps = sequence_gaps(messages)
         print(f"{args.path}: {len(messages)} messages{f' ({report.line()})' if report.truncated else ''}")
         for topic, n in sorted(counts.items()):
-            print(f"  {n:>8}  {topic}")
+            print(f"  {n:>8}  {topic}" + (f"  ({gaps[topic]} missing: gaps in its publisher's numbers)" if topic in gaps else ""))
+        print(f"missing messages: {sum(gaps.values())} on {len(gaps)} topic(s)" if gaps else
+              "missing messages: none (every topic's numbers run without a gap)")
         for line in bus_report.census_lines(messages):
             print(line)
     elif args.action == "export":
@@ -884,7 +887,7 @@ def parser() -> argparse.ArgumentParser:
     rp.set_defaults(fn=cmd_report)
     lg = sub.add_parser("log", help="inspect or recover an MCAP log")
     lg.add_argument("action", choices=("info", "recover", "export"),
-                    help="info: messages per topic and the CAN census; recover: rewrite a truncated log; export: the "
+                    help="info: messages per topic, those missing (gaps in their publishers' numbers) and the CAN census; recover: rewrite a truncated log; export: the "
                          "CAN frames to OUT by its suffix (.log candump, .asc, .blf, .csv), or --topic KEY to CSV")
     lg.add_argument("path")
     lg.add_argument("out", nargs="?")

@@ -9,7 +9,7 @@ import canopen
 from devices import epos2 as E
 from core import msgs, topics
 from rig.launcher import RigProcesses
-from core.mcaplog import read_log
+from core.mcaplog import read_log, sequence_gaps
 from rig.scenario import load
 from core.transport import ZenohTransport
 
@@ -168,3 +168,4 @@ def test_a_router_outage_makes_the_fast_loop_safe_and_its_log_has_no_gap(rig_sce
     step_ns = int(scn.plant.physics_dt * 1e9)
     gaps = [b - a for a, b in zip(truth, truth[1:])]
     assert (truth[-1] - truth[0]) > 6e9 and max(gaps) == step_ns and min(gaps) == step_ns   # every step, once
+    assert sequence_gaps(messages) == {}   # and every message of every topic (the split placement lost 6 129)

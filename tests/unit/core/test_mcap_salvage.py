@@ -1,12 +1,12 @@
 """Reading damaged logs (core/mcaplog.py, issue 14): a damaged chunk is skipped and the chunks after it are read, with
 the messages lost counted against the file's own statistics; a truncated file reads to its cut; recover keeps the
-metadata."""
+metadata; the messages a log lacks are counted from their publishers' numbers."""
 from __future__ import annotations
 
 from mcap.reader import make_reader
 
-from core import msgs
-from core.mcaplog import LogWriter, read_log, read_log_report, read_metadata, recover
+from core import msgs, topics
+from core.mcaplog import LogWriter, read_log, read_log_report, read_metadata, recover, sequence_gaps
 
 
 def _log(path, n=30_000):
@@ -66,3 +66,26 @@ def test_a_truncated_log_reads_to_its_cut_and_recover_keeps_the_metadata(tmp_pat
     assert recover(cut, out) == len(messages)
     assert read_metadata(out) == {"scenario": "demo", "law": "impedance"}
     assert read_log(out) == (messages, False)
+
+
+def test_a_logs_missing_messages_are_the_gaps_in_their_publishers_numbers(tmp_path, capsys):
+    """`rig log info` counts, per topic, the numbers (`seq`) its publisher gave that the log lacks; a publisher that
+    starts over (a restarted process, each `rig acknowledge`) is no gap, and CAN frames carry no number."""
+    from rig.cli import main
+    path = tmp_path / "gaps.mcap"
+    w = LogWriter(path, {"scenario": "demo"})
+    state, ack = topics.key("r", topics.JOINT_STATE, joint="wrist"), topics.key("r", topics.ACKNOWLEDGE)
+    frames = topics.key("r", topics.CAN_FRAMES, channel="can0")
+    for t, seq in enumerate((1, 2, 3, 5, 6, 9, 10)):       # 4, 7 and 8 lost
+        w.write(state, msgs.JointState.encode(msgs.JointState(stamp_ns=t + 1, seq=seq, name="wrist")), t + 1)
+    for t, seq in enumerate((1, 1, 2, 1)):                  # three operators' commands, each numbering from 1
+        w.write(ack, msgs.Acknowledge.encode(msgs.Acknowledge(stamp_ns=t + 1, seq=seq)), t + 1)
+    for t in range(3):
+        w.write(frames, msgs.CanFrame.pack(t + 1, "can0", 0x181, False, False, False, 2, b"\x01\x02"), t + 1)
+    w.close()
+    messages, _ = read_log(path)
+    assert sequence_gaps(messages) == {state: 3}
+    assert main(["log", "info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert f"       7  {state}  (3 missing: gaps in its publisher's numbers)" in out
+    assert f"       4  {ack}\n" in out and "missing messages: 3 on 1 topic(s)" in out
