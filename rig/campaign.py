@@ -186,9 +186,9 @@ def _enabled(sw: int) -> bool:
     return E.sw_state(sw) == E.SW_OPERATION_ENABLED
 
 
-DRIVER_CODES = ("human_lost", "controller_lost", "router_lost", "command_timeout", "node_lost", "node_rebooted", "bus_lost", "drive_fault",
-                "drive_state", "foreign_nmt", "foreign_pdo", "foreign_sdo", "foreign_sync", "foreign_tpdo",
-                "foreign_master")
+DRIVER_CODES = ("human_lost", "controller_lost", "router_lost", "command_timeout", "node_lost", "node_rebooted",
+                "bus_lost", "drive_fault", "drive_state", "foreign_nmt", "foreign_pdo", "foreign_sdo", "foreign_sync",
+                "foreign_tpdo", "foreign_master")
 
 
 def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0, watch_s: float = 1.5,

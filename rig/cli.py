@@ -561,7 +561,8 @@ def cmd_log(args) -> int:
         gaps = sequence_gaps(messages)
         print(f"{args.path}: {len(messages)} messages{f' ({report.line()})' if report.truncated else ''}")
         for topic, n in sorted(counts.items()):
-            print(f"  {n:>8}  {topic}" + (f"  ({gaps[topic]} missing: gaps in its publisher's numbers)" if topic in gaps else ""))
+            missing = f"  ({gaps[topic]} missing: gaps in its publisher's numbers)" if topic in gaps else ""
+            print(f"  {n:>8}  {topic}{missing}")
         print(f"missing messages: {sum(gaps.values())} on {len(gaps)} topic(s)" if gaps else
               "missing messages: none (every topic's numbers run without a gap)")
         for line in bus_report.census_lines(messages):
@@ -887,8 +888,9 @@ def parser() -> argparse.ArgumentParser:
     rp.set_defaults(fn=cmd_report)
     lg = sub.add_parser("log", help="inspect or recover an MCAP log")
     lg.add_argument("action", choices=("info", "recover", "export"),
-                    help="info: messages per topic, those missing (gaps in their publishers' numbers) and the CAN census; recover: rewrite a truncated log; export: the "
-                         "CAN frames to OUT by its suffix (.log candump, .asc, .blf, .csv), or --topic KEY to CSV")
+                    help="info: messages per topic, those missing (gaps in their publishers' numbers) and the CAN "
+                         "census; recover: rewrite a truncated log; export: the CAN frames to OUT by its suffix (.log "
+                         "candump, .asc, .blf, .csv), or --topic KEY to CSV")
     lg.add_argument("path")
     lg.add_argument("out", nargs="?")
     lg.add_argument("--topic", help="export: this topic's messages as CSV (a key as `rig log info` lists it)")

@@ -42,9 +42,6 @@ class ArmSim:
         self._xf = d.xfrc_applied[self._handle]
         self._x = d.site_xpos[self._site] if self._rows is None else d.site_xpos[self._site, self._rows]
         self._jp_task = self._jp if self._rows is None else self._jp[self._rows]
-        ft = self._ft
-        contiguous = bool((np.diff(ft) == 1).all())
-        self._wrench = d.sensordata[ft[0]:ft[-1] + 1] if contiguous else None
         # Corke's asymmetric Coulomb friction (docs/reference/control.md §3.1), smoothed over COULOMB_WIDTH
         self.k_v = np.zeros(self.model.nu)
         self._k_v_on = False   # any K_v at all (the rig's arms have none: ctrl is then the torque itself)
@@ -102,7 +99,7 @@ class ArmSim:
     def sensor_wrench(self) -> np.ndarray:
         """The wrench the handle applies to its F/T sensor in the sensor frame (ATI convention: minus MuJoCo's
         parent-on-child reading), as of the last step."""
-        return ft_wrench(self.data, self._ft) if self._wrench is None else -self._wrench
+        return ft_wrench(self.data, self._ft)
 
     def step(self, tau: np.ndarray, tau_env: np.ndarray | None = None, f_env: np.ndarray | None = None) -> None:
         """Finish the step begun by `prepare` with motor torques `tau`; the environment acts by the joint torque `tau_env` (what it

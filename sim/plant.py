@@ -16,13 +16,14 @@ from plants.params import WristParams
 from plants.wrist import wrist_mjcf
 
 
-def ft_rows(model: mujoco.MjModel) -> np.ndarray:
-    """The sensordata indices of the F/T sensor's force, then its torque (sensors `ft_force`, `ft_torque`)."""
-    f, t = model.sensor("ft_force").adr[0], model.sensor("ft_torque").adr[0]
-    return np.r_[f:f + 3, t:t + 3]
+def ft_rows(model: mujoco.MjModel) -> slice | np.ndarray:
+    """The sensordata rows of the F/T sensor's force, then its torque (sensors `ft_force`, `ft_torque`): a slice when
+    the torque follows the force (every shipped model; no index array to gather through each step), else indices."""
+    f, t = int(model.sensor("ft_force").adr[0]), int(model.sensor("ft_torque").adr[0])
+    return slice(f, f + 6) if t == f + 3 else np.r_[f:f + 3, t:t + 3]
 
 
-def ft_wrench(data: mujoco.MjData, rows: np.ndarray) -> np.ndarray:
+def ft_wrench(data: mujoco.MjData, rows: slice | np.ndarray) -> np.ndarray:
     """The wrench the tool side applies to the sensor, in the sensor frame (ATI convention): MuJoCo's force/torque
     sensors report what the parent exerts on the child subtree, so minus that."""
     return -data.sensordata[rows]
