@@ -30,6 +30,8 @@ from rig.scenario import Scenario
 
 PROCESSES = ("driver", "controller", "sim", "human", "recorder", "canbus", "router")
 SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "SIGINT": signal.SIGINT}
+PULSE_S = 0.001          # the observer's wake-up period, its own measure of the host
+STALL_BEFORE_S = 0.2     # the host's stalls counted from this long before the fault
 
 
 @dataclass(frozen=True)
@@ -59,6 +61,7 @@ class Outcome:
     power_off: bool | None = None   # the emulated drive's power stage is off at the end
     log_loss_ms: float | None = None   # recorder faults: fault time minus the last logged message's
     hand_torque: float | None = None   # human faults: max |tau_human| from 0.2 s after the fault while it lasts, N m
+    stall_ms: float | None = None   # the host's longest stall of the rig around the fault (`_host_stall`)
     note: str = ""
 
     def row(self) -> str:
@@ -66,16 +69,18 @@ class Outcome:
             return "-" if v is None else format(v, fmt)
         return (f"| {self.fault} | {self.detected_by} | {f(self.detect_ms, '.0f')} | {f(self.safe_cycles, '.0f')} | "
                 f"{self.drive_end} | {'-' if self.power_off is None else ('yes' if self.power_off else 'NO')} | "
-                f"{f(self.log_loss_ms, '.0f')} | {self.note} |")
+                f"{f(self.log_loss_ms, '.0f')} | {f(self.stall_ms, '.0f')} | {self.note} |")
 
     HEADER = ("| fault | detected by | detection ms | cycles to safe | drive at the end | power off | log lost ms | "
-              "note |\n|---|---|---|---|---|---|---|---|")
+              "host stall ms | note |\n|---|---|---|---|---|---|---|---|---|")
 
 
 @dataclass
 class _Seen:
     events: list = field(default_factory=list)      # (stamp_ns, code, text)
     truth: list = field(default_factory=list)       # (stamp_ns, statusword, current, tau_human)
+    arrivals: list = field(default_factory=list)    # (arrival_ns, stamp_ns) of the truth: how late the plant runs
+    pulse: list = field(default_factory=list)       # the observer's own wake-ups, PULSE_S apart when the host lets it
     tpdo1: list = field(default_factory=list)       # (t_ns, statusword, current_ma)
     emcy: list = field(default_factory=list)        # (t_ns, code)
     bus: list = field(default_factory=list)         # (t_ns, kind, value) in bus order: "sync", "stop" (the driver's
@@ -100,6 +105,13 @@ class _Observer:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
+        self._pulser = threading.Thread(target=self._pulse, daemon=True)
+        self._pulser.start()
+
+    def _pulse(self):
+        while not self._stop.is_set():
+            self.seen.pulse.append(time.time_ns())   # one writer, appends only
+            time.sleep(PULSE_S)
 
     def _event(self, key, payload):
         e = msgs.Event.decode(payload)
@@ -108,8 +120,10 @@ class _Observer:
 
     def _truth(self, key, payload):
         t = msgs.Truth.decode(payload)
+        now = time.time_ns()
         with self.lock:
             self.seen.truth.append((t.stamp_ns, t.statusword, t.motor_current, t.tau_human))
+            self.seen.arrivals.append((now, t.stamp_ns))
 
     def _status(self, key, payload):
         with self.lock:
@@ -152,34 +166,60 @@ class _Observer:
     def close(self):
         self._stop.set()
         self._thread.join(2)
+        self._pulser.join(2)
         self.bus.shutdown()
         self.z.close()
 
 
-def _cycles_to_safe(bus, truth, t_detect: int, period_ns: int) -> float | None:
+def _cycles_to_safe(bus, truth, t_fault: int, t_detect: int, period_ns: int) -> float | None:
     """Control cycles from the driver's quick stop (RxPDO1 or SDO) to the first TxPDO1 that shows the drive out of
     operation enabled, counted in SYNCs on the bus: the TxPDO1s answer the SYNCs in order, so the one that shows the
     stop is paired with its SYNC (the offset taken where the drive had answered every SYNC before it) and the host's
-    lateness does not enter. Where no TxPDO shows it (a node stopped by NMT), the plant's truth in periods."""
+    lateness does not enter. A drive out of operation enabled at a SYNC after the fault but before the driver's stop
+    (the fault itself disabled it: an outside master's controlword) counts from the detection, 0 where it was before.
+    Where no TxPDO shows it (a node stopped by NMT), the plant's truth in periods."""
     syncs = sws = 0
-    offset = None
-    stop_sync = None
+    offset = stop_sync = detect_sync = fault_sync = None   # the SYNCs sent before the detection, the fault
     for t, kind, value in bus:
+        if fault_sync is None and t >= t_fault:
+            fault_sync = syncs
+        if detect_sync is None and t > t_detect:
+            detect_sync = syncs
         if kind == "sync":
             syncs += 1
         elif kind == "sw":
             sws += 1
             if stop_sync is None:
                 offset = syncs - sws if offset is None else min(offset, syncs - sws)
-            elif not _enabled(value) and offset is not None:
-                cycles = sws + offset - stop_sync + 1   # 1: the drive took it at the first SYNC after it
-                if cycles >= 0:
-                    return float(cycles)
-                break   # SYNCs the drive never heard (its process stalled, the hub dropped them): pairing is off
+            if t < t_fault or _enabled(value) or offset is None:
+                continue
+            answered = sws + offset   # the SYNC this TxPDO1 answers
+            if stop_sync is not None and answered >= stop_sync:
+                return float(answered - stop_sync + 1)   # 1: the drive took the stop at the first SYNC after it
+            if answered > fault_sync:
+                return float(max(0, answered - (syncs if detect_sync is None else detect_sync)))
+            break   # SYNCs the drive never heard (its process stalled, the hub dropped them): pairing is off
         elif kind == "stop" and stop_sync is None and t >= t_detect - period_ns:
             stop_sync = syncs + 1
     t_safe = next((t for t, sw, _, _ in truth if t >= t_detect and not _enabled(sw)), None)
     return None if t_safe is None else max(0.0, (t_safe - t_detect) / period_ns)
+
+
+def _host_stall(seen: _Seen, target: str, t_fault: int, t_until: int, period_ns: int) -> float:
+    """The host's longest stall of the rig from STALL_BEFORE_S before the fault to `t_until`, ms: the largest of the
+    observer's own wake-ups late (it shares the 2 cores with the rig), the plant's truth arriving after its stamp
+    (the sim's lateness, where the fault leaves it running), and the gaps in the driver's SYNCs beyond its period
+    (after the fault too where the fault leaves the driver and the hub running). A row measured across a stall of
+    the host measures the host, not the rig: tests/system/test_fault_campaign.py runs it again."""
+    t0 = t_fault - int(STALL_BEFORE_S * 1e9)
+    pulse = [t for t in seen.pulse if t0 <= t <= t_until]
+    worst = max((b - a for a, b in zip(pulse, pulse[1:])), default=0) - int(PULSE_S * 1e9)
+    if target != "sim":
+        worst = max([worst] + [a - st for a, st in seen.arrivals if t0 <= a <= t_until])
+    sync_until = t_fault if target in ("driver", "canbus") else t_until
+    syncs = [t for t, kind, _ in seen.bus if kind == "sync" and t0 <= t <= sync_until]
+    worst = max([worst] + [b - a - period_ns for a, b in zip(syncs, syncs[1:])])
+    return max(0.0, worst / 1e6)
 
 
 def _enabled(sw: int) -> bool:
@@ -271,7 +311,11 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
         if out.detected_by.startswith("drive:"):
             out.safe_cycles = 0.0   # the drive's own fault reaction starts with its EMCY
         else:
-            out.safe_cycles = _cycles_to_safe(bus_all, truth, t_detect, period_ns)
+            out.safe_cycles = _cycles_to_safe(bus_all, truth, t_fault, t_detect, period_ns)
+    t_until = t_fault + int(watch_s * 1e9) if t_detect is None else \
+        t_detect + int(((out.safe_cycles or 0.0) + 2) * period_ns)
+    with obs.lock:
+        out.stall_ms = _host_stall(s, fault.target, t_fault, t_until, period_ns)
     if fault.target == "sim" and fault.signal == "kill":
         out.drive_end, out.power_off = "gone with the sim (a power loss)", None
     else:

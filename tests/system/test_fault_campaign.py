@@ -35,13 +35,25 @@ def campaign(_campaign, realtime_host):
     return _campaign
 
 
+STALL_MS = 25   # a host stall of the rig around the fault beyond this (rig/campaign.py `_host_stall`; 5-15 ms in
+                # runs where nothing stalled, 68 ms where a row failed) measures the host: the fault runs again
+ATTEMPTS = 3
+
+
 def _run(campaign, name):
+    """One run of the fault whose rig the host did not stall around it; skipped, with the stalls, after ATTEMPTS."""
     scn, work = campaign
-    out = run_fault(scn, FAULTS[name], work)
-    print(out.row())
-    if out.note.startswith(("the rig did not reach running", "the driver left running")):
-        pytest.skip(f"{name}: {out.note}")   # the host, not the fault: says so with the driver's own events
-    return out
+    stalls = []
+    for _ in range(ATTEMPTS):
+        out = run_fault(scn, FAULTS[name], work)
+        print(out.row())
+        if out.note.startswith(("the rig did not reach running", "the driver left running")):
+            pytest.skip(f"{name}: {out.note}")   # the host, not the fault: says so with the driver's own events
+        if out.stall_ms <= STALL_MS:
+            return out
+        stalls.append(round(out.stall_ms))
+    pytest.skip(f"{name}: the host stalled the rig {stalls} ms (> {STALL_MS} ms) around the fault in each of "
+                f"{ATTEMPTS} runs: the bounds would measure the host")
 
 
 @pytest.mark.parametrize("name", ["kill driver", "stop driver"])
