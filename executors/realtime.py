@@ -234,7 +234,9 @@ class RealtimeRunner(DeterministicExecutor):
         self._inbox.put(("wake", None))
 
     def run(self, until_ns: int | None = None):
-        """Run due events until `until_ns` (wall clock) or `stop()`, on the calling thread (it owns the heap from now on)."""
+        """Run due events until `until_ns` (wall clock) or `stop()`, on the calling thread (it owns the heap from now on).
+        Take `until_ns` from `clock.now_ns()`: `now_ns()` is the model's time, behind the wall clock after a stall, and
+        a bound taken from it may already have passed (the run then returns at once, and a loop around it stalls)."""
         self._owner = threading.get_ident()
         for port in self._can_ports.values():
             port.start()

@@ -340,9 +340,9 @@ def cmd_devices(args) -> int:
         raise RigError(f"cannot listen on {scn.bus.channel}: {exc.strerror or exc} (choose another with --can-port)") from None
     signal.signal(signal.SIGINT, lambda *a: runner.stop())
     signal.signal(signal.SIGTERM, lambda *a: runner.stop())
-    deadline = runner.now_ns() + 5_000_000_000
-    while any(d.nmt_state is None for d in world.epos2_nodes) and runner.now_ns() < deadline:
-        runner.run(until_ns=runner.now_ns() + 20_000_000)   # READY once every node has sent its boot-up frame
+    deadline = runner.clock.now_ns() + 5_000_000_000   # the wall clock: the model's lags it after a stall
+    while any(d.nmt_state is None for d in world.epos2_nodes) and runner.clock.now_ns() < deadline:
+        runner.run(until_ns=runner.clock.now_ns() + 20_000_000)   # READY once every node has sent its boot-up frame
     nodes = ", ".join(str(a.node_id) for a in scn.driver.axes)
     ft = "" if not scn.driver.sensor else f", ATI {scn.driver.ft.protocol} base 0x{scn.driver.ft.base_id:02X}"
     print(f"READY devices on rigcan {scn.bus.channel} at {scn.bus.bitrate} bit/s: EPOS2 node(s) {nodes}{ft}; "

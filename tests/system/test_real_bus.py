@@ -50,8 +50,8 @@ def test_driver_and_two_drives_on_python_cans_virtual_backend(realtime_host):
     try:
         deadline = time.monotonic() + 15.0
         while drv.state not in ("running", "failed") and time.monotonic() < deadline:
-            runner.run(until_ns=runner.now_ns() + 100_000_000)
-        runner.run(until_ns=runner.now_ns() + 1_000_000_000)  # 1 s of commanded motion
+            runner.run(until_ns=runner.clock.now_ns() + 100_000_000)
+        runner.run(until_ns=runner.clock.now_ns() + 1_000_000_000)  # 1 s of commanded motion
     finally:
         runner.finish()
     assert drv.error is None and drv.state == "running", drv.state
@@ -109,7 +109,7 @@ def test_a_failed_bus_is_an_event_and_the_safe_state_and_the_drives_stop_on_thei
     try:
         deadline = time.monotonic() + 15.0
         while drv.state != "running" and time.monotonic() < deadline:
-            runner.run(until_ns=runner.now_ns() + 100_000_000)
+            runner.run(until_ns=runner.clock.now_ns() + 100_000_000)
         assert drv.state == "running"
         epos = bench.drives[1]
         assert E.sw_state(epos.statusword) == E.SW_OPERATION_ENABLED

@@ -50,6 +50,31 @@ def test_a_stalled_host_makes_steps_late_never_skipped_and_the_late_cycles_are_c
     assert 100 <= lt.cycles <= 160
 
 
+class _StalledClock:
+    """The wall clock, 300 ms ahead from `stall()` on: the process lost the CPU for that long."""
+    offset = 0
+
+    @classmethod
+    def now_ns(cls):
+        return time.time_ns() + cls.offset
+
+
+def test_after_a_stall_a_run_bounded_on_the_wall_clock_catches_up_and_one_on_the_models_does_nothing():
+    runner = RealtimeRunner("t", None, process="sim", cycle_s=0.001, clock=_StalledClock)
+    plant = _Plant()
+    runner.add(plant)
+    runner.run(until_ns=runner.clock.now_ns() + 30_000_000)
+    n = len(plant.times)
+    _StalledClock.offset = 300_000_000
+    try:
+        runner.run(until_ns=runner.now_ns() + 100_000_000)   # the model's time + 100 ms has passed on the wall clock
+        assert len(plant.times) == n                         # so nothing ran: a loop around it would never progress
+        runner.run(until_ns=runner.clock.now_ns() + 50_000_000)
+        assert runner.lag_ns() < 60_000_000 and len(plant.times) >= n + 300   # every step of the stall, late
+    finally:
+        _StalledClock.offset = 0
+
+
 def test_the_runner_publishes_its_timing_as_executor_stats():
     got = []
     runner = RealtimeRunner("t", None, process="sim+driver", cycle_s=0.001, stats_period_s=0.02)
