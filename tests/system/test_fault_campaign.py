@@ -35,12 +35,14 @@ def campaign(_campaign, realtime_host):
     return _campaign
 
 
-STALL_MS = 25   # a host stall of the rig around the fault beyond this (rig/campaign.py `_host_stall`; 5-15 ms in
-                # runs where nothing stalled, 68 ms where a row failed) measures the host: the fault runs again
+STALL_MS = 25        # a host stall of the rig around the fault beyond this (rig/campaign.py `_host_stall`; 5-18 ms
+                     # in runs where nothing stalled, 68 ms where a row failed) measures the host: the fault runs
+                     # again. For the bounds in cycles and the 50 ms detections
+COARSE_STALL_MS = 100   # for the bounds with 100 ms or more to spare (the heartbeat consumer's, the hand's, the log's)
 ATTEMPTS = 3
 
 
-def _run(campaign, name):
+def _run(campaign, name, stall_ms=STALL_MS):
     """One run of the fault whose rig the host did not stall around it; skipped, with the stalls, after ATTEMPTS."""
     scn, work = campaign
     stalls = []
@@ -49,17 +51,17 @@ def _run(campaign, name):
         print(out.row())
         if out.note.startswith(("the rig did not reach running", "the driver left running")):
             pytest.skip(f"{name}: {out.note}")   # the host, not the fault: says so with the driver's own events
-        if out.stall_ms <= STALL_MS:
+        if out.stall_ms <= stall_ms:
             return out
         stalls.append(round(out.stall_ms))
-    pytest.skip(f"{name}: the host stalled the rig {stalls} ms (> {STALL_MS} ms) around the fault in each of "
+    pytest.skip(f"{name}: the host stalled the rig {stalls} ms (> {stall_ms} ms) around the fault in each of "
                 f"{ATTEMPTS} runs: the bounds would measure the host")
 
 
 @pytest.mark.parametrize("name", ["kill driver", "stop driver"])
 def test_a_dead_or_hung_driver_leaves_the_drive_to_fault_itself(campaign, name):
     scn, _ = campaign
-    out = _run(campaign, name)
+    out = _run(campaign, name, COARSE_STALL_MS)
     assert out.detected_by == "drive: EMCY 0x8130", out.row()
     # the consumer counts from the last heartbeat (at most one heartbeat period before the fault)
     assert _consumer_ms(scn) - scn.driver.heartbeat_ms - 5 <= out.detect_ms <= _consumer_ms(scn) + 100, out.row()
@@ -123,7 +125,7 @@ def test_an_outside_master_on_the_bus_puts_the_driver_in_its_safe_state(campaign
 
 @pytest.mark.parametrize("name", ["kill human", "stop human"])
 def test_a_dead_or_hung_human_emulator_releases_the_hand(campaign, name):
-    out = _run(campaign, name)
+    out = _run(campaign, name, COARSE_STALL_MS)
     assert out.detected_by == "human_lost" and 450 <= out.detect_ms <= 700, out.row()   # sim.world INTENT_LOST_S
     assert out.hand_torque is not None and out.hand_torque < 1e-9, out.row()   # released, not extrapolated
 
@@ -131,7 +133,7 @@ def test_a_dead_or_hung_human_emulator_releases_the_hand(campaign, name):
 @pytest.mark.parametrize("name", ["kill recorder", "stop recorder"])
 def test_a_dead_or_hung_recorder_loses_at_most_its_flush_interval(campaign, name):
     scn, _ = campaign
-    out = _run(campaign, name)
+    out = _run(campaign, name, COARSE_STALL_MS)
     assert out.detected_by == "-", out.row()   # the rig goes on
     if name == "kill recorder":
         assert out.log_loss_ms is not None and out.log_loss_ms <= scn.flush_interval * 1e3 + 100, out.row()
