@@ -490,7 +490,7 @@ class Driver(Component):
             if lost is None and timed_out:
                 # the controller answers sensor sets, and a silent node leaves the driver none to publish: whichever
                 # watchdog runs out first, the node is what was lost (and is recovered as a lost node)
-                lost = sup.silent_node(self.axes, now - self.last_command_ns)
+                lost = sup.silent_node(self.axes, now, self.last_command_ns)
             if lost is not None:
                 ax, why = lost
                 self.ctx.event(2, "node_lost", f"EPOS2 node {ax.cfg.node_id} ({ax.cfg.joint}): {why}")

@@ -86,11 +86,15 @@ class SafetySupervisor:
                 return ax, why
         return None
 
-    def silent_node(self, axes, commandless_ns: int):
-        """At a command timeout: the first axis whose TxPDO1 has stayed away for >= 3 cycles (the cause of the missing
-        commands), with why, or None."""
+    def silent_node(self, axes, now: int, last_command_ns: int):
+        """At a command timeout: the first axis whose TxPDO1 has stayed away for >= 3 cycles since before the
+        commands stopped (within 2 cycles: the controller answers the states the last TxPDO1s gave), the cause of
+        the missing commands, with why, or None. A node only late now (a stalled emulator, a busy bus) is not: the
+        controller stopped first."""
+        commandless_ns = now - last_command_ns
         for ax in axes:
-            if ax.silent_cycles >= 3:
+            silent_ns = now - ax.last_tpdo_ns if ax.last_tpdo_ns is not None else commandless_ns
+            if ax.silent_cycles >= 3 and silent_ns >= commandless_ns - 2 * self.cfg.period_s * 1e9:
                 return ax, (f"no TxPDO for {ax.silent_cycles} cycles, and so no command for "
                             f"{commandless_ns / 1e6:.0f} ms")
         return None

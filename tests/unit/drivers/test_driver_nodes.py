@@ -307,6 +307,26 @@ def test_a_silent_node_is_reported_lost_even_when_the_command_timeout_runs_out_f
     assert drv.state == "safe"
 
 
+def test_a_hung_controller_is_the_command_timeout_even_when_the_node_is_late_at_that_moment():
+    """The controller in another process stops (SIGSTOP) and the commands with it; the node is late for a few cycles just when the command
+    timeout runs out (its emulator stalled: the fault campaign saw it in 1 of 2 runs). The commands stopped first:
+    the driver says command_timeout, not node_lost (it said node_lost whenever the node was 3 cycles late then)."""
+    t_fault = int(1.0e9)
+    safety = ("node_lost", "command_timeout", "controller_lost", "drive_fault")
+    law = sine(0.2, 0.5, 0.3)
+
+    def hook(ex, bench, drv, cmd):
+        ex.call_at(t_fault + 244_000_000, bench.drives[1].stop_answering)
+        ex.call_at(t_fault + 262_000_000, bench.drives[1].stop_answering, False)
+    ex, bench, drv, cmd = run([axis(1)], lambda j, t, m: None if t >= t_fault / 1e9 else law(j, t, m), 1.6, hook=hook,
+                              recover="never", heartbeat_ms=100, pdo_timeout_s=0.3,
+                              controller_loss_cycles=250)   # as `rig serve` sets it for a controller in another process
+    events = [(t, e) for t, e in cmd.events if t >= t_fault and e.code in safety]
+    assert [e.code for _, e in events] == ["command_timeout"], [(e.code, e.text) for _, e in events]
+    assert 249 <= (events[0][0] - t_fault) / 1e6 <= 250 + 3   # from the last command, a cycle before the fault
+    assert drv.state == "safe"
+
+
 def _states(ex, bench, trace):
     ex.call_every(1_000_000, lambda: trace.append((ex.now_ns(), {n: d.state for n, d in bench.drives.items()},
                                                    {n: d.current for n, d in bench.drives.items()})))
