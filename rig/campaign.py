@@ -175,8 +175,9 @@ def _cycles_to_safe(bus, truth, t_fault: int, t_detect: int, period_ns: int) -> 
     """Control cycles from the driver's quick stop (RxPDO1 or SDO) to the first TxPDO1 that shows the drive out of
     operation enabled, counted in SYNCs on the bus: the TxPDO1s answer the SYNCs in order, so the one that shows the
     stop is paired with its SYNC (the offset taken where the drive had answered every SYNC before it) and the host's
-    lateness does not enter. A drive out of operation enabled at a SYNC after the fault but before the driver's stop
-    (the fault itself disabled it: an outside master's controlword) counts from the detection, 0 where it was before.
+    lateness does not enter. A drive out of operation enabled at one of the 2 SYNCs after the fault, before the
+    driver's stop (the fault itself disabled it: an outside master's controlword), counts from the detection, 0 where
+    it was before; later and still before the stop, the pairing is off.
     Where no TxPDO shows it (a node stopped by NMT), the plant's truth in periods."""
     syncs = sws = 0
     offset = stop_sync = detect_sync = fault_sync = None   # the SYNCs sent before the detection, the fault
@@ -196,7 +197,7 @@ def _cycles_to_safe(bus, truth, t_fault: int, t_detect: int, period_ns: int) -> 
             answered = sws + offset   # the SYNC this TxPDO1 answers
             if stop_sync is not None and answered >= stop_sync:
                 return float(answered - stop_sync + 1)   # 1: the drive took the stop at the first SYNC after it
-            if answered > fault_sync:
+            if fault_sync < answered <= fault_sync + 2:   # the fault's frame took effect at the next SYNC or so
                 return float(max(0, answered - (syncs if detect_sync is None else detect_sync)))
             break   # SYNCs the drive never heard (its process stalled, the hub dropped them): pairing is off
         elif kind == "stop" and stop_sync is None and t >= t_detect - period_ns:

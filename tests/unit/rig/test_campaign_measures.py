@@ -48,6 +48,15 @@ def test_a_drive_the_fault_itself_disabled_counts_from_the_detection(late):
     assert _cycles_to_safe(bus, [], t_fault=17 * P + P // 8, t_detect=19 * P + P // 2, period_ns=P) == 0.0
 
 
+def test_a_drive_off_long_after_the_fault_but_paired_before_the_stop_is_a_pairing_lost_not_zero_cycles():
+    # a hung controller: the fault at SYNC 5, the driver's stop before SYNC 30; the drive's answer showing the stop
+    # paired with SYNC 28 (it missed SYNCs: the pairing is off), so the SYNC count cannot say: the plant's truth does
+    bus = _bus(40, off_from=28, stop_before=30)
+    truth = [(k * P, ON if k < 31 else OFF, 0.0, 0.0) for k in range(1, 41)]
+    assert _cycles_to_safe(bus, truth, t_fault=5 * P + P // 8, t_detect=29 * P + P // 4, period_ns=P) == \
+        pytest.approx(31 - 29.25)
+
+
 def test_without_txpdos_the_plants_truth_counts_in_periods():
     truth = [(k * P, ON if k < 30 else OFF, 0.0, 0.0) for k in range(1, 50)]
     assert _cycles_to_safe([], truth, t_fault=20 * P, t_detect=22 * P, period_ns=P) == 8.0
