@@ -195,10 +195,11 @@ def _cycles_to_safe(bus, truth, t_fault: int, t_detect: int, period_ns: int) -> 
             if t < t_fault or _enabled(value) or offset is None:
                 continue
             answered = sws + offset   # the SYNC this TxPDO1 answers
-            if stop_sync is not None and answered >= stop_sync:
-                return float(answered - stop_sync + 1)   # 1: the drive took the stop at the first SYNC after it
-            if fault_sync < answered <= fault_sync + 2:   # the fault's frame took effect at the next SYNC or so
+            if fault_sync < answered <= fault_sync + 2 and (stop_sync is None or answered < stop_sync):
+                # the fault's own frame took effect at the next SYNC or so
                 return float(max(0, answered - (syncs if detect_sync is None else detect_sync)))
+            if stop_sync is not None and answered >= stop_sync - 1:   # 1: the drive took the stop at the first SYNC
+                return float(answered - stop_sync + 1)                # after it (0: one SYNC it did not answer)
             break   # SYNCs the drive never heard (its process stalled, the hub dropped them): pairing is off
         elif kind == "stop" and stop_sync is None and t >= t_detect - period_ns:
             stop_sync = syncs + 1
