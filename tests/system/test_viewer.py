@@ -49,7 +49,7 @@ def test_a_websocket_client_on_the_live_view_receives_joint_states_and_wrenches(
         got = {}
         with websockets.connect(m.group(1), subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
                                 open_timeout=10) as ws:
-            channels, subscribed, subscribed_at, frames = {}, {}, {}, {}   # the last two for a failure's message
+            channels, subscribed, subscribed_at, frames, status = {}, {}, {}, {}, []   # the last 3: a failure's message
             t0 = time.monotonic()
             wanted = {f"nancy/{scn.rig_id}/joint/wrist/state": msgs.JointState,
                       f"nancy/{scn.rig_id}/wrench/wrist_ft": msgs.Wrench}
@@ -61,6 +61,8 @@ def test_a_websocket_client_on_the_live_view_receives_joint_states_and_wrenches(
                     continue
                 if isinstance(frame, str):
                     op = json.loads(frame)
+                    if op.get("op") in ("status", "unadvertise"):   # a request refused, a channel gone
+                        status.append(f"{op['op']}: {op.get('message', op.get('channelIds'))}"[:120])
                     if op.get("op") == "advertise":
                         for ch in op["channels"]:
                             channels[ch["id"]] = ch
@@ -70,7 +72,7 @@ def test_a_websocket_client_on_the_live_view_receives_joint_states_and_wrenches(
                                 assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg"
                                 assert ch["schemaName"] == wanted[ch["topic"]].name
                                 ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub, "channelId": ch["id"]}]}))
-                                subscribed_at[ch["topic"].rsplit("/", 2)[-2]] = round(time.monotonic() - t0, 1)
+                                subscribed_at[ch["topic"]] = round(time.monotonic() - t0, 1)
                 elif frame[0] == 0x01:   # message data: subscription id, log time, payload
                     sub, log_time = struct.unpack_from("<IQ", frame, 1)
                     topic = list(subscribed)[sub - 1]
@@ -78,7 +80,8 @@ def test_a_websocket_client_on_the_live_view_receives_joint_states_and_wrenches(
                     msg = wanted[topic].decode(bytes(frame[13:]))
                     got.setdefault(topic, msg)
         assert set(got) == set(wanted), (f"advertised {sorted(c['topic'] for c in channels.values())}; subscribed "
-                                         f"at s {subscribed_at}, data frames by subscription {frames}; run exit "
+                                         f"at s {subscribed_at}, data frames by subscription {frames}, server "
+                                         f"status {status[-3:]}; run exit "
                                          f"{run.poll()}, viewer exit {viewer.poll()}")
         js = got[f"nancy/{scn.rig_id}/joint/wrist/state"]
         assert js.name == "wrist" and abs(js.position) < 1.0
