@@ -488,8 +488,9 @@ class Driver(Component):
         if self.state in WATCHED:
             lost = sup.lost_node(self.axes, now)
             if lost is None and timed_out:
-                # the controller answers sensor sets, and a silent node leaves the driver none to publish: whichever
-                # watchdog runs out first, the node is what was lost (and is recovered as a lost node)
+                # the controller answers sensor sets, and a silent node leaves the driver none to publish: a node
+                # silent since before the commands stopped is what was lost, whichever watchdog runs out first (and
+                # is recovered as a lost node); one only late now leaves it the command timeout
                 lost = sup.silent_node(self.axes, now, self.last_command_ns)
             if lost is not None:
                 ax, why = lost
