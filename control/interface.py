@@ -44,6 +44,7 @@ class OuterLaw(Protocol):
     name: str
 
     def reset(self, data=None) -> None: ...
+    def restart(self, x: float) -> None: ...   # start again with the wrist at x: the next x_d is x (no jump)
     def step(self, obs: Observation, dt: float) -> Output: ...
 
 

@@ -95,6 +95,12 @@ class ImpedanceZeroStiffness:
         """Start afresh (or from `data`, a snapshot of this law's data)."""
         object.__setattr__(self, "data", self.new_data() if data is None else data)
 
+    def restart(self, x: float) -> None:
+        """Start again with the wrist at x (after the driver's safe state): the filter's f' = x_0 - x, so that
+        x_d = x_0 - f' begins at x, not at the rest position."""
+        self.reset()
+        self.data.filter.z = (self.rest_position - float(x), 0.0)
+
     def step(self, obs: Observation, dt: float) -> Output:
         f_prime = self.data.filter.step(obs.f, dt)
         x_d = self.rest_position - f_prime
@@ -295,6 +301,10 @@ class ZeroForceAdaptive:
         """Start afresh (or from `data`, a snapshot of this law's data)."""
         object.__setattr__(self, "data", self.new_data() if data is None else data)
 
+    def restart(self, x: float) -> None:
+        """Start again (after the driver's safe state): afresh, the intention estimate at the next measured x."""
+        self.reset()
+
     def estimate_loop(self, k_h: float, dt: float, delay: int, law: str = "zero_force") -> stability.Loop:
         """The sampled loop of the intention estimate against a limb of stiffness K_h: per period for (6.14), else
         x_h_hat' = -gamma f ((6.24): gamma on each of the nodes, which share one centre) with f = K_h (x - x_h) and
@@ -386,6 +396,10 @@ class IntentionImpedance:
         """Start afresh (or from `data`, a snapshot of this law's data)."""
         object.__setattr__(self, "data", self.new_data() if data is None else data)
 
+    def restart(self, x: float) -> None:
+        """Start again (after the driver's safe state): afresh, the RBF estimate at the next measured x."""
+        self.reset()
+
     def step(self, obs: Observation, dt: float) -> Output:
         d = self.data
         d.x_dot_f = low_pass(d.x_dot_f, obs.x_dot, self.velocity_filter_hz, dt)
@@ -422,6 +436,7 @@ class WristLearningData:
     t0: float | None = None
     k: int = -1
     q_end: float = 0.0
+    restart_at: float | None = None   # the wrist's angle at a restart: the next sample begins a return from there
 
 
 @dataclass(frozen=True)
@@ -467,12 +482,23 @@ class ImpedanceLearningWrist:
     def reset(self, data=None):
         object.__setattr__(self, "data", self.new_data() if data is None else data)
 
+    def restart(self, x: float) -> None:
+        """Start again with the wrist at x (after the driver's safe state): the learned C_d, G_d are kept, the cut
+        iteration ends there, and the return to 0 (minimum jerk, `return_time`) begins at x; then the next."""
+        if self.data.t0 is None:
+            self.reset()
+        else:
+            self.data.restart_at = float(x)
+
     def step(self, obs: Observation, dt: float) -> Output:
         d = self.data
         if d.t0 is None:
             d.t0 = obs.t
             n = int(round(self.iteration / dt))
             d.C, d.G = np.full(n, self.C_init), np.full(n, self.G_init)
+        if d.restart_at is not None:   # this sample is the return's first: iteration d.k's end, from the wrist's x
+            d.t0 = obs.t - (max(d.k, 0) * self.cycle + self.iteration)
+            d.q_d, d.restart_at = d.restart_at, None
         t = obs.t - d.t0
         k, s = divmod(t, self.cycle)
         k = int(k)

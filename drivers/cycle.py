@@ -44,10 +44,10 @@ class CycleClock:
         if published is not None:
             self._latencies.add(now - published)
 
-    def status(self, state, rejected: int, limited: int, stale: int) -> msgs.DriverStatus:
+    def status(self, state, rejected: int, limited: int, stale: int, reason: str = "") -> msgs.DriverStatus:
         (l50, l99), (p50, p99) = self._latencies.percentiles_us(50, 99), self._periods.percentiles_us(50, 99)
         return msgs.DriverStatus(
             cycles=self.cycle, missed_cycles=self.missed, rejected_commands=rejected,
             limited_commands=limited, stale_commands=stale,
             latency_p50_us=l50, latency_p99_us=l99, period_p50_us=p50, period_p99_us=p99,
-            latency_samples=self._latencies.n, state=state)
+            latency_samples=self._latencies.n, state=state, reason=reason)

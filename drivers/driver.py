@@ -57,6 +57,7 @@ class DriverState(str, enum.Enum):
         return self.value
 
 
+EXPLAINED = frozenset({DriverState.SAFE, DriverState.RECOVERING, DriverState.FAILED})   # DriverStatus gives the reason
 PUBLISHING = frozenset({DriverState.READY, DriverState.RUNNING, DriverState.SAFE})   # sensor sets go out
 COMMANDABLE = frozenset({DriverState.READY, DriverState.RUNNING})                    # commands are taken
 WATCHED = frozenset({DriverState.READY, DriverState.RUNNING, DriverState.ENABLING, DriverState.BIASING,
@@ -245,10 +246,12 @@ class Driver(Component):
         self._seq = Sequence(self.ctx, gen, on_done=lambda _: None, on_error=self._fatal)
 
     def _fatal(self, err: Exception):
+        """A device error ends the driver (failed is final), and every axis takes the safe state first: an error in
+        the enabling, homing or a recovery can come with other axes already enabled."""
         self.error = err
-        self.state = DriverState.FAILED
         self.ctx.event(2, "device_error", str(err))
-        self._safe_state("device error")
+        self._safe_state(f"device error: {err}", during_recovery=True)
+        self.safe_reason = f"device error: {err}"
         self.state = DriverState.FAILED
 
     def _boot(self):
@@ -287,10 +290,15 @@ class Driver(Component):
         self.ft.start_bias(req.samples or self.cfg.ft.bias_samples)
 
     def _start_node(self, ax: Axis):
-        """NMT start; from here each SYNC earns the node one TxPDO1 and one TxPDO2 (a surplus is someone else's). Once
-        cycling, the last SYNC's pair may still be on its way: one of each in hand."""
+        """NMT start; from here each SYNC earns the node one TxPDO1 and one TxPDO2 (a surplus is someone else's). A node
+        operational all along (its last heartbeat said so, and its TxPDO1 came last cycle) keeps its count: the answers
+        to the SYNCs before are still on their way, as many as it lags behind (on a recovery). Any other starts afresh:
+        once cycling, the last SYNC's pair may still be on its way, one of each in hand."""
+        answering = (self._cycling and ax.tpdo_credit is not None and ax.nmt_state == E.NMT_STATE_OPERATIONAL
+                     and ax.silent_cycles == 0 and not (ax.lost or ax.rebooted))
         ax.master.nmt(E.NMT_START)
-        ax.tpdo_credit = [1, 1] if self._cycling else [0, 0]
+        if not answering:
+            ax.tpdo_credit = [1, 1] if self._cycling else [0, 0]
 
     def _configure(self, ax: Axis):
         device_type, product, revision = yield from ax.boot(self.cfg.heartbeat_ms, self.cfg.boot_timeout_s,
@@ -426,6 +434,7 @@ class Driver(Component):
         if ax is None:
             return
         ax.last_heartbeat_ns = self.ctx.now_ns()
+        ax.nmt_state = state
         if state == E.NMT_STATE_BOOTUP:
             ax.booted = True
             if self.state not in SETTING_UP:  # a node came back after a reset or power loss
@@ -537,7 +546,7 @@ class Driver(Component):
         self.safe_reason = reason
         self.safe_ns = self.ctx.now_ns()
         self._seq.cancel()  # a boot or enabling in progress must not go on commanding the drives
-        self.supervisor.stop(self.axes, self._send_rpdo, lambda: self.state is DriverState.SAFE)
+        self.supervisor.stop(self.axes, self._send_rpdo, lambda: self.state in (DriverState.SAFE, DriverState.FAILED))
 
     def _schedule_recovery(self):
         """A drive fault, a lost or rebooted node: the policy says whether the driver may bring the drives back by
@@ -631,7 +640,8 @@ class Driver(Component):
 
     def _publish_status(self):
         sup = self.supervisor
-        status = self.clock.status(self.state, sup.rejected, sup.limited, sup.stale)
+        reason = self.safe_reason if self.state in EXPLAINED else ""
+        status = self.clock.status(self.state, sup.rejected, sup.limited, sup.stale, reason)
         status.bus_frames = self.bus_frames
         self.ctx.publish(self.k_status, status)
 

@@ -165,6 +165,7 @@ class Axis:
         self._ppm_bit = False
         self.got = CycleInputs()      # what this cycle brought from and sent to the node
         self.tpdo_credit: list[int] | None = None   # SYNCs not yet answered by TxPDO1 / TxPDO2 since NMT start
+        self.nmt_state: int | None = None           # the NMT state its last heartbeat gave
         self.cob_tp1 = E.COB_TPDO1 + cfg.node_id
         self.cob_tp2 = E.COB_TPDO2 + cfg.node_id
 

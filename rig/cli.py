@@ -493,28 +493,90 @@ def cmd_viewer(args) -> int:
     return 0
 
 
-def cmd_acknowledge(args) -> int:
-    """An operator acknowledges the driver's safe state (driver recover = "acknowledge"): it recovers."""
-    import time as _time
-    from core import msgs, topics
+def _operator_session(args, user: str):
+    """The scenario and a zenoh session on its router as `user`, or a one-line error."""
     from core.transport import ZenohTransport
-    from rig.scenario import load
-    scn = load(args.scenario)
+    scn = _scenario(args.scenario)
     endpoint = args.zenoh or scn.zenoh_endpoint
     try:
-        transport = ZenohTransport(endpoint, service="operator", rig_id=scn.rig_id,
-                                   security=_security(args, "operator", scn))
+        transport = ZenohTransport(endpoint, service=user, rig_id=scn.rig_id, security=_security(args, user, scn))
     except Exception as exc:   # zenoh raises its own ZError: no router there, or credentials refused
-        raise RigError(f"cannot reach the rig's zenoh router at {endpoint}: {exc}") from None
+        why = str(exc).split(" at /")[0].rstrip("!. ")   # zenoh's text ends with its Rust source location
+        raise RigError(f"cannot reach the rig's zenoh router at {endpoint}: {why}") from None
+    return scn, endpoint, transport
+
+
+def _first_status(watch, scn, endpoint: str, timeout_s: float):
+    from core import topics
+    if not watch.wait(lambda w: w.status is not None, timeout_s):
+        raise RigError(f"no driver status on {topics.key(scn.rig_id, topics.DRIVER_STATUS)} within {timeout_s:g} s: "
+                       f"is the rig running, with its router at {endpoint}?")
+    return watch.status
+
+
+def cmd_status(args) -> int:
+    """The driver's state, the reason of a safe state and its cycle counters, from its driver/status messages."""
+    from rig.operator import DriverWatch, status_line
+    scn, endpoint, transport = _operator_session(args, "viewer")
     try:
-        key = topics.key(scn.rig_id, topics.ACKNOWLEDGE)
-        ack = msgs.Acknowledge(stamp_ns=_time.time_ns(), text=args.text)
-        transport.put(key, msgs.Acknowledge.encode(ack), msgs.Acknowledge)
-        _time.sleep(0.2)   # the router forwards it before the session closes
+        watch = DriverWatch(transport, scn.rig_id)
+        last = _first_status(watch, scn, endpoint, args.timeout)
+        print(status_line(last), flush=True)
+        while args.watch:
+            if watch.wait(lambda w: w.status is not last, 3600.0):
+                last = watch.status
+                print(status_line(last), flush=True)
+    except KeyboardInterrupt:
+        pass
     finally:
         transport.close()
-    print(f"acknowledged on {key}: the driver recovers if its policy allows (its events say)")
     return 0
+
+
+def cmd_acknowledge(args) -> int:
+    """An operator acknowledges the driver's safe state (driver recover = "acknowledge"): it recovers. Says what the
+    driver did with it: recovered (to ready, or running once the controller commands), ignored it, or not answered."""
+    import time as _time
+    from core import msgs, topics
+    from drivers.driver import DriverState
+    from rig.operator import DriverWatch, status_line
+    scn, endpoint, transport = _operator_session(args, "operator")
+    try:
+        watch = DriverWatch(transport, scn.rig_id)
+        before = _first_status(watch, scn, endpoint, args.timeout)
+        if before.state == DriverState.FAILED:
+            print(f"a failed driver takes no acknowledgement, only a restart: {status_line(before)}")
+            return 1
+        if before.state != DriverState.SAFE:
+            print(f"nothing to acknowledge: {status_line(before)}")
+            return 0
+        key = topics.key(scn.rig_id, topics.ACKNOWLEDGE)
+        seen = len(watch.events)
+        transport.put(key, msgs.Acknowledge.encode(msgs.Acknowledge(stamp_ns=_time.time_ns(), text=args.text)),
+                      msgs.Acknowledge)
+        answers = ("acknowledged", "acknowledge_ignored")
+
+        def answer(w):
+            return next((e for e in w.events[seen:] if e.code in answers), None)
+        if not watch.wait(lambda w: answer(w) is not None, args.wait):
+            raise RigError(f"the driver did not answer the acknowledgement on {key} within {args.wait:g} s "
+                           f"(its state: {status_line(watch.status)})")
+        got = answer(watch)
+        print(f"driver: {got.text}")
+        if got.code == "acknowledge_ignored":
+            return 1
+        after = len(watch.events)
+
+        def ready(w):   # the recovery's end: the driver's "ready" event ("recovered from: ...")
+            return next((e for e in w.events[after:] if e.code == "ready"), None)
+        if not watch.wait(lambda w: ready(w) is not None, args.wait):
+            raise RigError(f"acknowledged, but not re-armed within {args.wait:g} s: {status_line(watch.status)}")
+        print(f"driver: {ready(watch).text}")
+        watch.wait(lambda w: w.status.stamp_ns > ready(w).stamp_ns, 2.0)   # the status after it, if one comes soon
+        print(status_line(watch.status))
+        return 0
+    finally:
+        transport.close()
 
 
 def cmd_campaign(args) -> int:
@@ -872,8 +934,18 @@ def parser() -> argparse.ArgumentParser:
     ak.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="for the rig id and the zenoh endpoint")
     ak.add_argument("--zenoh", metavar="ENDPOINT", help="the rig's router (default: the scenario's)")
     ak.add_argument("--text", default="", help="who acknowledges and why (in the driver's event)")
+    ak.add_argument("--timeout", type=float, default=3.0, help="s to wait for the driver's status (default 3)")
+    ak.add_argument("--wait", type=float, default=10.0, help="s to wait for the driver's answer and for it to be "
+                                                             "re-armed (default 10)")
     _security_option(ak)
     ak.set_defaults(fn=cmd_acknowledge)
+    st = sub.add_parser("status", help="the driver's state (and why it is safe), cycles, missed cycles, latency")
+    st.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="for the rig id and the zenoh endpoint")
+    st.add_argument("--zenoh", metavar="ENDPOINT", help="the rig's router (default: the scenario's)")
+    st.add_argument("--timeout", type=float, default=3.0, help="s to wait for the driver's status (default 3)")
+    st.add_argument("--watch", action="store_true", help="print each new status until Ctrl-C")
+    _security_option(st)
+    st.set_defaults(fn=cmd_status)
     cp = sub.add_parser("campaign", help="the fault campaign: kill -9 / SIGSTOP of each process, an outside CAN "
                                          "master; what the drive did, as a table (docs/safety.md §4)")
     cp.add_argument("--scenario", default=str(DEFAULT_SCENARIO))

@@ -2,6 +2,11 @@
 
 Subscribes to the joint state and the wrench; when both of one control cycle (same stamp) have arrived it steps
 the law and publishes the position command (answering that stamp) and the controller's internal state.
+
+A joint state flagged FLAG_SAFE_STATE (the driver in its safe state) pauses the law: no step, no command (the
+driver would refuse it), so nothing integrates the hand's force meanwhile and winds up the demand. When the driver
+is armed again (after an operator's acknowledgement), the law restarts at the wrist's present angle
+(`OuterLaw.restart`): its first command is where the wrist is, not where the law had drifted.
 """
 from __future__ import annotations
 
@@ -27,6 +32,8 @@ class ControllerService(Component):
         self._wrench = None
         self._last_stamp = None
         self.steps = 0
+        self.paused = False   # the driver is in its safe state: the law waits
+        self.restarts = 0
 
     def setup(self, ctx):
         self.ctx = ctx
@@ -49,6 +56,19 @@ class ControllerService(Component):
         js, wr = self._state, self._wrench
         if js is None or wr is None or js.stamp_ns != wr.stamp_ns or js.stamp_ns == self._last_stamp:
             return
+        if js.flags & msgs.FLAG_SAFE_STATE:
+            if not self.paused:
+                self.paused = True
+                self.ctx.event(1, "controller_paused", f"{self.law.name}: the driver is in its safe state; no command "
+                                                       f"until it is armed again")
+            self._last_stamp = js.stamp_ns
+            return
+        if self.paused:
+            self.paused, self._last_stamp = False, None
+            self.restarts += 1
+            self.law.restart(js.position)
+            self.ctx.event(0, "controller_restarted", f"{self.law.name}: the driver is armed again; the law restarts "
+                                                      f"at the wrist's {js.position:+.4f} rad")
         dt = self.period_s
         if self._last_stamp is not None:
             dt = min(max((js.stamp_ns - self._last_stamp) / 1e9, 0.1 * self.period_s), 10 * self.period_s)

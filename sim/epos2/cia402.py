@@ -91,8 +91,9 @@ class Cia402:
         elif st == E.SW_OPERATION_ENABLED:
             self._in_operation(cw, rising, disable_voltage, quick_stop, shutdown, switch_on, enable)
         elif st == E.SW_QUICK_STOP_ACTIVE:
-            if disable_voltage:
+            if disable_voltage:   # power stage off: the quick-stop ramp ends with it, a later enabling starts afresh
                 self.state = E.SW_SWITCH_ON_DISABLED
+                self.stop_ramp = None
             elif enable:
                 self.state = E.SW_OPERATION_ENABLED
                 self.hold_here()

@@ -2,6 +2,8 @@
 here is stopped by PID (RigProcesses.stop), also when the test fails."""
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import canopen
@@ -56,6 +58,43 @@ def test_outside_canopen_master_and_zenoh_subscriber_join_a_running_rig(rig_scen
                 assert 0.7 * cycles < seen["tpdo1"] <= 1.1 * cycles + 1, seen
             finally:
                 network.disconnect()
+        finally:
+            sub.close()
+        assert all(rig.alive().values())
+
+
+def test_an_operator_sees_why_the_driver_is_safe_and_re_arms_it_in_the_split_placement(rig_scenario, tmp_path,
+                                                                                     realtime_host):
+    """One process per component, each message put on its own key: the controller's process hung (SIGSTOP) until
+    the driver takes its safe state for the missing commands, then resumed. `rig status` prints the state and its
+    reason, `rig acknowledge` re-arms the drive and says the driver answered, and the commands resume; acknowledging
+    a running driver sends nothing."""
+    rig_scenario.write_text(rig_scenario.read_text().replace("period = 0.001", f"period = {SPLIT_PERIOD_S}"))
+    scn = load(rig_scenario)
+    with RigProcesses(scn, "impedance", tmp_path / "rig.mcap", placement="split") as rig:
+        sub = ZenohTransport(scn.zenoh_endpoint)
+        status = []
+        sub.subscribe(topics.key(scn.rig_id, topics.DRIVER_STATUS), lambda k, p: status.append(msgs.DriverStatus.decode(p)))
+        try:
+            _wait(lambda: status and status[-1].state == "running", 30, "the driver running")
+            assert status[-1].reason == ""
+            idle = _rig_cli("acknowledge", rig_scenario)
+            assert idle.returncode == 0 and idle.stdout.startswith("nothing to acknowledge: driver running: "), idle
+            controller = rig.procs[rig.process_of("controller")]
+            os.kill(controller.pid, signal.SIGSTOP)
+            try:
+                _wait(lambda: status[-1].state == "safe", 10, "the driver safe without commands")
+            finally:
+                os.kill(controller.pid, signal.SIGCONT)
+            reason = status[-1].reason
+            assert reason in ("command timeout", "controller lost"), reason
+            shown = _rig_cli("status", rig_scenario)
+            assert shown.returncode == 0 and shown.stdout.startswith(f"driver safe ({reason}): "), shown
+            ack = _rig_cli("acknowledge", rig_scenario, "--text", "checked")
+            assert ack.returncode == 0, (ack.stdout, ack.stderr)
+            assert f"safe state ({reason}) acknowledged: recovering (checked)" in ack.stdout, ack.stdout
+            assert f"driver: recovered from: {reason}" in ack.stdout, ack.stdout
+            _wait(lambda: status[-1].state == "running", 10, "running again")
         finally:
             sub.close()
         assert all(rig.alive().values())
@@ -126,12 +165,19 @@ def test_rig_devices_serves_an_outside_master_on_the_port_it_prints(tmp_path):
             proc.wait(5)
 
 
+def _rig_cli(command: str, scenario, *more: str) -> subprocess.CompletedProcess:
+    """`rig <command> --scenario S ...` as an operator runs it, bounded in time."""
+    return subprocess.run([sys.executable, "-m", "rig", command, "--scenario", str(scenario), *more],
+                          capture_output=True, text=True, timeout=60)
+
+
 def test_a_router_outage_makes_the_fast_loop_safe_and_its_log_has_no_gap(rig_scenario, tmp_path):
     """The router stopped for 3 s (longer than the 2 s zenoh lease: every session loses it) while the fast loop runs
     in one process: the driver takes its safe state for the router link lost (its own process's token went; no
     operator or recorder reached it), not for a lost controller; the loop holds its batches and sends them again
     once the router is back, the recorder drops the ones it had, so every physics step's truth is in the log, and
-    the events of the outage with it."""
+    the events of the outage with it. `rig status` then says the driver is safe and why, and `rig acknowledge`
+    re-arms it and says so."""
     scn = load(rig_scenario)
     log = tmp_path / "outage.mcap"
     with RigProcesses(scn, "impedance", log, placement="fastloop") as rig:
@@ -150,8 +196,15 @@ def test_a_router_outage_makes_the_fast_loop_safe_and_its_log_has_no_gap(rig_sce
                 os.kill(router.pid, signal.SIGCONT)
             n = len(status)
             _wait(lambda: len(status) > n + 10, 30, "the driver's status after the outage")
-            assert status[-1].state == "safe"
-            time.sleep(2.0)
+            assert status[-1].state == "safe" and status[-1].reason == "router lost"
+            shown = _rig_cli("status", rig_scenario)   # the operator's view: the state, and why, from the batches
+            assert shown.returncode == 0 and shown.stdout.startswith("driver safe (router lost): "), shown
+            ack = _rig_cli("acknowledge", rig_scenario, "--text", "outage over")
+            assert ack.returncode == 0, (ack.stdout, ack.stderr)
+            assert "safe state (router lost) acknowledged: recovering (outage over)" in ack.stdout, ack.stdout
+            assert "driver: recovered from: router lost" in ack.stdout, ack.stdout
+            _wait(lambda: status[-1].state == "running" and status[-1].reason == "", 10, "running again")
+            time.sleep(1.0)
         finally:
             sub.close()
         assert all(rig.alive().values())
@@ -163,7 +216,9 @@ def test_a_router_outage_makes_the_fast_loop_safe_and_its_log_has_no_gap(rig_sce
     assert ("driver", "router_lost") in codes, codes
     assert not [e for e in events if e.code in ("batches_lost", "controller_lost")], codes
     states = [m.decode().state for m in messages if m.topic == topics.key(scn.rig_id, topics.DRIVER_STATUS)]
-    assert [s for i, s in enumerate(states) if i == 0 or s != states[i - 1]] == ["configuring", "running", "safe"]
+    changes = [s for i, s in enumerate(states) if i == 0 or s != states[i - 1]]
+    assert changes[:3] == ["configuring", "running", "safe"] and changes[-1] == "running" and \
+        set(changes[3:-1]) <= {"recovering", "ready"}, changes
     truth = sorted(m.decode().stamp_ns for m in messages if m.topic == topics.key(scn.rig_id, topics.TRUTH, joint="wrist"))
     step_ns = int(scn.plant.physics_dt * 1e9)
     gaps = [b - a for a, b in zip(truth, truth[1:])]

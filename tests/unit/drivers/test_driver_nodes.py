@@ -364,6 +364,48 @@ def test_a_driver_that_dies_or_ends_leaves_every_drive_disabled(how):
     assert [bench.drives[n].error_history[0] for n in (1, 2)] == [0x8130, 0x8130]   # CAN life guard: the master is gone
 
 
+def test_a_device_error_while_enabling_leaves_the_axes_already_enabled_disabled():
+    """Node 1 is enabled, then node 2's encoder fails before its own enabling: node 2 never reaches operation enabled
+    and the driver's enabling ends in a device error, final (failed). Node 1 must not stay enabled under a failed
+    driver: it quick-stops at the next SYNC and is disabled DISABLE_AFTER_S later, and the driver's status gives the
+    reason. (Before, the driver went failed without its safe state, and node 1 held position, enabled, for good.)"""
+    from drivers.supervisor import DISABLE_AFTER_S
+    ex = DeterministicExecutor("rig", seed=2)
+    bench = AxisBench([1, 2], P)
+    drv = Driver(DriverConfig(axes=[axis(1), axis(2)], period_s=0.001, sensor=None))
+    cmd = Commander(["j1", "j2"], lambda j, t, m: (CommandMode.POSITION, m.position))
+    status = []
+    cmd_setup = cmd.setup
+
+    def setup(ctx):
+        cmd_setup(ctx)
+        ctx.subscribe(ctx.key(topics.DRIVER_STATUS), lambda k, m: status.append(m))
+    cmd.setup = setup
+    ex.add(bench, drv, cmd)
+    injected, trace = [], []
+
+    def inject():
+        if not injected and drv.state == "enabling" and bench.drives[1].state == E.SW_OPERATION_ENABLED:
+            injected.append(ex.now_ns())
+            bench.drives[2].encoder_failure(True)
+    ex.call_every(100_000, inject)
+    _states(ex, bench, trace)
+    ex.run(int(2.5e9))
+    assert injected and drv.state == "failed" and "statusword" in str(drv.error)
+    t_err = next(t for t, e in cmd.events if e.code == "device_error")
+    assert [s[2] for t, s, _ in trace if t >= injected[0]] and \
+        all(s[2] != E.SW_OPERATION_ENABLED for t, s, _ in trace if t >= injected[0])
+    assert all(s[1] == E.SW_OPERATION_ENABLED for t, s, _ in trace if injected[0] <= t < t_err)   # enabled until then
+    t_stop = next((t for t, s, _ in trace if t >= t_err and s[1] != E.SW_OPERATION_ENABLED), None)
+    assert t_stop is not None, "node 1 stayed enabled under the failed driver"
+    t_off = next(t for t, s, _ in trace if t >= t_err and s[1] == E.SW_SWITCH_ON_DISABLED)
+    assert 0 < (t_stop - t_err) / 1e6 <= 3                                      # quick stop at the next SYNC or so
+    assert DISABLE_AFTER_S * 1e3 <= (t_off - t_err) / 1e6 <= DISABLE_AFTER_S * 1e3 + 3
+    assert all(s[1] == E.SW_SWITCH_ON_DISABLED and i[1] == 0.0 for t, s, i in trace if t >= t_off)   # and stays off
+    last = status[-1]
+    assert last.state == "failed" and last.reason.startswith("device error: node 2: statusword")
+
+
 def test_a_drive_switched_off_by_another_node_puts_the_driver_in_its_safe_state():
     """Another node on the bus sends node 1's RxPDO1 with controlword 0x0000 (disable voltage): the drive leaves
     operation enabled without the driver asking; the driver sees it in the next TxPDO1, says so (drive_state) and

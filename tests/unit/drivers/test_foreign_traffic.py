@@ -156,3 +156,37 @@ def test_the_controllers_process_leaving_or_the_router_link_stops_the_drive_at_o
         assert other not in codes
     else:
         assert "controller_lost" not in codes and "router_lost" not in codes and drv.state == "running"
+
+
+def test_txpdos_still_on_their_way_at_a_recovery_are_not_taken_for_another_sender():
+    """The drive's TxPDOs reach the driver in bursts, every third cycle (an emulator behind on a loaded host, a slow
+    adapter): at any moment one to three SYNCs are unanswered. The controller stops, the driver is safe (controller
+    lost), an operator acknowledges: the recovery's NMT start must keep those SYNCs in hand, or their TxPDOs count
+    as a second sender's and the recovery ends in a foreign-traffic safe state (which it did in the split placement,
+    `rig acknowledge` on a slow host)."""
+    t_lag, t_quiet, t_ack = int(0.6e9), 1.0, 1.6
+    burst_ns = 3_000_000
+    law = sine(0.1, 0.5, 0.3)
+
+    def commands(joint, t, m):   # none from t_quiet until the acknowledgement
+        return None if t_quiet <= t < t_ack else law(joint, t, m)
+
+    def hook(ex, bench, drv, cmd):
+        def lag():
+            drive = bench.drives[1]
+            send = drive.port.send
+
+            def late(msg):
+                if msg.arbitration_id in (E.COB_TPDO1 + 1, E.COB_TPDO2 + 1):   # out at the next burst
+                    ex.call_at((ex.now_ns() // burst_ns + 1) * burst_ns + 500_000, lambda: send(msg))
+                else:
+                    send(msg)
+            drive.port.send = late
+        ex.call_at(t_lag, lag)
+        ex.add(Operator(t_ack))
+    ex, bench, drv, cmd = run([axis(1)], commands, 3.0, hook=hook)
+    codes = cmd.codes()
+    assert ("command_timeout" in codes or "controller_lost" in codes) and "acknowledged" in codes, codes
+    assert not [c for c in codes if c.startswith("foreign")], codes
+    assert _first(cmd, "ready", int(t_ack * 1e9)) - t_ack * 1e9 < 1.0e9
+    assert drv.state == "running" and drv.recoveries == 1 and bench.drives[1].state == E.SW_OPERATION_ENABLED

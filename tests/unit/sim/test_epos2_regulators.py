@@ -111,3 +111,33 @@ def test_a_mode_written_during_the_fault_reaction_lets_the_reaction_end_in_fault
     _set(epos, 0x6060, 0, mode)
     ex.run(ex.now_ns() + 300_000_000)
     assert E.sw_state(epos.statusword) == E.SW_FAULT, hex(epos.statusword)
+
+
+def test_after_a_quick_stop_and_disable_voltage_a_new_enabling_follows_the_set_point_again(booted_world):
+    """What the driver's safe state does to a drive that is not in fault (quick stop 0x0002, then disable voltage
+    0x0000 once at rest) and its recovery (shutdown, switch on, enable): the drive must follow position set-points
+    again. It used to keep the finished quick-stop ramp and hold where the ramp ended, whatever the set-point."""
+    epos, ex = booted_world.epos, booted_world.ex
+    _set(epos, 0x6060, 0, E.MODE_POSITION)
+
+    def enable():
+        for cw in (0x06, 0x07, 0x0F):
+            _set(epos, 0x6040, 0, cw)
+        ex.run(ex.now_ns() + 200_000_000)
+        assert E.sw_state(epos.statusword) == E.SW_OPERATION_ENABLED, hex(epos.statusword)
+
+    def move_to(qc):
+        _set(epos, 0x2062, 0, qc)
+        ex.run(ex.now_ns() + 500_000_000)
+        return epos.drive.position_qc
+
+    enable()
+    assert abs(move_to(1000) - 1000) <= 20
+    _set(epos, 0x6040, 0, E.CW_QUICK_STOP)
+    ex.run(ex.now_ns() + 200_000_000)
+    assert E.sw_state(epos.statusword) == E.SW_QUICK_STOP_ACTIVE
+    _set(epos, 0x6040, 0, E.CW_DISABLE_VOLTAGE)
+    ex.run(ex.now_ns() + 50_000_000)
+    assert E.sw_state(epos.statusword) == E.SW_SWITCH_ON_DISABLED
+    enable()
+    assert abs(move_to(2000) - 2000) <= 20   # a step below the following-error limit (0x6065, 2000 qc)
