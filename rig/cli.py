@@ -934,15 +934,15 @@ def parser() -> argparse.ArgumentParser:
     ak.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="for the rig id and the zenoh endpoint")
     ak.add_argument("--zenoh", metavar="ENDPOINT", help="the rig's router (default: the scenario's)")
     ak.add_argument("--text", default="", help="who acknowledges and why (in the driver's event)")
-    ak.add_argument("--timeout", type=float, default=3.0, help="s to wait for the driver's status (default 3)")
-    ak.add_argument("--wait", type=float, default=10.0, help="s to wait for the driver's answer and for it to be "
+    ak.add_argument("--timeout", type=_positive_float, default=3.0, help="s to wait for the driver's status (default 3)")
+    ak.add_argument("--wait", type=_positive_float, default=10.0, help="s to wait for the driver's answer and for it to be "
                                                              "re-armed (default 10)")
     _security_option(ak)
     ak.set_defaults(fn=cmd_acknowledge)
     st = sub.add_parser("status", help="the driver's state (and why it is safe), cycles, missed cycles, latency")
     st.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="for the rig id and the zenoh endpoint")
     st.add_argument("--zenoh", metavar="ENDPOINT", help="the rig's router (default: the scenario's)")
-    st.add_argument("--timeout", type=float, default=3.0, help="s to wait for the driver's status (default 3)")
+    st.add_argument("--timeout", type=_positive_float, default=3.0, help="s to wait for the driver's status (default 3)")
     st.add_argument("--watch", action="store_true", help="print each new status until Ctrl-C")
     _security_option(st)
     st.set_defaults(fn=cmd_status)
