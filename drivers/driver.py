@@ -437,7 +437,9 @@ class Driver(Component):
         ax.nmt_state = state
         if state == E.NMT_STATE_BOOTUP:
             ax.booted = True
-            if self.state not in SETTING_UP:  # a node came back after a reset or power loss
+            if ax.expect_bootup:   # the driver's own reset, in a recovery
+                ax.expect_bootup = False
+            elif self.state not in SETTING_UP:  # a node came back after a reset or power loss
                 ax.lost = ax.rebooted = True
                 self.ctx.event(2, "node_rebooted", f"EPOS2 node {node} ({ax.cfg.joint}) sent a boot-up frame while {self.state}")
                 self._safe_state(f"node {node} rebooted")
@@ -609,6 +611,10 @@ class Driver(Component):
             for ax in self.axes:
                 if node in (0, ax.cfg.node_id):
                     self._stop_by_sdo(ax)
+        elif code == "foreign_sdo":   # it may have written the node's dictionary: the recovery configures it afresh
+            for ax in self.axes:
+                if node == ax.cfg.node_id:
+                    ax.tampered = True
 
     def _stop_by_sdo(self, ax: Axis):
         """Quick stop, then disable, by SDO after NMT pre-operational: reaches a node another master stopped or put
@@ -622,7 +628,11 @@ class Driver(Component):
         """Re-boot lost nodes (on their boot-up frame), fault-reset and re-enable every axis, then ready."""
         self.state = DriverState.RECOVERING
         for ax in self.axes:
-            if ax.lost:  # wait until it is heard again: a boot-up frame, a heartbeat or a TxPDO
+            if ax.tampered and not ax.rebooted:   # back to its defaults (NMT reset node), then this driver's settings
+                ax.expect_bootup, ax.booted, ax.rebooted, ax.tampered = True, False, True, False
+                ax.master.nmt(E.NMT_RESET_NODE)
+            if ax.lost and not ax.rebooted:   # wait until it is heard again: a boot-up frame, a heartbeat or a TxPDO
+                # (a rebooted node is back already, and may stay silent: a reset turns its heartbeat off)
                 t_lost = self.ctx.now_ns()
                 yield Wait(lambda msg, ax=ax: ax.rebooted or (ax.last_heartbeat_ns or 0) > t_lost or ax.got.tpdo1,
                            3600.0, f"node {ax.cfg.node_id} did not come back")

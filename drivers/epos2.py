@@ -166,6 +166,8 @@ class Axis:
         self.got = CycleInputs()      # what this cycle brought from and sent to the node
         self.tpdo_credit: list[int] | None = None   # SYNCs not yet answered by TxPDO1 / TxPDO2 since NMT start
         self.nmt_state: int | None = None           # the NMT state its last heartbeat gave
+        self.tampered = False                       # another SDO client spoke to it: configured afresh on recovery
+        self.expect_bootup = False                  # the driver reset it itself: its boot-up is no news
         self.cob_tp1 = E.COB_TPDO1 + cfg.node_id
         self.cob_tp2 = E.COB_TPDO2 + cfg.node_id
 

@@ -190,3 +190,37 @@ def test_txpdos_still_on_their_way_at_a_recovery_are_not_taken_for_another_sende
     assert not [c for c in codes if c.startswith("foreign")], codes
     assert _first(cmd, "ready", int(t_ack * 1e9)) - t_ack * 1e9 < 1.0e9
     assert drv.state == "running" and drv.recoveries == 1 and bench.drives[1].state == E.SW_OPERATION_ENABLED
+
+
+RECOVERY_CAUSES = ["drive_fault", "silent_controller", *STRANGERS]
+
+
+@pytest.mark.parametrize("cause", RECOVERY_CAUSES)
+def test_after_any_safe_state_and_an_acknowledgement_the_drive_follows_the_commands_again(cause):
+    """Each way into the safe state (a drive fault, a silent controller, every frame only the master may send), then
+    an operator's acknowledgement: the driver recovers once, and over the last second the axis follows the commanded
+    sine as before the fault (within 5 mrad of the driver's set-point). A stranger's NMT reset used to leave the
+    recovery waiting for ever for a node the reset had made silent (its heartbeat off); a stranger's SDO write (a
+    1 qc following-error limit) outlived the recovery, and the drive faulted again at once: a node another SDO client
+    spoke to is now reset and configured afresh."""
+    t_fault, t_ack, t_end = 1.0, 2.5, 4.5
+    law = sine(0.1, 0.5, 0.3)
+
+    def commands(joint, t, m):
+        return None if cause == "silent_controller" and t_fault <= t < t_fault + 0.5 else law(joint, t, m)
+    trace = []
+
+    def hook(ex, bench, drv, cmd):
+        if cause == "drive_fault":
+            ex.call_at(int(t_fault * 1e9), bench.drives[1].overcurrent)
+        elif cause in STRANGERS:
+            _stranger(*STRANGERS[cause][:2], at_ns=int(t_fault * 1e9))(ex, bench, drv, cmd)
+        ex.add(Operator(t_ack))
+        ax = drv.axes[0]
+        ex.call_every(1_000_000, lambda: trace.append((ex.now_ns(), bench.plants[1].q, ax.target_qc / ax.cfg.qc_per_rad)))
+    ex, bench, drv, cmd = run([axis(1)], commands, t_end, hook=hook)
+    assert "acknowledged" in cmd.codes() and drv.recoveries == 1, cmd.codes()
+    assert drv.state == "running" and bench.drives[1].state == E.SW_OPERATION_ENABLED
+    late = [(q, target) for t, q, target in trace if t > (t_end - 1.0) * 1e9]
+    assert len(late) >= 990 and max(abs(q - target) for q, target in late) < 5e-3
+    assert max(abs(target) for _, target in late) > 0.05   # and it does move: the sine's 0.1 rad
