@@ -31,7 +31,7 @@ from drivers.epos2 import Axis, AxisConfig, CycleInputs, cycle_bus_time
 from drivers.ft import FtConfig
 from drivers.ft_pipeline import FtPipeline
 from drivers.sequence import Sequence, Wait
-from drivers.supervisor import DISABLE_AFTER_S, SafetySupervisor, foreign_frame
+from drivers.supervisor import DISABLE_AFTER_S, SILENT_CYCLES, SafetySupervisor, foreign_frame
 
 __all__ = ["AxisConfig", "BusLoadError", "Driver", "DriverConfig", "check_bus_load"]
 from core.component import Component
@@ -291,11 +291,12 @@ class Driver(Component):
 
     def _start_node(self, ax: Axis):
         """NMT start; from here each SYNC earns the node one TxPDO1 and one TxPDO2 (a surplus is someone else's). A node
-        operational all along (its last heartbeat said so, and its TxPDO1 came last cycle) keeps its count: the answers
-        to the SYNCs before are still on their way, as many as it lags behind (on a recovery). Any other starts afresh:
-        once cycling, the last SYNC's pair may still be on its way, one of each in hand."""
+        operational all along (its last heartbeat said so, and its TxPDO1s came within the cycles a lagging node may
+        take; a stopped one sends none) keeps its count: the answers to the SYNCs before are still on their way, as
+        many as it lags behind (on a recovery). Any other starts afresh: once cycling, the last SYNC's pair may still
+        be on its way, one of each in hand."""
         answering = (self._cycling and ax.tpdo_credit is not None and ax.nmt_state == E.NMT_STATE_OPERATIONAL
-                     and ax.silent_cycles == 0 and not (ax.lost or ax.rebooted))
+                     and ax.silent_cycles < SILENT_CYCLES and not (ax.lost or ax.rebooted))
         ax.master.nmt(E.NMT_START)
         if not answering:
             ax.tpdo_credit = [1, 1] if self._cycling else [0, 0]

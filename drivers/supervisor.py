@@ -8,6 +8,7 @@ import math
 from devices import epos2 as E
 
 DISABLE_AFTER_S = 0.2   # quick stop, then disable: the EPOS2's quick-stop ramp is over by then
+SILENT_CYCLES = 3       # cycles without a TxPDO1 after which a node may be lost (with pdo_timeout_s or the command timeout)
 
 NMT_NAMES = {E.NMT_START: "start", E.NMT_STOP: "stop", E.NMT_PREOP: "enter pre-operational",
              E.NMT_RESET_NODE: "reset node", E.NMT_RESET_COMM: "reset communication"}
@@ -78,7 +79,7 @@ class SafetySupervisor:
         for ax in axes:
             silent_hb = ax.last_heartbeat_ns is not None and \
                 now - ax.last_heartbeat_ns > c.heartbeat_ms * c.heartbeat_timeout_factor * 1e6
-            silent_pdo = ax.silent_cycles >= 3 and ax.last_tpdo_ns is not None and \
+            silent_pdo = ax.silent_cycles >= SILENT_CYCLES and ax.last_tpdo_ns is not None and \
                 now - ax.last_tpdo_ns > c.pdo_timeout_s * 1e9
             if silent_hb or silent_pdo:
                 why = (f"no heartbeat for {(now - ax.last_heartbeat_ns) / 1e6:.0f} ms" if silent_hb
@@ -94,7 +95,7 @@ class SafetySupervisor:
         commandless_ns = now - last_command_ns
         for ax in axes:
             silent_ns = now - ax.last_tpdo_ns if ax.last_tpdo_ns is not None else commandless_ns
-            if ax.silent_cycles >= 3 and silent_ns >= commandless_ns - 2 * self.cfg.period_s * 1e9:
+            if ax.silent_cycles >= SILENT_CYCLES and silent_ns >= commandless_ns - 2 * self.cfg.period_s * 1e9:
                 return ax, (f"no TxPDO for {ax.silent_cycles} cycles, and so no command for "
                             f"{commandless_ns / 1e6:.0f} ms")
         return None

@@ -158,13 +158,14 @@ def test_the_controllers_process_leaving_or_the_router_link_stops_the_drive_at_o
         assert "controller_lost" not in codes and "router_lost" not in codes and drv.state == "running"
 
 
-def test_txpdos_still_on_their_way_at_a_recovery_are_not_taken_for_another_sender():
+@pytest.mark.parametrize("phase_ms", [0, 1, 2])
+def test_txpdos_still_on_their_way_at_a_recovery_are_not_taken_for_another_sender(phase_ms):
     """The drive's TxPDOs reach the driver in bursts, every third cycle (an emulator behind on a loaded host, a slow
     adapter): at any moment one to three SYNCs are unanswered. The controller stops, the driver is safe (controller
     lost), an operator acknowledges: the recovery's NMT start must keep those SYNCs in hand, or their TxPDOs count
     as a second sender's and the recovery ends in a foreign-traffic safe state (which it did in the split placement,
-    `rig acknowledge` on a slow host)."""
-    t_lag, t_quiet, t_ack = int(0.6e9), 1.0, 1.6
+    `rig acknowledge` on a slow host). The node's TxPDO1 may be one or two cycles away when the recovery starts."""
+    t_lag, t_quiet, t_ack = int(0.6e9), 1.0, 1.6 + phase_ms * 1e-3   # the recovery at each phase of the bursts
     burst_ns = 3_000_000
     law = sine(0.1, 0.5, 0.3)
 
