@@ -497,7 +497,7 @@ class ImpedanceLearningWrist:
             n = int(round(self.iteration / dt))
             d.C, d.G = np.full(n, self.C_init), np.full(n, self.G_init)
         if d.restart_at is not None:   # this sample is the return's first: iteration d.k's end, from the wrist's x
-            d.t0 = obs.t - (max(d.k, 0) * self.cycle + self.iteration)
+            d.t0 = obs.t - (d.k * self.cycle + self.iteration)
             d.q_d, d.restart_at = d.restart_at, None
         t = obs.t - d.t0
         k, s = divmod(t, self.cycle)

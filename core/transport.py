@@ -93,6 +93,19 @@ class ZenohTransport:
             callback(str(sample.key_expr), sample.payload.to_bytes())
         self._subs.append(self.session.declare_subscriber(pattern, on_sample, allowed_origin=zenoh.Locality.REMOTE))
 
+    def subscribe_keys(self, keys, batches: str, callback) -> None:
+        """`callback(key, payload)` for each message on one of `keys` (exact keys), in either placement: put on its
+        own by a process that does not batch, or inside a batch on `batches` (topics.batches) by one that does."""
+        wanted = frozenset(keys)
+        for key in wanted:
+            self.subscribe(key, callback)
+
+        def on_batch(_, payload):
+            for k, _, p in decode_batch(payload).entries:
+                if k in wanted:
+                    callback(k, p)
+        self.subscribe(batches, on_batch)
+
     def liveliness(self, pattern: str, callback) -> None:
         """`callback(key, alive)` when a liveliness token on `pattern` appears (True; the ones already there too) or
         goes (False: its process closed its session, died, or was silent for the lease)."""

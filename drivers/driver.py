@@ -250,8 +250,9 @@ class Driver(Component):
         the enabling, homing or a recovery can come with other axes already enabled."""
         self.error = err
         self.ctx.event(2, "device_error", str(err))
-        self._safe_state(f"device error: {err}", during_recovery=True)
-        self.safe_reason = f"device error: {err}"
+        reason = f"device error: {err}"
+        self._safe_state(reason, during_recovery=True)
+        self.safe_reason = reason   # also when it was safe already
         self.state = DriverState.FAILED
 
     def _boot(self):

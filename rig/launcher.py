@@ -219,11 +219,10 @@ def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, comp
     with RigProcesses(scn, law, log, components=components, placement=placement, pin=pin) as rig:
         watcher = ZenohTransport(scn.zenoh_endpoint, security=monitor_login(scn))
         try:
-            watcher.subscribe(topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axis.joint),
-                              lambda k, p: first_state.set())
+            watcher.subscribe_keys([topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axis.joint)],
+                                   topics.batches(scn.rig_id), lambda k, p: first_state.set())
             watcher.subscribe(topics.key(scn.rig_id, topics.EXECUTOR, process="*"),
                               lambda k, p: reported.__setitem__(k.rsplit("/", 1)[1], time.monotonic()))
-            watcher.subscribe(topics.batches(scn.rig_id), lambda k, p: first_state.set() if _has_state(p, scn) else None)
             deadline = time.monotonic() + 30
             while not first_state.wait(0.2):
                 dead = [n for n, up in rig.alive().items() if not up]
@@ -248,12 +247,6 @@ def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, comp
         finally:
             watcher.close()
     return {n: o for n, o in rig.outputs.items()}
-
-
-def _has_state(batch: bytes, scn: Scenario) -> bool:
-    from core.transport import decode_batch
-    key = topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axis.joint)
-    return any(k == key for k, _, _ in decode_batch(batch).entries)
 
 
 def run_lockstep(scn: Scenario, law: str, log: Path, progress: bool = True, placement: str = "split"):

@@ -2,8 +2,8 @@
 `rig acknowledge`).
 
 A process that batches (the fast loop's) sends its messages in batches and a decimated copy of each key; one that
-does not puts each message on its own key. `DriverWatch` reads both, so it sees every event of the driver and each
-status once, in either placement.
+does not puts each message on its own key. `DriverWatch` reads both (`ZenohTransport.subscribe_keys`), so it sees
+every event of the driver and each status once, in either placement.
 """
 from __future__ import annotations
 
@@ -11,9 +11,6 @@ import threading
 import time
 
 from core import msgs, topics
-from core.transport import decode_batch
-from drivers.driver import DriverState
-
 
 
 class DriverWatch:
@@ -25,14 +22,7 @@ class DriverWatch:
         self._changed = threading.Condition()
         self._k_status = topics.key(rig_id, topics.DRIVER_STATUS)
         self._k_events = topics.key(rig_id, topics.EVENTS, source="driver")
-        transport.subscribe(self._k_status, lambda k, p: self._on(k, p))
-        transport.subscribe(self._k_events, lambda k, p: self._on(k, p))
-        transport.subscribe(topics.batches(rig_id), self._on_batch)
-
-    def _on_batch(self, key, payload):
-        for k, _, p in decode_batch(payload).entries:
-            if k in (self._k_status, self._k_events):
-                self._on(k, p)
+        transport.subscribe_keys((self._k_status, self._k_events), topics.batches(rig_id), self._on)
 
     def _on(self, key, payload):
         with self._changed:

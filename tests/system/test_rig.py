@@ -224,3 +224,27 @@ def test_a_router_outage_makes_the_fast_loop_safe_and_its_log_has_no_gap(rig_sce
     gaps = [b - a for a, b in zip(truth, truth[1:])]
     assert (truth[-1] - truth[0]) > 6e9 and max(gaps) == step_ns and min(gaps) == step_ns   # every step, once
     assert sequence_gaps(messages) == {}   # and every message of every topic (the split placement lost 6 129)
+
+
+def test_subscribe_keys_hears_a_key_put_on_its_own_and_inside_a_batch():
+    """`ZenohTransport.subscribe_keys`, what `rig status`, `rig acknowledge` and the launcher watch a run with: a
+    driver status put on its key (the split placement) and one inside the fast loop's batch are both heard, once
+    each; a batch's other keys are not."""
+    from core.transport import encode_batch
+    from rig.launcher import free_port
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = ZenohTransport(endpoint, mode="router")
+    sender, watcher = ZenohTransport(endpoint), ZenohTransport(endpoint)
+    try:
+        key, other = topics.key("r", topics.DRIVER_STATUS), topics.key("r", topics.CLOCK)
+        heard = []
+        watcher.subscribe_keys([key], topics.batches("r"), lambda k, p: heard.append((k, p)))
+        time.sleep(0.5)   # the subscriptions reach the router
+        sender.put(key, b"alone")
+        sender.put(topics.batches("r").replace("*", "sim"), encode_batch([(other, 1, b"no"), (key, 2, b"batched")]))
+        _wait(lambda: len(heard) >= 2, 10, "both statuses")
+        time.sleep(0.2)
+        assert sorted(heard) == [(key, b"alone"), (key, b"batched")]
+    finally:
+        for t in (watcher, sender, router):
+            t.close()
