@@ -152,6 +152,10 @@ class Driver(Component):
             raise ValueError(f"driver: foreign_traffic {config.foreign_traffic!r} is not one of "
                              f"{', '.join(FOREIGN_REACTIONS)}")
         self.bus_load = check_bus_load(config)
+        # the object dictionaries parsed now, not in `setup`: an EDS takes ~20 ms to parse, and a real-time runner's
+        # clock runs from the moment it sets its components up (its first cycles would start that late)
+        self._ods = {a.node_id: E.load_od(a.node_id, a.eds or config.eds) if (a.eds or config.eds)
+                     else E.load_od(a.node_id) for a in config.axes}
         self.state = DriverState.BOOTING
         self.axes: list[Axis] = []
         self.clock = CycleClock()
@@ -190,9 +194,7 @@ class Driver(Component):
         self.ctx = ctx
         self.port = ctx.can(self.cfg.channel)
         for a in self.cfg.axes:
-            eds = a.eds or self.cfg.eds
-            od = E.load_od(a.node_id, eds) if eds else E.load_od(a.node_id)
-            axis = Axis(a, self.port, od, ctx.now_ns, self.cfg.sdo_timeout_s)
+            axis = Axis(a, self.port, self._ods[a.node_id], ctx.now_ns, self.cfg.sdo_timeout_s)
             self.axes.append(axis)
             ctx.subscribe(ctx.key(topics.COMMAND, joint=a.joint), lambda key, cmd, ax=axis: self.on_command(ax, cmd),
                           latest=True)   # a flood from outside: the newest waiting command wins, none queue up

@@ -226,7 +226,9 @@ class RealtimeRunner(DeterministicExecutor):
         return self._can_ports[(channel, node)]
 
     def add(self, *components):
-        self._t = max(self._t, self.clock.now_ns())
+        """Set components up at the model's now: with a lead, the model starts one lead ahead of the wall clock, as it
+        runs in steady state, so that the first events' one-off costs (first calls, caches) use the lead too."""
+        self._t = max(self._t, self.clock.now_ns() + self.lead_ns)
         super().add(*components)
 
     def stop(self):

@@ -210,6 +210,42 @@ def test_a_runner_with_a_lead_runs_events_early_but_never_more_than_the_lead():
     assert sorted(ticker.ahead)[len(ticker.ahead) // 2] > lead_ns // 4     # the median event ran > 2.5 ms early
 
 
+
+class _SlowStart(Component):
+    """Steps every 1 ms; its first step costs 4 ms (a first call's one-off costs: caches, lazy imports)."""
+    name = "sim"
+
+    def setup(self, ctx):
+        self.ctx, self.t_setup, self.steps = ctx, ctx.now_ns(), 0
+        ctx.call_every(1_000_000, self.tick)
+
+    def tick(self):
+        self.steps += 1
+        if self.steps == 1:
+            end = time.perf_counter() + 0.004
+            while time.perf_counter() < end:
+                pass
+
+
+@pytest.mark.parametrize("lead_ms", [0, 20])
+def test_a_runner_with_a_lead_starts_its_model_one_lead_ahead_so_a_slow_first_step_misses_no_cycle(lead_ms):
+    """With a lead, the components are set up at the wall clock plus the lead (as far ahead as the loop runs in steady
+    state): a first step slower than a cycle is absorbed. Without one the model starts at the wall clock, and the
+    same first step makes the next cycles late."""
+    runner = RealtimeRunner("t", None, process="loop", stats_period_s=None, cycle_s=0.001, lead_s=lead_ms / 1e3)
+    plant = _SlowStart()
+    before = runner.clock.now_ns()
+    runner.add(plant)
+    after = runner.clock.now_ns()
+    runner.run(until_ns=runner.clock.now_ns() + 100_000_000)
+    runner.finish()
+    assert before + lead_ms * 1_000_000 <= plant.t_setup <= after + lead_ms * 1_000_000
+    assert plant.steps >= 80
+    if lead_ms:
+        assert runner.lateness.missed == 0
+    else:
+        assert 2 <= runner.lateness.missed <= 10 and runner.lateness.max_ns >= 2_000_000
+
 def test_a_batching_runner_refuses_a_view_period_of_zero():
     with pytest.raises(ValueError, match="view_s"):
         RealtimeRunner("t", FakeTransport(), batch_s=0.02, view_s=0.0)
