@@ -52,6 +52,10 @@ _CRC_TABLE = _crc_table()
 _STUFF_BYTE = _stuff_table(8)    # a data byte, or the CRC's low byte
 _STUFF_CRC_TOP = _stuff_table(7)  # the CRC's top 7 bits
 _BITS_CACHE: dict = {}
+# frames that repeat (SYNC, heartbeats, a held set-point, SDO requests) hit; sensor data and TxPDOs mostly miss. Kept small:
+# each entry's key is a tuple the garbage collector tracks until it first collects, and at 50 000 entries the first
+# collection after a clear traversed them all at once (a 7-10 ms pause in the 1 kHz loop, 34 s into every run)
+BITS_CACHE_SIZE = 2048
 TRAILER_BITS = 13  # CRC delimiter 1, ACK slot + delimiter 2, EOF 7, IFS 3: never stuffed
 
 
@@ -107,7 +111,7 @@ def frame_bits(arbitration_id: int, dlc: int, data: bytes = b"", extended: bool 
     s += ds
     state, ds = stuff[state << 8 | (crc & 0xFF)]
     total = length + 8 * len(payload) + 15 + s + ds + TRAILER_BITS
-    if len(_BITS_CACHE) > 50_000:
+    if len(_BITS_CACHE) >= BITS_CACHE_SIZE:
         _BITS_CACHE.clear()
     _BITS_CACHE[cache_key] = total
     return total

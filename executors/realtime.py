@@ -81,6 +81,38 @@ class Lateness:
         return self.hist.percentiles_us(*qs)
 
 
+class Sender:
+    """A batching runner's puts to other processes, on a thread of their own and in order: a zenoh put can take
+    milliseconds (the first one after a subscriber matched took 6-9 ms here, at the loop's start), and the loop must
+    not wait for it. `close` sends what is queued, then returns."""
+
+    def __init__(self, name: str):
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+        self.closed = False
+
+    def call(self, fn, *args) -> None:
+        if self.closed:    # after the end (a second finish): at once, on the caller's thread
+            fn(*args)
+        else:
+            self._queue.put((fn, args))
+
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            fn, args = item
+            try:
+                fn(*args)
+            except Exception:   # a failed put loses that sample only (the receivers count the batch as lost)
+                traceback.print_exc()
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        if not self.closed:
+            self.closed = True
+            self._queue.put(None)
+            self._thread.join(timeout_s)
+
+
 class RealtimeRunner(DeterministicExecutor):
     """Components in wall-clock time; `process` names this process (its stats key and its batches)."""
 
@@ -108,10 +140,14 @@ class RealtimeRunner(DeterministicExecutor):
         self._can_ports: dict = {}
         self._stop = threading.Event()
         self._outbox = BatchWriter()
-        self._export: BatchExport | None = None   # made at the first batch (its publisher's matching status)
+        self._export: BatchExport | None = None   # the batches' publisher and its matching status, declared now:
+        if transport is not None and batch_s > 0:  # declaring it at the first batch stalled the loop's first 20 ms by ~6 ms
+            key = topics.batch_key(rig_id, process)
+            self._sender = Sender(f"{process}-put")
+            self._export = BatchExport(lambda data: self._sender.call(transport.put, key, data), transport.matching(key),
+                                       keep=math.ceil(KEEP_S / batch_s), epoch=int.from_bytes(os.urandom(8), "little"))
         self._receipt = BatchReceipt()            # the other processes' batch sequences, as received here
         self._latest: dict = {}
-        self._batch_key = topics.batch_key(rig_id, process)
         self._importing_batches = False
         self._stats_armed = False
         self._cpu0 = time.process_time()
@@ -191,12 +227,6 @@ class RealtimeRunner(DeterministicExecutor):
 
     def _flush_batch(self, final: bool = False):
         """The batch for the other runners (core/transport.py `BatchExport`: held while no one matches, sent again)."""
-        if self._export is None:
-            if not self._outbox.n:
-                return
-            key = self._batch_key
-            self._export = BatchExport(lambda data: self.transport.put(key, data), self.transport.matching(key),
-                                       keep=math.ceil(KEEP_S / self.batch_s), epoch=int.from_bytes(os.urandom(8), "little"))
         note = self._export.push(self._outbox, self.clock.now_ns() / 1e9, final)
         if note is not None:
             self.event(1, *note, source=self.process)
@@ -205,7 +235,7 @@ class RealtimeRunner(DeterministicExecutor):
         """Each key's latest message since the last view, decimated, for outside viewers."""
         latest, self._latest = self._latest, {}
         for key, (payload, msgtype) in latest.items():
-            self.transport.put(key, payload, msgtype, attachment=DECIMATED)
+            self._sender.call(self.transport.put, key, payload, msgtype, DECIMATED)
 
     def _publish_stats(self):
         lt = self.lateness
@@ -337,7 +367,8 @@ class RealtimeRunner(DeterministicExecutor):
             try:
                 self._flush_batch(final=True)
                 self._flush_view()
-                if self._export is not None and self._export.unsent:
+                self._sender.close()
+                if self._export.unsent:
                     print(f"{self.process}: {self._export.unsent} batch(es) never sent: no subscriber matched at the "
                           f"end", file=sys.stderr, flush=True)
             except Exception:

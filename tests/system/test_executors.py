@@ -94,7 +94,7 @@ def test_fastloop_run_records_every_cycle_and_step_and_outside_viewers_get_decim
 def test_an_overloaded_realtime_run_is_reported_invalid_with_its_missed_cycles(rig_scenario, tmp_path, realtime_host):
     text = rig_scenario.read_text().replace("duration = 7.0", "duration = 1.5")
     overloaded = tmp_path / "overloaded.toml"
-    overloaded.write_text(text + "\n[plant]\nphysics_dt = 0.0001\n")   # 10 kHz physics: ~10x the loop's work
+    overloaded.write_text(text + "\n[plant]\nphysics_dt = 0.00002\n")   # 50 kHz physics: ~5x the loop's CPU
     out = subprocess.run([sys.executable, "-m", "rig", "run", str(overloaded), "--executor", "realtime", "--law",
                           "impedance", "--no-plot", "--quiet", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=120)
