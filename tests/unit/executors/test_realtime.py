@@ -303,3 +303,20 @@ def test_a_spinning_runner_leaves_the_gil_to_library_threads():
         th.join(5)
     delays.sort()
     assert len(delays) >= 30 and delays[len(delays) // 2] < 0.0025   # a held GIL: ~5 ms each, ~60 waits
+
+
+def test_the_runners_sender_puts_in_order_off_the_loops_thread_and_close_sends_everything_queued():
+    from executors.realtime import Sender
+    sent, threads = [], set()
+
+    def put(i):
+        time.sleep(0.0005 if i % 100 == 0 else 0)   # a slow put now and then holds up only the sender
+        sent.append(i)
+        threads.add(threading.get_ident())
+    sender = Sender("t-put")
+    for i in range(500):
+        sender.call(put, i)
+    sender.close()
+    assert sent == list(range(500)) and threading.get_ident() not in threads
+    sender.call(put, 500)   # after the end: at once, on the caller's thread
+    assert sent[-1] == 500 and threading.get_ident() in threads
