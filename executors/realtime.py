@@ -11,7 +11,9 @@ Components of one process exchange messages and CAN frames in-process (the same 
 CAN segment model of canbus/segment.py). Messages to and from other processes go over the transport (zenoh),
 each at once (`batch_s = 0`) or collected into one sample every `batch_s` for the other runners (side consumers of
 the fast loop: recorder, human emulator), and each key's latest message every `view_s` for outside viewers (a plain
-zenoh subscriber then sees every key at 1 / view_s: 10 Hz by default). A real CAN bus (`can_factory`) is read by a
+zenoh subscriber then sees every key at 1 / view_s: 10 Hz by default); those batched puts leave on a thread of
+their own (`Sender`). With a lead (`lead_s`) the runner runs events up to that early and starts its model that far
+ahead of the wall clock. A real CAN bus (`can_factory`) is read by a
 thread that only feeds the inbox. With `spin_s`, a wait for the next event shorter than that is polled instead of
 slept: no wake-up to pay, and the interpreter's caches stay warm (for a loop with a CPU of its own, at normal
 priority: a SCHED_FIFO task that never sleeps is stopped by the kernel's RT throttling).
