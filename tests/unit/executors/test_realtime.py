@@ -99,8 +99,8 @@ def test_a_runner_on_any_thread_delivers_its_own_publications_and_those_of_other
     key = runner.key(topics.EVENTS, source="test")
     runner.subscribe(key, lambda k, m: got.append(("event", threading.get_ident())))
     plant = _Plant()
-    runner.add(plant)   # its steps from now on: the run ends 200 ms from here, however late its thread starts
-    owner, until = {}, runner.clock.now_ns() + 200_000_000
+    owner, until = {}, runner.clock.now_ns() + 200_000_000   # read before the plant's first step is scheduled: 201
+    runner.add(plant)                                          # steps at most, however late the add or the thread is
 
     def run():
         owner["id"] = threading.get_ident()
