@@ -142,12 +142,15 @@ class RealtimeRunner(DeterministicExecutor):
         self._can_ports: dict = {}
         self._stop = threading.Event()
         self._outbox = BatchWriter()
-        self._export: BatchExport | None = None   # the batches' publisher and its matching status, declared now:
-        if transport is not None and batch_s > 0:  # declaring it at the first batch stalled the loop's first 20 ms by ~6 ms
+        # the batches' publisher and its matching status are declared now: declared at the first batch, they stalled
+        # the loop's first 20 ms by ~6 ms
+        self._export: BatchExport | None = None
+        if transport is not None and batch_s > 0:
             key = topics.batch_key(rig_id, process)
             self._sender = Sender(f"{process}-put")
-            self._export = BatchExport(lambda data: self._sender.call(transport.put, key, data), transport.matching(key),
-                                       keep=math.ceil(KEEP_S / batch_s), epoch=int.from_bytes(os.urandom(8), "little"))
+            self._export = BatchExport(lambda data: self._sender.call(transport.put, key, data),
+                                       transport.matching(key), keep=math.ceil(KEEP_S / batch_s),
+                                       epoch=int.from_bytes(os.urandom(8), "little"))
         self._receipt = BatchReceipt()            # the other processes' batch sequences, as received here
         self._latest: dict = {}
         self._importing_batches = False

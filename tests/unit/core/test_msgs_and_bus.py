@@ -120,7 +120,8 @@ def test_frame_bits_stay_exact_through_the_caches_bound_and_the_cache_stays_smal
     import random
     from canbus import bittiming
     rnd = random.Random(3)
-    frames = [(0x1A0 + rnd.randrange(2), bytes(rnd.randrange(256) for _ in range(8))) for _ in range(3 * bittiming.BITS_CACHE_SIZE)]
+    frames = [(0x1A0 + rnd.randrange(2), bytes(rnd.randrange(256) for _ in range(8)))
+              for _ in range(3 * bittiming.BITS_CACHE_SIZE)]
     for arb, data in frames + frames[:50]:          # the last 50 again: hits or recomputed after a clear
         assert frame_bits(arb, 8, data) == _bits_by_hand(arb, data)
         assert len(bittiming._BITS_CACHE) <= bittiming.BITS_CACHE_SIZE
