@@ -154,8 +154,7 @@ class Driver(Component):
         self.bus_load = check_bus_load(config)
         # the object dictionaries parsed now, not in `setup`: an EDS takes ~20 ms to parse, and a real-time runner's
         # clock runs from the moment it sets its components up (its first cycles would start that late)
-        self._ods = {a.node_id: E.load_od(a.node_id, a.eds or config.eds) if (a.eds or config.eds)
-                     else E.load_od(a.node_id) for a in config.axes}
+        self._ods = {a.node_id: E.load_od(a.node_id, a.eds or config.eds or E.EDS_PATH) for a in config.axes}
         self.state = DriverState.BOOTING
         self.axes: list[Axis] = []
         self.clock = CycleClock()

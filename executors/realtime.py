@@ -239,8 +239,12 @@ class RealtimeRunner(DeterministicExecutor):
     def _flush_view(self):
         """Each key's latest message since the last view, decimated, for outside viewers."""
         latest, self._latest = self._latest, {}
+        if latest:
+            self._sender.call(self._put_view, latest)
+
+    def _put_view(self, latest: dict):
         for key, (payload, msgtype) in latest.items():
-            self._sender.call(self.transport.put, key, payload, msgtype, DECIMATED)
+            self.transport.put(key, payload, msgtype, attachment=DECIMATED)
 
     def _publish_stats(self):
         lt = self.lateness

@@ -204,7 +204,8 @@ def test_a_router_outage_makes_the_fast_loop_safe_and_its_log_has_no_gap(rig_sce
             assert "safe state (router lost) acknowledged: recovering (outage over)" in ack.stdout, ack.stdout
             assert "driver: recovered from: router lost" in ack.stdout, ack.stdout
             _wait(lambda: status[-1].state == "running" and status[-1].reason == "", 10, "running again")
-            time.sleep(1.0)
+            n = len(status)   # a second of the re-armed run in the log (the driver's status comes at 10 Hz here)
+            _wait(lambda: len(status) > n + 10 and status[-1].state == "running", 10, "a second running again")
         finally:
             sub.close()
         assert all(rig.alive().values())
@@ -239,12 +240,14 @@ def test_subscribe_keys_hears_a_key_put_on_its_own_and_inside_a_batch():
         key, other = topics.key("r", topics.DRIVER_STATUS), topics.key("r", topics.CLOCK)
         heard = []
         watcher.subscribe_keys([key], topics.batches("r"), lambda k, p: heard.append((k, p)))
-        time.sleep(0.5)   # the subscriptions reach the router
+        batch_key = topics.batches("r").replace("*", "sim")
+        matched = [sender.matching(k) for k in (key, batch_key)]
+        _wait(lambda: all(m.matched for m in matched), 10, "the subscriptions at the router")
         sender.put(key, b"alone")
-        sender.put(topics.batches("r").replace("*", "sim"), encode_batch([(other, 1, b"no"), (key, 2, b"batched")]))
-        _wait(lambda: len(heard) >= 2, 10, "both statuses")
-        time.sleep(0.2)
-        assert sorted(heard) == [(key, b"alone"), (key, b"batched")]
+        sender.put(batch_key, encode_batch([(other, 1, b"no"), (key, 2, b"batched")]))
+        sender.put(batch_key, encode_batch([(key, 3, b"last")]))   # after it on the same publisher: all before it came
+        _wait(lambda: (key, b"last") in heard, 10, "the last status")
+        assert sorted(heard) == [(key, b"alone"), (key, b"batched"), (key, b"last")]
     finally:
         for t in (watcher, sender, router):
             t.close()

@@ -307,15 +307,18 @@ def test_a_spinning_runner_leaves_the_gil_to_library_threads():
 
 def test_the_runners_sender_puts_in_order_off_the_loops_thread_and_close_sends_everything_queued():
     from executors.realtime import Sender
-    sent, threads = [], set()
+    sent, threads, queued = [], set(), threading.Event()
 
     def put(i):
-        time.sleep(0.0005 if i % 100 == 0 else 0)   # a slow put now and then holds up only the sender
+        if i == 0:   # a put that takes until the caller has queued all 500: it holds up only the sender
+            assert queued.wait(5)
         sent.append(i)
         threads.add(threading.get_ident())
     sender = Sender("t-put")
     for i in range(500):
         sender.call(put, i)
+    assert not sent   # the caller went on while the first put was still under way
+    queued.set()
     sender.close()
     assert sent == list(range(500)) and threading.get_ident() not in threads
     sender.call(put, 500)   # after the end: at once, on the caller's thread
