@@ -48,11 +48,20 @@ def test_a_websocket_client_on_the_live_view_receives_joint_states_and_wrenches(
         assert m, line
         got = {}
         with websockets.connect(m.group(1), subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
-                                open_timeout=10) as ws:
+                                open_timeout=10, close_timeout=2) as ws:
             channels, subscribed, subscribed_at, frames, status = {}, {}, {}, {}, []   # the last 3: a failure's message
+            retried = set()
             t0 = time.monotonic()
             wanted = {f"nancy/{scn.rig_id}/joint/wrist/state": msgs.JointState,
                       f"nancy/{scn.rig_id}/wrench/wrist_ft": msgs.Wrench}
+            sub_ids = {}   # topic -> subscription id
+
+            def subscribe(ch):
+                sub = sub_ids.setdefault(ch["topic"], len(sub_ids) + 1)
+                subscribed[ch["topic"]] = ch["id"]
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub, "channelId": ch["id"]}]}))
+                subscribed_at[ch["topic"]] = round(time.monotonic() - t0, 1)
+
             deadline = time.monotonic() + 40
             while time.monotonic() < deadline and len(got) < 2:
                 try:
@@ -63,25 +72,30 @@ def test_a_websocket_client_on_the_live_view_receives_joint_states_and_wrenches(
                     op = json.loads(frame)
                     if op.get("op") in ("status", "unadvertise"):   # a request refused, a channel gone
                         status.append(f"{op['op']}: {op.get('message', op.get('channelIds'))}"[:120])
+                    m = re.fullmatch(r"Unknown channel ID: (\d+)", op.get("message", "")) if op.get("op") == "status" else None
+                    if m and int(m.group(1)) not in retried and int(m.group(1)) in subscribed.values():
+                        # foxglove-sdk sends a channel's advertise before it registers the channel for the client,
+                        # so a subscribe that answers the advertise at once can be refused; the channel is known
+                        # a moment later: subscribe once more, as a user would in the Foxglove app
+                        retried.add(int(m.group(1)))
+                        time.sleep(0.2)
+                        subscribe(channels[int(m.group(1))])
                     if op.get("op") == "advertise":
                         for ch in op["channels"]:
                             channels[ch["id"]] = ch
                             if ch["topic"] in wanted and ch["id"] not in subscribed.values():
-                                sub = len(subscribed) + 1
-                                subscribed[ch["topic"]] = ch["id"]
                                 assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg"
                                 assert ch["schemaName"] == wanted[ch["topic"]].name
-                                ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub, "channelId": ch["id"]}]}))
-                                subscribed_at[ch["topic"]] = round(time.monotonic() - t0, 1)
+                                subscribe(ch)
                 elif frame[0] == 0x01:   # message data: subscription id, log time, payload
                     sub, log_time = struct.unpack_from("<IQ", frame, 1)
-                    topic = list(subscribed)[sub - 1]
+                    topic = {v: k for k, v in sub_ids.items()}[sub]
                     frames[sub] = frames.get(sub, 0) + 1
                     msg = wanted[topic].decode(bytes(frame[13:]))
                     got.setdefault(topic, msg)
         assert set(got) == set(wanted), (f"advertised {sorted(c['topic'] for c in channels.values())}; subscribed "
                                          f"at s {subscribed_at}, data frames by subscription {frames}, server "
-                                         f"status {status[-3:]}; run exit "
+                                         f"status {status[-3:]}, resubscribed {sorted(retried)}; run exit "
                                          f"{run.poll()}, viewer exit {viewer.poll()}")
         js = got[f"nancy/{scn.rig_id}/joint/wrist/state"]
         assert js.name == "wrist" and abs(js.position) < 1.0
