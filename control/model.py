@@ -3,6 +3,10 @@
 As in Pinocchio itself, a constant `pin.Model` is kept apart from a mutable `pin.Data` workspace, and the
 quantities the thesis's laws need are plain functions over (model, data): M(q), C(q, q')v, G(q), the
 end-effector Jacobian, and the Slotine-Li regressor Y(q, q', q_r', q_r'') of Property 3, (2.5)/(2.19).
+
+For a planar two-link arm (two z-axis revolute joints, the thesis's 2-DOF arms) the end-effector kinematics and the
+regressor, which the laws evaluate every sample, come in closed form (`Planar2`, ~5x faster than Pinocchio's passes);
+tests/unit/plants/test_models.py holds them to Pinocchio's to rounding.
 """
 from __future__ import annotations
 
@@ -24,11 +28,14 @@ class RobotModel:
     task_rows: tuple[int, ...]   # rows of the LOCAL_WORLD_ALIGNED 6xN Jacobian that span the task space
     name: str
     task_index: object = field(init=False, repr=False, compare=False)   # task_rows as an index: a slice where they are contiguous
+    planar: "Planar2 | None" = field(init=False, repr=False, compare=False)   # the closed forms, for a planar 2-link arm
 
     def __post_init__(self):
         r = self.task_rows
         contiguous = list(r) == list(range(r[0], r[0] + len(r)))
         object.__setattr__(self, "task_index", slice(r[0], r[0] + len(r)) if contiguous else np.array(r))
+        object.__setattr__(self, "planar", Planar2.of(self.pin_model, self.ee_frame) if self.task_rows == (0, 1)
+                           else None)
 
     @property
     def nv(self) -> int:
@@ -41,6 +48,94 @@ class RobotModel:
     def n_params(self) -> int:
         """Length of the regressor's parameter vector: 10 inertial parameters per body plus armature per joint."""
         return 10 * (self.pin_model.njoints - 1) + self.nv
+
+
+def _z_angle(R: np.ndarray) -> float | None:
+    """The angle of a rotation about z, or None if R is not one."""
+    a = math.atan2(R[1, 0], R[0, 0])
+    c, s = math.cos(a), math.sin(a)
+    return a if np.allclose(R, [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], atol=1e-12) else None
+
+
+@dataclass(frozen=True)
+class Planar2:
+    """The constant geometry of a planar two-link arm, for its kinematics and regressor in closed form.
+
+    Joint 1 sits at o_1 = t_1 turned alpha_1 about z, joint 2 at a (in link 1's frame) turned alpha_2, the end
+    effector at b (in link 2's frame) turned beta; the link angles are theta_1 = alpha_1 + q_1 and
+    theta_2 = theta_1 + alpha_2 + q_2, and g is gravity's x-y part. With h_i = m_i c_i and I_i about joint i,
+    M_11 = I_1 + I_2 + m_2 |a|^2 + 2 gam, M_12 = I_2 + gam, M_22 = I_2 with gam = a . R(alpha_2 + q_2) h_2;
+    C in the Christoffel form: C_11 = gam' q_2', C_12 = gam' (q_1' + q_2'), C_21 = -gam' q_1', C_22 = 0 (so
+    M' - 2C is skew); G = dU/dq with U = -sum_i (m_i g . o_i + g . R(theta_i) h_i). Y theta = M q_r'' + C q_r' + G is
+    linear in (m_i, h_i, I_i), the columns of Pinocchio's parameters [m, m c, I] that a z rotation moves."""
+    t1: tuple[float, float]
+    alpha1: float
+    a: tuple[float, float]
+    alpha2: float
+    b: tuple[float, float]
+    beta: float
+    g: tuple[float, float]
+
+    @staticmethod
+    def of(m: pin.Model, ee_frame: int) -> "Planar2 | None":
+        """The closed form's constants if `m` is two z revolute joints in series with the end effector on the second
+        and every placement a z rotation with a translation in the x-y plane, else None."""
+        if m.njoints != 3 or m.nq != 2 or any(m.joints[j].shortname() != "JointModelRZ" for j in (1, 2)):
+            return None
+        if m.parents[2] != 1 or m.frames[ee_frame].parentJoint != 2:
+            return None
+        places = (m.jointPlacements[1], m.jointPlacements[2], m.frames[ee_frame].placement)
+        angles = [_z_angle(np.asarray(p.rotation)) for p in places]
+        if any(a is None for a in angles) or any(abs(p.translation[2]) > 1e-12 for p in places[1:]):
+            return None
+        (t1, a, b), (alpha1, alpha2, beta) = ((tuple(map(float, p.translation[:2])) for p in places), angles)
+        return Planar2(t1, alpha1, a, alpha2, b, beta, tuple(map(float, m.gravity.linear[:2])))
+
+    def kinematics(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """phi(q) (x, y), the end-effector frame's orientation and J(q) (x-y rows): the values `ee_kinematics` gives."""
+        q1, q2 = q.tolist() if isinstance(q, np.ndarray) else map(float, q)
+        th1 = self.alpha1 + q1
+        th2 = th1 + self.alpha2 + q2
+        c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
+        (ax, ay), (bx, by) = self.a, self.b
+        o2x = self.t1[0] + c1 * ax - s1 * ay
+        o2y = self.t1[1] + s1 * ax + c1 * ay
+        x = o2x + c2 * bx - s2 * by
+        y = o2y + s2 * bx + c2 * by
+        ce, se = math.cos(th2 + self.beta), math.sin(th2 + self.beta)
+        return (np.array([x, y]), np.array([[ce, -se, 0.0], [se, ce, 0.0], [0.0, 0.0, 1.0]]),
+                np.array([[self.t1[1] - y, o2y - y], [x - self.t1[0], x - o2x]]))
+
+    def regressor(self, q, v, v_r, a_r, out: np.ndarray) -> np.ndarray:
+        """Y(q, q', q_r', q_r'') of (2.19) into `out` (2 x 22: Pinocchio's 10 parameters per body, then the armature)."""
+        q1, q2 = q.tolist()
+        v1, _v2 = v.tolist()
+        v2 = v1 + _v2
+        r1, r2 = v_r.tolist()
+        d1, d2 = a_r.tolist()
+        th1 = self.alpha1 + q1
+        phi = self.alpha2 + q2
+        c1, s1, cp, sp = math.cos(th1), math.sin(th1), math.cos(phi), math.sin(phi)
+        c2, s2 = c1 * cp - s1 * sp, s1 * cp + c1 * sp   # theta_2 = theta_1 + phi
+        (ax, ay), (gx, gy) = self.a, self.g
+        gam_x, gam_y = ax * cp + ay * sp, ay * cp - ax * sp   # gam = gam_x h_2x + gam_y h_2y; gam' = gam_y h_2x - gam_x h_2y
+        m_row1 = 2.0 * d1 + d2                                 # what gam multiplies in row 1 of M q_r''
+        c_row1 = _v2 * r1 + v2 * r2                           # what gam' multiplies in row 1 of C q_r'
+        c_row2 = -v1 * r1
+        gr2x, gr2y = gx * s2 - gy * c2, gx * c2 + gy * s2     # the gravity columns of h_2 (both rows)
+        out.fill(0.0)
+        out[0, 1] = gx * s1 - gy * c1                         # h_1
+        out[0, 2] = gx * c1 + gy * s1
+        out[0, 9] = d1                                        # I_1
+        out[0, 10] = (ax * ax + ay * ay) * d1 - (gy * (c1 * ax - s1 * ay) - gx * (s1 * ax + c1 * ay))   # m_2
+        out[0, 11] = m_row1 * gam_x + c_row1 * gam_y + gr2x   # h_2
+        out[0, 12] = m_row1 * gam_y - c_row1 * gam_x + gr2y
+        out[0, 19] = out[1, 19] = d1 + d2                     # I_2
+        out[1, 11] = d1 * gam_x + c_row2 * gam_y + gr2x
+        out[1, 12] = d1 * gam_y - c_row2 * gam_x + gr2y
+        out[0, 20] = d1                                       # the armature: diag(q_r'')
+        out[1, 21] = d2
+        return out
 
 
 EE_SITE = {"wrist": "ft_sensor"}
@@ -89,6 +184,8 @@ def gravity(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
 
 def jacobian(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
     """J(q) of (2.2): end-effector Jacobian in the world-aligned frame, task rows only."""
+    if rm.planar is not None:
+        return rm.planar.kinematics(q)[2]
     return jacobian_full(rm, d, q)[rm.task_index]
 
 
@@ -100,6 +197,8 @@ def jacobian_full(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
 def ee_kinematics(rm: RobotModel, d: pin.Data, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """phi(q) of (2.1), the end-effector frame's orientation and J(q) of (2.2) from one kinematics pass:
     computeFrameJacobian also places the frame (the values `ee_pose` and `jacobian` give, in one pass instead of two)."""
+    if rm.planar is not None:
+        return rm.planar.kinematics(q)
     J = pin.computeFrameJacobian(rm.pin_model, d, np.asarray(q, float), rm.ee_frame, pin.LOCAL_WORLD_ALIGNED)
     pose = d.oMf[rm.ee_frame]
     p = pose.translation
@@ -123,6 +222,8 @@ def solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 def ee_pose(rm: RobotModel, d: pin.Data, q) -> tuple[np.ndarray, np.ndarray]:
     """phi(q) of (2.1) (task rows of the translation for planar plants) and the orientation of the end-effector
     frame (the handle's F/T sensor frame) in the world, from one forward-kinematics pass."""
+    if rm.planar is not None:
+        return rm.planar.kinematics(q)[:2]
     pin.framesForwardKinematics(rm.pin_model, d, np.asarray(q, float))
     pose = d.oMf[rm.ee_frame]
     p = pose.translation
@@ -163,6 +264,8 @@ def slotine_li_regressor(rm: RobotModel, d: pin.Data, q, v, v_r, a_r, out: np.nd
     q, v, v_r, a_r = np.asarray(q, float), np.asarray(v, float), np.asarray(v_r, float), np.asarray(a_r, float)
     if out is None:
         out = np.empty((nv, rm.n_params))
+    if rm.planar is not None:
+        return rm.planar.regressor(q, v, v_r, a_r, out)
     body = out[:, :-nv]
     z = np.zeros(nv)
     body[:] = pin.computeJointTorqueRegressor(m, d, q, z, a_r)

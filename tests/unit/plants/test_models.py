@@ -151,3 +151,64 @@ def test_shipped_models_match_generator():
 def test_unknown_plant_is_a_clear_error():
     with pytest.raises(FileNotFoundError, match="known plants"):
         plants.mjcf_path("puma600")
+
+
+def _pinocchio_only(rm: cm.RobotModel) -> cm.RobotModel:
+    """The same model with its closed forms off: every function goes through Pinocchio (the oracle)."""
+    import copy
+    ref = copy.copy(rm)
+    object.__setattr__(ref, "planar", None)
+    return ref
+
+
+def _skewed_planar(name: str) -> cm.RobotModel:
+    """A planar arm placed off the origin and turned about z at every joint and at the end effector, gravity in
+    the plane and rotor armature: every constant of the closed forms away from the shipped arms' zeros."""
+    import pinocchio as pin
+    rm = cm.load(name, gravity=(3.0, -8.0, -2.0))
+    m = rm.pin_model.copy()
+    turn = lambda a: pin.utils.rpyToMatrix(0.0, 0.0, a)
+    m.jointPlacements[1] = pin.SE3(turn(0.4), np.array([0.05, -0.1, 0.3]))
+    m.jointPlacements[2] = pin.SE3(turn(-0.7), np.array([0.2, 0.03, 0.0]))
+    f = m.frames[rm.ee_frame]
+    f.placement = pin.SE3(turn(1.1), np.array([0.15, -0.04, 0.0]))
+    m.frames[rm.ee_frame] = f
+    m.inertias[2] = pin.Inertia(1.3, np.array([0.08, 0.02, 0.01]), np.diag([0.01, 0.02, 0.03]))
+    return cm.with_armature(cm.RobotModel(m, rm.ee_frame, rm.task_rows, name), [0.02, 0.05])
+
+
+@pytest.mark.parametrize("make", [lambda: cm.load("planar2_ch6"), lambda: cm.load("planar2_ch2"),
+                                  lambda: _skewed_planar("planar2_ch3")], ids=["ch6", "ch2", "skewed"])
+def test_the_planar_closed_forms_agree_with_pinocchio_to_rounding(make):
+    rm = make()
+    assert rm.planar is not None
+    ref = _pinocchio_only(rm)
+    d, d_ref = rm.data(), ref.data()
+    theta = cm.true_parameters(rm)
+    rng = np.random.default_rng(11)
+    worst_y, worst_k = 0.0, 0.0
+    for _ in range(200):
+        q, v, v_r, a_r = (rng.uniform(-3, 3, 2) for _ in range(4))
+        y, y_ref = cm.slotine_li_regressor(rm, d, q, v, v_r, a_r), cm.slotine_li_regressor(ref, d_ref, q, v, v_r, a_r)
+        worst_y = max(worst_y, _rel(y, y_ref))
+        dyn = cm.mass_matrix(ref, d_ref, q) @ a_r + cm.coriolis(ref, d_ref, q, v) @ v_r + cm.gravity(ref, d_ref, q)
+        assert _rel(y @ theta, dyn) < 1e-12
+        for got, want in zip(cm.ee_kinematics(rm, d, q), cm.ee_kinematics(ref, d_ref, q)):
+            assert got.shape == want.shape
+            worst_k = max(worst_k, _rel(got, want))
+    assert worst_y < 1e-12 and worst_k < 1e-12, (worst_y, worst_k)
+    assert np.abs(y_ref).max() > 0.1   # the comparison is of values, not of zeros
+
+
+def test_only_a_planar_two_link_arm_gets_the_closed_forms():
+    import pinocchio as pin
+    assert cm.load("puma560").planar is None and cm.load("wrist").planar is None
+    rm = cm.load("planar2_ch6")
+    m = rm.pin_model.copy()
+    m.jointPlacements[2] = pin.SE3(pin.utils.rpyToMatrix(0.1, 0.0, 0.0), np.array([0.2, 0.0, 0.0]))   # a tilted joint
+    assert cm.RobotModel(m, rm.ee_frame, rm.task_rows, rm.name).planar is None
+    m = rm.pin_model.copy()
+    f = m.frames[rm.ee_frame]
+    f.placement = pin.SE3(np.eye(3), np.array([0.2, 0.0, 0.05]))   # an end effector out of the plane
+    m.frames[rm.ee_frame] = f
+    assert cm.RobotModel(m, rm.ee_frame, rm.task_rows, rm.name).planar is None
