@@ -35,13 +35,15 @@ class DerivativeFilter:
         self.x = None
 
     def step(self, u: np.ndarray, dt: float):
+        """x, x', x'' after one sample of u: new arrays every step (the filter never writes into what it returned)."""
         u = np.asarray(u, float)
         if self.x is None:
             self.x, self.v = u.copy(), np.zeros_like(u)
-        a = self.w * self.w * (u - self.x) - 2 * self.w * self.v
-        self.v = self.v + dt * a
-        self.x = self.x + dt * self.v
-        return self.x.copy(), self.v.copy(), a
+        w = self.w
+        a = (u - self.x) * (w * w) - self.v * (2.0 * w)
+        self.v = self.v + a * dt
+        self.x = self.x + self.v * dt
+        return self.x, self.v, a
 
 
 @dataclass
@@ -114,7 +116,10 @@ class PositionBasedArm:
         else:
             Y = cm.slotine_li_regressor(self.rm, self.d, obs.q, obs.v, v_r, a_r, out=st.Y)
         tau = Y @ st.theta - self.k_d * s
-        st.theta -= (self.gamma * (Y.T @ s) + self.leakage * st.theta) * self.dt
+        if self.leakage:
+            st.theta -= (self.gamma * (Y.T @ s) + self.leakage * st.theta) * self.dt
+        else:
+            st.theta -= (self.gamma * self.dt) * (Y.T @ s)
         theta = st.theta
         self.log = {"x_d": x_d, "e_1": x_d - obs.x, "q_err": e, "theta_norm": math.sqrt(theta @ theta),
                     **(first.params if first is not None else {})}
