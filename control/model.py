@@ -28,7 +28,7 @@ class RobotModel:
     task_rows: tuple[int, ...]   # rows of the LOCAL_WORLD_ALIGNED 6xN Jacobian that span the task space
     name: str
     task_index: object = field(init=False, repr=False, compare=False)   # task_rows as an index: a slice where they are contiguous
-    planar: "Planar2 | None" = field(init=False, repr=False, compare=False)   # the closed forms, for a planar 2-link arm
+    planar: "Planar2 | None" = field(init=False, repr=False, compare=False)   # closed forms: a planar 2-link arm
 
     def __post_init__(self):
         r = self.task_rows
@@ -107,7 +107,7 @@ class Planar2:
                 np.array([[self.t1[1] - y, o2y - y], [x - self.t1[0], x - o2x]]))
 
     def regressor(self, q, v, v_r, a_r, out: np.ndarray) -> np.ndarray:
-        """Y(q, q', q_r', q_r'') of (2.19) into `out` (2 x 22: Pinocchio's 10 parameters per body, then the armature)."""
+        """Y(q, q', q_r', q_r'') of (2.19) into `out` (2 x 22: Pinocchio's 10 parameters per body, the armature)."""
         q1, q2 = q.tolist()
         v1, _v2 = v.tolist()
         v2 = v1 + _v2
@@ -118,7 +118,8 @@ class Planar2:
         c1, s1, cp, sp = math.cos(th1), math.sin(th1), math.cos(phi), math.sin(phi)
         c2, s2 = c1 * cp - s1 * sp, s1 * cp + c1 * sp   # theta_2 = theta_1 + phi
         (ax, ay), (gx, gy) = self.a, self.g
-        gam_x, gam_y = ax * cp + ay * sp, ay * cp - ax * sp   # gam = gam_x h_2x + gam_y h_2y; gam' = gam_y h_2x - gam_x h_2y
+        # gam = gam_x h_2x + gam_y h_2y, and gam' = gam_y h_2x - gam_x h_2y
+        gam_x, gam_y = ax * cp + ay * sp, ay * cp - ax * sp
         m_row1 = 2.0 * d1 + d2                                 # what gam multiplies in row 1 of M q_r''
         c_row1 = _v2 * r1 + v2 * r2                           # what gam' multiplies in row 1 of C q_r'
         c_row2 = -v1 * r1

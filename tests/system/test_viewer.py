@@ -72,7 +72,8 @@ def test_a_websocket_client_on_the_live_view_receives_joint_states_and_wrenches(
                     op = json.loads(frame)
                     if op.get("op") in ("status", "unadvertise"):   # a request refused, a channel gone
                         status.append(f"{op['op']}: {op.get('message', op.get('channelIds'))}"[:120])
-                    m = re.fullmatch(r"Unknown channel ID: (\d+)", op.get("message", "")) if op.get("op") == "status" else None
+                    m = re.fullmatch(r"Unknown channel ID: (\d+)", op.get("message", "")) \
+                        if op.get("op") == "status" else None
                     if m and int(m.group(1)) not in retried and int(m.group(1)) in subscribed.values():
                         # foxglove-sdk sends a channel's advertise before it registers the channel for the client,
                         # so a subscribe that answers the advertise at once can be refused; the channel is known
