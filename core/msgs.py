@@ -438,9 +438,11 @@ Event = MsgType("Event", [
 DriverStatus = MsgType("DriverStatus", [
     ("cycles", "uint64"), ("missed_cycles", "uint64"), ("rejected_commands", "uint64"), ("limited_commands", "uint64"),
     ("stale_commands", "uint64"), ("latency_p50_us", "float64"), ("latency_p99_us", "float64"),
-    ("period_p50_us", "float64"), ("period_p99_us", "float64"), ("latency_samples", "uint64"), ("bus_frames", "uint64"),
+    ("latency_max_us", "float64"), ("period_p50_us", "float64"), ("period_p99_us", "float64"),
+    ("period_min_us", "float64"), ("period_max_us", "float64"), ("latency_samples", "uint64"), ("bus_frames", "uint64"),
     ("state", "string"), ("reason", "string"),
-], "Driver counters and sensor-to-command latency / cycle period percentiles since start; bus_frames: the CAN frames "
+], "Driver counters, sensor-to-command latency (p50, p99, max) and SYNC period (p50, p99, min, max: its jitter) since "
+   "start; bus_frames: the CAN frames "
    "it has published on can/<channel>/frames; state: its lifecycle state (drivers/driver.py DriverState); reason: why "
    "it took its safe state while safe, recovering or failed, empty otherwise")
 

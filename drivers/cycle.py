@@ -49,5 +49,7 @@ class CycleClock:
         return msgs.DriverStatus(
             cycles=self.cycle, missed_cycles=self.missed, rejected_commands=rejected,
             limited_commands=limited, stale_commands=stale,
-            latency_p50_us=l50, latency_p99_us=l99, period_p50_us=p50, period_p99_us=p99,
+            latency_p50_us=l50, latency_p99_us=l99, latency_max_us=self._latencies.max_ns / 1e3,
+            period_p50_us=p50, period_p99_us=p99, period_min_us=self._periods.min_ns / 1e3,
+            period_max_us=self._periods.max_ns / 1e3,
             latency_samples=self._latencies.n, state=state, reason=reason)

@@ -137,7 +137,9 @@ def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: b
     return {"period_ms": period_s * 1e3, "placement": placement, "arm": arm, "pin": pin, "fifo": bool(env), "spin_s": spin_s,
             "commands_per_sync": (len(cmds) - 1) / span * period_s if span else 0.0,
             "latency_p50_us": last.latency_p50_us, "latency_p99_us": last.latency_p99_us,
-            "period_p50_us": last.period_p50_us, "period_p99_us": last.period_p99_us,
+            "latency_max_us": last.latency_max_us, "period_p50_us": last.period_p50_us,
+            "period_p99_us": last.period_p99_us, "period_min_us": last.period_min_us,
+            "period_max_us": last.period_max_us,
             "driver_missed": last.missed_cycles - first.missed_cycles, "driver_cycles": last.cycles - first.cycles,
             "steps_skipped": skipped, "timing": run_timing, "cpu_us": cpu, "rss_mib": rss, "rss_marks": rss_marks}
 
@@ -530,9 +532,10 @@ def _print_rig(r: dict) -> None:
               f"max {p.lateness_max_us:.0f} us" + ("" if p.in_loop or r["placement"] == "split" else
                                                    " (a side consumer on batched data: not the loop's verdict)"))
     print(f"  driver (model time): commands applied per SYNC {r['commands_per_sync']:.3f}, sensor-to-command p50 "
-          f"{r['latency_p50_us']:.0f} us p99 {r['latency_p99_us']:.0f} us; SYNC period p50 {r['period_p50_us']:.1f} us "
-          f"p99 {r['period_p99_us']:.1f} us; cycles without their sensor set {r['driver_missed']}/{r['driver_cycles']}; "
-          f"plant steps skipped {r['steps_skipped']}")
+          f"{r['latency_p50_us']:.0f} us p99 {r['latency_p99_us']:.0f} us max {r['latency_max_us']:.0f} us; SYNC "
+          f"period p50 {r['period_p50_us']:.1f} us p99 {r['period_p99_us']:.1f} us, {r['period_min_us']:.1f}-"
+          f"{r['period_max_us']:.1f} us (jitter {r['period_max_us'] - r['period_min_us']:.1f} us); cycles without "
+          f"their sensor set {r['driver_missed']}/{r['driver_cycles']}; plant steps skipped {r['steps_skipped']}")
     print("  CPU per cycle (us, /proc): " + ", ".join(f"{n} {v:.0f}" for n, v in r["cpu_us"].items()) +
           f"; total {sum(r['cpu_us'].values()):.0f} of the {2 * r['period_ms'] * 1e3:.0f} two cores give")
     print("  peak RSS MiB: " + ", ".join(f"{n} {v:.0f}" for n, v in r["rss_mib"].items()))

@@ -47,7 +47,8 @@ class DriverWatch:
 def status_line(st: msgs.DriverStatus) -> str:
     """One line of a DriverStatus for a person: the state and its reason, then the cycle's counters."""
     state = f"{st.state} ({st.reason})" if st.reason else st.state
-    latency = (f"sensor-to-command p50 {st.latency_p50_us:.0f} us, p99 {st.latency_p99_us:.0f} us"
+    latency = (f"sensor-to-command p50 {st.latency_p50_us:.0f} us, p99 {st.latency_p99_us:.0f} us, "
+               f"max {st.latency_max_us:.0f} us"
                if st.latency_samples else "no command answered yet")
     return (f"driver {state}: {st.cycles} cycles, {st.missed_cycles} missed; {latency}; commands rejected "
             f"{st.rejected_commands}, limited {st.limited_commands}, stale {st.stale_commands}")

@@ -146,7 +146,9 @@ def test_duration_histogram_percentiles_to_its_resolution():
     assert h.percentile_us(50) == pytest.approx(1000.5)      # 1 us bins below 2 ms
     assert h.percentile_us(99) == pytest.approx(1000.5)
     assert 7340 <= h.percentile_us(99.5) <= 7350              # 10 us bins to 20 ms, never above the maximum
-    assert h.max_ns == 7_350_000 and h.n == 1000
+    assert h.max_ns == 7_350_000 and h.min_ns == 1_000_000 and h.n == 1000
+    h.add(300_000)
+    assert h.min_ns == 300_000 and DurationHistogram().min_ns == 0
     h.add(5_000_000_000)
     assert h.percentile_us(100) == 5_000_000.0                 # beyond 1 s: the maximum itself
     assert DurationHistogram().percentile_us(99) == 0.0
