@@ -251,6 +251,7 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
             if "running" not in obs.seen.status[-1:]:
                 out.note = f"the rig did not reach running (driver states {obs.seen.status[-3:]}; {obs.recent()})"
                 return out
+            t_running = time.time_ns()
             time.sleep(settle_s)
             with obs.lock:
                 state = obs.seen.status[-1]
@@ -287,6 +288,8 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
                           and (e[1] == "human_lost") == (fault.target == "human")]
                 others = [f"{e[1]} at {(e[0] - t_fault) / 1e6:.0f} ms: {e[2][:80]}" for e in s.events
                           if e[0] >= t_fault and e[1] in DRIVER_CODES and e[1] != "human_lost"]
+                before = [e for e in s.events if t_running <= e[0] < t_fault and e[1] in DRIVER_CODES
+                          and e[1] != "human_lost"]
                 emcy = [e for e in s.emcy if e[0] >= t_fault]
                 truth = list(s.truth)
                 tpdo = list(s.tpdo1)
@@ -298,6 +301,10 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
             finally:
                 if fault.signal == "stop" and not resumed and rig.procs[fault.target].poll() is None:
                     os.kill(rig.procs[fault.target].pid, signal.SIGCONT)
+    if before:   # it went safe after its last status said running: what follows is not the fault's doing
+        out.note = (f"the driver left running before the fault ({before[0][1]} {(t_fault - before[0][0]) / 1e6:.0f} ms "
+                    f"before it: {before[0][2][:80]})")
+        return out
     drive_dies = fault.target == "driver"
     t_stop_bus = next((t for t, kind, _ in bus if kind == "stop"), None)   # the driver's reaction on the wire
     if events and not (drive_dies and emcy and emcy[0][0] < events[0][0]):
