@@ -36,24 +36,29 @@ class DurationHistogram:
     bins are counted in blocks of `BLOCK` as well, so percentiles walk ~80 block sums and one block, not every bin:
     a real-time loop reads them every 0.1 s."""
 
-    __slots__ = ("counts", "blocks", "n", "max_ns", "min_ns")
+    __slots__ = ("counts", "blocks", "n", "max_ns", "_min_ns")
 
     def __init__(self):
         self.counts = [0] * N_BINS
         self.blocks = [0] * ((N_BINS + BLOCK - 1) // BLOCK)
         self.n = 0
         self.max_ns = 0
-        self.min_ns = 0   # of the durations added (0 before the first)
+        self._min_ns = 1 << 62
+
+    @property
+    def min_ns(self) -> int:
+        """The shortest duration added (0 before the first)."""
+        return self._min_ns if self.n else 0
 
     def add(self, ns: int) -> None:
         b = ns // 1000 if 0 <= ns < 2_000_000 else _bin(ns)   # the 1 us bins without a call
         self.counts[b] += 1
         self.blocks[b >> _BLOCK_BITS] += 1
+        self.n += 1
         if ns > self.max_ns:
             self.max_ns = ns
-        if ns < self.min_ns or not self.n:
-            self.min_ns = ns
-        self.n += 1
+        if ns < self._min_ns:
+            self._min_ns = ns
 
     def percentile_us(self, q: float) -> float:
         return self.percentiles_us(q)[0]

@@ -372,7 +372,7 @@ class RealtimeRunner(DeterministicExecutor):
                 c.finish()
             except Exception:  # a failing finish must not hide the others
                 traceback.print_exc()
-        if self.transport is not None and self.batch_s > 0:
+        if self._export is not None:   # a batching runner on a transport
             try:
                 self._flush_batch(final=True)
                 self._flush_view()

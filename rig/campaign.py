@@ -286,10 +286,11 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
             with obs.lock:
                 events = [e for e in s.events if e[0] >= t_fault and e[1] in DRIVER_CODES
                           and (e[1] == "human_lost") == (fault.target == "human")]
-                others = [f"{e[1]} at {(e[0] - t_fault) / 1e6:.0f} ms: {e[2][:80]}" for e in s.events
-                          if e[0] >= t_fault and e[1] in DRIVER_CODES and e[1] != "human_lost"]
-                before = [e for e in s.events if t_running <= e[0] < t_fault and e[1] in DRIVER_CODES
-                          and e[1] != "human_lost"]
+                detections = [e for e in s.events
+                              if e[1] in DRIVER_CODES and e[1] != "human_lost" and e[0] >= t_running]
+                others = [f"{e[1]} at {(e[0] - t_fault) / 1e6:.0f} ms: {e[2][:80]}" for e in detections
+                          if e[0] >= t_fault]
+                before = [e for e in detections if e[0] < t_fault]
                 emcy = [e for e in s.emcy if e[0] >= t_fault]
                 truth = list(s.truth)
                 tpdo = list(s.tpdo1)

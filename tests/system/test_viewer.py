@@ -54,10 +54,11 @@ def test_a_websocket_client_on_the_live_view_receives_joint_states_and_wrenches(
             t0 = time.monotonic()
             wanted = {f"nancy/{scn.rig_id}/joint/wrist/state": msgs.JointState,
                       f"nancy/{scn.rig_id}/wrench/wrist_ft": msgs.Wrench}
-            sub_ids = {}   # topic -> subscription id
+            sub_ids, topic_of = {}, {}   # topic -> subscription id, and back
 
             def subscribe(ch):
                 sub = sub_ids.setdefault(ch["topic"], len(sub_ids) + 1)
+                topic_of[sub] = ch["topic"]
                 subscribed[ch["topic"]] = ch["id"]
                 ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub, "channelId": ch["id"]}]}))
                 subscribed_at[ch["topic"]] = round(time.monotonic() - t0, 1)
@@ -90,7 +91,7 @@ def test_a_websocket_client_on_the_live_view_receives_joint_states_and_wrenches(
                                 subscribe(ch)
                 elif frame[0] == 0x01:   # message data: subscription id, log time, payload
                     sub, log_time = struct.unpack_from("<IQ", frame, 1)
-                    topic = {v: k for k, v in sub_ids.items()}[sub]
+                    topic = topic_of[sub]
                     frames[sub] = frames.get(sub, 0) + 1
                     msg = wanted[topic].decode(bytes(frame[13:]))
                     got.setdefault(topic, msg)
