@@ -27,34 +27,51 @@ from control.signals import norm, spectral_norm
 
 
 class DerivativeFilter:
-    """x, x', x'' of a sampled signal through a critically damped second-order filter (bandwidth w, rad/s),
-    discretised with semi-implicit Euler; used where a law needs derivatives of a computed trajectory."""
+    """x, x', x'' of a sampled signal u through the critically damped second-order filter x'' = w^2 (u - x) - 2 w x'
+    (bandwidth w, rad/s), discretised with semi-implicit Euler: a_k = w^2 (u_k - x_(k-1)) - 2 w x'_(k-1),
+    x'_k = x'_(k-1) + dt a_k, x_k = x_(k-1) + dt x'_k; used where a law needs derivatives of a computed trajectory.
+    The update is linear: [x_k; x'_k; x''_k] = F [x_(k-1); x'_(k-1); u_k] with F = `transition(dt)`."""
 
     def __init__(self, w: float = 60.0):
         self.w = w
-        self.x = None
+        self.z = None   # [x; x'; u] (3 x n): the state and the last input, from the first sample on (at rest there)
+        self._F = None
+
+    def transition(self, dt: float) -> np.ndarray:
+        """F of [x_k; x'_k; x''_k] = F [x_(k-1); x'_(k-1); u_k]."""
+        w2, c = self.w * self.w, 1.0 - 2.0 * self.w * dt
+        return np.array([[1.0 - dt * dt * w2, dt * c, dt * dt * w2],
+                         [-dt * w2, c, dt * w2],
+                         [-w2, -2.0 * self.w, w2]])
 
     def step(self, u: np.ndarray, dt: float):
         """x, x', x'' after one sample of u: new arrays every step (the filter never writes into what it returned)."""
-        u = np.asarray(u, float)
-        if self.x is None:
-            self.x, self.v = u.copy(), np.zeros_like(u)
-        w = self.w
-        a = (u - self.x) * (w * w) - self.v * (2.0 * w)
-        self.v = self.v + a * dt
-        self.x = self.x + self.v * dt
-        return self.x, self.v, a
+        if self.z is None:
+            u = np.asarray(u, float)
+            self.z = np.zeros((3,) + u.shape)
+            self.z[0] = u
+            self._F = (dt, self.transition(dt))
+        if self._F[0] != dt:
+            self._F = (dt, self.transition(dt))
+        z = self.z
+        z[2] = u
+        y = self._F[1] @ z
+        z[:2] = y[:2]
+        return y[0], y[1], y[2]
 
 
 @dataclass
 class PositionBasedData:
-    """What the position-based arm changes while it runs: the inner loop's estimates theta_hat, q_d and its
-    derivative filter, the held coordinates of the axes without an outer law (the outer laws keep their own data)."""
+    """What the position-based arm changes while it runs: the inner loop's estimates theta_hat, q_d, the held
+    coordinates of the axes without an outer law (the outer laws keep their own data), and the workspace of the
+    inner loop's linear part (`PositionBasedArm.reference_map`): z = [q_d filter's x, x'; q_d; q; q']."""
     theta: np.ndarray
     q_d: np.ndarray | None = None
     x_hold: np.ndarray | None = None
-    qf: DerivativeFilter = field(default_factory=DerivativeFilter)
+    qf: DerivativeFilter = field(default_factory=DerivativeFilter)   # q_d's filter: its bandwidth and transition
     Y: np.ndarray | None = None   # the regressor's workspace, rewritten every sample
+    z: np.ndarray | None = None
+    reference_map: np.ndarray | None = None
 
 
 class PositionBasedArm:
@@ -87,12 +104,29 @@ class PositionBasedArm:
     def end_trial(self):
         pass
 
+    def reference_map(self, F: np.ndarray) -> np.ndarray:
+        """The inner loop's linear part as one matrix R: [q_d, q_d', q_d'', e, q_r', q_r'', K_D s, Gamma dt s] =
+        R [x, x' of q_d's filter; q_d from the inverse kinematics; q; q'], from the filter's transition F
+        (DerivativeFilter) and e = q - q_d, q_r' = q_d' - Lambda e, q_r'' = q_d'' - Lambda (q' - q_d'),
+        s = q' - q_r' (6.28)-(6.30); one product per sample in place of a dozen on n-vectors."""
+        lam = self.lam
+        q_d, dq_d, ddq_d = F
+        rows = [np.r_[q_d, 0.0, 0.0], np.r_[dq_d, 0.0, 0.0], np.r_[ddq_d, 0.0, 0.0],
+                np.r_[-q_d, 1.0, 0.0],                          # e
+                np.r_[dq_d + lam * q_d, -lam, 0.0],             # q_r'
+                np.r_[ddq_d + lam * dq_d, 0.0, -lam]]           # q_r''
+        s = np.r_[-dq_d - lam * q_d, lam, 1.0]
+        return np.array(rows + [self.k_d * s, (self.gamma * self.dt) * s])
+
     def step(self, obs):
         st = self.data
         if st.x_hold is None:
             st.x_hold = np.array(obs.x, float)
             st.q_d = obs.q.copy()
             st.Y = np.empty((self.rm.nv, self.rm.n_params))
+            st.z = np.zeros((5, self.rm.nv))
+            st.z[0] = st.q_d   # the filter at rest at q(0)
+            st.reference_map = self.reference_map(st.qf.transition(self.dt))
         x_d = st.x_hold.copy()
         first = None
         for axis, law in self.outer.items():
@@ -102,24 +136,22 @@ class PositionBasedArm:
             if first is None:
                 first = out
         # q_d: one Gauss-Newton step of the inverse kinematics per sample (the integral of J^-1 x_d' of §6.3)
-        x_of_q_d, _, J = cm.ee_kinematics(self.rm, self.d, st.q_d)
-        st.q_d = st.q_d + cm.solve(J, x_d - x_of_q_d)
-        q_d, dq_d, ddq_d = st.qf.step(st.q_d, self.dt)
-        e = obs.q - q_d
-        v_r = dq_d - self.lam * e
-        a_r = ddq_d - self.lam * (obs.v - dq_d)
-        s = obs.v - v_r
+        st.q_d = cm.ik_step(self.rm, self.d, st.q_d, x_d)
+        z = st.z
+        z[2], z[3], z[4] = st.q_d, obs.q, obs.v
+        q_d, dq_d, ddq_d, e, v_r, a_r, k_d_s, gamma_dt_s = st.reference_map @ z
+        z[0], z[1] = q_d, dq_d
         if self.desired_regressor:
             # the measured q' enters Y through q_r'' = q_d'' - Lambda (q' - q_d') and s alike: their noise is
             # correlated, Y^T s has a bias ~ Lambda |n|^2 and theta drifts; on the desired trajectory it has none
             Y = cm.slotine_li_regressor(self.rm, self.d, q_d, dq_d, dq_d, ddq_d, out=st.Y)
         else:
             Y = cm.slotine_li_regressor(self.rm, self.d, obs.q, obs.v, v_r, a_r, out=st.Y)
-        tau = Y @ st.theta - self.k_d * s
+        tau = Y @ st.theta - k_d_s
         if self.leakage:
-            st.theta -= (self.gamma * (Y.T @ s) + self.leakage * st.theta) * self.dt
+            st.theta -= Y.T @ gamma_dt_s + (self.leakage * self.dt) * st.theta
         else:
-            st.theta -= (self.gamma * self.dt) * (Y.T @ s)
+            st.theta -= Y.T @ gamma_dt_s
         theta = st.theta
         self.log = {"x_d": x_d, "e_1": x_d - obs.x, "q_err": e, "theta_norm": math.sqrt(theta @ theta),
                     **(first.params if first is not None else {})}

@@ -91,20 +91,35 @@ class Planar2:
         (t1, a, b), (alpha1, alpha2, beta) = ((tuple(map(float, p.translation[:2])) for p in places), angles)
         return Planar2(t1, alpha1, a, alpha2, b, beta, tuple(map(float, m.gravity.linear[:2])))
 
-    def kinematics(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """phi(q) (x, y), the end-effector frame's orientation and J(q) (x-y rows): the values `ee_kinematics` gives."""
-        q1, q2 = q.tolist() if isinstance(q, np.ndarray) else map(float, q)
+    def _points(self, q1: float, q2: float) -> tuple[float, float, float, float, float]:
+        """The end effector (x, y), joint 2's origin (o2x, o2y) and theta_2."""
         th1 = self.alpha1 + q1
         th2 = th1 + self.alpha2 + q2
         c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
-        (ax, ay), (bx, by) = self.a, self.b
-        o2x = self.t1[0] + c1 * ax - s1 * ay
-        o2y = self.t1[1] + s1 * ax + c1 * ay
-        x = o2x + c2 * bx - s2 * by
-        y = o2y + s2 * bx + c2 * by
+        (ax, ay), (bx, by), (tx, ty) = self.a, self.b, self.t1
+        o2x = tx + c1 * ax - s1 * ay
+        o2y = ty + s1 * ax + c1 * ay
+        return o2x + c2 * bx - s2 * by, o2y + s2 * bx + c2 * by, o2x, o2y, th2
+
+    def point_jacobian(self, q) -> tuple[np.ndarray, np.ndarray, float]:
+        """phi(q) (x, y), J(q) (x-y rows) and theta_2, the second link's angle (what the orientation needs)."""
+        x, y, o2x, o2y, th2 = self._points(*(q.tolist() if isinstance(q, np.ndarray) else map(float, q)))
+        tx, ty = self.t1
+        return np.array([x, y]), np.array([[ty - y, o2y - y], [x - tx, x - o2x]]), th2
+
+    def ik_step(self, q: np.ndarray, x_target: np.ndarray) -> np.ndarray:
+        """q + J(q)^-1 (x_target - phi(q)): the values `ik_step` gives, on floats."""
+        q1, q2 = q.tolist()
+        x, y, o2x, o2y, _ = self._points(q1, q2)
+        (tx, ty), (xt, yt) = self.t1, x_target.tolist()
+        d1, d2 = _solve2(ty - y, o2y - y, x - tx, x - o2x, xt - x, yt - y)
+        return np.array([q1 + d1, q2 + d2])
+
+    def kinematics(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """phi(q) (x, y), the end-effector frame's orientation and J(q) (x-y rows): the values `ee_kinematics` gives."""
+        p, J, th2 = self.point_jacobian(q)
         ce, se = math.cos(th2 + self.beta), math.sin(th2 + self.beta)
-        return (np.array([x, y]), np.array([[ce, -se, 0.0], [se, ce, 0.0], [0.0, 0.0, 1.0]]),
-                np.array([[self.t1[1] - y, o2y - y], [x - self.t1[0], x - o2x]]))
+        return p, np.array([[ce, -se, 0.0], [se, ce, 0.0], [0.0, 0.0, 1.0]]), J
 
     def regressor(self, q, v, v_r, a_r, out: np.ndarray) -> np.ndarray:
         """Y(q, q', q_r', q_r'') of (2.19) into `out` (2 x 22: Pinocchio's 10 parameters per body, the armature)."""
@@ -186,7 +201,7 @@ def gravity(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
 def jacobian(rm: RobotModel, d: pin.Data, q) -> np.ndarray:
     """J(q) of (2.2): end-effector Jacobian in the world-aligned frame, task rows only."""
     if rm.planar is not None:
-        return rm.planar.kinematics(q)[2]
+        return rm.planar.point_jacobian(q)[1]
     return jacobian_full(rm, d, q)[rm.task_index]
 
 
@@ -207,16 +222,28 @@ def ee_kinematics(rm: RobotModel, d: pin.Data, q) -> tuple[np.ndarray, np.ndarra
             np.array(J).reshape(6, rm.nv)[rm.task_index])
 
 
+def ik_step(rm: RobotModel, d: pin.Data, q, x_target) -> np.ndarray:
+    """One Newton step of the inverse kinematics toward x_target: q + J(q)^-1 (x_target - phi(q)) (a square task
+    Jacobian; np.linalg.LinAlgError where J is singular)."""
+    if rm.planar is not None:
+        return rm.planar.ik_step(np.asarray(q, float), np.asarray(x_target, float))
+    p, _, J = ee_kinematics(rm, d, q)
+    return np.asarray(q, float) + solve(J, np.asarray(x_target, float) - p)
+
+
+def _solve2(a: float, b: float, c: float, d: float, u: float, w: float) -> tuple[float, float]:
+    """x with [[a, b], [c, d]] x = [u, w] by Cramer's rule."""
+    det = a * d - b * c
+    if det == 0.0 or not math.isfinite(det):
+        raise np.linalg.LinAlgError("Singular matrix")
+    return (d * u - b * w) / det, (a * w - c * u) / det
+
+
 def solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """x with A x = b; a 2x2 system in closed form (np.linalg.solve costs ~5.8 us on it, this ~1.2 us, and the 2-DOF
     arm pays it every sample; agrees with np.linalg.solve to rounding), any other through np.linalg.solve."""
     if A.shape == (2, 2):
-        a, b_, c, d = A.ravel().tolist()
-        det = a * d - b_ * c
-        if det == 0.0 or not math.isfinite(det):
-            raise np.linalg.LinAlgError("Singular matrix")
-        u, w = b.tolist()
-        return np.array([(d * u - b_ * w) / det, (a * w - c * u) / det])
+        return np.array(_solve2(*A.ravel().tolist(), *b.tolist()))
     return np.linalg.solve(A, b)
 
 
@@ -260,13 +287,13 @@ def slotine_li_regressor(rm: RobotModel, d: pin.Data, q, v, v_r, a_r, out: np.nd
     The last nv columns carry the armature: diag(q_r''). `out` (nv x n_params), if given, receives Y (a law that
     calls this every sample keeps one).
     """
-    m = rm.pin_model
-    nv = m.nv
-    q, v, v_r, a_r = np.asarray(q, float), np.asarray(v, float), np.asarray(v_r, float), np.asarray(a_r, float)
     if out is None:
-        out = np.empty((nv, rm.n_params))
+        out = np.empty((rm.nv, rm.n_params))
+    q, v, v_r, a_r = np.asarray(q, float), np.asarray(v, float), np.asarray(v_r, float), np.asarray(a_r, float)
     if rm.planar is not None:
         return rm.planar.regressor(q, v, v_r, a_r, out)
+    m = rm.pin_model
+    nv = m.nv
     body = out[:, :-nv]
     z = np.zeros(nv)
     body[:] = pin.computeJointTorqueRegressor(m, d, q, z, a_r)

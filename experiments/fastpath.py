@@ -33,7 +33,7 @@ class Trial:
     tau: np.ndarray
     f: np.ndarray         # true interaction force
     f_meas: np.ndarray    # measured
-    logs: dict = field(default_factory=dict)   # per-step signals the law exposes (law.log)
+    logs: dict = field(default_factory=dict)   # per-step signals the law exposes (law.log), one row per sample
     learned: list = field(default_factory=list)  # the law's learned tables after the trial (keep_learned)
 
 
@@ -81,7 +81,7 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
         rec = {key: np.zeros((n, dim)) for key, dim in
                (("q", nv), ("v", nv), ("a", nv), ("x", len(x0)), ("xd", len(x0)), ("tau", nv), ("f", nf), ("fm", nf))}
         r_q, r_v, r_a, r_x, r_xd, r_tau, r_f, r_fm = rec.values()
-        logs: dict[str, list] = {}
+        logs: dict[str, np.ndarray] = {}   # n samples per signal; NaN where the law did not log it
         joint = env.space == "joint"
         dt, prepare, ee, force, law_step, sim_step = sim.dt, sim.prepare, sim.ee, env.force, law.step, sim.step
         data, isfinite = sim.data, np.isfinite
@@ -93,13 +93,11 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
             q, v = data.qpos.copy(), data.qvel.copy()
             x, x_dot = ee()
             f = force(t, q, v, sim.qacc, x, x_dot)
-            f_meas = f + rng.uniform(-noise, noise, f.shape) if noise > 0 else f + 0.0
+            f_meas = f + rng.uniform(-noise, noise, f.shape) if noise > 0 else f.copy()
             try:
                 tau = np.asarray(law_step(Obs(i, t, q, v, x, x_dot, f_meas)), float)
             except np.linalg.LinAlgError as exc:   # e.g. a Jacobian inverted at the arm's singular configuration
                 raise FloatingPointError(f"{law.name}: {exc} at trial {k}, t = {t:.3f} s, q = {np.round(q, 4)}") from None
-            if not isfinite(tau).all():
-                raise FloatingPointError(f"{law.name}: non-finite torque at trial {k}, t = {t:.3f} s")
             if delay:
                 pending.append(tau)
                 tau = pending.pop(0)
@@ -107,17 +105,27 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
                 sim_step(tau, tau_env=-f)
             else:
                 sim_step(tau, f_env=-f)
-            if warnings.any():   # MuJoCo reset the state to q = 0 and went on
+            # MuJoCo flags a non-finite or huge torque (mjWARN_BADCTRL) and a diverged state, resets and goes on:
+            # its counters are the per-sample check (a list of four ints is cheaper to test than the array)
+            if any(warnings.tolist()):
+                if not isfinite(tau).all():
+                    raise FloatingPointError(f"{law.name}: non-finite torque at trial {k}, t = {t:.3f} s")
                 raise FloatingPointError(f"{law.name}: the plant's simulation went unstable (MuJoCo: a huge "
                                          f"torque, velocity or acceleration) at trial {k}, t = {t:.3f} s, "
                                          f"q = {np.round(q, 4)}, |tau| {np.abs(tau).max():.3g} N m")
             r_q[i], r_v[i], r_a[i], r_x[i], r_xd[i], r_tau[i], r_f[i], r_fm[i] = q, v, sim.qacc, x, x_dot, tau, f, f_meas
-            if logged:   # a copy of what the law exposes (a float is one already)
+            if logged:   # a copy of what the law exposes, into one column per signal
                 for key, val in law.log.items():
-                    logs.setdefault(key, []).append(val if isinstance(val, float) else np.array(val, float))
+                    col = logs.get(key)
+                    if col is None:
+                        col = logs[key] = np.full((n,) + np.shape(val), np.nan)
+                    col[i] = val
         law.end_trial()
+        bad = ~isfinite(r_tau).all(axis=1)
+        if bad.any():   # a torque MuJoCo let through (none known): the trial is not a result
+            raise FloatingPointError(f"{law.name}: non-finite torque at trial {k}, t = {np.argmax(bad) * dt:.3f} s")
         trial = Trial(k, np.arange(n) * sim.dt, rec["q"], rec["v"], rec["a"], rec["x"], rec["xd"], rec["tau"],
-                      rec["f"], rec["fm"], {key: np.array(v) for key, v in logs.items()},
+                      rec["f"], rec["fm"], logs,
                       [np.array(x) for x in getattr(law, "learned", list)()] if keep_learned else [])
         out.append(trial)
         if progress:

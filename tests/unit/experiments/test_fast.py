@@ -179,3 +179,25 @@ def test_puma_coulomb_friction_holds_below_breakaway_and_slides_above():
             accel = (vs[60] - vs[20]) / (40 * sim.dt)
             expected = (0.5 * tc_pos[0] - visc[0] * 0.5 * (vs[60] + vs[20])) / m11
             assert accel == pytest.approx(expected, rel=0.05), (accel, expected)
+
+
+class NaNAfter(Push):
+    """A constant torque that turns NaN at sample `at`."""
+    def __init__(self, tau, at):
+        super().__init__(tau)
+        self.at = at
+
+    def step(self, obs):
+        return np.full_like(self.tau, np.nan) if obs.i >= self.at else self.tau
+
+
+@pytest.mark.parametrize("plant,delay", [("planar2_ch2", 0), ("planar2_ch2", 2), ("puma560", 0)])
+def test_a_non_finite_torque_stops_the_run_at_the_sample_it_reaches_the_plant(plant, delay):
+    """MuJoCo's bad-control flag is the per-sample check: the error names the torque and the instant it is applied
+    (`delay` samples after the law gave it), not a diverged simulation."""
+    sim = ArmSim(plant)
+    law = NaNAfter(np.zeros(sim.nv), at=120)
+    env = FreeMotion(sim.nv)
+    with pytest.raises(FloatingPointError, match=rf"push: non-finite torque at trial 1, t = 0\.{120 + delay:03d} s"):
+        run_trials(sim, law, env, 0.3, 1, delay=delay)
+    assert run_trials(sim, NaNAfter(np.zeros(sim.nv), at=10 ** 6), env, 0.3, 1)[0].tau.shape == (300, sim.nv)

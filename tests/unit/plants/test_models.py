@@ -196,8 +196,29 @@ def test_the_planar_closed_forms_agree_with_pinocchio_to_rounding(make):
         for got, want in zip(cm.ee_kinematics(rm, d, q), cm.ee_kinematics(ref, d_ref, q)):
             assert got.shape == want.shape
             worst_k = max(worst_k, _rel(got, want))
+        assert _rel(cm.jacobian(rm, d, q), cm.jacobian(ref, d_ref, q)) < 1e-12
+        x_target = cm.ee_position(ref, d_ref, q) + rng.uniform(-0.02, 0.02, 2)
+        step, step_ref = cm.ik_step(rm, d, q, x_target), cm.ik_step(ref, d_ref, q, x_target)
+        worst_k = max(worst_k, _rel(step - q, step_ref - q))
     assert worst_y < 1e-12 and worst_k < 1e-12, (worst_y, worst_k)
     assert np.abs(y_ref).max() > 0.1   # the comparison is of values, not of zeros
+
+
+def test_an_inverse_kinematics_step_converges_to_the_target_and_refuses_a_singular_jacobian():
+    """Newton's step q + J^-1 (x* - phi(q)): quadratic convergence from 0.05 rad away, and the stretched arm
+    (q_2 = 0, det J = 0) raises instead of returning a huge step."""
+    for rm in (cm.load("planar2_ch6"), _pinocchio_only(cm.load("planar2_ch6"))):
+        d = rm.data()
+        q_star = np.array([0.3, 1.2])
+        x_star = cm.ee_position(rm, d, q_star)
+        q, errors = q_star + 0.05, []
+        for _ in range(4):
+            q = cm.ik_step(rm, d, q, x_star)
+            errors.append(float(np.abs(cm.ee_position(rm, d, q) - x_star).max()))
+        assert 1e-5 < errors[0] < 1e-2 and errors[1] < 10 * errors[0] ** 2 and errors[3] < 1e-14, errors
+        np.testing.assert_allclose(q, q_star, atol=1e-12)
+        with pytest.raises(np.linalg.LinAlgError):
+            cm.ik_step(rm, d, np.array([0.3, 0.0]), x_star)
 
 
 def test_only_a_planar_two_link_arm_gets_the_closed_forms():
