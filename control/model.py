@@ -4,9 +4,10 @@ As in Pinocchio itself, a constant `pin.Model` is kept apart from a mutable `pin
 quantities the thesis's laws need are plain functions over (model, data): M(q), C(q, q')v, G(q), the
 end-effector Jacobian, and the Slotine-Li regressor Y(q, q', q_r', q_r'') of Property 3, (2.5)/(2.19).
 
-For a planar two-link arm (two z-axis revolute joints, the thesis's 2-DOF arms) the end-effector kinematics and the
-regressor, which the laws evaluate every sample, come in closed form (`Planar2`: the regressor 2.6 x, the kinematics
-1.3 x faster than Pinocchio's passes); tests/unit/plants/test_models.py holds them to Pinocchio's to rounding.
+For a planar two-link arm (two z-axis revolute joints, the thesis's 2-DOF arms) the end-effector kinematics, the
+inverse kinematics' Newton step and the regressor, which the laws evaluate every sample, come in closed form (`Planar2`:
+the regressor 2.6 x, the kinematics 1.3 x faster than Pinocchio's passes); tests/unit/plants/test_models.py holds them
+to Pinocchio's to rounding.
 """
 from __future__ import annotations
 

@@ -161,9 +161,10 @@ class _ZeroTorque:
         return np.zeros(self.nv)
 
 
-def fast_path_speed(seconds: float) -> list[tuple[str, float, float]]:
+def fast_path_speed(seconds: float, repeat: int = 3) -> list[tuple[str, float, float]]:
     """Fast path at 1 kHz (experiments/fastpath.py): simulated seconds per wall second for the 2-DOF arm with zero-force
-    regulation (ch. 6) and the PUMA560 with impedance learning (ch. 4), and the plant alone in the same loop."""
+    regulation (ch. 6) and the PUMA560 with impedance learning (ch. 4), and the plant alone in the same loop; the best
+    of `repeat` runs of each, taken in turn (as timeit: the slower runs measure the host's other work)."""
     from control import model as cm
     from control.arm import PositionBasedArm
     from control.impedance_learning import ImpedanceLearning, puma_task_trajectory
@@ -178,13 +179,14 @@ def fast_path_speed(seconds: float) -> list[tuple[str, float, float]]:
              HumanLimb(lambda t: np.array([0.25, 0.0]), 1.0, 50.0, 0.4, 0.1, (0,))),
             ("puma560", lambda rm: ImpedanceLearning(rm, *puma_task_trajectory(int(seconds * 1000), 1e-3)),
              MassDamperSpring(6))):
-        rates = []
-        for law_of in (make_law, lambda rm: _ZeroTorque(rm.nv)):
-            sim, rm = ArmSim(plant), cm.load(plant)
-            law = law_of(rm)
-            t = time.perf_counter()
-            run_trials(sim, law, env, seconds, 1)
-            rates.append(seconds / (time.perf_counter() - t))
+        rates = [0.0, 0.0]
+        for _ in range(repeat):
+            for k, law_of in enumerate((make_law, lambda rm: _ZeroTorque(rm.nv))):
+                sim, rm = ArmSim(plant), cm.load(plant)
+                law = law_of(rm)
+                t = time.perf_counter()
+                run_trials(sim, law, env, seconds, 1)
+                rates[k] = max(rates[k], seconds / (time.perf_counter() - t))
         out.append((plant, rates[0], rates[1]))
     return out
 
@@ -398,9 +400,10 @@ def _deterministic(quick: bool) -> None:
 
 
 def _fastpath(quick: bool) -> None:
-    for plant, with_law, plant_only in fast_path_speed(2.0 if quick else 5.0):
+    for plant, with_law, plant_only in fast_path_speed(1.0 if quick else 2.0, repeat=3 if quick else 5):
         print(f"fast path {plant} at 1 kHz: {with_law:.1f} x real time with the law, {plant_only:.1f} x with the plant "
-              f"alone in the same loop (law and logging cost {plant_only / with_law:.2f} x)")
+              f"alone in the same loop (law and logging cost {plant_only / with_law:.2f} x; the best of "
+              f"{3 if quick else 5} runs each)")
 
 
 LOOP_COMPONENTS = ("sim", "controller", "human", "driver")   # the fast loop and the person, no recorder

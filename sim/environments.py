@@ -63,7 +63,8 @@ class HumanLimb:
     space: str = "task"
 
     def force(self, t, q, v, a, x, x_dot):
-        x_h = np.asarray(self.intention(t), float)
+        x_h = np.asarray(self.intention(t), float).tolist()
+        x, x_dot = np.asarray(x, float).tolist(), np.asarray(x_dot, float).tolist()   # Python floats: cheaper arithmetic
         f = np.zeros(self.n)
         for ax in self.axes:
             f[ax] = limb_force(x[ax], x_dot[ax], x_h[ax], t, self.c_h, self.k_h, -self.b_x, self.b_v)
