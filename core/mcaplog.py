@@ -194,7 +194,7 @@ class LogWriter:
         self._writer.start(profile="ros2", library="nancy-rig")
         if metadata:
             self._writer.add_metadata("scenario", {k: str(v) for k, v in metadata.items()})
-        self._schemas: dict[str, int] = {}
+        self._schemas: dict[tuple[str, str], int] = {}
         self._channels: dict[str, int] = {}
         self._keys: dict[str, list] = {}   # key -> [channel id, its type's stamp_of, messages so far]
         self._add = self._writer.add_message
@@ -202,14 +202,17 @@ class LogWriter:
         self.malformed = 0
         self._file.flush()
 
-    def channel_for(self, key: str) -> int:
+    def channel_for(self, key: str, schema_text: str | None = None) -> int:
+        """The channel of a key; `schema_text`: the schema its payloads were written with, when not this version's
+        (a log rewritten by `recover` keeps its own)."""
         cid = self._channels.get(key)
         if cid is None:
             mt = topics.msgtype_for_key(key)
-            sid = self._schemas.get(mt.name)
+            text = schema_text or mt.schema_text
+            sid = self._schemas.get((mt.name, text))
             if sid is None:
-                sid = self._writer.register_schema(mt.name, "ros2msg", mt.schema_text.encode())
-                self._schemas[mt.name] = sid
+                sid = self._writer.register_schema(mt.name, "ros2msg", text.encode())
+                self._schemas[(mt.name, text)] = sid
             cid = self._writer.register_channel(key, "cdr", sid)
             self._channels[key] = cid
         return cid
@@ -244,9 +247,11 @@ class LogMessage:
     log_time: int
     publish_time: int
     data: bytes
+    schema: str | None = None   # the schema text its log holds for its channel (None: not known)
 
     def decode(self):
-        return topics.msgtype_for_key(self.topic).decode(self.data)
+        """The payload as today's message type, read by its log's own schema (core/msgs.py `decode_logged`)."""
+        return topics.msgtype_for_key(self.topic).decode_logged(self.data, self.schema)
 
 
 class LogError(RuntimeError):
@@ -314,23 +319,38 @@ def read_log_report(path: Path | str, topics_filter: list[str] | None = None) ->
         f.seek(0)
         try:
             reader = make_reader(f, validate_crcs=True)   # a damaged chunk fails its CRC instead of decoding garbage
-            for _, channel, message in reader.iter_messages(topics=topics_filter, log_time_order=False):
-                out.append(LogMessage(channel.topic, message.log_time, message.publish_time, bytes(message.data)))
+            texts: dict[int, str | None] = {}
+            for schema, channel, message in reader.iter_messages(topics=topics_filter, log_time_order=False):
+                text = texts.get(channel.id, False)
+                if text is False:
+                    text = texts[channel.id] = _schema_text(schema)
+                out.append(LogMessage(channel.topic, message.log_time, message.publish_time, bytes(message.data), text))
             return out, LogReport(recovered=len(out))
         except (McapError, EOFError, ValueError, MemoryError, OSError, KeyError):
             pass
     return _salvage(Path(path), topics_filter)
 
 
+def _schema_text(schema) -> str | None:
+    """A schema record's text (None: no schema, or not text)."""
+    if schema is None:
+        return None
+    try:
+        return bytes(schema.data).decode()
+    except UnicodeDecodeError:
+        return None
+
+
 _OP_CHUNK, _OP_FOOTER, _OP_STATISTICS = 0x06, 0x02, 0x0B
 
 
 def _salvage(path: Path, topics_filter) -> tuple[list[LogMessage], LogReport]:
-    from mcap.records import Channel, Chunk, Message, Statistics
+    from mcap.records import Channel, Chunk, Message, Schema, Statistics
     from mcap.stream_reader import StreamReader, breakup_chunk
     data = path.read_bytes()
     report = LogReport(truncated=True)
-    channels: dict[int, str] = {}
+    schemas: dict[int, str | None] = {}
+    channels: dict[int, tuple[str, str | None]] = {}
     out: list[LogMessage] = []
     wanted = None if topics_filter is None else set(topics_filter)
 
@@ -350,12 +370,14 @@ def _salvage(path: Path, topics_filter) -> tuple[list[LogMessage], LogReport]:
         return rec, end
 
     def take(rec) -> None:
-        if isinstance(rec, Channel):
-            channels[rec.id] = rec.topic
+        if isinstance(rec, Schema):
+            schemas[rec.id] = _schema_text(rec)
+        elif isinstance(rec, Channel):
+            channels[rec.id] = (rec.topic, schemas.get(rec.schema_id))
         elif isinstance(rec, Message) and rec.channel_id in channels:
-            topic = channels[rec.channel_id]
+            topic, text = channels[rec.channel_id]
             if wanted is None or topic in wanted:
-                out.append(LogMessage(topic, rec.log_time, rec.publish_time, bytes(rec.data)))
+                out.append(LogMessage(topic, rec.log_time, rec.publish_time, bytes(rec.data), text))
 
     pos = len(MCAP_MAGIC)
     while pos < len(data):
@@ -415,7 +437,7 @@ def recover(path: Path | str, out_path: Path | str) -> int:
     messages, _ = read_log(path)
     w = LogWriter(out_path, read_metadata(path) or None)
     for m in messages:
-        cid = w.channel_for(m.topic)
+        cid = w.channel_for(m.topic, m.schema)
         w._writer.add_message(cid, log_time=m.log_time, data=m.data, publish_time=m.publish_time, sequence=0)
     w.close()
     return len(messages)

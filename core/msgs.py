@@ -130,6 +130,36 @@ class MsgType:
         raw = out.tobytes()
         return [raw[i:i + size] for i in range(0, n * size, size)]
 
+    @staticmethod
+    def of_schema(name: str, schema_text: str) -> "MsgType":
+        """The type a log's schema text describes (`schema_text`'s own format: '# doc' lines, then 'type name' per
+        field, stamp_ns and seq first)."""
+        fields, doc = [], ""
+        for line in schema_text.splitlines():
+            line = line.strip()
+            if line.startswith("#"):
+                doc = doc or line[1:].strip()
+            elif line:
+                parts = line.split()
+                if len(parts) != 2 or not (parts[0] in _PRIM or parts[0] in _ARRAY_PRIM or parts[0] in ("string", "string[]")):
+                    raise SchemaError(f"{name}: schema line {line!r} is not 'type name' of a known type")
+                fields.append((parts[1], parts[0]))
+        if fields[:2] != [("stamp_ns", "int64"), ("seq", "uint32")]:
+            raise SchemaError(f"{name}: a schema of this rig starts with 'int64 stamp_ns' and 'uint32 seq'")
+        return MsgType(name.rsplit("/", 1)[-1], fields[2:], doc)
+
+    def decode_logged(self, payload: bytes, schema_text: str | None):
+        """A logged payload as this type, read by the schema its log holds: a log written by another version of
+        the rig decodes too, the fields this version added taking their defaults and the ones it dropped left out."""
+        if schema_text is None or schema_text == self.schema_text:
+            return self.decode(payload)
+        logged = _LOGGED_TYPES.get((self.name, schema_text))
+        if logged is None:
+            logged = _LOGGED_TYPES[(self.name, schema_text)] = MsgType.of_schema(self.name, schema_text)
+        old = logged.decode(payload)
+        names = {f for f, _ in self.fields}
+        return self.cls(**{f: getattr(old, f) for f, _ in logged.fields if f in names})
+
     def decode(self, payload: bytes):
         if len(payload) < 4 + self._fixed_len or payload[:4] != CDR_LE_HEADER:
             raise SchemaError(f"{self.name}: payload of {len(payload)} bytes is not CDR_LE of this type")
@@ -144,6 +174,9 @@ class MsgType:
         if off != len(body):
             raise SchemaError(f"{self.name}: {len(body) - off} trailing bytes")
         return self.cls(**values)
+
+
+_LOGGED_TYPES: dict = {}   # (type name, a log's schema text) -> the MsgType it describes
 
 
 def _factory(ftype):
@@ -313,6 +346,10 @@ class CanFrameType:
         if len(self._layouts) < 64:
             self._layouts[frame_id] = layout
         return layout
+
+    def decode_logged(self, payload: bytes, schema_text: str | None):
+        """ROS 2's layout, fixed: the same decode whatever the log's copy of its schema."""
+        return self.decode(payload)
 
     def decode(self, payload: bytes):
         try:
