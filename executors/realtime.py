@@ -355,15 +355,23 @@ class RealtimeRunner(DeterministicExecutor):
                                               f"(total {self._receipt.lost})", source=self.process)
             if not take:
                 return
-            at = max(t, self._t)
-            for ekey, t_msg, epayload in batch.entries:
-                for h in self._route(ekey):
-                    self.call_at(at, h, ekey, epayload, t_msg)
+            calls = [(h, ekey, epayload, t_msg) for ekey, t_msg, epayload in batch.entries for h in self._route(ekey)]
+            if calls:
+                self.call_at(max(t, self._t), self._deliver_batch, calls)
         elif kind == "call":
             fn, args, t = item
             self.call_at(max(t, self._t), fn, *args)
         elif kind == "timer":
             self._push(*item)
+
+    @staticmethod
+    def _deliver_batch(calls) -> None:
+        """A batch's messages, in order, as one event: the order is the one separate events at the batch's arrival
+        would have (nothing else can run between them), and the batch's lateness is when it began. Per message, the
+        time the batch's own earlier messages took made a side consumer's ~5 % of cycles 'missed' (one per 20 ms
+        batch that took over a cycle to write), which measured its work, not its waiting."""
+        for handler, key, payload, t_msg in calls:
+            handler(key, payload, t_msg)
 
     def finish(self):
         self._owner = threading.get_ident()   # run() has returned: whoever ends the run owns the heap now

@@ -325,3 +325,49 @@ def test_the_runners_sender_puts_in_order_off_the_loops_thread_and_close_sends_e
     assert sent == list(range(500)) and threading.get_ident() not in threads
     sender.call(put, 500)   # after the end: at once, on the caller's thread
     assert sent[-1] == 500 and threading.get_ident() in threads
+
+
+class _SlowSink(Component):
+    """Takes every joint state, 50 us of work each (a recorder writing its log)."""
+    name = "recorder"
+    sink = True
+
+    def setup(self, ctx):
+        self.ctx, self.got = ctx, []
+        ctx.subscribe(ctx.key(topics.JOINT_STATE, joint="*"), self.on_state, raw=True)
+
+    def on_state(self, key, payload, t_msg):
+        self.got.append((msgs.JointState.decode(payload).position, t_msg, self.ctx.now_ns()))
+        end = time.perf_counter() + 50e-6
+        while time.perf_counter() < end:
+            pass
+
+
+def test_a_side_consumers_cycles_are_missed_when_its_batches_wait_not_by_the_time_it_takes_to_take_them():
+    """Ten batches of 100 messages, 20 ms apart, each taking ~5 ms to consume: every message in order with its
+    model time, all of a batch at the batch's arrival; no cycle missed, since no batch waited. Counted per message,
+    each batch's later messages ran up to 5 ms after its arrival and made one cycle in twenty 'missed'."""
+    tr = FakeTransport()
+    runner = RealtimeRunner("t", tr, process="recorder", stats_period_s=None, cycle_s=0.001)
+    sink = _SlowSink()
+    runner.add(sink)
+    key = topics.key("t", topics.JOINT_STATE, joint="a")
+
+    def feed():
+        for b in range(10):
+            time.sleep(0.02)
+            entries = [(key, 1_000_000 * (100 * b + i), msgs.JointState.encode(msgs.JointState(name="a", position=100 * b + i)))
+                       for i in range(100)]
+            tr.deliver(topics.batch_key("t", "loop"), encode_batch(entries, epoch=1, seq=b + 1))
+    feeder = threading.Thread(target=feed)
+    feeder.start()
+    try:
+        runner.run(until_ns=runner.clock.now_ns() + 350_000_000)
+    finally:
+        feeder.join()
+        runner.finish()
+    assert [p for p, _, _ in sink.got] == list(range(1000))
+    assert [t for _, t, _ in sink.got] == [1_000_000 * i for i in range(1000)]
+    for b in range(10):
+        assert len({now for _, _, now in sink.got[100 * b:100 * b + 100]}) == 1   # one arrival time per batch
+    assert runner.lateness.cycles >= 150 and runner.lateness.missed == 0, (runner.lateness.missed, runner.lateness.cycles)
