@@ -17,6 +17,19 @@ from executors.realtime import RealtimeRunner
 from tests.unit.executors.fake_transport import FakeTransport, JointSource
 
 
+def _run_beside(runner, target, run_ns: int, stop: threading.Event | None = None) -> None:
+    """Run `runner` for `run_ns` with `target` on a thread of its own (a library's), stopped and joined however the
+    run ends."""
+    th = threading.Thread(target=target)
+    th.start()
+    try:
+        runner.run(until_ns=runner.clock.now_ns() + run_ns)
+    finally:
+        if stop is not None:
+            stop.set()
+        th.join(5)
+
+
 class _Plant(Component):
     """Steps every 1 ms; at step 20 the host stalls for 4 ms (a busy wait: the process does not get the CPU back)."""
     name = "sim"
@@ -296,13 +309,7 @@ def test_a_spinning_runner_leaves_the_gil_to_library_threads():
             t = time.perf_counter()
             time.sleep(0.002)
             delays.append(time.perf_counter() - t - 0.002)
-    th = threading.Thread(target=library_thread)
-    th.start()
-    try:
-        runner.run(until_ns=runner.clock.now_ns() + 300_000_000)
-    finally:
-        stop.set()
-        th.join(5)
+    _run_beside(runner, library_thread, 300_000_000, stop)
     delays.sort()
     assert len(delays) >= 30 and delays[len(delays) // 2] < 0.0025   # a held GIL: ~5 ms each, ~60 waits
 
@@ -359,12 +366,9 @@ def test_a_side_consumers_cycles_are_missed_when_its_batches_wait_not_by_the_tim
             entries = [(key, 1_000_000 * (100 * b + i), msgs.JointState.encode(msgs.JointState(name="a", position=100 * b + i)))
                        for i in range(100)]
             tr.deliver(topics.batch_key("t", "loop"), encode_batch(entries, epoch=1, seq=b + 1))
-    feeder = threading.Thread(target=feed)
-    feeder.start()
     try:
-        runner.run(until_ns=runner.clock.now_ns() + 350_000_000)
+        _run_beside(runner, feed, 350_000_000)
     finally:
-        feeder.join()
         runner.finish()
     assert [p for p, _, _ in sink.got] == list(range(1000))
     assert [t for _, t, _ in sink.got] == [1_000_000 * i for i in range(1000)]
