@@ -321,10 +321,10 @@ def read_log_report(path: Path | str, topics_filter: list[str] | None = None) ->
             reader = make_reader(f, validate_crcs=True)   # a damaged chunk fails its CRC instead of decoding garbage
             texts: dict[int, str | None] = {}
             for schema, channel, message in reader.iter_messages(topics=topics_filter, log_time_order=False):
-                text = texts.get(channel.id, False)
-                if text is False:
-                    text = texts[channel.id] = _schema_text(schema)
-                out.append(LogMessage(channel.topic, message.log_time, message.publish_time, bytes(message.data), text))
+                if channel.id not in texts:
+                    texts[channel.id] = _schema_text(schema)
+                out.append(LogMessage(channel.topic, message.log_time, message.publish_time, bytes(message.data),
+                                      texts[channel.id]))
             return out, LogReport(recovered=len(out))
         except (McapError, EOFError, ValueError, MemoryError, OSError, KeyError):
             pass

@@ -400,10 +400,11 @@ def _deterministic(quick: bool) -> None:
 
 
 def _fastpath(quick: bool) -> None:
-    for plant, with_law, plant_only in fast_path_speed(1.0 if quick else 2.0, repeat=3 if quick else 5):
+    repeat = 3 if quick else 5
+    for plant, with_law, plant_only in fast_path_speed(1.0 if quick else 2.0, repeat=repeat):
         print(f"fast path {plant} at 1 kHz: {with_law:.1f} x real time with the law, {plant_only:.1f} x with the plant "
-              f"alone in the same loop (law and logging cost {plant_only / with_law:.2f} x; the best of "
-              f"{3 if quick else 5} runs each)")
+              f"alone in the same loop (law and logging cost {plant_only / with_law:.2f} x; the best of {repeat} runs "
+              f"each)")
 
 
 LOOP_COMPONENTS = ("sim", "controller", "human", "driver")   # the fast loop and the person, no recorder
