@@ -301,6 +301,23 @@ def sequence_gaps(messages) -> dict[str, int]:
     return gaps
 
 
+def other_schema_types(messages) -> set[str]:
+    """The message types whose schema in the log is not this version's (a log written by another version of the
+    rig); a topic outside the rig's tree is not the rig's to judge."""
+    out, seen = set(), set()
+    for m in messages:
+        if m.topic in seen:
+            continue
+        seen.add(m.topic)
+        try:
+            mt = topics.msgtype_for_key(m.topic)
+        except KeyError:
+            continue
+        if m.schema is not None and m.schema != mt.schema_text:
+            out.add(mt.short_name)
+    return out
+
+
 def read_log(path: Path | str, topics_filter: list[str] | None = None) -> tuple[list[LogMessage], bool]:
     """All messages of a log, in file order; the flag is True if the file was truncated or damaged and salvaged. A
     file that does not begin with the MCAP magic (empty, garbage) raises LogError."""

@@ -613,7 +613,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_log(args) -> int:
-    from core.mcaplog import read_log, read_log_report, recover, sequence_gaps
+    from core.mcaplog import other_schema_types, read_log, read_log_report, recover, sequence_gaps
     from experiments import bus_report
     if args.action == "info":
         messages, report = read_log_report(args.path)
@@ -627,6 +627,10 @@ def cmd_log(args) -> int:
             print(f"  {n:>8}  {topic}{missing}")
         print(f"missing messages: {sum(gaps.values())} on {len(gaps)} topic(s)" if gaps else
               "missing messages: none (every topic's numbers run without a gap)")
+        older = sorted(other_schema_types(messages))
+        if older:
+            print(f"schemas: {', '.join(older)} written by another version of the rig (read by the log's own "
+                  f"schema; fields added since at their defaults)")
         for line in bus_report.census_lines(messages):
             print(line)
     elif args.action == "export":

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from core import msgs, topics
-from core.mcaplog import LogWriter, read_log, read_log_report, recover
+from core.mcaplog import LogWriter, other_schema_types, read_log, read_log_report, recover
 
 KEY = topics.key("r", topics.DRIVER_STATUS)
 NEW = ("latency_max_us", "period_min_us", "period_max_us")   # the fields DriverStatus gained on 2026-12-24
@@ -23,9 +23,12 @@ def _old_log(path, n=2_000):
     w.close()
 
 
-def test_an_older_logs_status_decodes_by_its_own_schema_with_the_new_fields_at_their_defaults(tmp_path):
+def test_an_older_logs_status_decodes_by_its_own_schema_with_the_new_fields_at_their_defaults(tmp_path, capsys):
+    from rig.cli import main
     path = tmp_path / "old.mcap"
     _old_log(path)
+    assert main(["log", "info", str(path)]) == 0
+    assert "schemas: DriverStatus written by another version of the rig" in capsys.readouterr().out
     messages, truncated = read_log(path)
     assert not truncated and len(messages) == 2_000
     assert messages[0].schema == OLD.schema_text != msgs.DriverStatus.schema_text
@@ -59,5 +62,6 @@ def test_this_versions_log_decodes_by_its_own_layout_and_a_foreign_schema_line_i
     w.close()
     (m,), _ = read_log(path)
     assert m.schema == msgs.DriverStatus.schema_text and m.decode().latency_max_us == 321.0
+    assert other_schema_types([m]) == set()
     with pytest.raises(msgs.SchemaError, match="not 'type name' of a known type"):
         msgs.MsgType.of_schema("x/msg/Bad", "int64 stamp_ns\nuint32 seq\ncomplex128 z\n")
