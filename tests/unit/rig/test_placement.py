@@ -138,3 +138,59 @@ def test_spin_under_sched_fifo_is_refused_in_one_line_and_elsewhere_allowed(tmp_
     RigProcesses(scn, "impedance", tmp_path / "x.mcap", pin=True)   # pinned at normal priority: starts nothing yet
     with pytest.raises(ValueError, match=re.escape("spin 0.01 s is outside 0 .. 5 ms")):
         RealtimeConfig(spin=0.01)
+
+
+def _gone(pid: int, within_s: float) -> bool:
+    import os
+    import time
+    end = time.monotonic() + within_s
+    while time.monotonic() < end:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.mark.skipif(__import__("os").cpu_count() < 2, reason="the loop's own CPU needs two")
+def test_the_idle_filler_runs_at_sched_idle_on_the_loops_cpu_and_ends_with_the_rig_or_its_parent(tmp_path):
+    """`--fill-idle`: one process at SCHED_IDLE pinned where `--pin` puts the loop; stopped by PID with the rig, and
+    gone on its own when its parent dies (a launcher killed with -9 leaves no busy loop behind). Without --pin it
+    is refused in one line."""
+    import os
+    import subprocess
+    import sys
+    import time
+    from rig.launcher import IdleFiller, RigProcesses, pinning
+    scn = load(DEFAULT_SCENARIO)
+    with pytest.raises(RuntimeError, match=re.escape("--fill-idle keeps the loop's own CPU busy: it needs --pin")):
+        RigProcesses(scn, "impedance", tmp_path / "x.mcap", fill_idle=True)
+    rig = RigProcesses(scn, "impedance", tmp_path / "x.mcap", pin=True, fill_idle=True)
+    loop_cpu = int(next(c for n, c in pinning([n for n, _ in rig.plan]).items() if "driver" in n.split(",")))
+    assert rig.filler.cpu == loop_cpu == os.cpu_count() - 1
+    filler = IdleFiller(loop_cpu).start()
+    try:
+        deadline = time.monotonic() + 5
+        while os.sched_getscheduler(filler.proc.pid) != os.SCHED_IDLE and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert os.sched_getscheduler(filler.proc.pid) == os.SCHED_IDLE
+        assert os.sched_getaffinity(filler.proc.pid) == {loop_cpu}
+        assert filler.proc.poll() is None
+    finally:
+        filler.stop()
+    assert filler.proc.poll() is not None
+    with pytest.raises(ValueError, match="is not one of the"):
+        IdleFiller(os.cpu_count())
+    # a parent that starts a filler and dies without stopping it
+    code = ("import sys; sys.path.insert(0, %r)\nfrom rig.launcher import IdleFiller\n"
+            "f = IdleFiller(%d).start(); print(f.proc.pid, flush=True)\nimport os; os._exit(0)\n") % (os.getcwd(), loop_cpu)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
+    pid = int(out.stdout.split()[0])
+    try:
+        assert _gone(pid, 5.0), "the filler outlived its parent"
+    finally:
+        try:
+            os.kill(pid, 9)   # ours, by PID: in case it did outlive it
+        except ProcessLookupError:
+            pass
