@@ -80,11 +80,11 @@ def _free() -> int:
 
 
 def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: bool = False, env=None,
-            soak_marks_s: tuple = (), pin: bool = False, spin_s: float = 0.0, fill_idle: bool = False) -> dict:
+            soak_marks_s: tuple = (), pin: bool = False, spin_s: float = 0.0) -> dict:
     """The real-time executor for `seconds` of steady state (from 1 s after the first joint state): the executors'
     timing per process (ExecutorStats), the driver's view (commands per SYNC, sensor-to-command latency, SYNC
     period), physics steps skipped, CPU per cycle per process from /proc, RSS. `spin_s`: the scenario's
-    `[realtime] spin`; `fill_idle`: the launcher's idle filler on the loop's CPU (with `pin`)."""
+    `[realtime] spin`."""
     from core.transport import ZenohTransport
     from experiments.timing import timing
     from rig.launcher import RigProcesses, monitor_login
@@ -92,7 +92,7 @@ def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: b
     with tempfile.TemporaryDirectory() as d:
         scn = _bench_scenario(Path(d), period_s, arm, spin_s)
         log = Path(d) / "bench.mcap"
-        with RigProcesses(scn, law, log, placement=placement, env=env, pin=pin, fill_idle=fill_idle) as rig:
+        with RigProcesses(scn, law, log, placement=placement, env=env, pin=pin) as rig:
             watch = ZenohTransport(scn.zenoh_endpoint, security=monitor_login(scn))
             seen = []
             watch.subscribe(topics.key(scn.rig_id, topics.DRIVER_STATUS), lambda k, p: seen.append(1), decimated=True)
@@ -135,7 +135,6 @@ def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: b
     first, last = status[0], status[-1]
     span = (cmds[-1] - cmds[0]) / 1e9 if len(cmds) > 1 else float("nan")
     return {"period_ms": period_s * 1e3, "placement": placement, "arm": arm, "pin": pin, "fifo": bool(env), "spin_s": spin_s,
-            "fill_idle": fill_idle,
             "commands_per_sync": (len(cmds) - 1) / span * period_s if span else 0.0,
             "latency_p50_us": last.latency_p50_us, "latency_p99_us": last.latency_p99_us,
             "latency_max_us": last.latency_max_us, "period_p50_us": last.period_p50_us,
@@ -528,8 +527,7 @@ def _print_rig(r: dict) -> None:
     what = "arm ch6 (2 EPOS2 + ATI)" if r["arm"] else "wrist (EPOS2 + ATI)"
     t = r["timing"]
     how = ", ".join(x for x, on in (("SCHED_FIFO 10", r["fifo"]), ("pinned", r["pin"]),
-                                    (f"polling waits up to {r['spin_s'] * 1e3:g} ms (its CPU is the whole core)", r["spin_s"]),
-                                    ("an idle filler on its CPU (--fill-idle)", r.get("fill_idle")))
+                                    (f"polling waits up to {r['spin_s'] * 1e3:g} ms (its CPU is the whole core)", r["spin_s"]))
                     if on) or "normal priority"
     print(f"real-time executor, {what}, {r['period_ms']:g} ms period, placement {r['placement']}, {how}:")
     for p in (t.processes if t else []):
@@ -592,19 +590,17 @@ def _realtime(quick: bool) -> None:
     from rig.launcher import RT_PRIORITY_ENV
     seconds = 4.0 if quick else 10.0
     may_fifo = _may_fifo()
-    for period, placement, arm, fifo, pin, spin, fill in (
-            (0.001, "fastloop", False, False, False, 0.0, False), (0.001, "fastloop", False, False, True, 0.0, False),
-            (0.001, "fastloop", False, False, True, 0.001, False), (0.001, "fastloop", False, False, True, 0.0, True),
-            (0.001, "fastloop", False, True, True, 0.0, False),
-            (0.002, "fastloop", False, False, False, 0.0, False), (0.00125, "fastloop", True, False, False, 0.0, False),
-            (0.00125, "fastloop", True, False, True, 0.001, False), (0.00125, "fastloop", True, False, True, 0.0, True),
-            (0.00125, "fastloop", True, True, True, 0.0, False),
-            (0.001, "split", False, False, False, 0.0, False)):
+    for period, placement, arm, fifo, pin, spin in (
+            (0.001, "fastloop", False, False, False, 0.0), (0.001, "fastloop", False, False, True, 0.0),
+            (0.001, "fastloop", False, False, True, 0.001), (0.001, "fastloop", False, True, True, 0.0),
+            (0.002, "fastloop", False, False, False, 0.0), (0.00125, "fastloop", True, False, False, 0.0),
+            (0.00125, "fastloop", True, False, True, 0.001), (0.00125, "fastloop", True, True, True, 0.0),
+            (0.001, "split", False, False, False, 0.0)):
         if fifo and not may_fifo:
             print(f"real-time executor at {period * 1e3:g} ms, SCHED_FIFO: not measured (needs root or CAP_SYS_NICE)")
             continue
         _print_rig(rig_run(period, seconds, placement, arm, env={RT_PRIORITY_ENV: "10"} if fifo else None, pin=pin,
-                           spin_s=spin, fill_idle=fill))
+                           spin_s=spin))
 
 
 def _lockstep(quick: bool) -> None:
@@ -655,8 +651,7 @@ def _soak_progress(stats: dict, rss_kib: dict) -> str:
     return "; ".join(parts + ["RSS MiB " + ", ".join(f"{n} {v / 1024:.0f}" for n, v in rss_kib.items())])
 
 
-SOAK_SETUPS = ("fifo", "pin", "spin", "fill", "normal")   # SCHED_FIFO 10 pinned; pinned; pinned and polling; pinned
-                                                         # with an idle filler on its CPU; neither
+SOAK_SETUPS = ("fifo", "pin", "spin", "normal")   # SCHED_FIFO 10 pinned; pinned; pinned and polling; neither
 
 
 def resolve_soak_setup(setup: str | None) -> str:
@@ -678,7 +673,7 @@ def soak(seconds: float = 600.0, setup: str | None = None) -> None:
     setup = resolve_soak_setup(setup)
     marks = tuple(float(m) for m in range(60, int(seconds), 60)) if seconds > 90 else ()
     r = rig_run(0.001, seconds, "fastloop", soak_marks_s=marks, env={RT_PRIORITY_ENV: "10"} if setup == "fifo" else None,
-                pin=setup != "normal", spin_s=0.001 if setup == "spin" else 0.0, fill_idle=setup == "fill")
+                pin=setup != "normal", spin_s=0.001 if setup == "spin" else 0.0)
     _print_rig(r)
     if marks:
         base = r["rss_marks"][60.0]

@@ -121,8 +121,7 @@ def cmd_run(args) -> int:
         else:
             from rig.launcher import run_realtime
             run_realtime(scn, law, log, progress=not args.quiet, components=services,
-                         placement=getattr(args, "placement", None), pin=getattr(args, "pin", False),
-                         fill_idle=getattr(args, "fill_idle", False))
+                         placement=getattr(args, "placement", None), pin=getattr(args, "pin", False))
         logs[law] = log
         print(f"  {law}: {log} ({time.perf_counter() - t:.1f} s wall)", file=sys.stderr)
     from experiments.wrist_report import safe_state_time
@@ -825,9 +824,6 @@ def parser() -> argparse.ArgumentParser:
                    help="run every rig process at SCHED_FIFO priority N (1-99; needs root or CAP_SYS_NICE)")
     r.add_argument("--pin", action="store_true", help="real-time executor: the control loop's process alone on the "
                    "last CPU, the other processes on the rest ($RIG_CPUS per process)")
-    r.add_argument("--fill-idle", action="store_true", help="real-time executor, with --pin: a busy loop at SCHED_IDLE "
-                   "on the loop's CPU, so that core never idles (on a VM an idle core comes back slower: "
-                   "docs/benchmarks.md); the core then always looks busy")
     r.add_argument("--hardware", action="store_true",
                    help="real drive and sensor on the scenario's [bus]: router, recorder, controller, driver only")
     r.add_argument("--placement", type=_placement, help="real-time and lockstep executors: which components share a "
@@ -1019,7 +1015,7 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--soak-setup", metavar="SETUP",
                    help="the soak's real-time set-up: fifo (SCHED_FIFO 10, the loop pinned; the default where the user "
                         "may), pin (pinned, normal priority), spin (pinned and polling its waits, [realtime] spin = "
-                        "0.001), fill (pinned, an idle filler on its CPU: --fill-idle), normal")
+                        "0.001), normal")
     b.set_defaults(fn=cmd_bench)
     return p
 

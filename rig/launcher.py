@@ -127,56 +127,16 @@ def plan(scn: Scenario, components: tuple[str, ...] | None = None, placement: st
     return out + [(",".join(p.components), p.batch_s) for p in procs]
 
 
-_FILLER = """import os, sys
-cpu, parent = int(sys.argv[1]), int(sys.argv[2])
-os.sched_setaffinity(0, {cpu})
-os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-n = 0
-while True:
-    n += 1
-    if n >= 100000:
-        if os.getppid() != parent:
-            break
-        n = 0
-"""
-
-
-class IdleFiller:
-    """`--fill-idle`: a busy loop at SCHED_IDLE on the loop's CPU. It runs only while nothing else there wants the
-    CPU, so the loop's core never goes idle: on this VM a process that waits half the time runs its work ~1.7 x
-    slower, and a filler cut the loop's CPU per cycle by 10-28 % (docs/benchmarks.md, 2026-12-25). The core then
-    always looks busy. Ends with its parent, and is stopped by PID."""
-
-    def __init__(self, cpu: int):
-        if not 0 <= cpu < (os.cpu_count() or 1):
-            raise ValueError(f"idle filler: CPU {cpu} is not one of the {os.cpu_count()} here")
-        self.cpu = cpu
-        self.proc: subprocess.Popen | None = None
-
-    def start(self) -> "IdleFiller":
-        self.proc = subprocess.Popen([sys.executable, "-c", _FILLER, str(self.cpu), str(os.getpid())])
-        return self
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(5)
-
-
 class RigProcesses:
     """Starts the services in order (each reports READY on stdout), stops them in reverse, always."""
 
     def __init__(self, scn: Scenario, law: str, log: Path, components: tuple[str, ...] | None = None,
-                 placement: str | None = None, env=None, pin: bool = False, fill_idle: bool = False):
+                 placement: str | None = None, env=None, pin: bool = False):
         self.scn = scn
         self.law = law
         self.log = log
         self.plan = plan(scn, components, placement)
         self.cpus = pinning([n for n, _ in self.plan]) if pin else {}
-        loop = next((self.cpus[n] for n, _ in self.plan if "driver" in n.split(",") and n in self.cpus), None)
-        if fill_idle and loop is None:
-            raise RuntimeError("--fill-idle keeps the loop's own CPU busy: it needs --pin (and two CPUs or more)")
-        self.filler = IdleFiller(int(loop)) if fill_idle else None
         self.procs: dict[str, subprocess.Popen] = {}
         self.outputs: dict[str, list[str]] = {}
         self.env = dict(os.environ, **(env or {}))
@@ -187,8 +147,6 @@ class RigProcesses:
 
     def __enter__(self):
         try:
-            if self.filler is not None:
-                self.filler.start()
             for name, batch_s in self.plan:
                 self._start(name, batch_s)
         except BaseException:
@@ -229,20 +187,16 @@ class RigProcesses:
         return {n: p.poll() is None for n, p in self.procs.items()}
 
     def stop(self, timeout_s: float = 10.0):
-        try:
-            for name in reversed(list(self.procs)):
-                p = self.procs[name]
-                if p.poll() is None:
-                    p.send_signal(signal.SIGCONT)   # a stopped (SIGSTOP) process takes its SIGINT only once resumed
-                    p.send_signal(signal.SIGINT)
-                    try:
-                        p.wait(timeout_s)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
-                        p.wait(5)
-        finally:
-            if self.filler is not None:
-                self.filler.stop()
+        for name in reversed(list(self.procs)):
+            p = self.procs[name]
+            if p.poll() is None:
+                p.send_signal(signal.SIGCONT)   # a stopped (SIGSTOP) process takes its SIGINT only once resumed
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(5)
 
 
 def monitor_login(scn: Scenario):
@@ -257,12 +211,12 @@ HUNG_S = 1.0   # a process whose executor stats (10 Hz) stay away this long is h
 
 
 def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, components=None, placement=None,
-                 pin: bool = False, fill_idle: bool = False) -> dict:
+                 pin: bool = False) -> dict:
     """Bring the rig up, run the experiment for scn.duration from the first joint state, bring it down."""
     from core.transport import ZenohTransport
     first_state = threading.Event()
     reported: dict[str, float] = {}   # process -> when its executor stats last came (every process sends them at 10 Hz)
-    with RigProcesses(scn, law, log, components=components, placement=placement, pin=pin, fill_idle=fill_idle) as rig:
+    with RigProcesses(scn, law, log, components=components, placement=placement, pin=pin) as rig:
         watcher = ZenohTransport(scn.zenoh_endpoint, security=monitor_login(scn))
         try:
             watcher.subscribe_keys([topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axis.joint)],

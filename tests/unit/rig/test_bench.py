@@ -25,11 +25,10 @@ def test_throttling_off_and_unknown_say_so(tmp_path):
 
 
 def test_a_soak_setup_is_checked_before_anything_runs(capsys):
-    with pytest.raises(ValueError, match="soak set-up 'fast' is not one of fifo, pin, spin, fill, normal"):
+    with pytest.raises(ValueError, match="soak set-up 'fast' is not one of fifo, pin, spin, normal"):
         resolve_soak_setup("fast")
-    assert resolve_soak_setup("spin") == "spin" and resolve_soak_setup("fill") == "fill"
-    assert resolve_soak_setup(None) in ("fifo", "normal")
-    with pytest.raises(RigError, match="not one of fifo, pin, spin, fill, normal"):
+    assert resolve_soak_setup("spin") == "spin" and resolve_soak_setup(None) in ("fifo", "normal")
+    with pytest.raises(RigError, match="not one of fifo, pin, spin, normal"):
         cmd_bench(parser().parse_args(["bench", "--soak", "5", "--soak-setup", "fast"]))
     with pytest.raises(RigError, match="give --soak S as well"):
         cmd_bench(parser().parse_args(["bench", "--soak-setup", "pin"]))
