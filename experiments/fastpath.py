@@ -106,7 +106,8 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
             else:
                 sim_step(tau, f_env=-f)
             # MuJoCo flags a non-finite or huge torque (mjWARN_BADCTRL) and a diverged state, resets and goes on:
-            # its counters are the per-sample check (a list of four ints is cheaper to test than the array)
+            # its counters are the per-sample check, of every torque applied (a list of four ints is cheaper to test
+            # than the array)
             if any(warnings.tolist()):
                 if not isfinite(tau).all():
                     raise FloatingPointError(f"{law.name}: non-finite torque at trial {k}, t = {t:.3f} s")
@@ -121,9 +122,6 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
                         col = logs[key] = np.full((n,) + np.shape(val), np.nan)
                     col[i] = val
         law.end_trial()
-        bad = ~isfinite(r_tau).all(axis=1)
-        if bad.any():   # a torque MuJoCo let through (none known): the trial is not a result
-            raise FloatingPointError(f"{law.name}: non-finite torque at trial {k}, t = {np.argmax(bad) * dt:.3f} s")
         trial = Trial(k, np.arange(n) * sim.dt, rec["q"], rec["v"], rec["a"], rec["x"], rec["xd"], rec["tau"],
                       rec["f"], rec["fm"], logs,
                       [np.array(x) for x in getattr(law, "learned", list)()] if keep_learned else [])

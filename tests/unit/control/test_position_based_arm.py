@@ -9,13 +9,18 @@ from control.interface import Obs
 from control.laws import ZeroForceAdaptive
 
 
+def _filter_step_by_hand(x, v, u, w, dt):
+    """One step of semi-implicit Euler of x'' = w^2 (u - x) - 2 w x': x, x', x''."""
+    a = w * w * (u - x) - 2.0 * w * v
+    v = v + dt * a
+    return x + dt * v, v, a
+
+
 def _filter_by_hand(u_seq, w, dt):
-    """Semi-implicit Euler of x'' = w^2 (u - x) - 2 w x', at rest at the first sample."""
+    """The recursion from rest at the first sample."""
     x, v, out = np.array(u_seq[0], float), np.zeros_like(u_seq[0], dtype=float), []
     for u in u_seq:
-        a = w * w * (u - x) - 2.0 * w * v
-        v = v + dt * a
-        x = x + dt * v
+        x, v, a = _filter_step_by_hand(x, v, u, w, dt)
         out.append((x, v, a))
     return out
 
@@ -40,7 +45,7 @@ def test_the_reference_map_gives_the_inner_loops_equations():
     rng = np.random.default_rng(5)
     for _ in range(50):
         x, xd, u, q, v = rng.uniform(-2, 2, (5, 2))
-        q_d, dq_d, ddq_d = _filter_by_hand_from(x, xd, u, 60.0, 1e-3)
+        q_d, dq_d, ddq_d = _filter_step_by_hand(x, xd, u, 60.0, 1e-3)
         e = q - q_d
         v_r = dq_d - 30.0 * e
         a_r = ddq_d - 30.0 * (v - dq_d)
@@ -48,12 +53,6 @@ def test_the_reference_map_gives_the_inner_loops_equations():
         got = R @ np.array([x, xd, u, q, v])
         for g, want in zip(got, (q_d, dq_d, ddq_d, e, v_r, a_r, 5.0 * s, 2.0e-3 * s)):
             np.testing.assert_allclose(g, want, rtol=1e-9, atol=1e-9)
-
-
-def _filter_by_hand_from(x, v, u, w, dt):
-    a = w * w * (u - x) - 2.0 * w * v
-    v = v + dt * a
-    return x + dt * v, v, a
 
 
 @pytest.mark.parametrize("leakage", [0.0, 0.5])
