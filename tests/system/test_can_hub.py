@@ -122,7 +122,10 @@ def test_the_hub_sends_a_client_with_an_acceptance_filter_only_its_identifiers()
         sender, filtered, everything = (can.Bus(interface="rigcan", channel=h.channel) for _ in range(3))
         try:
             filtered.accept({0x080, 0x181})
-            assert wait_for(lambda: any(ids is not None for *_, ids in h.hub.segment._receivers), 5.0)
+            # each client is attached by the hub's loop when its thread has read the client's first byte: a frame
+            # sent before then does not reach it (a node that joins a bus late misses what went before)
+            assert wait_for(lambda: len(h.hub.segment._receivers) == 3
+                            and any(ids is not None for *_, ids in h.hub.segment._receivers), 5.0)
 
             def burst(cobs):
                 for cob in cobs:
