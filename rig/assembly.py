@@ -87,10 +87,11 @@ def log_path_for(scn: Scenario, law: str, executor: str, out_dir: Path) -> Path:
 
 
 def run_deterministic(scn: Scenario, law: str, log_path: Path, progress: bool = False, extra=(),
-                      services=None) -> DeterministicExecutor:
+                      services=None, executor_type=DeterministicExecutor) -> DeterministicExecutor:
     """All components in one process, simulated time; returns the executor (for its counters). `services`: the
-    components to build (default: the scenario's); `extra` ones are added beside them (a replayed person)."""
-    ex = DeterministicExecutor(scn.rig_id, seed=scn.seed, bitrate=scn.bus.bitrate, latency=scn.latency.message)
+    components to build (default: the scenario's); `extra` ones are added beside them (a replayed person);
+    `executor_type`: a DeterministicExecutor subclass (the bench's metered one)."""
+    ex = executor_type(scn.rig_id, seed=scn.seed, bitrate=scn.bus.bitrate, latency=scn.latency.message)
     from rig.placement import services_for
     wanted = services_for(scn) if services is None else services
     comps = [build(scn, n, law, log_path) for n in DETERMINISTIC_ORDER if n in wanted]

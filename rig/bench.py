@@ -18,7 +18,9 @@ ratios where they compare.
    deterministic executor speed as a multiple of real time per case, and the CPU time each component spends per
    control period (the arm world's physics and drives, the driver, the arm controller) against the period:
    the budget that decides whether the one-process-per-component real-time executor keeps up in real time.
-6. `--only instructions` (needs valgrind): the deterministic executor's instructions per ms of model time for the
+6. Where the deterministic executor's time goes on the wrist and the ch. 6 arm: each event, message delivery and CAN frame delivery
+   timed, per ms of model time, by the time spent in it less that of the handlers it called.
+7. `--only instructions` (needs valgrind): the deterministic executor's instructions per ms of model time for the
    wrist and the ch. 6 arm, counted by callgrind: the one cost figure that does not move with the host's minute.
 """
 from __future__ import annotations
@@ -394,6 +396,119 @@ def arm_costs(seconds: float) -> list[dict]:
     return rows
 
 
+def _handler_name(fn) -> str:
+    """A handler's own name: the function a context's wrapper (call_every's `fire`, subscribe's `decode_then`) holds."""
+    code = getattr(fn, "__code__", None)
+    for inner in ("fn", "handler"):
+        if code is not None and fn.__closure__ and inner in code.co_freevars:
+            return _handler_name(fn.__closure__[code.co_freevars.index(inner)].cell_contents)
+    return getattr(fn, "__qualname__", type(fn).__name__)
+
+
+class _Meter:
+    """Exclusive time per label (a label's time less that of the labels timed inside it), from `start()` on."""
+
+    def __init__(self, clock=time.perf_counter):
+        self.clock = clock
+        self.spent, self.calls = {}, {}
+        self._inner = [0.0]
+        self.active = False
+        self.t0 = 0.0
+
+    def start(self) -> None:
+        self.active, self.t0 = True, self.clock()
+
+    def wrap(self, label, fn):
+        """`fn` timed under `label` (a string, or a function of fn's arguments that gives one)."""
+        def timed(*args):
+            if not self.active:
+                return fn(*args)
+            self._inner.append(0.0)
+            t = self.clock()
+            try:
+                return fn(*args)
+            finally:
+                dt = self.clock() - t
+                name = label if isinstance(label, str) else label(*args)
+                self.spent[name] = self.spent.get(name, 0.0) + dt - self._inner.pop()
+                self.calls[name] = self.calls.get(name, 0) + 1
+                self._inner[-1] += dt
+        return timed
+
+
+def _metered_executors(meter: _Meter):
+    """Two DeterministicExecutor types that start `meter` at the end of the boot: one that only marks that instant,
+    and one whose every event, message delivery and CAN frame delivery `meter` times."""
+    from executors.deterministic import DeterministicExecutor
+    from rig.assembly import boot_margin_s
+
+    class Marked(DeterministicExecutor):
+        def add(self, *components):
+            super().add(*components)
+            self.call_at(int(boot_margin_s * 1e9), meter.start)
+
+    class Metered(Marked):
+        def _push(self, t_ns, timer, fn, args):
+            name = _handler_name(fn)
+            label = "executor: periodic timers' rescheduling" if name.endswith("call_every.<locals>.fire") \
+                else f"event {name}"
+            return super()._push(t_ns, timer, meter.wrap(label, fn), args)
+
+        def _route(self, keyexpr):
+            if keyexpr not in self._route_cache:
+                topic = keyexpr.split("/", 1)[1]
+                self._route_cache[keyexpr] = [meter.wrap(f"message {topic} -> {_handler_name(h)}", h)
+                                              for h in super()._route(keyexpr)]
+            return self._route_cache[keyexpr]
+
+        def add(self, *components):
+            super().add(*components)
+            for seg in self.segments.values():
+                seg._receivers = tuple(
+                    (n, meter.wrap(lambda m, name=_handler_name(d): f"frame 0x{m.arbitration_id:03X} -> {name}", d),
+                     own, ids) for n, d, own, ids in seg._receivers)
+    return Marked, Metered
+
+
+def deterministic_anatomy(seconds: float, arm: bool = False) -> tuple[list[tuple[str, float, float]], float, float]:
+    """Where the deterministic executor's time goes after the boot, per ms of model time, on the wrist (point-to-point,
+    zero-force) or the ch. 6 arm through the rig: rows (label, exclusive us, calls) by time, the metered run's total
+    us, and an unmetered run's (the meter's own cost is the difference)."""
+    from rig.assembly import run_deterministic
+    from rig.scenario import load, write_arm_scenario
+    totals = []
+    with tempfile.TemporaryDirectory() as d:
+        for wrapped in (False, True):
+            meter = _Meter()
+            if arm:
+                scn, law = write_arm_scenario(Path(d) / "arm.toml", "ch6-p2p-rig", ["zero_force_p2p"], trials=1,
+                                              trial_s=seconds), "zero_force_p2p"
+            else:
+                scn, law = load(DEFAULT_SCENARIO), "zero_force"
+            scn.duration = seconds
+            run_deterministic(scn, law, Path(d) / "b.mcap", executor_type=_metered_executors(meter)[wrapped])
+            totals.append((time.perf_counter() - meter.t0) / seconds * 1e3)
+    ms = seconds * 1e3   # the rows are the last run's, the metered one
+    rows = sorted(((k, v / ms * 1e6, meter.calls[k] / ms) for k, v in meter.spent.items()), key=lambda r: -r[1])
+    return rows, totals[1], totals[0]
+
+
+def _anatomy(quick: bool) -> None:
+    for arm, what in ((False, "wrist (1 ms period, 1 kHz physics)"), (True, "ch. 6 arm (1.25 ms period, 4 kHz physics)")):
+        rows, metered_us, plain_us = deterministic_anatomy(1.0 if quick else 3.0, arm)
+        print(f"deterministic executor, {what}, per ms of model time after the boot: {plain_us:.0f} us "
+              f"({1e3 / plain_us:.2f} x real time; {metered_us:.0f} us with each handler timed, the timing's cost the "
+              f"difference); by exclusive time:")
+        shown = sum(us for _, us, _ in rows)
+        for label, us, calls in rows[:ANATOMY_ROWS]:
+            print(f"  {us:6.1f} us {calls:5.2f} calls  {label}")
+        print(f"  {sum(us for _, us, _ in rows[ANATOMY_ROWS:]):6.1f} us in {len(rows) - ANATOMY_ROWS} other handlers; "
+              f"{metered_us - shown:.1f} us in the executor's loop outside them")
+
+
+ANATOMY_ROWS = 24
+
+
 def _deterministic(quick: bool) -> None:
     speed = deterministic_speed(2.0 if quick else 6.0)
     print(f"deterministic executor: {speed:.2f} x real time (point-to-point, zero-force, 1 kHz control, 1 kHz physics)")
@@ -736,7 +851,7 @@ def _instructions(quick: bool) -> None:
 
 
 # the parts in the order they run, quickest first
-PARTS = {"deterministic": _deterministic, "logwriter": _logwriter, "fastpath": _fastpath, "runner": _runner, "ati": _ati, "sync": _sync,
+PARTS = {"deterministic": _deterministic, "anatomy": _anatomy, "logwriter": _logwriter, "fastpath": _fastpath, "runner": _runner, "ati": _ati, "sync": _sync,
          "arms": _arms,
          "lockstep": _lockstep, "realtime": _realtime, "hog": _hog}
 ON_REQUEST = {"instructions": _instructions}   # parts only `--only` runs (slow, and need a tool of their own)

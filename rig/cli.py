@@ -1007,7 +1007,7 @@ def parser() -> argparse.ArgumentParser:
     st.set_defaults(fn=cmd_studies)
     b = sub.add_parser("bench", help="benchmarks: executor speed, control rate, latency, memory")
     b.add_argument("--quick", action="store_true", help="shorter runs")
-    b.add_argument("--only", help="comma-separated parts: deterministic, logwriter, fastpath, runner, ati, sync, arms, lockstep, realtime, "
+    b.add_argument("--only", help="comma-separated parts: deterministic, anatomy, logwriter, fastpath, runner, ati, sync, arms, lockstep, realtime, "
                                   "hog (the real-time and lockstep runs beside a CPU hog on every core); and only when "
                                   "named, instructions (the deterministic executor's instructions per ms, valgrind)")
     b.add_argument("--soak", type=float, metavar="S", help="only the real-time soak: S s of the fast loop (600: the "

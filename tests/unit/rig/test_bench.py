@@ -1,9 +1,9 @@
 """The benchmark's report of the kernel's real-time throttling, read from its two /proc settings; the soak's set-up
-and its progress lines."""
+and its progress lines; the deterministic executor's anatomy (its meter, its handlers' names)."""
 import pytest
 
 from core import msgs
-from rig.bench import _soak_progress, resolve_soak_setup, rt_throttling
+from rig.bench import _Meter, _handler_name, _soak_progress, deterministic_anatomy, resolve_soak_setup, rt_throttling
 from rig.cli import RigError, cmd_bench, parser
 
 
@@ -42,3 +42,40 @@ def test_a_soak_progress_line_gives_each_process_its_missed_cycles_and_rss():
     line = _soak_progress(stats, {"router": 100 * 1024, "sim,controller,human,driver": 171 * 1024})
     assert line == ("recorder missed 12/6000, longest burst 2; sim+controller+human+driver missed 31/60000, longest burst "
                     "4; RSS MiB router 100, sim,controller,human,driver 171")
+
+
+def test_the_meter_gives_each_label_its_time_less_the_labels_timed_inside_it():
+    ticks = iter([0.0, 10.0, 12.0, 15.0, 20.0])
+    meter = _Meter(clock=lambda: next(ticks))
+    inner = meter.wrap("inner", lambda x: x + 1)
+    outer = meter.wrap(lambda x: f"outer {x}", lambda x: inner(x) * 2)
+    assert outer(1) == 4 and meter.spent == {}   # before start(): not timed, and the clock not read
+    meter.start()
+    assert outer(3) == 8
+    assert meter.spent == {"outer 3": 7.0, "inner": 3.0} and meter.calls == {"outer 3": 1, "inner": 1}
+
+
+def test_a_handler_is_named_through_the_contexts_wrappers():
+    from executors.deterministic import DeterministicExecutor
+
+    class Plant:
+        def tick(self):
+            pass
+
+        def on_state(self, key, msg):
+            pass
+    ex, plant = DeterministicExecutor(), Plant()
+    ex.call_every(1_000_000, plant.tick)
+    ex.subscribe("sim/**", plant.on_state)
+    assert _handler_name(ex._heap[0][3]) == "test_a_handler_is_named_through_the_contexts_wrappers.<locals>.Plant.tick"
+    assert _handler_name(ex._subs[0][1]).endswith("Plant.on_state")
+
+
+def test_the_anatomy_of_the_wrist_counts_one_physics_step_and_one_sync_per_ms():
+    rows, metered_us, plain_us = deterministic_anatomy(0.2)
+    calls = {label: n for label, _, n in rows}
+    assert 0.99 <= calls["event SimWorld.tick"] <= 1.01
+    assert 0.99 <= calls["frame 0x080 -> Epos2Emulator.on_frame"] <= 1.01   # SYNC, every 1 ms
+    assert 0.99 <= calls["frame 0x020 -> _Board._on_frame"] <= 1.01         # the driver's READ_SG request
+    assert all(us >= 0 for _, us, _ in rows) and sum(us for _, us, _ in rows) < metered_us
+    assert 0 < plain_us < 1e5
