@@ -449,10 +449,8 @@ def _metered_executors(meter: _Meter):
 
     class Metered(Marked):
         def _push(self, t_ns, timer, fn, args):
-            name = _handler_name(fn)
-            label = "executor: periodic timers' rescheduling" if name.endswith("call_every.<locals>.fire") \
-                else f"event {name}"
-            return super()._push(t_ns, timer, meter.wrap(label, fn), args)
+            # a periodic timer's event goes by its handler's name and includes its rescheduling
+            return super()._push(t_ns, timer, meter.wrap(f"event {_handler_name(fn)}", fn), args)
 
         def _route(self, keyexpr):
             if keyexpr not in self._route_cache:
@@ -500,6 +498,7 @@ def _anatomy(quick: bool) -> None:
               f"({1e3 / plain_us:.2f} x real time; {metered_us:.0f} us with each handler timed, the timing's cost the "
               f"difference); by exclusive time:")
         shown = sum(us for _, us, _ in rows)
+        print("  by owner: " + ", ".join(f"{owner} {us:.0f} us" for owner, us in anatomy_owners(rows)))
         for label, us, calls in rows[:ANATOMY_ROWS]:
             print(f"  {us:6.1f} us {calls:5.2f} calls  {label}")
         print(f"  {sum(us for _, us, _ in rows[ANATOMY_ROWS:]):6.1f} us in {len(rows) - ANATOMY_ROWS} other handlers; "
@@ -507,6 +506,16 @@ def _anatomy(quick: bool) -> None:
 
 
 ANATOMY_ROWS = 24
+
+
+def anatomy_owners(rows) -> list[tuple[str, float]]:
+    """The anatomy's exclusive times summed by the class whose handler ran (the text after '->', or after 'event'),
+    largest first."""
+    owners: dict[str, float] = {}
+    for label, us, _ in rows:
+        owner = (label.split("-> ", 1)[1] if "-> " in label else label.split(" ", 1)[1]).split(".", 1)[0]
+        owners[owner] = owners.get(owner, 0.0) + us
+    return sorted(owners.items(), key=lambda kv: -kv[1])
 
 
 def _deterministic(quick: bool) -> None:

@@ -3,7 +3,7 @@ and its progress lines; the deterministic executor's anatomy (its meter, its han
 import pytest
 
 from core import msgs
-from rig.bench import _Meter, _handler_name, _soak_progress, deterministic_anatomy, resolve_soak_setup, rt_throttling
+from rig.bench import _Meter, _handler_name, _soak_progress, anatomy_owners, deterministic_anatomy, resolve_soak_setup, rt_throttling
 from rig.cli import RigError, cmd_bench, parser
 
 
@@ -79,3 +79,10 @@ def test_the_anatomy_of_the_wrist_counts_one_physics_step_and_one_sync_per_ms():
     assert 0.99 <= calls["frame 0x020 -> _Board._on_frame"] <= 1.01         # the driver's READ_SG request
     assert all(us >= 0 for _, us, _ in rows) and sum(us for _, us, _ in rows) < metered_us
     assert 0 < plain_us < 1e5
+
+
+def test_the_anatomy_sums_its_rows_by_the_class_whose_handler_ran():
+    rows = [("event CanSegment._frame_end", 70.0, 7.0), ("frame 0x020 -> _Board._on_frame", 30.0, 1.0),
+            ("message wrist/can/can0/frames -> Recorder.on_message", 15.0, 7.0), ("event CanSegment._arbitrate", 5.0, 2.0),
+            ("event Driver._cycle_start", 4.0, 1.0), ("frame 0x281 -> Driver.on_frame", 33.0, 1.0)]
+    assert anatomy_owners(rows) == [("CanSegment", 75.0), ("Driver", 37.0), ("_Board", 30.0), ("Recorder", 15.0)]
