@@ -353,49 +353,6 @@ ARM_BENCH = (("ch3-free-rig", "nn_learning"), ("ch2-free-rig", "learning_regress
              ("ch5-circle-rig", "intention_impedance"), ("ch6-p2p-rig", "zero_force_p2p"))
 
 
-def arm_costs(seconds: float) -> list[dict]:
-    """Deterministic runs of the arm cases with each component's handlers timed (perf_counter around them)."""
-    from drivers.driver import Driver
-    from rig.assembly import run_deterministic
-    from rig.scenario import write_arm_scenario
-    from services.arm_controller import ArmControllerService
-    from sim.arm_world import ArmWorld
-    spent = {}
-
-    def timed(cls, name, key):
-        fn = getattr(cls, name)
-
-        def wrapper(self, *a, **kw):
-            t = time.perf_counter()
-            try:
-                return fn(self, *a, **kw)
-            finally:
-                spent[key] = spent.get(key, 0.0) + time.perf_counter() - t
-        setattr(cls, name, wrapper)
-        return fn
-    originals = [(ArmWorld, "tick", timed(ArmWorld, "tick", "sim")),
-                 (ArmControllerService, "_try_step", timed(ArmControllerService, "_try_step", "controller")),
-                 (Driver, "_cycle_start", timed(Driver, "_cycle_start", "driver")),
-                 (Driver, "on_frame", timed(Driver, "on_frame", "driver"))]
-    rows = []
-    try:
-        with tempfile.TemporaryDirectory() as d:
-            for case, law in ARM_BENCH:
-                scn = write_arm_scenario(Path(d) / f"{case}.toml", case, [law], trials=1, trial_s=seconds)
-                spent.clear()
-                t = time.perf_counter()
-                ex = run_deterministic(scn, law, Path(d) / f"{case}.mcap")
-                wall = time.perf_counter() - t
-                driver = next(c for c in ex.components if c.name == "driver")
-                cycles = max(driver.cycle, 1)
-                rows.append(dict(case=case, law=law, speed=(scn.duration + 1.0) / wall,
-                                 per_cycle_us={k: v / cycles * 1e6 for k, v in spent.items()}, period_us=scn.period * 1e6))
-    finally:
-        for cls, name, fn in originals:
-            setattr(cls, name, fn)
-    return rows
-
-
 def _handler_name(fn) -> str:
     """A handler's own name: the function a context's wrapper (call_every's `fire`, subscribe's `decode_then`) holds."""
     code = getattr(fn, "__code__", None)
@@ -434,6 +391,43 @@ class _Meter:
                 self.calls[name] = self.calls.get(name, 0) + 1
                 self._inner[-1] += dt
         return timed
+
+
+def arm_costs(seconds: float) -> list[dict]:
+    """Deterministic runs of the arm cases with each component's handlers timed (none runs inside another)."""
+    from drivers.driver import Driver
+    from rig.assembly import run_deterministic
+    from rig.scenario import write_arm_scenario
+    from services.arm_controller import ArmControllerService
+    from sim.arm_world import ArmWorld
+    meter = _Meter()
+    meter.start()
+
+    def timed(cls, name, key):
+        fn = getattr(cls, name)
+        setattr(cls, name, meter.wrap(key, fn))
+        return fn
+    originals = [(ArmWorld, "tick", timed(ArmWorld, "tick", "sim")),
+                 (ArmControllerService, "_try_step", timed(ArmControllerService, "_try_step", "controller")),
+                 (Driver, "_cycle_start", timed(Driver, "_cycle_start", "driver")),
+                 (Driver, "on_frame", timed(Driver, "on_frame", "driver"))]
+    rows = []
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            for case, law in ARM_BENCH:
+                scn = write_arm_scenario(Path(d) / f"{case}.toml", case, [law], trials=1, trial_s=seconds)
+                meter.spent.clear()
+                t = time.perf_counter()
+                ex = run_deterministic(scn, law, Path(d) / f"{case}.mcap")
+                wall = time.perf_counter() - t
+                driver = next(c for c in ex.components if c.name == "driver")
+                cycles = max(driver.cycle, 1)
+                rows.append(dict(case=case, law=law, speed=(scn.duration + 1.0) / wall,
+                                 per_cycle_us={k: v / cycles * 1e6 for k, v in meter.spent.items()}, period_us=scn.period * 1e6))
+    finally:
+        for cls, name, fn in originals:
+            setattr(cls, name, fn)
+    return rows
 
 
 def _metered_executors(meter: _Meter):
