@@ -153,12 +153,14 @@ class MsgType:
         the rig decodes too, the fields this version added taking their defaults and the ones it dropped left out."""
         if schema_text is None or schema_text == self.schema_text:
             return self.decode(payload)
-        logged = _LOGGED_TYPES.get((self.name, schema_text))
-        if logged is None:
-            logged = _LOGGED_TYPES[(self.name, schema_text)] = MsgType.of_schema(self.name, schema_text)
+        hit = _LOGGED_TYPES.get((self.name, schema_text))
+        if hit is None:
+            logged = MsgType.of_schema(self.name, schema_text)
+            names = {f for f, _ in self.fields}
+            hit = _LOGGED_TYPES[(self.name, schema_text)] = (logged, tuple(f for f, _ in logged.fields if f in names))
+        logged, kept = hit
         old = logged.decode(payload)
-        names = {f for f, _ in self.fields}
-        return self.cls(**{f: getattr(old, f) for f, _ in logged.fields if f in names})
+        return self.cls(**{f: getattr(old, f) for f in kept})
 
     def decode(self, payload: bytes):
         if len(payload) < 4 + self._fixed_len or payload[:4] != CDR_LE_HEADER:
@@ -176,7 +178,7 @@ class MsgType:
         return self.cls(**values)
 
 
-_LOGGED_TYPES: dict = {}   # (type name, a log's schema text) -> the MsgType it describes
+_LOGGED_TYPES: dict = {}   # (type name, a log's schema text) -> (the MsgType it describes, the fields both have)
 
 
 def _factory(ftype):
