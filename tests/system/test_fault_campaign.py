@@ -40,6 +40,7 @@ STALL_MS = 25        # a host stall of the rig around the fault beyond this (rig
                      # again. For the bounds in cycles and the 50 ms detections
 COARSE_STALL_MS = 100   # for the bounds with 100 ms or more to spare (the heartbeat consumer's, the hand's, the log's)
 ATTEMPTS = 3
+KILL_TEARDOWN_MS = 100   # a SIGKILLed process's socket closed and its router link seen gone (see its test)
 
 
 def _run(campaign, name, stall_ms=STALL_MS):
@@ -88,7 +89,9 @@ def test_a_lost_controller_stops_the_drive_within_three_cycles_of_detection(camp
     # (counted from the last command that arrived, which a stalled host may have delivered well before the fault)
     assert 0 < out.detect_ms <= scn.driver.command_timeout_s * 1e3 + 150, out.row()
     if name == "kill controller":   # its zenoh session closes with it: the driver hears its liveliness token go
-        assert out.detected_by == "controller_lost" and out.detect_ms <= 50, out.row()
+        # when the kernel has torn the killed process down and closed its socket: 9-53 ms in 17 runs here, the
+        # teardown sharing the 2 cores with the loaded rig; well before the command timeout's 250 ms
+        assert out.detected_by == "controller_lost" and out.detect_ms <= KILL_TEARDOWN_MS, out.row()
     assert out.safe_cycles is not None and out.safe_cycles <= 3, out.row()
     assert out.power_off is True, out.row()
 
