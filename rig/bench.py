@@ -485,6 +485,19 @@ def deterministic_anatomy(seconds: float, arm: bool = False) -> tuple[list[tuple
     return rows, totals[1], totals[0]
 
 
+ANATOMY_ROWS = 24
+
+
+def anatomy_owners(rows) -> list[tuple[str, float]]:
+    """The anatomy's exclusive times summed by the class whose handler ran (the text after '->', or after 'event'),
+    largest first."""
+    owners: dict[str, float] = {}
+    for label, us, _ in rows:
+        owner = (label.split("-> ", 1)[1] if "-> " in label else label.split(" ", 1)[1]).split(".", 1)[0]
+        owners[owner] = owners.get(owner, 0.0) + us
+    return sorted(owners.items(), key=lambda kv: -kv[1])
+
+
 def _anatomy(quick: bool) -> None:
     for arm, what in ((False, "wrist (1 ms period, 1 kHz physics)"), (True, "ch. 6 arm (1.25 ms period, 4 kHz physics)")):
         rows, metered_us, plain_us = deterministic_anatomy(1.0 if quick else 3.0, arm)
@@ -497,19 +510,6 @@ def _anatomy(quick: bool) -> None:
             print(f"  {us:6.1f} us {calls:5.2f} calls  {label}")
         print(f"  {sum(us for _, us, _ in rows[ANATOMY_ROWS:]):6.1f} us in {len(rows) - ANATOMY_ROWS} other handlers; "
               f"{metered_us - shown:.1f} us in the executor's loop outside them")
-
-
-ANATOMY_ROWS = 24
-
-
-def anatomy_owners(rows) -> list[tuple[str, float]]:
-    """The anatomy's exclusive times summed by the class whose handler ran (the text after '->', or after 'event'),
-    largest first."""
-    owners: dict[str, float] = {}
-    for label, us, _ in rows:
-        owner = (label.split("-> ", 1)[1] if "-> " in label else label.split(" ", 1)[1]).split(".", 1)[0]
-        owners[owner] = owners.get(owner, 0.0) + us
-    return sorted(owners.items(), key=lambda kv: -kv[1])
 
 
 def _deterministic(quick: bool) -> None:

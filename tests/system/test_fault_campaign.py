@@ -40,7 +40,7 @@ STALL_MS = 25        # a host stall of the rig around the fault beyond this (rig
                      # again. For the bounds in cycles and the 50 ms detections
 COARSE_STALL_MS = 100   # for the bounds with 100 ms or more to spare (the heartbeat consumer's, the hand's, the log's)
 ATTEMPTS = 3
-KILL_TEARDOWN_MS = 100   # a SIGKILLed process's socket closed and its router link seen gone (see its test)
+KILL_TEARDOWN_MS = 100   # a SIGKILLed process seen gone by its liveliness token, its socket closed by the kernel
 
 
 def _run(campaign, name, stall_ms=STALL_MS):
