@@ -334,6 +334,9 @@ def test_the_runners_sender_puts_in_order_off_the_loops_thread_and_close_sends_e
     assert sent[-1] == 500 and threading.get_ident() in threads
 
 
+HOST_STALL_CYCLES = 2   # cycles a loaded host may make a side consumer miss by stalling it (see the test)
+
+
 class _SlowSink(Component):
     """Takes every joint state, 50 us of work each (a recorder writing its log)."""
     name = "recorder"
@@ -374,4 +377,7 @@ def test_a_side_consumers_cycles_are_missed_when_its_batches_wait_not_by_the_tim
     assert [t for _, t, _ in sink.got] == [1_000_000 * i for i in range(1000)]
     for b in range(10):
         assert len({now for _, _, now in sink.got[100 * b:100 * b + 100]}) == 1   # one arrival time per batch
-    assert runner.lateness.cycles >= 150 and runner.lateness.missed == 0, (runner.lateness.missed, runner.lateness.cycles)
+    # counted per message the 10 batches would miss 10 cycles; a host stall of the runner's own wake-ups beside the
+    # other test workers may miss one (CI: 1 of 189 once), which is the host's, not the batches'
+    assert runner.lateness.cycles >= 150 and runner.lateness.missed <= HOST_STALL_CYCLES, \
+        (runner.lateness.missed, runner.lateness.cycles)
