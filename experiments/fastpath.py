@@ -9,7 +9,6 @@ stopped; thesis Remark 11, Lemma 1 (2.40)) and stops early once a trial's error 
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -17,6 +16,7 @@ import mujoco
 import numpy as np
 
 from control.interface import ArmLaw, Obs
+from core.progress import Progress
 from sim.arm_plant import ArmSim
 from sim.environments import Environment
 
@@ -65,6 +65,7 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
     n = int(round(duration / sim.dt))
     nv = sim.nv
     out: list[Trial] = []
+    line = Progress(enabled=progress)
     sim.reset()
     for k in range(1, trials + 1):
         if condition == "reset" or k == 1:
@@ -126,12 +127,10 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
                       rec["f"], rec["fm"], logs,
                       [np.array(x) for x in getattr(law, "learned", list)()] if keep_learned else [])
         out.append(trial)
-        if progress:
-            print(f"\r  {law.name}: trial {k}/{trials}", end="", file=sys.stderr, flush=True)
+        line.show(f"  {law.name}: trial {k}/{trials}")
         if stop is not None and stop(trial):
             break
-    if progress:
-        print(file=sys.stderr)
+    line.done()
     return out
 
 

@@ -19,12 +19,12 @@ import dataclasses
 import hashlib
 import json
 import math
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
+from core.progress import Progress
 from experiments import cases, studies
 from experiments.fastpath import slug
 
@@ -184,9 +184,10 @@ def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None, 
     todo = [(n, k, v) for k, (n, v) in enumerate(jobs) if (n, k) not in results]
     cached = len(results)
 
+    line = Progress()
+
     def progress(done):
-        print(f"\r  sweep: {done}/{len(jobs)} runs ({cached} from the cache, {time.perf_counter() - t0:.0f} s)",
-              end="", file=sys.stderr, flush=True)
+        line.show(f"  sweep: {done}/{len(jobs)} runs ({cached} from the cache, {time.perf_counter() - t0:.0f} s)")
     progress(cached)
     if todo:
         pool, client = _executor(workers, cluster)
@@ -202,7 +203,7 @@ def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None, 
         finally:
             if client is not None:
                 client.close()
-    print(file=sys.stderr)
+    line.done()
     swept: dict = {}
     failed = []              # variations whose study stopped on a numerical failure: a miss of its every claim
     for k, (n, v) in enumerate(jobs):

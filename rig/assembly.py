@@ -1,10 +1,10 @@
 """Assembly: the components of a scenario, built once for every executor, and a deterministic run of them."""
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
+from core.progress import Progress
 from executors.deterministic import DeterministicExecutor
 from rig.scenario import Scenario
 
@@ -99,14 +99,13 @@ def run_deterministic(scn: Scenario, law: str, log_path: Path, progress: bool = 
     driver = comps[-1]
     t_total = scn.duration + boot_margin_s
 
-    def show(t_ns):
-        print(f"\r  [{law}] simulated {t_ns / 1e9:5.1f} / {t_total:.1f} s  driver {driver.state}", end="", file=sys.stderr, flush=True)
+    line = Progress(enabled=progress)
     try:
-        ex.run(int(t_total * 1e9), progress=show if progress else None)
+        ex.run(int(t_total * 1e9), progress=(lambda t_ns: line.show(f"  [{law}] simulated {t_ns / 1e9:5.1f} / {t_total:.1f} "
+                                                                    f"s  driver {driver.state}")) if progress else None)
     finally:
         ex.finish()
-        if progress:
-            print(file=sys.stderr)
+        line.done()
     if driver.error is not None:
         raise driver.error
     return ex

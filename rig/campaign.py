@@ -13,7 +13,6 @@ from __future__ import annotations
 import os
 import signal
 import struct
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -23,6 +22,7 @@ import can
 
 from core import msgs, topics
 from core.mcaplog import LogError, read_log
+from core.progress import Progress
 from core.transport import ZenohTransport
 from devices import epos2 as E
 from rig.launcher import RigProcesses
@@ -384,10 +384,9 @@ def campaign_scenario(path: Path, workdir: Path, zenoh_port: int = 0, can_port: 
 
 def run_campaign(scn: Scenario, names, workdir: Path, progress=True) -> list[Outcome]:
     results = []
+    line = Progress(enabled=progress)
     for i, name in enumerate(names, 1):
-        if progress:
-            print(f"\r  campaign {i}/{len(names)}: {name}        ", end="", file=sys.stderr, flush=True)
+        line.show(f"  campaign {i}/{len(names)}: {name}")
         results.append(run_fault(scn, FAULTS[name], workdir))
-    if progress:
-        print(file=sys.stderr)
+    line.done()
     return results

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from core import topics
+from core.progress import Progress
 from rig.placement import services_for, spin_refusal
 from rig.scenario import Scenario
 
@@ -230,9 +231,9 @@ def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, comp
                     outs = {n: rig.outputs[n][-2:] for n in (dead or rig.procs)}
                     raise RuntimeError(f"the rig did not start: stopped services {dead}; last output {outs}")
             t0 = time.monotonic()
+            line = Progress(enabled=progress)
             while (el := time.monotonic() - t0) < scn.duration:
-                if progress:
-                    print(f"\r  [{law}] rig running {el:5.1f} / {scn.duration:.1f} s", end="", file=sys.stderr, flush=True)
+                line.show(f"  [{law}] rig running {el:5.1f} / {scn.duration:.1f} s")
                 dead = [n for n, up in rig.alive().items() if not up]
                 if dead:
                     raise RuntimeError(f"service(s) {dead} stopped: {[rig.outputs[n][-2:] for n in dead]}")
@@ -242,8 +243,7 @@ def run_realtime(scn: Scenario, law: str, log: Path, progress: bool = True, comp
                     raise RuntimeError(f"service(s) {hung} alive but silent for more than {HUNG_S} s (hung or "
                                        f"stopped): the run is not valid")
                 time.sleep(0.1)
-            if progress:
-                print(file=sys.stderr)
+            line.done()
         finally:
             watcher.close()
     return {n: o for n, o in rig.outputs.items()}
@@ -273,13 +273,13 @@ def run_lockstep(scn: Scenario, law: str, log: Path, progress: bool = True, plac
         co.setup([n for n in DETERMINISTIC_ORDER if n in components])
         t_total = scn.duration + boot_margin_s
 
-        def show(t_ns):
-            print(f"\r  [{law}] lockstep {t_ns / 1e9:5.1f} / {t_total:.1f} s simulated", end="", file=sys.stderr, flush=True)
+        line = Progress(enabled=progress)
         wall = time.perf_counter()
-        co.run(int(t_total * 1e9), progress=show if progress else None)
+        co.run(int(t_total * 1e9),
+               progress=(lambda t_ns: line.show(f"  [{law}] lockstep {t_ns / 1e9:5.1f} / {t_total:.1f} s simulated"))
+               if progress else None)
         co.wall_s = time.perf_counter() - wall
-        if progress:
-            print(file=sys.stderr)
+        line.done()
     finally:
         try:
             co.finish()
