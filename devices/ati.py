@@ -93,6 +93,13 @@ def opcode_of(base_id: int, arbitration_id: int) -> int | None:
     return arbitration_id & 0xF if arbitration_id >> 4 == base_id else None
 
 
+NETCANOEM_FRAMES = {READ_SG: "READ_SG, SG frame 1", READ_SG_B: "SG frame 2", READ_MATRIX: "READ_MATRIX, row frame 1",
+                    READ_MATRIX_B: "matrix frame 2", READ_MATRIX_C: "matrix frame 3", READ_SERIALNR: "READ_SERIALNR",
+                    SET_CALIB: "SET_CALIB", READ_COUNTSPERU: "READ_COUNTSPERU", READ_UNITCODE: "READ_UNITCODE",
+                    READ_DIAGNOV: "READ_DIAGNOV", RESET: "RESET", SET_BASEID: "SET_BASEID", SET_BAUD: "SET_BAUD",
+                    READ_FIRMWARE: "READ_FIRMWARE"}   # a request and its reply share the opcode's identifier
+
+
 # ---- (B) Net F/T CAN ------------------------------------------------------------------------------------
 NETFT_LONG, NETFT_SHORT, NETFT_BIAS, NETFT_CLEAR_THRESHOLD = 0x01, 0x02, 0x04, 0x08
 NETFT_LONG_FRAMES = (1, 2, 3, 4)    # base + k: (Fx, Tx), (Fy, Ty), (Fz, Tz), (status, sample) as int32 pairs
@@ -151,6 +158,15 @@ class FtBoard:
             raise ValueError(f"ft calibration {self.calibration!r} is not one of {', '.join(MINI40)}")
         if self.base_id is None:
             self.base_id = DEFAULT_BASE_ID if self.protocol == "netcanoem" else DEFAULT_NETFT_BASE
+
+    def frame_names(self) -> dict[int, str]:
+        """What each of the board's identifiers carries: id -> name (a log's CAN census names them by it)."""
+        if self.protocol == "netft":
+            names = {self.base_id: "Net F/T request"}
+            names.update({self.base_id + k: f"Net F/T long data {k}" for k in NETFT_LONG_FRAMES})
+            names.update({self.base_id + k: f"Net F/T short data {k - 4}" for k in NETFT_SHORT_FRAMES})
+            return names
+        return {can_id(self.base_id, op): name for op, name in NETCANOEM_FRAMES.items()}
 
     @property
     def exchange(self) -> tuple[int, ...]:

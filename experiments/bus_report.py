@@ -40,10 +40,13 @@ def frames(messages: list[LogMessage]) -> list[can.Message]:
     return out
 
 
-def service(cob: int, extended: bool = False) -> tuple[str, int | None]:
-    """(CANopen service, node id) of a frame, by CiA 301's predefined connection set; others by their id."""
+def service(cob: int, extended: bool = False, names: dict | None = None) -> tuple[str, int | None]:
+    """(CANopen service, node id) of a frame, by CiA 301's predefined connection set; an identifier in `names` (the
+    F/T board's, `FtBoard.frame_names`) by its name there; others by their id."""
     if extended:
         return "extended", None
+    if names and cob in names:
+        return f"ATI {names[cob]} (0x{cob:03X})", None
     fn, node = cob >> 7, cob & 0x7F
     if cob == 0x000:
         return "NMT", None
@@ -53,22 +56,23 @@ def service(cob: int, extended: bool = False) -> tuple[str, int | None]:
         return "EMCY", node
     if fn != 0x0 and fn in FUNCTIONS and node:
         return FUNCTIONS[fn], node
-    return f"0x{cob:03X}", None     # outside the predefined set (the ATI board's ids, 0x020-0x02F on the rig)
+    return f"0x{cob:03X}", None     # outside the predefined set and not a known board's
 
 
-def census(frames_: list[can.Message]) -> Counter:
-    """Frames per (service, node)."""
-    return Counter(service(f.arbitration_id, f.is_extended_id) for f in frames_)
+def census(frames_: list[can.Message], names: dict | None = None) -> Counter:
+    """Frames per (service, node); `names`: as `service`."""
+    return Counter(service(f.arbitration_id, f.is_extended_id, names) for f in frames_)
 
 
-def census_lines(messages: list[LogMessage]) -> list[str]:
-    """`rig log info`'s CAN part: frames by service and node, and whether the log holds every frame the driver
-    published (its last driver/status count against the frames logged up to that status)."""
+def census_lines(messages: list[LogMessage], names: dict | None = None) -> list[str]:
+    """`rig log info`'s CAN part: frames by service and node (`names`: the F/T board's identifiers, as `service`),
+    and whether the log holds every frame the driver published (its last driver/status count against the frames
+    logged up to that status)."""
     fr = frames(messages)
     if not fr:
         return []
     lines = [f"  CAN: {len(fr)} frames over {fr[-1].timestamp - fr[0].timestamp:.3f} s"]
-    for (name, node), n in sorted(census(fr).items(), key=lambda kv: (-kv[1], kv[0][0])):
+    for (name, node), n in sorted(census(fr, names).items(), key=lambda kv: (-kv[1], kv[0][0])):
         lines.append(f"    {n:>8}  {name}{'' if node is None else f' node {node}'}")
     status = [(i, m) for i, m in enumerate(messages) if m.topic.endswith("/driver/status")]
     if status:

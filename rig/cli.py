@@ -612,6 +612,19 @@ def cmd_report(args) -> int:
     return 0
 
 
+def _board_frame_names(log: Path) -> dict:
+    """The F/T board's identifiers by name, from the log's own scenario (none for a log without one: its ids show
+    as numbers)."""
+    from core.mcaplog import LogError
+    from rig.rerun import logged_scenario
+    from rig.scenario import ScenarioError
+    try:
+        scn, _ = logged_scenario(log)
+    except (LogError, ScenarioError, OSError):
+        return {}
+    return scn.driver.ft.frame_names()
+
+
 def cmd_log(args) -> int:
     from core.mcaplog import other_schema_types, read_log, read_log_report, recover, sequence_gaps
     from experiments import bus_report
@@ -631,7 +644,7 @@ def cmd_log(args) -> int:
         if older:
             print(f"schemas: {', '.join(older)} written by another version of the rig (read by the log's own "
                   f"schema; fields added since at their defaults)")
-        for line in bus_report.census_lines(messages):
+        for line in bus_report.census_lines(messages, _board_frame_names(Path(args.path))):
             print(line)
     elif args.action == "export":
         if not args.out:

@@ -22,8 +22,8 @@ from rig.scenario import Scenario, ScenarioError, load
 from services.log_player import Item, LogPlayer
 
 
-def scenario_of(log: Path) -> tuple[Scenario, str]:
-    """The log's scenario (as it ran: its TOML with the recorded duration and seed) and its law."""
+def logged_scenario(log: Path) -> tuple[Scenario, dict]:
+    """The log's scenario as it ran (its TOML with the recorded duration and seed) and the log's metadata."""
     meta = read_metadata(log)
     if not meta.get("scenario_toml"):
         raise LogError(f"{log}: no scenario in its metadata (recorded before logs carried it)")
@@ -33,6 +33,12 @@ def scenario_of(log: Path) -> tuple[Scenario, str]:
         scn = load(path)
     scn.duration = float(meta.get("duration", scn.duration))
     scn.seed = int(meta.get("seed", scn.seed))
+    return scn, meta
+
+
+def scenario_of(log: Path) -> tuple[Scenario, str]:
+    """The log's wrist scenario (`logged_scenario`) and its law."""
+    scn, meta = logged_scenario(log)
     if scn.arm is not None:
         raise ScenarioError(f"{log}: re-runs and regressions are for the wrist's logs (an arm log's person is its case)")
     return scn, meta.get("law", scn.laws[0])

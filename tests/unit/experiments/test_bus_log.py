@@ -82,3 +82,27 @@ def test_exports_read_back_through_python_can_with_every_frame(run, tmp_path, su
         assert abs(a.timestamp - b.timestamp) < 2e-6 or suffix == ".asc"   # ASC is relative to its start
     with pytest.raises(ValueError, match="CAN exports are"):
         bus_report.export_can(fr, tmp_path / "bus.txt")
+
+
+def test_rig_log_info_names_the_ft_boards_frames_from_the_logs_own_scenario(run, capsys):
+    from rig.cli import main
+    log, _ = run
+    assert main(["log", "info", str(log)]) == 0
+    out = capsys.readouterr().out
+    fr = bus_report.frames(read_log(log)[0])
+    first = load(SCENARIO).driver.ft.base_id << 4     # NETCANOEM: (base << 4) | opcode
+    n_a = sum(f.arbitration_id == first for f in fr)
+    n_b = sum(f.arbitration_id == first | 1 for f in fr)
+    assert n_b > 400 and 0 <= n_a - 2 * n_b <= 2      # READ_SG and the first reply frame share an identifier
+    assert f"{n_a:>8}  ATI READ_SG, SG frame 1 (0x{first:03X})\n" in out
+    assert f"{n_b:>8}  ATI SG frame 2 (0x{first | 1:03X})\n" in out
+    assert f"  0x{first:03X}\n" not in out
+
+
+def test_a_frame_outside_canopen_and_the_boards_ids_keeps_its_number():
+    from devices.ati import FtBoard
+    names = FtBoard(protocol="netft").frame_names()
+    assert sorted(names) == list(range(0x7F0, 0x7F7))
+    assert bus_report.service(0x7F5, names=names) == ("ATI Net F/T short data 1 (0x7F5)", None)
+    assert bus_report.service(0x7F5) == ("0x7F5", None)
+    assert bus_report.service(0x181, names=names) == ("TPDO1", 1)
