@@ -47,13 +47,21 @@ def config(mode: str, endpoint: str, lease_ms: int = 2000, security: Security | 
     return conf
 
 
+class TransportError(RuntimeError):
+    """No session: no router at the endpoint, or its credentials refused (one line, without zenoh's source location)."""
+
+
 class ZenohTransport:
     """One zenoh session of a process. Its publications go to other processes only and its subscriptions hear other
     processes only (zenoh `Locality.REMOTE`): within a process the executor delivers itself."""
 
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, mode: str = "client", service: str | None = None,
                  rig_id: str | None = None, security: Security | None = None):
-        self.session = zenoh.open(config(mode, endpoint, security=security))
+        try:
+            self.session = zenoh.open(config(mode, endpoint, security=security))
+        except zenoh.ZError as exc:
+            why = str(exc).split(" at /")[0].rstrip("!. ")   # zenoh's text ends with its Rust source location
+            raise TransportError(f"cannot reach the zenoh router at {endpoint}: {why}") from None
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs = []
         self._token = None

@@ -498,12 +498,7 @@ def _operator_session(args, user: str):
     from core.transport import ZenohTransport
     scn = _scenario(args.scenario)
     endpoint = args.zenoh or scn.zenoh_endpoint
-    try:
-        transport = ZenohTransport(endpoint, service=user, rig_id=scn.rig_id, security=_security(args, user, scn))
-    except Exception as exc:   # zenoh raises its own ZError: no router there, or credentials refused
-        why = str(exc).split(" at /")[0].rstrip("!. ")   # zenoh's text ends with its Rust source location
-        raise RigError(f"cannot reach the rig's zenoh router at {endpoint}: {why}") from None
-    return scn, endpoint, transport
+    return scn, endpoint, ZenohTransport(endpoint, service=user, rig_id=scn.rig_id, security=_security(args, user, scn))
 
 
 def _first_status(watch, scn, endpoint: str, timeout_s: float):
@@ -1035,11 +1030,12 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
+    from core.transport import TransportError
     from drivers.sequence import DeviceError
     from rig.scenario import ScenarioError
     try:
         return args.fn(args)
-    except (ScenarioError, DeviceError, RigError, FileNotFoundError) as exc:
+    except (ScenarioError, DeviceError, RigError, TransportError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except RuntimeError as exc:

@@ -251,3 +251,23 @@ def test_subscribe_keys_hears_a_key_put_on_its_own_and_inside_a_batch():
     finally:
         for t in (watcher, sender, router):
             t.close()
+
+
+def test_a_command_without_a_router_at_its_endpoint_says_so_in_one_line(tmp_path, capsys):
+    """No router listens at the endpoint: `rig status`, `rig viewer` and `rig replay` each end with one line that
+    names it, exit code 2, no traceback."""
+    from rig.assembly import run_deterministic
+    from rig.cli import main
+    from rig.launcher import free_port
+    from tests.conftest import SCENARIO
+    scn = load(SCENARIO)
+    scn.duration = 0.2
+    log = tmp_path / "short.mcap"
+    run_deterministic(scn, "impedance", log, progress=False)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    for argv in (["status", "--zenoh", endpoint], ["viewer", "--port", "0", "--zenoh", endpoint],
+                 ["replay", str(log), "--zenoh", endpoint]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [err[0]] and err[0].startswith(f"error: cannot reach the zenoh router at {endpoint}: "), (argv, err)
+        assert "Traceback" not in err[0] and " at /" not in err[0]
