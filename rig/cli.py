@@ -1034,7 +1034,9 @@ def main(argv=None) -> int:
     from drivers.sequence import DeviceError
     from rig.scenario import ScenarioError
     try:
-        return args.fn(args)
+        rc = args.fn(args)
+        sys.stdout.flush()   # a closed pipe shows here, not in the interpreter's last flush
+        return rc
     except (ScenarioError, DeviceError, RigError, TransportError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -1044,6 +1046,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:   # the reader went (`rig log info LOG | head`): the rest of the output goes nowhere
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141            # what a shell reports for a writer a SIGPIPE ended
 
 
 if __name__ == "__main__":

@@ -271,3 +271,23 @@ def test_a_command_without_a_router_at_its_endpoint_says_so_in_one_line(tmp_path
         err = capsys.readouterr().err.strip().splitlines()
         assert err == [err[0]] and err[0].startswith(f"error: cannot reach the zenoh router at {endpoint}: "), (argv, err)
         assert "Traceback" not in err[0] and " at /" not in err[0]
+
+
+def test_a_reader_that_goes_early_ends_the_command_quietly():
+    """`rig eds | head -1`: the pipe closes before the output is written; the command ends with 141, as a shell's
+    writer that SIGPIPE ended, and writes no traceback, buffered or not."""
+    for unbuffered in (True, False):
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+        if unbuffered:
+            env["PYTHONUNBUFFERED"] = "1"
+        r, w = os.pipe()
+        proc = subprocess.Popen([sys.executable, "-m", "rig", "eds"], stdout=w, stderr=subprocess.PIPE, env=env)
+        os.close(w)
+        os.close(r)        # the reader is gone before the command writes a line
+        try:
+            _, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 141 and err == b"", (unbuffered, proc.returncode, err[-500:])
