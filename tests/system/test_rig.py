@@ -291,3 +291,17 @@ def test_a_reader_that_goes_early_ends_the_command_quietly():
                 proc.kill()
                 proc.wait()
         assert proc.returncode == 141 and err == b"", (unbuffered, proc.returncode, err[-500:])
+
+
+def test_the_run_script_takes_paths_relative_to_where_it_is_called(tmp_path):
+    """`path/to/run eds --out my.eds` from another directory writes my.eds there, as the installed `rig` would."""
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[2]
+    if not (root / ".venv" / "bin" / "python").exists():
+        import pytest
+        pytest.skip("no .venv in the checkout: ./run would first install one")
+    out = subprocess.run([str(root / "run"), "eds", "--out", "my.eds"], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-500:]
+    assert (tmp_path / "my.eds").read_text().startswith("[FileInfo]")
+    assert not (root / "my.eds").exists()
