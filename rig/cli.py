@@ -1037,7 +1037,10 @@ def main(argv=None) -> int:
         rc = args.fn(args)
         sys.stdout.flush()   # a closed pipe shows here, not in the interpreter's last flush
         return rc
-    except (ScenarioError, DeviceError, RigError, TransportError, FileNotFoundError) as exc:
+    except FileNotFoundError as exc:
+        print(f"error: {exc.filename}: no such file" if exc.filename else f"error: {exc}", file=sys.stderr)
+        return 2
+    except (ScenarioError, DeviceError, RigError, TransportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except RuntimeError as exc:

@@ -162,3 +162,11 @@ def test_rig_log_info_on_garbage_says_so_in_one_line(tmp_path, capsys):
     assert main(["log", "info", str(path)]) == 1
     err = capsys.readouterr().err.strip()
     assert err == f"error: {path}: not an MCAP log (empty)"
+
+
+@pytest.mark.parametrize("command", [["report"], ["log", "info"], ["rerun"], ["regress"]])
+def test_a_log_that_is_not_there_is_one_line_naming_it(tmp_path, capsys, command):
+    from rig.cli import main
+    missing = tmp_path / "nosuch.mcap"
+    assert main([*command, str(missing)]) == 2
+    assert capsys.readouterr().err == f"error: {missing}: no such file\n"
