@@ -184,7 +184,7 @@ def sweep(names, out: Path | None, workers: int = 2, grids: dict | None = None, 
     todo = [(n, k, v) for k, (n, v) in enumerate(jobs) if (n, k) not in results]
     cached = len(results)
 
-    line = Progress()
+    line = Progress(every_s=0.0)   # a run takes seconds to minutes: each one a line in a file
 
     def progress(done):
         line.show(f"  sweep: {done}/{len(jobs)} runs ({cached} from the cache, {time.perf_counter() - t0:.0f} s)")

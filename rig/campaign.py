@@ -384,7 +384,7 @@ def campaign_scenario(path: Path, workdir: Path, zenoh_port: int = 0, can_port: 
 
 def run_campaign(scn: Scenario, names, workdir: Path, progress=True) -> list[Outcome]:
     results = []
-    line = Progress(enabled=progress)
+    line = Progress(enabled=progress, every_s=0.0)   # a fault takes seconds: each one a line in a file
     for i, name in enumerate(names, 1):
         line.show(f"  campaign {i}/{len(names)}: {name}")
         results.append(run_fault(scn, FAULTS[name], workdir))

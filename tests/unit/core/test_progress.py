@@ -64,3 +64,12 @@ def test_disabled_writes_nothing_and_a_stream_without_isatty_is_a_file():
     line.show("x")
     line.done()
     assert plain.getvalue() == "x\n"
+
+
+def test_a_period_of_zero_writes_every_state_once_in_a_file():
+    out, clock = Stream(tty=False), Clock()
+    line = Progress(out, every_s=0.0, clock=clock)
+    for name in ("kill sim", "stop sim", "kill driver"):
+        line.show(name)
+    line.done()
+    assert out.getvalue() == "kill sim\nstop sim\nkill driver\n"
