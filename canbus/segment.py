@@ -26,6 +26,7 @@ class Faults:
 
 
 ERROR_FRAME_BITS = 20  # 6 flag + up to 6 echo + 8 delimiter; worst case used for the bus time
+TARGETS_CACHE = 4096  # (sender, identifier) pairs whose receivers `_deliver` keeps; a bus uses a few dozen
 TX_QUEUE = 64          # frames a node may have waiting for the bus (a controller's transmit queue; socketcan's
                        # txqueuelen is 10 by default): a flooding node loses its own frames, counted as dropped
 
@@ -42,6 +43,8 @@ class CanSegment:
                                       # attach order; a new tuple on each change, so a delivery in progress goes on
                                       # over the nodes it began with
         self._next_node = 0
+        self._targets: dict = {}       # (sender, identifier) -> the deliver functions a frame reaches, for `_receivers`
+        self._targets_of = None        # the `_receivers` tuple `_targets` was made from
         self._pending: list[tuple] = []
         self._queued: dict[int, int] = {}   # node -> its frames in _pending
         self._busy_until = 0
@@ -154,9 +157,16 @@ class CanSegment:
                           is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
                           channel=self.name)
         arb = msg.arbitration_id
-        for node_id, deliver, own, accepted in self._receivers:
-            if (node_id != sender or own) and (accepted is None or arb in accepted):
-                deliver(out)
+        receivers = self._receivers
+        if self._targets_of is not receivers or len(self._targets) >= TARGETS_CACHE:   # changed since, or a flood
+            self._targets, self._targets_of = {}, receivers                             # of identifiers: made again
+        targets = self._targets.get((sender, arb))
+        if targets is None:
+            targets = self._targets[(sender, arb)] = tuple(
+                deliver for node_id, deliver, own, accepted in receivers
+                if (node_id != sender or own) and (accepted is None or arb in accepted))
+        for deliver in targets:
+            deliver(out)
 
     def load(self) -> float:
         elapsed = self.ctx.now_ns() - self.t_start

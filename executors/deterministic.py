@@ -69,9 +69,11 @@ class DeterministicExecutor(Context):
             self._last_delivery[keyexpr] = t
         if t < self._t:
             t = self._t
-        heap, order = self._heap, self._order
-        for h in self._route(keyexpr):   # straight onto the heap: a delivery is never cancelled
-            heapq.heappush(heap, (t, next(order), _DELIVERY, h, (keyexpr, payload, t)))
+        handlers = self._route(keyexpr)
+        if len(handlers) == 1:   # straight onto the heap: a delivery is never cancelled
+            heapq.heappush(self._heap, (t, next(self._order), _DELIVERY, handlers[0], (keyexpr, payload, t)))
+        elif handlers:           # one event for them all, in subscription order: what one event each would give,
+            heapq.heappush(self._heap, (t, next(self._order), _DELIVERY, _deliver_all, (handlers, keyexpr, payload, t)))
 
     def _listen(self, pattern, handler):
         self._subs.append((pattern, handler))
@@ -107,6 +109,13 @@ class DeterministicExecutor(Context):
 
 
 _DELIVERY = Timer()   # the timer of every message delivery: never cancelled
+
+
+def _deliver_all(handlers, keyexpr, payload, t) -> None:
+    """A message to several subscribers as one event: their events would have had consecutive places in the heap's
+    order at the same time, so nothing could run between them."""
+    for h in handlers:
+        h(keyexpr, payload, t)
 
 
 def run_for(executor: DeterministicExecutor, seconds: float, components: Iterable[Component], progress=None):
