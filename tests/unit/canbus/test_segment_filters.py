@@ -41,3 +41,28 @@ def test_a_filter_crosses_the_hub_connection_whole():
         assert out[-1][0] == (None if ids is None else frozenset(ids))
     with pytest.raises(ValueError, match="11-bit"):
         filter_records({0x800})
+
+
+def test_who_hears_a_frame_follows_every_change_of_the_nodes_after_frames_went_by():
+    """The segment keeps each (sender, identifier)'s receivers: a second handler, a node leaving and a flood of
+    identifiers all take effect from the next frame, and the kept table stays bounded."""
+    from canbus.segment import TARGETS_CACHE
+    ex = DeterministicExecutor("seg")
+    seg = CanSegment(ex)
+    sender, a, b = SegmentPort(seg), SegmentPort(seg), SegmentPort(seg)
+    heard = []
+    a.on_frame(lambda m: heard.append(("a", m.arbitration_id)))
+    b.on_frame(lambda m: heard.append(("b", m.arbitration_id)))
+
+    def send(cob, until_s):
+        sender.send(can.Message(arbitration_id=cob, data=bytes(1), is_extended_id=False))
+        ex.run(int(until_s * 1e9))
+    send(0x181, 0.001)
+    a.on_frame(lambda m: heard.append(("a2", m.arbitration_id)))   # a now fans out to two handlers
+    send(0x181, 0.002)
+    seg.detach(b.node_id)
+    send(0x181, 0.003)
+    assert heard == [("a", 0x181), ("b", 0x181), ("a", 0x181), ("a2", 0x181), ("b", 0x181), ("a", 0x181), ("a2", 0x181)]
+    for k in range(TARGETS_CACHE + 10):          # as many identifiers as a fuzzing master sends, extended ones
+        seg._deliver(sender.node_id, can.Message(arbitration_id=k, data=b"", is_extended_id=True), 0)
+    assert len(seg._targets) <= TARGETS_CACHE and len(heard) == 7 + 2 * (TARGETS_CACHE + 10)
