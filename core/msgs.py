@@ -495,9 +495,12 @@ Clock = MsgType("Clock", [], "Time of the clock that drives the rig (simulated o
 ExecutorStats = MsgType("ExecutorStats", [
     ("events", "uint64"), ("late_events", "uint64"), ("cycles", "uint64"), ("missed_cycles", "uint64"),
     ("longest_burst", "uint64"), ("lateness_p50_us", "float64"), ("lateness_p99_us", "float64"), ("lateness_max_us", "float64"),
-    ("lag_us", "float64"), ("cpu_s", "float64"), ("process", "string"), ("components", "string[]"),
+    ("lag_us", "float64"), ("cpu_s", "float64"), ("burst_in_period", "uint64"), ("lateness_max_in_period_us", "float64"),
+    ("process", "string"), ("components", "string[]"),
 ], "A real-time process's timing since start: events run, events run later than the overrun bound after their time, "
-   "control cycles and those with a late event (missed), the most missed in a row, lateness percentiles, the model clock behind the wall clock now, CPU seconds")
+   "control cycles and those with a late event (missed), the most missed in a row, lateness percentiles, the model clock "
+   "behind the wall clock now, CPU seconds; and since the previous report: the longest run of missed cycles it reached "
+   "(one still going at its length so far) and the largest lateness, so that a window of reports has its own")
 
 ALL = {t.short_name: t for t in (JointState, Wrench, JointCommand, ControllerState, HumanIntent, HumanFeel, Truth, Event,
                                  DriverStatus, CanStats, Clock, TrialSample, BiasRequest, Acknowledge, Peer, ArmTruth, ArmControllerState,

@@ -52,6 +52,8 @@ class Lateness:
         self.missed = 0
         self.longest_burst = 0
         self._burst = 0
+        self.period_burst = 0        # since `take_period`: the longest run of missed cycles reached, and the largest
+        self.period_max_ns = 0       # lateness (a window of reports takes the largest of theirs)
         self._cycle = None
         self._cycle_late = False
 
@@ -67,13 +69,24 @@ class Lateness:
                 if self._cycle_late:
                     self.missed += 1
                     self._burst += 1
-                    self.longest_burst = max(self.longest_burst, self._burst)
+                    if self._burst > self.longest_burst:
+                        self.longest_burst = self._burst
+                    if self._burst > self.period_burst:
+                        self.period_burst = self._burst
                 else:
                     self._burst = 0
             self._cycle, self._cycle_late = k, False
         if late_ns > self.overrun_ns:
             self.late_events += 1
             self._cycle_late = True
+        if late_ns > self.period_max_ns:
+            self.period_max_ns = late_ns
+
+    def take_period(self) -> tuple[int, int]:
+        """(longest run of missed cycles, largest lateness ns) since the last call, and start the next period."""
+        out = (self.period_burst, self.period_max_ns)
+        self.period_burst = self.period_max_ns = 0
+        return out
 
     @property
     def max_ns(self) -> int:
@@ -249,11 +262,13 @@ class RealtimeRunner(DeterministicExecutor):
     def _publish_stats(self):
         lt = self.lateness
         p50, p99 = lt.percentiles_us(50, 99)   # one pass over the histogram: this runs in the loop's process
+        burst, late_max_ns = lt.take_period()
         self.publish(self.key(topics.EXECUTOR, process=self.process), msgs.ExecutorStats(
             events=lt.events, late_events=lt.late_events, cycles=lt.cycles, missed_cycles=lt.missed,
             longest_burst=lt.longest_burst,
             lateness_p50_us=p50, lateness_p99_us=p99,
             lateness_max_us=lt.max_ns / 1e3, lag_us=self.lag_ns() / 1e3, cpu_s=time.process_time() - self._cpu0,
+            burst_in_period=burst, lateness_max_in_period_us=late_max_ns / 1e3,
             process=self.process, components=[c.name for c in self.components]))
 
     # -- CAN: in-process segments, or a real bus through python-can --------------------------------

@@ -18,6 +18,8 @@ LOOP_COMPONENTS = frozenset({"sim", "driver"})
 
 @dataclass
 class ProcessTiming:
+    """One process over the experiment window; the lateness percentiles are its whole run's (a process's reports
+    carry them since its start), the longest burst and the largest lateness the window's own."""
     process: str
     cycles: int
     missed: int
@@ -76,24 +78,34 @@ def timing(log: Path, scn) -> RunTiming | None:
     k_s = topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axes[0].joint)
     t0 = next((m.decode().stamp_ns for m in messages if m.topic == k_s), None)
     series: dict[str, list] = {}
+    per_period = True   # reports that carry their period's burst and lateness (a log of an older rig does not)
     for m in messages:
         if m.topic.startswith(prefix):
             s = m.decode()
             series.setdefault(s.process, []).append(s)
+            per_period = per_period and (m.schema is None or "burst_in_period" in m.schema)
     if not series:
         return None
     out = []
     for process, stats in series.items():
         stats.sort(key=lambda s: s.stamp_ns)
-        begun = [s for s in stats if t0 is not None and s.stamp_ns >= t0]
-        after = [s for s in stats if t0 is not None and s.stamp_ns >= t0 + int(scn.duration * 1e9)]
-        first, last = (begun[0] if begun else None), (after[0] if after else stats[-1])
+        n = len(stats)
+        i_first = next((i for i, s in enumerate(stats) if t0 is not None and s.stamp_ns >= t0), None)
+        i_last = next((i for i, s in enumerate(stats) if t0 is not None and s.stamp_ns >= t0 + int(scn.duration * 1e9)),
+                      n - 1)
+        first, last = (stats[i_first] if i_first is not None else None), stats[i_last]
         cycles = last.cycles - (first.cycles if first else 0)
         cpu = last.cpu_s - (first.cpu_s if first else 0.0)
+        inside = stats[(i_first + 1 if i_first is not None else 0):i_last + 1]   # the window's periods' reports
+        if per_period:
+            burst = max((s.burst_in_period for s in inside), default=0)
+            late_max = max((s.lateness_max_in_period_us for s in inside), default=0.0)
+        else:       # since the process's start: at least the window's
+            burst, late_max = last.longest_burst, last.lateness_max_us
         out.append(ProcessTiming(
             process=process, cycles=cycles, missed=last.missed_cycles - (first.missed_cycles if first else 0),
-            late_events=last.late_events - (first.late_events if first else 0), longest_burst=last.longest_burst,
+            late_events=last.late_events - (first.late_events if first else 0), longest_burst=burst,
             lateness_p50_us=last.lateness_p50_us, lateness_p99_us=last.lateness_p99_us,
-            lateness_max_us=last.lateness_max_us, cpu_per_cycle_us=1e6 * cpu / cycles if cycles else 0.0,
+            lateness_max_us=late_max, cpu_per_cycle_us=1e6 * cpu / cycles if cycles else 0.0,
             in_loop=bool(LOOP_COMPONENTS & set(last.components))))
     return RunTiming(sorted(out, key=lambda p: p.process), scn.realtime.max_missed)

@@ -149,7 +149,7 @@ def _timing_results(scn, logs: dict) -> list[str]:
     for law, log in logs.items():
         t = timing(log, scn)
         print(f"\ntiming of the {law} run (experiment window; a cycle is missed when an event ran more than "
-              f"{scn.overrun_s * 1e3:g} ms late)")
+              f"{scn.overrun_s * 1e3:g} ms late; lateness p50 and p99 over each process's whole run)")
         if t is None:
             print("  no executor timing in the log")
             invalid.append(law)
