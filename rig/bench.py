@@ -765,7 +765,7 @@ def _soak_progress(stats: dict, rss_kib: dict) -> str:
     parts = []
     for process, payload in sorted(stats.items()):
         st = msgs.ExecutorStats.decode(payload)
-        parts.append(f"{process} missed {st.missed_cycles}/{st.cycles}, longest burst {st.longest_burst}")
+        parts.append(f"{process} missed {st.missed_cycles}/{st.cycles}, longest burst {st.longest_burst} (since its start)")
     return "; ".join(parts + ["RSS MiB " + ", ".join(f"{n} {v / 1024:.0f}" for n, v in rss_kib.items())])
 
 

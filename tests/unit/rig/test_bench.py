@@ -40,8 +40,8 @@ def test_a_soak_progress_line_gives_each_process_its_missed_cycles_and_rss():
                                                                 process=name))
              for name, cycles, missed, burst in (("recorder", 6000, 12, 2), ("sim+controller+human+driver", 60000, 31, 4))}
     line = _soak_progress(stats, {"router": 100 * 1024, "sim,controller,human,driver": 171 * 1024})
-    assert line == ("recorder missed 12/6000, longest burst 2; sim+controller+human+driver missed 31/60000, longest burst "
-                    "4; RSS MiB router 100, sim,controller,human,driver 171")
+    assert line == ("recorder missed 12/6000, longest burst 2 (since its start); sim+controller+human+driver missed "
+                    "31/60000, longest burst 4 (since its start); RSS MiB router 100, sim,controller,human,driver 171")
 
 
 def test_the_meter_gives_each_label_its_time_less_the_labels_timed_inside_it():
