@@ -72,7 +72,7 @@ class DeterministicExecutor(Context):
         handlers = self._route(keyexpr)
         if len(handlers) == 1:   # straight onto the heap: a delivery is never cancelled
             heapq.heappush(self._heap, (t, next(self._order), _DELIVERY, handlers[0], (keyexpr, payload, t)))
-        elif handlers:           # one event for them all, in subscription order: what one event each would give,
+        elif handlers:           # one event for them all, in subscription order (`_deliver_all`)
             heapq.heappush(self._heap, (t, next(self._order), _DELIVERY, _deliver_all, (handlers, keyexpr, payload, t)))
 
     def _listen(self, pattern, handler):
