@@ -44,19 +44,21 @@ KILL_TEARDOWN_MS = 100   # a SIGKILLed process seen gone by its liveliness token
 
 
 def _run(campaign, name, stall_ms=STALL_MS):
-    """One run of the fault whose rig the host did not stall around it; skipped, with the stalls, after ATTEMPTS."""
+    """One run of the fault whose rig the host did not stall around it, nor before it (a rig that never reached
+    running, or left it before the fault was applied: the driver's own events say why); skipped, with what each
+    attempt met, after ATTEMPTS."""
     scn, work = campaign
-    stalls = []
+    met = []
     for _ in range(ATTEMPTS):
         out = run_fault(scn, FAULTS[name], work)
         print(out.row())
         if out.note.startswith(("the rig did not reach running", "the driver left running")):
-            pytest.skip(f"{name}: {out.note}")   # the host, not the fault: says so with the driver's own events
+            met.append(out.note)     # the host, not the fault: the fault was not applied, so it is tried again
+            continue
         if out.stall_ms <= stall_ms:
             return out
-        stalls.append(round(out.stall_ms))
-    pytest.skip(f"{name}: the host stalled the rig {stalls} ms (> {stall_ms} ms) around the fault in each of "
-                f"{ATTEMPTS} runs: the bounds would measure the host")
+        met.append(f"a host stall of {round(out.stall_ms)} ms (> {stall_ms} ms) around the fault")
+    pytest.skip(f"{name}: in each of {ATTEMPTS} runs the host, not the fault, decided: {met}")
 
 
 @pytest.mark.parametrize("name", ["kill driver", "stop driver"])
