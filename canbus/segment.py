@@ -158,10 +158,12 @@ class CanSegment:
                           channel=self.name)
         arb = msg.arbitration_id
         receivers = self._receivers
-        if self._targets_of is not receivers or len(self._targets) >= TARGETS_CACHE:   # changed since, or a flood
-            self._targets, self._targets_of = {}, receivers                             # of identifiers: made again
+        if self._targets_of is not receivers:   # attached, detached, retargeted or filtered since: made again
+            self._targets, self._targets_of = {}, receivers
         targets = self._targets.get((sender, arb))
         if targets is None:
+            if len(self._targets) >= TARGETS_CACHE:   # a flood of identifiers: start the table again
+                self._targets = {}
             targets = self._targets[(sender, arb)] = tuple(
                 deliver for node_id, deliver, own, accepted in receivers
                 if (node_id != sender or own) and (accepted is None or arb in accepted))
