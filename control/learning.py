@@ -415,8 +415,8 @@ class NNLearningImpedance(IterativeImpedanceLaw):
         s_m, s_c, s_g, s_b = (r * x for x in (self.s_m, self.s_c, self.s_g, self.s_b))
 
         def update(zn, tm=tm, tc=tc, tg=tg, tb=tb, a_r=a_r, v_r=v_r, xm=xm, xc=xc, L=L):
-            tm -= s_m * np.einsum("i,j,l->ijl", zn, a_r, xm)
-            tc -= s_c * np.einsum("i,j,l->ijl", zn, v_r, xc)
+            tm -= s_m * np.multiply.outer(np.outer(zn, a_r), xm)   # z_bar_i q_r''_j xi_l
+            tc -= s_c * np.multiply.outer(np.outer(zn, v_r), xc)
             tg -= s_g * np.outer(zn, xm)
             tb += s_b * (L.T @ zn)
         self.learn_next(z, update)

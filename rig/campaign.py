@@ -273,9 +273,9 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
                 resumed = True
                 time.sleep(1.0)
             # the end state is the drive's now, not a late process's old news: wait (3 s at most) for the plant's
-            # truth, or the bus's TxPDO1, stamped after the watch
+            # truth, or the bus's TxPDO1, stamped after the watch (neither comes from a killed sim: no wait)
             t_end = time.time_ns() - 50_000_000
-            deadline = time.monotonic() + 3.0
+            deadline = time.monotonic() + (0.0 if (fault.target, fault.signal) == ("sim", "kill") else 3.0)
             while time.monotonic() < deadline:
                 with obs.lock:
                     last = max([r[0] for r in obs.seen.truth[-1:]] + [r[0] for r in obs.seen.tpdo1[-1:]] + [0])

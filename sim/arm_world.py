@@ -93,8 +93,14 @@ class ArmWorld(Component):
             f = np.zeros(sim.nv if env.space == "joint" else len(x))
         else:
             f = np.asarray(env.force(t_env, q, v, sim.qacc, x, x_dot), float)
-        # a joint-space tau_e as the handle force f with J^T f = tau_e (sim.ee() filled the Jacobian)
-        f_task = np.linalg.solve(sim.task_jacobian().T, f) if env.space == "joint" else f
+        # a joint-space tau_e as the handle force f with J^T f = tau_e (sim.ee() filled the Jacobian); no torque
+        # (free motion, the boot) needs no solve
+        if env.space != "joint":
+            f_task = f
+        elif f.any():
+            f_task = np.linalg.solve(sim.task_jacobian().T, f)
+        else:
+            f_task = np.zeros(len(x))
         sim.step(tau, f_env=-f_task)
         self._wrench = sim.sensor_wrench()
         self.steps += 1
