@@ -219,18 +219,22 @@ class RBFIntention:
         self.w = None if spans is None else np.zeros(len(self.mu))
         self.x_start = x_start
         self._f = 0.0
+        self._s_of = (None, None)   # (r, s(r)) of the last value(): the update that follows it takes the same s
 
     def s(self, r: np.ndarray) -> np.ndarray:
         return np.exp(-(((r[None, :] - self.mu) / self.scale) ** 2).sum(axis=1))
 
     def value(self, t: float, r: np.ndarray) -> float:
         s = self.s(r)
+        self._s_of = (r, s)
         if self.w is None:
             self.w = np.full(len(s), self.x_start / s.sum())
         return self.bias + float(self.w @ s) - smooth_sign(r[0], self.sign_eps) * self.eps
 
     def update(self, t: float, r: np.ndarray, f: float, gain: float, dt: float) -> None:
-        self.w += -gain * self.s(r) * f * dt
+        """(5.9) with the nodes at r: those value() computed when it was given this same r, else anew."""
+        last, s = self._s_of
+        self.w += -gain * (s if last is r else self.s(r)) * f * dt
 
 
 INTENTIONS = ("constant", "periodic", "rbf")
