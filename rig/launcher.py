@@ -128,8 +128,25 @@ def plan(scn: Scenario, components: tuple[str, ...] | None = None, placement: st
     return out + [(",".join(p.components), p.batch_s) for p in procs]
 
 
+def start_waves(names: list[str]) -> list[list[str]]:
+    """The processes of a plan (in its order) as waves started together, each wave once the one before is READY:
+    the router (everyone connects to it); the CAN hub and the recorder (the sim connects to the hub, and the log
+    must be listening before anyone publishes); every other process but the driver's; the driver's, which starts
+    the cycle once everything it talks to is up. Starting a wave's processes together halves the bring-up on 2
+    cores (their imports overlap), where one after the other took ~4 s for the split placement."""
+    def wave(name: str) -> int:
+        parts = name.split(",")
+        if name == "router":
+            return 0
+        if "driver" in parts:
+            return 3
+        return 1 if name == "canbus" or "recorder" in parts else 2
+    return [w for w in ([n for n in names if wave(n) == k] for k in range(4)) if w]
+
+
 class RigProcesses:
-    """Starts the services in order (each reports READY on stdout), stops them in reverse, always."""
+    """Starts the services in waves (`start_waves`; each process reports READY on stdout), stops them one by one in
+    reverse plan order, always."""
 
     def __init__(self, scn: Scenario, law: str, log: Path, components: tuple[str, ...] | None = None,
                  placement: str | None = None, env=None, pin: bool = False):
@@ -147,9 +164,12 @@ class RigProcesses:
             raise RuntimeError(refusal)
 
     def __enter__(self):
+        batch = dict(self.plan)
         try:
-            for name, batch_s in self.plan:
-                self._start(name, batch_s)
+            for wave in start_waves([n for n, _ in self.plan]):
+                ready = [self._start(name, batch[name]) for name in wave]
+                for name, event in zip(wave, ready):
+                    self._await(name, event)
         except BaseException:
             self.stop()
             raise
@@ -158,7 +178,8 @@ class RigProcesses:
     def __exit__(self, *exc):
         self.stop()
 
-    def _start(self, name: str, batch_s: float = 0.0):
+    def _start(self, name: str, batch_s: float = 0.0) -> threading.Event:
+        """Spawn the service `name`; the event is set at its READY line (or when its output ends)."""
         argv = service_argv(name, str(self.scn.path), self.law, str(self.log), zenoh=self.scn.zenoh_endpoint,
                             can_channel=self.scn.bus.channel, batch_s=batch_s, security=self.scn.security,
                             program=(sys.executable, "-m", "rig"))
@@ -176,6 +197,11 @@ class RigProcesses:
                     ready.set()
             ready.set()
         threading.Thread(target=pump, daemon=True).start()
+        return ready
+
+    def _await(self, name: str, ready: threading.Event) -> None:
+        """Wait for `name`'s READY line; one line naming it, its exit status and its last output if it never comes."""
+        proc, lines = self.procs[name], self.outputs[name]
         if not ready.wait(READY_TIMEOUT_S) or proc.poll() is not None:
             tail = " | ".join(lines[-3:])
             raise RuntimeError(f"service {name} did not start (exit {proc.poll()}): {tail}")

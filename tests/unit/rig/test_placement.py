@@ -3,7 +3,7 @@ import re
 
 import pytest
 
-from rig.launcher import plan
+from rig.launcher import plan, start_waves
 from rig.placement import services_for
 from rig.placement import Process, RealtimeConfig, needs_hub, processes
 from rig.scenario import DEFAULT_SCENARIO, ScenarioError, load
@@ -28,6 +28,24 @@ def test_split_is_one_process_per_component_with_the_can_hub_between_sim_and_dri
                                                             "human", "driver"]
     # a world without its driver (an outside master drives it) still needs the hub; a lone recorder does not
     assert needs_hub([Process(("sim",))]) and not needs_hub([Process(("recorder",))])
+
+
+def test_processes_start_in_waves_the_router_then_the_hub_and_recorder_then_the_rest_then_the_drivers():
+    scn = load(DEFAULT_SCENARIO)
+    names = lambda placement: [n for n, _ in plan(scn, placement=placement)]
+    assert start_waves(names("split")) == [["router"], ["canbus", "recorder"], ["sim", "controller", "human"],
+                                           ["driver"]]
+    assert start_waves(names("fastloop")) == [["router"], ["recorder"], ["sim,controller,human,driver"]]
+    assert start_waves(names("sim,driver/controller")) == [["router"], ["recorder"], ["controller", "human"],
+                                                           ["sim,driver"]]
+    # a recorder grouped with the driver starts with it, last; every process is in exactly one wave, in plan order
+    mixed = ["router", "canbus", "sim", "recorder,driver"]
+    assert start_waves(mixed) == [["router"], ["canbus"], ["sim"], ["recorder,driver"]]
+    for placement in ("split", "fastloop", "sim,driver/controller", "driver,sim/controller"):
+        procs, waves = names(placement), start_waves(names(placement))
+        assert sorted(n for w in waves for n in w) == sorted(procs) and all(waves), placement
+        assert all(w == [n for n in procs if n in w] for w in waves), placement
+        assert waves[0] == ["router"] and any("driver" in n.split(",") for n in waves[-1]), placement
 
 
 def test_only_the_process_holding_the_whole_loop_on_the_virtual_bus_runs_ahead_and_by_at_most_a_batch():
