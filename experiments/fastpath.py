@@ -12,12 +12,12 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable
 
-import mujoco
 import numpy as np
 
 from control.interface import ArmLaw, Obs
 from core.progress import Progress
 from sim.arm_plant import ArmSim
+from sim.plant import InstabilityWatch
 from sim.environments import Environment
 
 
@@ -37,10 +37,6 @@ class Trial:
     learned: list = field(default_factory=list)  # the law's learned tables after the trial (keep_learned)
 
 
-_UNSTABLE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS,
-             mujoco.mjtWarning.mjWARN_BADCTRL)
-_UNSTABLE_SLICE = slice(min(map(int, _UNSTABLE)), max(map(int, _UNSTABLE)) + 1)   # the four are adjacent
-assert sorted(int(w) for w in _UNSTABLE) == list(range(_UNSTABLE_SLICE.start, _UNSTABLE_SLICE.stop))
 
 
 def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, trials: int,
@@ -86,7 +82,7 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
         joint = env.space == "joint"
         dt, prepare, ee, force, law_step, sim_step = sim.dt, sim.prepare, sim.ee, env.force, law.step, sim.step
         data, isfinite = sim.data, np.isfinite
-        warnings = data.warning.number[_UNSTABLE_SLICE]     # a live view of MuJoCo's counters
+        unstable = InstabilityWatch(data)
         logged = hasattr(law, "log")
         for i in range(n):
             t = i * dt
@@ -107,13 +103,12 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
             else:
                 sim_step(tau, f_env=-f)
             # MuJoCo flags a non-finite or huge torque (mjWARN_BADCTRL) and a diverged state, resets and goes on:
-            # its counters are the per-sample check, of every torque applied (a list of four ints is cheaper to test
-            # than the array)
-            if any(warnings.tolist()):
+            # its counters are the per-sample check, of every torque applied
+            if unstable.new():
                 if not isfinite(tau).all():
                     raise FloatingPointError(f"{law.name}: non-finite torque at trial {k}, t = {t:.3f} s")
                 raise FloatingPointError(f"{law.name}: the plant's simulation went unstable (MuJoCo: a huge "
-                                         f"torque, velocity or acceleration) at trial {k}, t = {t:.3f} s, "
+                                         f"{unstable.what()}) at trial {k}, t = {t:.3f} s, "
                                          f"q = {np.round(q, 4)}, |tau| {np.abs(tau).max():.3g} N m")
             r_q[i], r_v[i], r_a[i], r_x[i], r_xd[i], r_tau[i], r_f[i], r_fm[i] = q, v, sim.qacc, x, x_dot, tau, f, f_meas
             if logged:   # a copy of what the law exposes, into one column per signal

@@ -124,7 +124,13 @@ def cmd_run(args) -> int:
                          placement=getattr(args, "placement", None), pin=getattr(args, "pin", False))
         logs[law] = log
         print(f"  {law}: {log} ({time.perf_counter() - t:.1f} s wall)", file=sys.stderr)
-    from experiments.wrist_report import safe_state_time
+    from experiments.wrist_report import plant_instability, safe_state_time
+    unstable = {law: why for law, why in ((law, plant_instability(log, scn)) for law, log in logs.items()) if why}
+    for law, why in unstable.items():
+        print(f"error: the {law} run is invalid: {why}; its metrics are not shown (the law, the period or "
+              f"[plant] physics_dt drove the simulated plant past what MuJoCo integrates)", file=sys.stderr)
+    if unstable:
+        return 1
     unsafe = [r.line(law) for law, r in ((law, safe_state_time(log, scn)) for law, log in logs.items()) if r.seconds > 0]
     invalid = _timing_results(scn, logs) if args.executor == "realtime" else []
     if invalid and not getattr(args, "hardware", False):

@@ -21,6 +21,7 @@ from core.component import Component
 from devices.ati import FtBoard
 from sim.epos2 import Epos2Emulator
 from sim.arm_plant import ArmSim
+from sim.plant import InstabilityWatch
 from plants.params import ARM_DRIVE, WristParams
 from sim.ati import emulated_board
 from core.conventions import CONTROL_PERIOD_S
@@ -41,6 +42,8 @@ class ArmWorld(Component):
             raise ValueError(f"arm world: the handle's F/T sensor measures a planar arm's environment; {plant} "
                              f"is not planar (run it on the fast path: rig studies)")
         self.sim.model.dof_armature[:] += drive.armature
+        self.unstable = InstabilityWatch(self.sim.data)
+        self.halted = False   # the plant diverged: held still at its last finite state (InstabilityWatch)
         self.environment = environment
         self.drive = drive
         self.drives = [Epos2Emulator(n, drive) for n in node_ids]
@@ -60,6 +63,7 @@ class ArmWorld(Component):
 
     def setup(self, ctx):
         self.ctx = ctx
+        self.t0 = ctx.now_ns()
         self.sim.reset()
         for drive in self.drives:
             drive.attach(ctx, ctx.can(self.channel, node=f"epos2-{drive.node_id}"))
@@ -89,7 +93,7 @@ class ArmWorld(Component):
         x, x_dot = sim.ee()
         t_env = self.env_time(self.ctx.now_ns())
         env = self.environment
-        if t_env is None:
+        if t_env is None or self.halted:
             f = np.zeros(sim.nv if env.space == "joint" else len(x))
         else:
             f = np.asarray(env.force(t_env, q, v, sim.qacc, x, x_dot), float)
@@ -101,7 +105,13 @@ class ArmWorld(Component):
             f_task = np.linalg.solve(sim.task_jacobian().T, f)
         else:
             f_task = np.zeros(len(x))
-        sim.step(tau, f_env=-f_task)
+        if not self.halted:
+            sim.step(tau, f_env=-f_task)
+            if self.unstable.new():   # MuJoCo reset the diverged plant: hold it where it was instead, and say so
+                self.halted = True
+                why = self.unstable.event_text((self.ctx.now_ns() - self.t0) / 1e9)
+                sim.reset(q=qs)
+                self.ctx.event(2, "plant_unstable", why)
         self._wrench = sim.sensor_wrench()
         self.steps += 1
         if self._on_sample_grid(t_env):

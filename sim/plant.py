@@ -7,6 +7,7 @@ forces injected into qfrc_applied outside the sensor's view: docs/reference/cont
 """
 from __future__ import annotations
 
+import logging
 import math
 
 import mujoco
@@ -14,6 +15,50 @@ import numpy as np
 
 from plants.params import WristParams
 from plants.wrist import wrist_mjcf
+
+# MuJoCo's own warnings go to the `mujoco` logger (stderr unless logging is configured) instead of its default
+# handler, which prints them and appends them to MUJOCO_LOG.TXT in whatever directory a run was started from; the
+# project's checks (`InstabilityWatch`) say what they mean for the run
+mujoco.set_mju_user_warning(lambda text: logging.getLogger("mujoco").warning("MuJoCo: %s", text))
+
+UNSTABLE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS,
+            mujoco.mjtWarning.mjWARN_BADCTRL)
+_UNSTABLE_SLICE = slice(min(map(int, UNSTABLE)), max(map(int, UNSTABLE)) + 1)   # the four are adjacent
+assert sorted(int(w) for w in UNSTABLE) == list(range(_UNSTABLE_SLICE.start, _UNSTABLE_SLICE.stop))
+_UNSTABLE_WHAT = {mujoco.mjtWarning.mjWARN_BADQACC: "acceleration", mujoco.mjtWarning.mjWARN_BADQVEL: "velocity",
+                  mujoco.mjtWarning.mjWARN_BADQPOS: "position", mujoco.mjtWarning.mjWARN_BADCTRL: "actuator input"}
+
+
+class InstabilityWatch:
+    """MuJoCo's counters of a non-finite or huge acceleration, velocity, position or actuator input (mjWARN_BADQACC,
+    BADQVEL, BADQPOS, BADCTRL) for one mjData. On those MuJoCo resets the state to the model's initial one and goes
+    on (its auto-reset), so a simulation that diverged would continue from there as if nothing happened: `new()`
+    after each step says whether one of them rose since the last call (a list of four ints: ~0.3 us), and the
+    worlds then hold the plant still at its state before that step and publish a `plant_unstable` event."""
+
+    def __init__(self, data: mujoco.MjData):
+        self.counts = data.warning.number[_UNSTABLE_SLICE]   # a live view
+        self.data = data
+        self._seen = self.counts.tolist()
+
+    def new(self) -> bool:
+        now = self.counts.tolist()
+        if now == self._seen:
+            return False
+        # compared one by one: MuJoCo's reset clears every counter before it counts the warning that caused it
+        risen = any(n > s for n, s in zip(now, self._seen))
+        self._seen = now
+        return risen
+
+    def event_text(self, t_s: float) -> str:
+        """What a world's `plant_unstable` event says."""
+        return (f"the plant's simulation went unstable at {t_s:.3f} s (MuJoCo: a huge {self.what()}); the world "
+                f"holds the plant still where it was from here on, so the run's physics past this is not the plant's")
+
+    def what(self) -> str:
+        """The quantities MuJoCo found bad, with the index of the last one: "acceleration (DOF 0)"."""
+        return ", ".join(f"{_UNSTABLE_WHAT[w]} (index {int(self.data.warning[int(w)].lastinfo)})"
+                         for w in UNSTABLE if self.data.warning[int(w)].number > 0) or "nothing"
 
 
 def ft_rows(model: mujoco.MjModel) -> slice | np.ndarray:

@@ -14,7 +14,7 @@ from sim.ati import emulated_board
 from sim.environments import limb_force
 from sim.epos2 import Epos2Emulator
 from plants.params import WristParams
-from sim.plant import WristPlant
+from sim.plant import InstabilityWatch, WristPlant
 
 
 INTENT_EXTRAPOLATE_S = 0.05  # the hand follows the last intention rate at most this long (the CNS sends every 5 ms)
@@ -29,6 +29,8 @@ class SimWorld(Component):
                  truth_every: int = 1, clock_period_s: float = 0.1, feel_period_s: float = 0.005):
         self.params = params
         self.plant = WristPlant(params)
+        self.unstable = InstabilityWatch(self.plant.data)
+        self.halted = False   # the plant diverged: held still at its last finite state (InstabilityWatch)
         self.epos = Epos2Emulator(node_id, params)
         self.ati = emulated_board(ft, bus_bitrate)
         self.channel = channel
@@ -98,10 +100,17 @@ class SimWorld(Component):
     def tick(self):
         now = self.ctx.now_ns()
         dt = self.params.physics_dt
-        tau_m = self.epos.control_tick(self.plant.q, self.plant.q_dot, dt)
+        q = self.plant.q
+        tau_m = self.epos.control_tick(q, self.plant.q_dot, dt)
         tau_h, q_h = self.human_torque(now)
         self.tau_h = tau_h
-        self.plant.step(tau_m, tau_h)
+        if not self.halted:
+            self.plant.step(tau_m, tau_h)
+            if self.unstable.new():   # MuJoCo reset the diverged plant: hold it where it was instead, and say so
+                self.halted = True
+                why = self.unstable.event_text((now - self.t0) / 1e9)
+                self.plant.reset(q)
+                self.ctx.event(2, "plant_unstable", why)
         self.steps += 1
         if self.steps % self.truth_every == 0:
             tz = float(self.plant.sensor_wrench()[5])
