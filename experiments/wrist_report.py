@@ -127,14 +127,3 @@ def safe_state_time(log: Path, scn) -> SafeStateReport:
                if e.level >= 2 and t0 <= e.stamp_ns <= t1]
     return SafeStateReport(safe * scn.period, len(window) * scn.period, reasons)
 
-
-def plant_instability(log: Path, scn) -> str | None:
-    """The simulated world's first `plant_unstable` event of a run (sim/plant.py `InstabilityWatch`: MuJoCo reset
-    a diverged plant and went on), or None: past it the log's physics is not the plant's."""
-    prefix = topics.key(scn.rig_id, topics.EVENTS, source="")
-    for m in read_log(log)[0]:
-        if m.topic.startswith(prefix):
-            e = m.decode()
-            if e.code == "plant_unstable":
-                return e.text
-    return None

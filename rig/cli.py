@@ -124,7 +124,8 @@ def cmd_run(args) -> int:
                          placement=getattr(args, "placement", None), pin=getattr(args, "pin", False))
         logs[law] = log
         print(f"  {law}: {log} ({time.perf_counter() - t:.1f} s wall)", file=sys.stderr)
-    from experiments.wrist_report import plant_instability, safe_state_time
+    from experiments.events import plant_instability
+    from experiments.wrist_report import safe_state_time
     unstable = {law: why for law, why in ((law, plant_instability(log, scn)) for law, log in logs.items()) if why}
     for law, why in unstable.items():
         print(f"error: the {law} run is invalid: {why}; its metrics are not shown (the law, the period or "
@@ -645,6 +646,9 @@ def cmd_log(args) -> int:
         if older:
             print(f"schemas: {', '.join(older)} written by another version of the rig (read by the log's own "
                   f"schema; fields added since at their defaults)")
+        from experiments.events import event_lines
+        for line in event_lines(messages):
+            print(line)
         for line in bus_report.census_lines(messages, _board_frame_names(Path(args.path))):
             print(line)
     elif args.action == "export":

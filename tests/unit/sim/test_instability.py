@@ -47,7 +47,7 @@ def _shove(monkeypatch, after_s: float = 2.5):
 
 
 def test_a_world_whose_plant_diverged_says_so_and_rig_run_does_not_score_it(tmp_path, monkeypatch, capsys):
-    from experiments.wrist_report import plant_instability
+    from experiments.events import plant_instability
     from rig.assembly import run_deterministic
     from rig.cli import main
     from rig.scenario import load
@@ -70,6 +70,12 @@ def test_a_world_whose_plant_diverged_says_so_and_rig_run_does_not_score_it(tmp_
     before = [tr for tr in truth if tr.stamp_ns < unstable[0].stamp_ns]
     assert after and abs(before[-1].q) > 0.05 and all(tr.q == after[0].q and tr.q_dot == 0.0 for tr in after)
     assert abs(after[0].q - before[-1].q) < 1e-3
+    assert main(["log", "info", str(shoved)]) == 0   # errors first in the log's events
+    lines = capsys.readouterr().out.splitlines()
+    i = next(i for i, line in enumerate(lines) if line.startswith("events: "))
+    assert lines[i].endswith("1 of them a warning or an error")
+    assert lines[i + 1].split()[:4] == ["1", "sim", "plant_unstable", "(error),"] and " at 2.50" in lines[i + 1]
+    assert any(line.split()[:4] == ["1", "driver", "ft_biased", "(info),"] for line in lines[i + 2:])
     path = tmp_path / "short.toml"
     path.write_text(SCENARIO.read_text().replace("duration = ", "duration = 2.0  # was ", 1))
     assert main(["run", str(path), "--law", "impedance", "--out", str(tmp_path / "out"), "--quiet"]) == 1
@@ -80,7 +86,7 @@ def test_a_world_whose_plant_diverged_says_so_and_rig_run_does_not_score_it(tmp_
 def test_the_arm_world_says_so_too(tmp_path, monkeypatch):
     """The arm's world: an environment torque of 1e12 N m 0.3 s into the trial (t_env, the environment's clock)."""
     import numpy as np
-    from experiments.wrist_report import plant_instability
+    from experiments.events import plant_instability
     from rig.assembly import run_deterministic
     from rig.scenario import write_arm_scenario
     from sim.environments import FreeMotion
