@@ -599,19 +599,26 @@ def cmd_campaign(args) -> int:
 
 
 def cmd_report(args) -> int:
+    from experiments.events import plant_instability
     from experiments.wrist_report import Metrics, plot, score
     scn = _scenario(args.scenario)
+    unstable = plant_instability(Path(args.log), scn)
     if scn.arm is not None:
         args.executor, args.no_plot = "log", False
-        return _arm_results(scn, {args.law or "log": Path(args.log)}, args, Path(args.log).parent)
-    m = score(Path(args.log), scn, args.law or "?")
-    print(Metrics.header())
-    print(m.row())
-    if m.truncated:
-        print("(log was truncated and recovered)")
-    png = plot({args.law or "log": Path(args.log)}, scn, Path(args.log).with_suffix(".png"))
-    print(f"plot: {png}")
-    return 0
+        rc = _arm_results(scn, {args.law or "log": Path(args.log)}, args, Path(args.log).parent)
+    else:
+        m = score(Path(args.log), scn, args.law or "?")
+        print(Metrics.header())
+        print(m.row())
+        if m.truncated:
+            print("(log was truncated and recovered)")
+        png = plot({args.law or "log": Path(args.log)}, scn, Path(args.log).with_suffix(".png"))
+        print(f"plot: {png}")
+        rc = 0
+    if unstable:
+        print(f"error: this run is invalid: {unstable}", file=sys.stderr)
+        return 1
+    return rc
 
 
 def _board_frame_names(log: Path) -> dict:

@@ -70,6 +70,9 @@ def test_a_world_whose_plant_diverged_says_so_and_rig_run_does_not_score_it(tmp_
     before = [tr for tr in truth if tr.stamp_ns < unstable[0].stamp_ns]
     assert after and abs(before[-1].q) > 0.05 and all(tr.q == after[0].q and tr.q_dot == 0.0 for tr in after)
     assert abs(after[0].q - before[-1].q) < 1e-3
+    assert main(["report", str(shoved), "--law", "impedance"]) == 1   # the metrics, and why they are not physics
+    captured = capsys.readouterr()
+    assert "impedance" in captured.out and "error: this run is invalid: the plant's simulation went unstable" in captured.err
     assert main(["log", "info", str(shoved)]) == 0   # errors first in the log's events
     lines = capsys.readouterr().out.splitlines()
     i = next(i for i, line in enumerate(lines) if line.startswith("events: "))
