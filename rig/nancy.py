@@ -80,6 +80,7 @@ class Series:
     targets: tuple
     safe_s: float
     t_c: np.ndarray = field(default_factory=lambda: np.zeros(0))   # the controller's state: stamps, s
+    unstable: str = ""                                             # the world's plant_unstable event, if any
     params: dict = field(default_factory=dict)                     # and its law's signals by name
 
     def window(self, a: float, b: float) -> np.ndarray:
@@ -102,8 +103,10 @@ class Series:
 
     @property
     def finite(self) -> bool:
-        """The run stayed finite, under the drive's current limit's torque, and never in the safe state."""
-        return bool(np.all(np.isfinite(self.tz)) and np.abs(self.tz).max() < 5.0 and self.safe_s == 0.0)
+        """The run stayed finite, under the drive's current limit's torque, never in the safe state, and its
+        simulated plant never diverged."""
+        return bool(np.all(np.isfinite(self.tz)) and np.abs(self.tz).max() < 5.0 and self.safe_s == 0.0
+                    and not self.unstable)
 
 
 def scenario_for(run: Run):
@@ -122,6 +125,7 @@ def scenario_for(run: Run):
 def read_series(log: Path, scn) -> Series:
     from core import topics
     from core.mcaplog import read_log
+    from experiments.events import first_instability
     from experiments.wrist_report import safe_state_time
     messages, _ = read_log(log)
     k_s = topics.key(scn.rig_id, topics.JOINT_STATE, joint=scn.driver.axis.joint)
@@ -141,7 +145,8 @@ def read_series(log: Path, scn) -> Series:
     return Series(t_w=rel(wr), tz=np.array([w.torque_z for w in wr]), t_q=rel(st), q=np.array([s.position for s in st]),
                   t_h=rel(hi), q_h=np.array([h.intention for h in hi]), planned=np.array([h.planned for h in hi]),
                   duration=scn.duration, targets=tuple(scn.human.targets), safe_s=safe_state_time(log, scn).seconds,
-                  t_c=rel(cs), params={n: np.array([c.params[i] for c in cs]) for i, n in enumerate(names)})
+                  t_c=rel(cs), params={n: np.array([c.params[i] for c in cs]) for i, n in enumerate(names)},
+                  unstable=first_instability(messages, scn.rig_id) or "")
 
 
 def per_iteration(s: Series, k: int, contact=(5.0, 16.0), cycle: float = 20.0) -> dict:

@@ -76,13 +76,14 @@ def _series(duration=7.0, peak=0.3, end=0.0, q_end=0.5, reach=2.7, targets=(0.5,
 
 def test_the_point_to_point_bounds_fail_on_either_side():
     """(6.8)'s claim: smaller than impedance control, to zero at the end, the same angle; a run that does not go to
-    zero, is not smaller, ends elsewhere, diverges or hits the safe state fails."""
+    zero, is not smaller, ends elsewhere, diverges, hits the safe state or had its simulated plant diverge fails."""
     imp = _series(peak=0.3)
     ok = {"ch5-p2p-impedance": imp, "ch6-p2p-zero_force": _series(peak=0.2)}
     (c,) = nancy.claims(ok)
     assert c.holds
     for bad in (_series(peak=0.31), _series(peak=0.2, end=0.05), _series(peak=0.2, q_end=0.45),
-                dataclasses.replace(_series(peak=0.2), safe_s=0.1)):
+                dataclasses.replace(_series(peak=0.2), safe_s=0.1),
+                dataclasses.replace(_series(peak=0.2), unstable="the plant's simulation went unstable at 3.000 s")):
         assert not nancy.claims({"ch5-p2p-impedance": imp, "ch6-p2p-zero_force": bad})[0].holds
     nan = _series(peak=0.2)
     nan.tz[100] = np.nan

@@ -102,3 +102,15 @@ def test_the_arm_world_says_so_too(tmp_path, monkeypatch):
     held = [tr for tr in truth if tr.t_env > 0.35]
     assert held and all(tr.q == held[0].q and tr.v == [0.0, 0.0] for tr in held)
     assert min(abs(a) for a in held[0].q) > 0.05   # not the straight (singular) arm MuJoCo's reset would give
+
+
+def test_a_study_case_whose_plant_diverged_holds_no_claim(tmp_path, monkeypatch):
+    """`rig studies --rig`: the case's claims fail and say why instead of scoring a held plant."""
+    import numpy as np
+    from rig.hil_studies import run_case
+    from sim.environments import FreeMotion
+    (clean,) = run_case("ch3-free-rig", ("pd_position",), 1, None, tmp_path)
+    assert clean.holds and not clean.measured.startswith("INVALID")
+    monkeypatch.setattr(FreeMotion, "force", lambda self, t, *_: np.full(self.n, 1e12 if t > 0.3 else 0.0))
+    (claim,) = run_case("ch3-free-rig", ("pd_position",), 1, None, tmp_path)
+    assert not claim.holds and claim.measured.startswith("INVALID (pd_position: the plant's simulation went unstable")
