@@ -52,11 +52,13 @@ class InstabilityWatch:
 
     def event_text(self, t_s: float) -> str:
         """What a world's `plant_unstable` event says."""
-        return (f"the plant's simulation went unstable at {t_s:.3f} s (MuJoCo: a huge {self.what()}); the world "
-                f"holds the plant still where it was from here on, so the run's physics past this is not the plant's")
+        return (f"the plant's simulation went unstable at {t_s:.3f} s (MuJoCo: a non-finite or huge "
+                f"{self.what()}); the world holds the plant still where it was from here on, so the run's physics "
+                f"past this is not the plant's")
 
     def what(self) -> str:
-        """The quantities MuJoCo found bad, with the index of the last one: "acceleration (DOF 0)"."""
+        """The quantities MuJoCo found bad, each with the index (DOF or actuator) of its last one:
+        "acceleration (index 0)"."""
         return ", ".join(f"{_UNSTABLE_WHAT[w]} (index {int(self.data.warning[int(w)].lastinfo)})"
                          for w in UNSTABLE if self.data.warning[int(w)].number > 0) or "nothing"
 

@@ -28,7 +28,7 @@ def test_the_watch_sees_each_bad_step_once_even_across_mujocos_own_reset(tmp_pat
     assert plant.q == 0.0
     # the reset cleared the actuator count before counting the acceleration: the sum is the same, the watch sees it
     assert watch.new() and watch.what() == "acceleration (index 0)"
-    assert "went unstable at 1.500 s (MuJoCo: a huge acceleration (index 0)); the world holds the plant still" in \
+    assert "went unstable at 1.500 s (MuJoCo: a non-finite or huge acceleration (index 0)); the world holds the plant" in \
         watch.event_text(1.5)
     plant.reset(0.3)                   # the world's own reset starts the counts again: nothing new
     assert not watch.new()
@@ -97,7 +97,7 @@ def test_the_arm_world_says_so_too(tmp_path, monkeypatch):
     scn = write_arm_scenario(tmp_path / "arm.toml", "ch3-free-rig", ["pd_position"], trials=1, trial_s=1.0)
     run_deterministic(scn, "pd_position", tmp_path / "arm.mcap")
     why = plant_instability(tmp_path / "arm.mcap", scn)
-    assert why is not None and "MuJoCo: a huge acceleration" in why, why
+    assert why is not None and "MuJoCo: a non-finite or huge acceleration" in why, why
     truth = [m.decode() for m in read_log(tmp_path / "arm.mcap")[0] if m.topic == topics.key(scn.rig_id, topics.ARM_TRUTH, arm="arm")]
     held = [tr for tr in truth if tr.t_env > 0.35]
     assert held and all(tr.q == held[0].q and tr.v == [0.0, 0.0] for tr in held)
