@@ -38,18 +38,12 @@ def event_lines(messages, t0_ns: int | None = None) -> list[str]:
     return out
 
 
-def plant_instability(log: Path, scn) -> str | None:
+def plant_instability(log: Path) -> str | None:
     """The simulated world's first `plant_unstable` event of a run (sim/plant.py `InstabilityWatch`: the plant
     diverged, and the world held it still), or None: past it the log's physics is not the plant's."""
-    return first_instability(read_log(log)[0], scn.rig_id)
+    return first_instability(read_log(log)[0])
 
 
-def first_instability(messages, rig_id: str) -> str | None:
+def first_instability(messages) -> str | None:
     """`plant_instability` of a log's messages already read."""
-    prefix = topics.key(rig_id, topics.EVENTS, source="")
-    for m in messages:
-        if m.topic.startswith(prefix):
-            e = m.decode()
-            if e.code == "plant_unstable":
-                return e.text
-    return None
+    return next((e.text for e in events(messages) if e.code == "plant_unstable"), None)

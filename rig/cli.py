@@ -126,7 +126,7 @@ def cmd_run(args) -> int:
         print(f"  {law}: {log} ({time.perf_counter() - t:.1f} s wall)", file=sys.stderr)
     from experiments.events import plant_instability
     from experiments.wrist_report import safe_state_time
-    unstable = {law: why for law, why in ((law, plant_instability(log, scn)) for law, log in logs.items()) if why}
+    unstable = {law: why for law, why in ((law, plant_instability(log)) for law, log in logs.items()) if why}
     for law, why in unstable.items():
         print(f"error: the {law} run is invalid: {why}; its metrics are not shown (the law, the period or "
               f"[plant] physics_dt drove the simulated plant past what MuJoCo integrates)", file=sys.stderr)
@@ -602,7 +602,7 @@ def cmd_report(args) -> int:
     from experiments.events import plant_instability
     from experiments.wrist_report import Metrics, plot, score
     scn = _scenario(args.scenario)
-    unstable = plant_instability(Path(args.log), scn)
+    unstable = plant_instability(Path(args.log))
     if scn.arm is not None:
         args.executor, args.no_plot = "log", False
         rc = _arm_results(scn, {args.law or "log": Path(args.log)}, args, Path(args.log).parent)

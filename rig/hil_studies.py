@@ -121,7 +121,7 @@ def run_case(case: str, laws, trials: int, out: Path | None, work: Path) -> list
                                    f"{b.tracking_error * 1e3:.1f} mm", a.rms_force / b.rms_force, 0.05, 0.2,
                                    a.tracking_error < b.tracking_error))
     from experiments.events import plant_instability
-    unstable = "; ".join(f"{law}: {why}" for law in laws if (why := plant_instability(logs[law], scn)))
+    unstable = "; ".join(f"{law}: {why}" for law in laws if (why := plant_instability(logs[law])))
     if unstable:   # a diverged plant's numbers are not the law's: none of the case's claims can hold
         claims = [dataclasses.replace(cl, holds=False, measured=f"INVALID ({unstable}) {cl.measured}") for cl in claims]
     return claims

@@ -80,8 +80,8 @@ class Series:
     targets: tuple
     safe_s: float
     t_c: np.ndarray = field(default_factory=lambda: np.zeros(0))   # the controller's state: stamps, s
-    unstable: str = ""                                             # the world's plant_unstable event, if any
     params: dict = field(default_factory=dict)                     # and its law's signals by name
+    unstable: str = ""                                             # the world's plant_unstable event, if any
 
     def window(self, a: float, b: float) -> np.ndarray:
         return self.tz[(self.t_w >= a) & (self.t_w < b)]
@@ -146,7 +146,7 @@ def read_series(log: Path, scn) -> Series:
                   t_h=rel(hi), q_h=np.array([h.intention for h in hi]), planned=np.array([h.planned for h in hi]),
                   duration=scn.duration, targets=tuple(scn.human.targets), safe_s=safe_state_time(log, scn).seconds,
                   t_c=rel(cs), params={n: np.array([c.params[i] for c in cs]) for i, n in enumerate(names)},
-                  unstable=first_instability(messages, scn.rig_id) or "")
+                  unstable=first_instability(messages) or "")
 
 
 def per_iteration(s: Series, k: int, contact=(5.0, 16.0), cycle: float = 20.0) -> dict:

@@ -55,11 +55,11 @@ def test_a_world_whose_plant_diverged_says_so_and_rig_run_does_not_score_it(tmp_
     scn.duration = 2.0   # + the 1 s boot: the wrist is moving at 2.5 s
     clean = tmp_path / "clean.mcap"
     run_deterministic(scn, "impedance", clean)
-    assert plant_instability(clean, scn) is None
+    assert plant_instability(clean) is None
     _shove(monkeypatch)
     shoved = tmp_path / "shoved.mcap"
     run_deterministic(scn, "impedance", shoved)
-    why = plant_instability(shoved, scn)
+    why = plant_instability(shoved)
     assert why is not None and why.startswith("the plant's simulation went unstable at 2.50")
     events = [m.decode() for m in read_log(shoved)[0] if m.topic == topics.key(scn.rig_id, topics.EVENTS, source="sim")]
     unstable = [e for e in events if e.code == "plant_unstable"]
@@ -96,7 +96,7 @@ def test_the_arm_world_says_so_too(tmp_path, monkeypatch):
     monkeypatch.setattr(FreeMotion, "force", lambda self, t, *_: np.full(self.n, 1e12 if t > 0.3 else 0.0))
     scn = write_arm_scenario(tmp_path / "arm.toml", "ch3-free-rig", ["pd_position"], trials=1, trial_s=1.0)
     run_deterministic(scn, "pd_position", tmp_path / "arm.mcap")
-    why = plant_instability(tmp_path / "arm.mcap", scn)
+    why = plant_instability(tmp_path / "arm.mcap")
     assert why is not None and "MuJoCo: a non-finite or huge acceleration" in why, why
     truth = [m.decode() for m in read_log(tmp_path / "arm.mcap")[0] if m.topic == topics.key(scn.rig_id, topics.ARM_TRUTH, arm="arm")]
     held = [tr for tr in truth if tr.t_env > 0.35]
