@@ -37,8 +37,6 @@ class Trial:
     learned: list = field(default_factory=list)  # the law's learned tables after the trial (keep_learned)
 
 
-
-
 def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, trials: int,
                noise: float = 0.0, condition: str = "reset", stop: Callable[[Trial], bool] | None = None,
                seed: int = 0, progress: bool = False, keep_learned: bool = False, delay: int = 0) -> list[Trial]:
@@ -107,8 +105,8 @@ def run_trials(sim: ArmSim, law: ArmLaw, env: Environment, duration: float, tria
             if unstable.new():
                 if not isfinite(tau).all():
                     raise FloatingPointError(f"{law.name}: non-finite torque at trial {k}, t = {t:.3f} s")
-                raise FloatingPointError(f"{law.name}: the plant's simulation went unstable (MuJoCo: a huge "
-                                         f"{unstable.what()}) at trial {k}, t = {t:.3f} s, "
+                raise FloatingPointError(f"{law.name}: the plant's simulation went unstable (MuJoCo: a non-"
+                                         f"finite or huge {unstable.what()}) at trial {k}, t = {t:.3f} s, "
                                          f"q = {np.round(q, 4)}, |tau| {np.abs(tau).max():.3g} N m")
             r_q[i], r_v[i], r_a[i], r_x[i], r_xd[i], r_tau[i], r_f[i], r_fm[i] = q, v, sim.qacc, x, x_dot, tau, f, f_meas
             if logged:   # a copy of what the law exposes, into one column per signal
