@@ -98,15 +98,13 @@ class ArmWorld(Component):
         else:
             f = np.asarray(env.force(t_env, q, v, sim.qacc, x, x_dot), float)
         # a joint-space tau_e as the handle force f with J^T f = tau_e (sim.ee() filled the Jacobian); no torque
-        # (free motion, the boot) needs no solve
+        # (free motion, the boot) needs no solve and no force
         if env.space != "joint":
-            f_task = f
-        elif f.any():
-            f_task = np.linalg.solve(sim.task_jacobian().T, f)
+            f_env = -f
         else:
-            f_task = np.zeros(len(x))
+            f_env = -np.linalg.solve(sim.task_jacobian().T, f) if f.any() else None
         if not self.halted:
-            sim.step(tau, f_env=-f_task)
+            sim.step(tau, f_env=f_env)
             if self.unstable.new():   # MuJoCo reset the diverged plant: hold it where it was instead, and say so
                 self.halted = True
                 why = self.unstable.event_text((self.ctx.now_ns() - self.t0) / 1e9)
