@@ -62,6 +62,8 @@ class Outcome:
     log_loss_ms: float | None = None   # recorder faults: fault time minus the last logged message's
     hand_torque: float | None = None   # human faults: max |tau_human| from 0.2 s after the fault while it lasts, N m
     stall_ms: float | None = None   # the host's longest stall of the rig around the fault (`_host_stall`)
+    applied: bool = True            # False: the rig never reached running, or left it before the fault (the note
+                                    # says why): the fault met no running rig, so nothing of it was measured
     note: str = ""
 
     def row(self) -> str:
@@ -249,6 +251,7 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
             while time.monotonic() < deadline and "running" not in obs.seen.status[-1:]:
                 time.sleep(0.1)
             if "running" not in obs.seen.status[-1:]:
+                out.applied = False
                 out.note = f"the rig did not reach running (driver states {obs.seen.status[-3:]}; {obs.recent()})"
                 return out
             t_running = time.time_ns()
@@ -256,6 +259,7 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
             with obs.lock:
                 state = obs.seen.status[-1]
             if state != "running":
+                out.applied = False
                 out.note = f"the driver left running before the fault ({state}; {obs.recent()})"
                 return out
             t_fault = time.time_ns()
@@ -303,6 +307,7 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
                 if fault.signal == "stop" and not resumed and rig.procs[fault.target].poll() is None:
                     os.kill(rig.procs[fault.target].pid, signal.SIGCONT)
     if before:   # it went safe after its last status said running: what follows is not the fault's doing
+        out.applied = False
         out.note = (f"the driver left running before the fault ({before[0][1]} {(t_fault - before[0][0]) / 1e6:.0f} ms "
                     f"before it: {before[0][2][:80]})")
         return out

@@ -52,7 +52,7 @@ def _run(campaign, name, stall_ms=STALL_MS):
     for _ in range(ATTEMPTS):
         out = run_fault(scn, FAULTS[name], work)
         print(out.row())
-        if out.note.startswith(("the rig did not reach running", "the driver left running")):
+        if not out.applied:
             met.append(out.note)     # the host, not the fault: the fault was not applied, so it is tried again
             continue
         if out.stall_ms <= stall_ms:
