@@ -93,6 +93,7 @@ NMT_STATE_BOOTUP, NMT_STATE_STOPPED, NMT_STATE_OPERATIONAL, NMT_STATE_PREOP = 0x
 COB_NMT, COB_SYNC = 0x000, 0x080
 COB_EMCY, COB_TPDO1, COB_RPDO1, COB_TPDO2, COB_RPDO2 = 0x080, 0x180, 0x200, 0x280, 0x300
 COB_SDO_TX, COB_SDO_RX, COB_HEARTBEAT = 0x580, 0x600, 0x700
+SUPPLY_RANGE_V = (11.0, 70.0)   # V, the power stage's supply (EPOS 70/10 data sheet, docs/reference/epos2.md §1.11)
 BOOT_TIME_S = 0.262  # boot-up frame after power-on / reset node (issue 4, measured figure)
 
 # CiA 402 as the EPOS implements it (docs/reference/epos2.md §1.8): statusword values with bit 8 (offset current measured)

@@ -20,6 +20,24 @@ class SdoAbort(DeviceError):
         super().__init__(f"node {node}: SDO abort 0x{code:08X} ({text}) on 0x{index:04X}:{sub:02X}")
 
 
+def value_problem(var, value) -> str | None:
+    """Why an integer `value` cannot be written to the object `var` (a `canopen` Variable): outside the range its EDS
+    gives (LowLimit/HighLimit) or its data type holds; None when it fits."""
+    packer = var.STRUCT_TYPES.get(var.data_type)
+    if packer is None or packer.format[-1] in "fd":   # strings, domains and floats: the encoder says
+        return None
+    bits = 8 * packer.size
+    lo, hi = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if packer.format[-1].islower() else (0, (1 << bits) - 1)
+    where = "its data type's"
+    if var.min is not None and var.min > lo:
+        lo, where = var.min, "the EDS's"
+    if var.max is not None and var.max < hi:
+        hi, where = var.max, "the EDS's"
+    if lo <= int(value) <= hi:
+        return None
+    return f"{int(value)} is outside {where} {lo}..{hi} for 0x{var.index:04X}:{var.subindex:02X} ({var.name})"
+
+
 class CanopenMaster:
     """Frames for one node: `send` is the CAN port's send; the generator methods are used with `yield from`."""
 
@@ -59,7 +77,11 @@ class CanopenMaster:
     def request_download(self, index: int, sub: int, value) -> None:
         """Send an expedited download request (the value encoded by the OD's type, objects of <= 4 bytes) and do
         not wait for the reply: what `download` waits on, and all a driver that is ending can still do."""
-        raw = self.var(index, sub).encode_raw(value)
+        var = self.var(index, sub)
+        problem = value_problem(var, value)
+        if problem:   # never sent: a real drive would abort it, or take a value wrapped by the packing
+            raise DeviceError(f"node {self.node_id}: {problem}")
+        raw = var.encode_raw(value)
         if len(raw) > 4:
             raise DeviceError(f"0x{index:04X}:{sub:02X}: segmented download is not needed by the driver")
         cs = 0x23 | ((4 - len(raw)) << 2)

@@ -33,7 +33,7 @@ from drivers.ft_pipeline import FtPipeline
 from drivers.sequence import Sequence, Wait
 from drivers.supervisor import DISABLE_AFTER_S, SILENT_CYCLES, SafetySupervisor, foreign_frame
 
-__all__ = ["AxisConfig", "BusLoadError", "Driver", "DriverConfig", "check_bus_load"]
+__all__ = ["AxisConfig", "BusLoadError", "Driver", "DriverConfig", "check_bus_load", "check_config"]
 from core.component import Component
 from core.conventions import CONTROL_PERIOD_S
 
@@ -131,27 +131,35 @@ def check_bus_load(cfg: DriverConfig) -> float:
     return load
 
 
+def check_config(cfg: DriverConfig) -> float:
+    """What the driver refuses to start with (ValueError, one line): joints or node ids twice, a master node id
+    outside 1..127 or a drive's, an unknown recovery policy or reaction to foreign traffic, the interpolated position
+    mode off whole milliseconds, a status period under 1 ms, a cycle that does not fit the bus; returns the cycle's
+    worst-case bus load."""
+    joints = [a.joint for a in cfg.axes]
+    nodes = [a.node_id for a in cfg.axes]
+    if len(set(joints)) != len(joints) or len(set(nodes)) != len(nodes):
+        raise ValueError(f"driver: joints {joints} and node ids {nodes} must be unique")
+    if any(a.mode == "interpolated_position" for a in cfg.axes) and \
+            abs(cfg.period_s * 1e3 - round(cfg.period_s * 1e3)) > 1e-9:
+        raise ValueError("driver: the interpolated position mode needs a period of whole milliseconds")
+    if not 1 <= cfg.master_node_id <= 127 or cfg.master_node_id in nodes:
+        raise ValueError(f"driver: master_node_id {cfg.master_node_id} must be 1..127 and not a drive's node id {nodes}")
+    if cfg.recover not in RECOVERY_POLICIES:
+        raise ValueError(f"driver: recover {cfg.recover!r} is not one of {', '.join(RECOVERY_POLICIES)}")
+    if cfg.foreign_traffic not in FOREIGN_REACTIONS:
+        raise ValueError(f"driver: foreign_traffic {cfg.foreign_traffic!r} is not one of {', '.join(FOREIGN_REACTIONS)}")
+    if not cfg.status_period_s >= 1e-3:
+        raise ValueError(f"driver: status_period_s must be at least 1 ms, got {cfg.status_period_s!r}")
+    return check_bus_load(cfg)
+
+
 class Driver(Component):
     name = "driver"
 
     def __init__(self, config: DriverConfig = DriverConfig()):
         self.cfg = config
-        joints = [a.joint for a in config.axes]
-        nodes = [a.node_id for a in config.axes]
-        if len(set(joints)) != len(joints) or len(set(nodes)) != len(nodes):
-            raise ValueError(f"driver: joints {joints} and node ids {nodes} must be unique")
-        if any(a.mode == "interpolated_position" for a in config.axes) and \
-                abs(config.period_s * 1e3 - round(config.period_s * 1e3)) > 1e-9:
-            raise ValueError("driver: the interpolated position mode needs a period of whole milliseconds")
-        if not 1 <= config.master_node_id <= 127 or config.master_node_id in nodes:
-            raise ValueError(f"driver: master_node_id {config.master_node_id} must be 1..127 and not a drive's "
-                             f"node id {nodes}")
-        if config.recover not in RECOVERY_POLICIES:
-            raise ValueError(f"driver: recover {config.recover!r} is not one of {', '.join(RECOVERY_POLICIES)}")
-        if config.foreign_traffic not in FOREIGN_REACTIONS:
-            raise ValueError(f"driver: foreign_traffic {config.foreign_traffic!r} is not one of "
-                             f"{', '.join(FOREIGN_REACTIONS)}")
-        self.bus_load = check_bus_load(config)
+        self.bus_load = check_config(config)
         # the object dictionaries parsed now, not in `setup`: an EDS takes ~20 ms to parse, and a real-time runner's
         # clock runs from the moment it sets its components up (its first cycles would start that late)
         self._ods = {a.node_id: E.load_od(a.node_id, a.eds or config.eds or E.EDS_PATH) for a in config.axes}

@@ -84,6 +84,38 @@ class AxisConfig:
     def qc_per_rad(self) -> float:
         return 4 * self.counts_per_turn * self.gear_ratio / (2 * math.pi)
 
+    def settings(self) -> list[tuple[int, int, int, str]]:
+        """The drive objects the driver writes from this configuration at boot, in the order it writes them:
+        (index, sub, value, the fields it comes from)."""
+        qc = self.qc_per_rad
+        out = [(0x6410, 1, int(self.continuous_current * 1000), "continuous_current"),
+               (0x6410, 2, int(self.max_current * 1000), "max_current"),
+               (0x6065, 0, self.max_following_error, "max_following_error"),
+               # the drive's own software position limits: it faults (EMCY 0xFF09) past them whatever the master does
+               (0x607D, 1, math.floor((self.position_min - self.limit_margin) * qc),
+                "position_min, limit_margin, gear_ratio, counts_per_turn"),
+               (0x607D, 2, math.ceil((self.position_max + self.limit_margin) * qc),
+                "position_max, limit_margin, gear_ratio, counts_per_turn")]
+        for index, key in ((0x60F6, "current_gains"), (0x60F9, "velocity_gains"), (0x60FB, "position_gains")):
+            out += [(index, sub, int(value), key) for sub, value in enumerate(getattr(self, key) or (), start=1)]
+        if self.mode in ("profile_position", "profile_velocity"):
+            out += [(0x6081, 0, self.profile_velocity, "profile_velocity"),
+                    (0x6083, 0, self.profile_acceleration, "profile_acceleration"),
+                    (0x6084, 0, self.profile_acceleration, "profile_acceleration")]
+        if self.mode == "interpolated_position":
+            out += [(0x60C4, 6, 0, "mode"), (0x60C4, 6, 1, "mode")]
+        out.append((0x6060, 0, E.MODE_HOMING if self.homing_method is not None else CYCLIC_MODES[self.mode][0], "mode"))
+        if self.homing_method is not None:
+            out += [(0x6098, 0, self.homing_method, "homing_method"),
+                    (0x2080, 0, self.homing_current_ma, "homing_current_ma"),
+                    (0x607C, 0, self.home_offset_qc, "home_offset_qc"),
+                    (0x6099, 1, self.homing_speeds[0], "homing_speeds"),
+                    (0x6099, 2, self.homing_speeds[1], "homing_speeds"),
+                    (0x609A, 0, self.homing_acceleration, "homing_acceleration"),
+                    (0x6067, 0, self.homing_window[0], "homing_window"),
+                    (0x6068, 0, self.homing_window[1], "homing_window")]
+        return out
+
     @property
     def torque_per_amp(self) -> float:
         return self.torque_constant * self.gear_ratio * self.gear_efficiency
@@ -219,32 +251,8 @@ class Axis:
         yield from self._map_pdo(0x1801, 0x1A01, self.cob_tp2, TPDO2)
         for idx in (0x1802, 0x1803):  # other TxPDOs off
             yield from m.download(idx, 1, 0xC0000000 | (0x180 + 0x100 * (idx - 0x1800) + a.node_id))
-        yield from m.download(0x6410, 1, int(a.continuous_current * 1000))
-        yield from m.download(0x6410, 2, int(a.max_current * 1000))
-        yield from m.download(0x6065, 0, a.max_following_error)
-        # the drive's own software position limits: it faults (EMCY 0xFF09) past them whatever the master does
-        yield from m.download(0x607D, 1, math.floor((a.position_min - a.limit_margin) * a.qc_per_rad))
-        yield from m.download(0x607D, 2, math.ceil((a.position_max + a.limit_margin) * a.qc_per_rad))
-        for index, gains in ((0x60F6, a.current_gains), (0x60F9, a.velocity_gains), (0x60FB, a.position_gains)):
-            for sub, value in enumerate(gains or (), start=1):
-                yield from m.download(index, sub, int(value))
-        if a.mode in ("profile_position", "profile_velocity"):
-            yield from m.download(0x6081, 0, a.profile_velocity)
-            yield from m.download(0x6083, 0, a.profile_acceleration)
-            yield from m.download(0x6084, 0, a.profile_acceleration)
-        if a.mode == "interpolated_position":
-            yield from m.download(0x60C4, 6, 0)
-            yield from m.download(0x60C4, 6, 1)
-        yield from m.download(0x6060, 0, E.MODE_HOMING if a.homing_method is not None else self.epos_mode)
-        if a.homing_method is not None:
-            yield from m.download(0x6098, 0, a.homing_method)
-            yield from m.download(0x2080, 0, a.homing_current_ma)
-            yield from m.download(0x607C, 0, a.home_offset_qc)
-            yield from m.download(0x6099, 1, a.homing_speeds[0])
-            yield from m.download(0x6099, 2, a.homing_speeds[1])
-            yield from m.download(0x609A, 0, a.homing_acceleration)
-            yield from m.download(0x6067, 0, a.homing_window[0])
-            yield from m.download(0x6068, 0, a.homing_window[1])
+        for index, sub, value, _ in a.settings():
+            yield from m.download(index, sub, value)
         yield from m.download(0x1017, 0, heartbeat_ms)
         if master_id:
             yield from m.download(0x1016, 1, (master_id & 0x7F) << 16 | (master_timeout_ms & 0xFFFF))

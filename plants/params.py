@@ -10,6 +10,19 @@ import math
 from dataclasses import dataclass, field, fields
 
 
+def _require(group, positive=(), nonnegative=()) -> None:
+    """A group's values where physics needs them: `positive` above zero (a division, a loop, a drive that cannot run
+    at zero), `nonnegative` at or above it (masses, inertias, frictions, gains); ValueError naming the first that is
+    not."""
+    for name in positive:
+        if not getattr(group, name) > 0:
+            raise ValueError(f"{name} must be positive, got {getattr(group, name)!r}")
+    for name in nonnegative:
+        if not getattr(group, name) >= 0:
+            raise ValueError(f"{name} must not be negative, got {getattr(group, name)!r}")
+
+
+
 @dataclass(frozen=True)
 class Motor:
     """maxon RE 30 (310007, 24 V) [assumed: a motor size that an EPOS2 70/10 drives for a humanoid wrist]."""
@@ -21,6 +34,10 @@ class Motor:
     supply_voltage: float = 24.0         # V at the EPOS2 power stage
     thermal_time_constant: float = 16.3  # s, winding [catalogue value; EPOS2 0x6410:5 holds it in 0.1 s]
 
+    def __post_init__(self):
+        _require(self, positive=("torque_constant", "resistance", "inductance", "nominal_current", "supply_voltage",
+                                 "thermal_time_constant"), nonnegative=("rotor_inertia",))
+
 
 @dataclass(frozen=True)
 class Gear:
@@ -28,11 +45,19 @@ class Gear:
     ratio: float = 111.0                 # motor turns per joint turn
     efficiency: float = 0.75             # torque efficiency of the train
 
+    def __post_init__(self):
+        _require(self, positive=("ratio",))
+        if not 0 < self.efficiency <= 1:
+            raise ValueError(f"efficiency must be in (0, 1], got {self.efficiency!r}")
+
 
 @dataclass(frozen=True)
 class Encoder:
     """maxon MR encoder, 512 counts per turn -> 2048 quadcounts per motor turn [assumed]."""
     counts_per_turn: int = 512           # encoder counts per motor turn (x4 quadcounts)
+
+    def __post_init__(self):
+        _require(self, positive=("counts_per_turn",))
 
     @property
     def quadcounts_per_rad_motor(self) -> float:
@@ -53,6 +78,14 @@ class Link:
     coulomb_friction: float = 0.08       # N m at the joint (gear breakaway) [assumed]
     stop_angle: float = 2.0              # rad: mechanical end stops at +-stop_angle (homing target) [assumed]
 
+    def __post_init__(self):
+        _require(self, positive=("grip_radius", "stop_angle"),
+                 nonnegative=("flange_mass", "flange_inertia_z", "sensor_mass", "plate_mass", "plate_inertia_z",
+                              "viscous_friction", "coulomb_friction"))
+        if not self.flange_inertia_z + self.plate_inertia_z + self.plate_mass * self.plate_com ** 2 > 0:
+            raise ValueError("the link needs an inertia about the wrist axis: flange_inertia_z, plate_inertia_z and "
+                             "plate_mass plate_com^2 are all zero")
+
 
 @dataclass(frozen=True)
 class Limb:
@@ -69,6 +102,9 @@ class Limb:
     delta_q: float = -0.04               # N m/rad, numerator gain on q of delta
     delta_q_dot: float = 0.01            # N m s/rad, numerator gain on q' of delta
 
+    def __post_init__(self):
+        _require(self, nonnegative=("hand_mass", "stiffness", "damping"))
+
 
 @dataclass(frozen=True)
 class PositionLoop:
@@ -83,6 +119,9 @@ class PositionLoop:
     velocity_ff: float = 0.04989         # N m s/rad: the viscous friction (0x60FB:4; acts on the profile modes' demand)
     acceleration_ff: float = 0.04502     # kg m^2: the inertia (0x60FB:5)
 
+    def __post_init__(self):
+        _require(self, nonnegative=("kp", "ki", "kd", "velocity_ff", "acceleration_ff"))
+
 
 @dataclass(frozen=True)
 class VelocityLoop:
@@ -91,12 +130,22 @@ class VelocityLoop:
     kp: float = 5.658                    # N m s/rad
     ki: float = 142.2                    # N m/rad
 
+    def __post_init__(self):
+        _require(self, nonnegative=("kp", "ki"))
+
 
 @dataclass(frozen=True)
 class CurrentLoop:
     """EPOS2 current regulator: PI at 10 kHz, tuned for ~1 kHz bandwidth on the winding's R-L (pole cancellation)."""
     rate_hz: float = 10_000.0            # Hz, the PI regulator's sample rate
     bandwidth_hz: float = 1000.0         # Hz, closed-loop bandwidth the gains are set for
+
+    def __post_init__(self):
+        if not 1e3 <= self.rate_hz <= 1e5:
+            raise ValueError(f"rate_hz must be 1 kHz .. 100 kHz (the EPOS2's is 10 kHz), got {self.rate_hz!r}")
+        if not 0 < self.bandwidth_hz <= self.rate_hz / 2:
+            raise ValueError(f"bandwidth_hz must be above 0 and at most half the rate ({self.rate_hz / 2:g} Hz), "
+                             f"got {self.bandwidth_hz!r}")
 
 
 @dataclass(frozen=True)
@@ -127,6 +176,14 @@ class WristParams:
         return self.encoder.quadcounts_per_rad_motor * self.gear.ratio
 
 
+class ParamError(ValueError):
+    """A plant value out of its range: `group` (motor, gear, ...) and what is wrong with it."""
+
+    def __init__(self, group: str, text: str):
+        super().__init__(f"{group}.{text}")
+        self.group, self.text = group, text
+
+
 def with_overrides(params: WristParams, overrides: dict) -> WristParams:
     """A copy with values from a scenario table, e.g. {'limb': {'stiffness': 8.0}}; unknown keys are an error."""
     kwargs = {}
@@ -140,7 +197,10 @@ def with_overrides(params: WristParams, overrides: dict) -> WristParams:
             bad = set(value) - sub_names
             if bad:
                 raise KeyError(f"unknown parameter(s) {', '.join(sorted(bad))} in [{key}] (known: {', '.join(sorted(sub_names))})")
-            kwargs[key] = dataclasses.replace(current, **value)
+            try:
+                kwargs[key] = dataclasses.replace(current, **value)
+            except ValueError as exc:
+                raise ParamError(key, str(exc)) from None
         else:
             kwargs[key] = value
     return dataclasses.replace(params, **kwargs)

@@ -108,8 +108,8 @@ def markdown() -> str:
         if dataclasses.is_dataclass(group):
             parts.append(_table(f"plant.{f.name}", type(group), note=(type(group).__doc__ or "").strip().split("\n")[0]))
     parts.append("### `[plant]`\n\n| key | default | what |\n|---|---|---|\n| `physics_dt` | 0.001 | s, the physics "
-                 "step (the EPOS2's loops run at their own rates inside it; a step MuJoCo cannot integrate holds the "
-                 "plant still and makes the run invalid: `plant_unstable`) |\n")
+                 "step, 10 us .. 1 ms (the EPOS2's loops run at their own rates inside it; a step MuJoCo cannot "
+                 "integrate holds the plant still and makes the run invalid: `plant_unstable`) |\n")
     parts.append(_table("human", Person, note="The simulated person (sim/person.py, docs/human.md): intention, limb, "
                                                "nervous system; `stiffness` and `damping` default to `[plant.limb]`'s."))
     for name, cls in LAWS.items():

@@ -12,11 +12,12 @@ from pathlib import Path
 
 from control import stability
 from control.laws import LAWS, check_periodic_learning, make_law
-from drivers.driver import FOREIGN_REACTIONS, RECOVERY_POLICIES, AxisConfig, DriverConfig, check_bus_load
+from drivers.canopen_master import value_problem
+from drivers.driver import AxisConfig, DriverConfig, check_config
 from drivers.ft import FtConfig
 from devices import epos2 as E
 from sim.person import Person
-from plants.params import ARM_DRIVE, WristParams, arm_joint_drive, with_overrides
+from plants.params import ARM_DRIVE, ParamError, WristParams, arm_joint_drive, with_overrides
 from core.latency import LatencyConfig
 from rig.placement import RealtimeConfig
 from core.conventions import ARM_CONTROL_PERIOD_S, CONTROL_PERIOD_S
@@ -202,6 +203,17 @@ def _positive(path: Path, where: str, **values) -> None:
             raise ScenarioError(f"{path}: [{where}] {key} must be positive, got {v!r}")
 
 
+def _fits_drive(path: Path, where: str, ax, eds: str | None) -> None:
+    """Every object the driver writes at boot from this axis's configuration fits the node's EDS (its range, its
+    type): a value that does not is refused here, not as a failed boot."""
+    od = E.load_od(ax.node_id, ax.eds or eds or E.EDS_PATH)
+    for index, sub, value, keys in ax.settings():
+        obj = od[index]
+        problem = value_problem(obj[sub] if hasattr(obj, "subindices") else obj, value)
+        if problem:
+            raise ScenarioError(f"{path}: {where} {keys}: {problem}")
+
+
 def _take(table: dict, cls, where: str, path: Path):
     known = {f.name for f in fields(cls)}
     bad = set(table) - known
@@ -317,13 +329,26 @@ def load(path: Path | str) -> Scenario:
                     realtime=realtime, latency=latency, security=security)
 
 
+MIN_PHYSICS_DT_S = 1e-5   # s: 100 kHz physics, 10 x the drive's current loop
+
+
 def _overrides(base: WristParams, table: dict, where: str, path: Path) -> WristParams:
     try:
         params = with_overrides(base, table)
+    except ParamError as exc:
+        raise ScenarioError(f"{path}: [{where}.{exc.group}] {exc.text}") from None
     except (KeyError, TypeError, ValueError) as exc:
         raise ScenarioError(f"{path}: [{where}] {exc.args[0] if exc.args else exc}") from None
     check_fields(params, where, path)
-    _positive(path, where, physics_dt=params.physics_dt)
+    lo_dt, hi_dt = MIN_PHYSICS_DT_S, E.REGULATOR_PERIOD_S["position"]
+    if not lo_dt <= params.physics_dt <= hi_dt:
+        raise ScenarioError(f"{path}: [{where}] physics_dt {params.physics_dt!r} s is outside {lo_dt * 1e6:g} us .. "
+                            f"{hi_dt * 1e3:g} ms (above, the EPOS2's 1 kHz regulators would skip samples; below, "
+                            f"over {round(1e-3 / lo_dt)} steps per ms of model time)")
+    lo, hi = E.SUPPLY_RANGE_V
+    if not lo <= params.motor.supply_voltage <= hi:
+        raise ScenarioError(f"{path}: [{where}.motor] supply_voltage {params.motor.supply_voltage!r} V is outside the "
+                            f"EPOS2's {lo:g}..{hi:g} V")
     return params
 
 
@@ -409,13 +434,12 @@ def _driver(drv: dict, drive: WristParams, arm: ArmConfig | None, period: float,
     if cfg.heartbeat_timeout_factor < 1 or cfg.recovery_delay_s < 0 or cfg.max_bus_load > 1 or cfg.heartbeat_ms > 65535:
         raise ScenarioError(f"{path}: [driver] heartbeat_timeout_factor must be >= 1, recovery_delay_s >= 0, "
                             f"max_bus_load <= 1 and heartbeat_ms <= 65535")
-    for key, allowed in (("recover", RECOVERY_POLICIES), ("foreign_traffic", FOREIGN_REACTIONS)):
-        if getattr(cfg, key) not in allowed:
-            raise ScenarioError(f"{path}: [driver] {key} must be one of {', '.join(allowed)}, got {getattr(cfg, key)!r}")
+    for i, ax in enumerate(cfg.axes):
+        _fits_drive(path, "[driver.axis]" if len(cfg.axes) == 1 else f"[[driver.axes]] #{i + 1}", ax, cfg.eds)
     cfg.sensor = cfg.sensor or None  # sensor = "": no F/T board on the bus
     cfg.bitrate = bus.bitrate
     try:
-        check_bus_load(cfg)
+        check_config(cfg)
     except ValueError as exc:
-        raise ScenarioError(f"{path}: {exc}") from None
+        raise ScenarioError(f"{path}: [driver] {str(exc).removeprefix('driver: ')}") from None
     return cfg

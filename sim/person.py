@@ -37,6 +37,8 @@ PROFILES = ("point_to_point", "forward_back", "periodic", "smooth", "script", "l
 LOG_SIGNALS = ("intent", "position")
 UNCERTAINTY_WINDOW_S = 0.5      # s of felt torque whose standard deviation is the person's uncertainty
 MOTOR_NOISE_HZ = 5.0            # Hz: the motor noise's bandwidth (force fluctuations of a steady contraction) [assumed]
+MIN_TICK_S, MAX_TICK_S = 1e-4, 0.1   # s: the CNS tick's range (finer is no more a person's, and costs events; coarser
+                                   # than the 0.15 s voluntary delay it must resolve is not one either)
 TREMOR_BANDWIDTH_HZ = 2.0       # Hz: width of the tremor's spectral peak [assumed; spectra span a few Hz, Lakie 2015]
 
 
@@ -105,10 +107,11 @@ class Person:
                      "tremor_amplitude", "motor_noise", "adaptation_rate", "hold_time", "t_start", "period"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must not be negative, got {getattr(self, name)}")
+        if not (self.cocontraction_time > 0 and MIN_TICK_S <= self.period_s <= MAX_TICK_S):
+            raise ValueError(f"cocontraction_time must be positive and period_s {MIN_TICK_S * 1e3:g} .. "
+                             f"{MAX_TICK_S * 1e3:g} ms, got {self.cocontraction_time!r} and {self.period_s!r}")
         if self.tremor_amplitude > 0 and not 0 < self.tremor_hz < 0.4 / self.period_s:
             raise ValueError(f"tremor_hz must lie in (0, {0.4 / self.period_s:g}) Hz at the CNS tick {self.period_s} s")
-        if not (self.cocontraction_time > 0 and self.period_s > 0):
-            raise ValueError("cocontraction_time and period_s must be positive")
 
     @property
     def final_target(self) -> float:

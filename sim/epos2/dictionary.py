@@ -93,6 +93,12 @@ class Dictionary:
             raise SdoAbortedError(0x06010001)
         value = self._live(index, subindex)
         if value is not None:
+            code = _PACK_CODES.get(obj.data_type)
+            if code is not None:   # an integer register keeps its low bits: a counter past its range wraps, as the
+                bits = struct.calcsize("<" + code) * 8   # firmware's does, instead of failing the frame that reads it
+                value = int(value) & ((1 << bits) - 1)
+                if code.islower() and value >> (bits - 1):
+                    value -= 1 << bits
             return obj.encode_raw(value)
         stored = self.data_store.get(index, {}).get(subindex)
         if stored is not None:

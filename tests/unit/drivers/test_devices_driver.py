@@ -207,3 +207,28 @@ def test_missing_device_is_a_clear_error():
         ex.add(sim, drv)
         ex.run(3_000_000_000)
         raise drv.error
+
+
+def test_a_value_outside_the_objects_range_is_a_device_error_and_never_sent():
+    """The driver's SDO client checks a value against the node's EDS (LowLimit/HighLimit) and its data type before
+    sending: 26 A for the 70/10's 25 A output current limit (0x6410:2, EDS 0..25000 mA) and a position limit past
+    INTEGER32 are one-line DeviceErrors with nothing on the bus; 25 A goes out as its two bytes."""
+    from drivers.canopen_master import CanopenMaster
+    from drivers.sequence import DeviceError
+
+    class Port:
+        sent = []
+
+        def send(self, msg):
+            self.sent.append(msg)
+
+    master = CanopenMaster(Port(), 1, E.load_od(1))
+    with pytest.raises(DeviceError, match=r"node 1: 26000 is outside the EDS's 0\.\.25000 for 0x6410:02 \(Output "
+                                          r"Current Limit\)"):
+        master.request_download(0x6410, 2, 26_000)
+    with pytest.raises(DeviceError, match=r"-2147483649 is outside its data type's -2147483648\.\.2147483647 for 0x607D:01"):
+        master.request_download(0x607D, 1, -2 ** 31 - 1)
+    assert Port.sent == []
+    master.request_download(0x6410, 2, 25_000)
+    (frame,) = Port.sent
+    assert frame.arbitration_id == 0x601 and bytes(frame.data) == bytes([0x2B, 0x10, 0x64, 0x02]) + (25_000).to_bytes(2, "little") + b"\x00\x00"

@@ -232,7 +232,7 @@ def _scenario_with_axes(tmp_path, n, period):
 
 def test_a_scenario_whose_cycle_does_not_fit_the_bus_is_refused_in_one_line(tmp_path):
     from rig.scenario import ScenarioError, load
-    with pytest.raises(ScenarioError, match=r"axes\.toml: driver: a 1\.000 ms cycle with 6 EPOS2 nodes needs 2\d{3} us .* period >= 2\.\d+ ms"):
+    with pytest.raises(ScenarioError, match=r"axes\.toml: \[driver\] a 1\.000 ms cycle with 6 EPOS2 nodes needs 2\d{3} us .* period >= 2\.\d+ ms"):
         load(_scenario_with_axes(tmp_path, 6, 0.001))
     scn = load(_scenario_with_axes(tmp_path, 6, 0.003))
     assert [a.node_id for a in scn.driver.axes] == [1, 2, 3, 4, 5, 6]

@@ -137,6 +137,64 @@ def test_no_scenario_value_crashes_the_loader(tmp_path, key, value):
     assert scn.driver.foreign_traffic in ("safe", "report")
 
 
+def _numeric_keys():
+    """(section, key, whether a float) of every number a wrist scenario sets in the plant, the person, the driver and its axis, from the
+    configuration classes themselves (a field added there is swept here)."""
+    import dataclasses
+    from drivers.driver import AxisConfig, DriverConfig
+    from plants.params import WristParams
+    from sim.person import Person
+
+    def numeric(cls):
+        return [(f.name, f.type == "float") for f in dataclasses.fields(cls) if f.type in ("float", "int")]
+    plant = WristParams()
+    keys = {"plant": [("plant", "physics_dt", True)] + [
+        (f"plant.{g.name}", k, real) for g in dataclasses.fields(plant) if dataclasses.is_dataclass(getattr(plant, g.name))
+        for k, real in numeric(type(getattr(plant, g.name)))]}
+    keys["human"] = [("human", k, real) for k, real in numeric(Person)]
+    keys["driver"] = [("driver", k, real) for k, real in numeric(DriverConfig)
+                      if k not in ("period_s", "bitrate")]   # [control] period, [bus] bitrate
+    keys["driver.axis"] = [("driver.axis", k, real) for k, real in numeric(AxisConfig)]
+    return keys
+
+
+@pytest.mark.parametrize("group", ["plant", "human", "driver", "driver.axis"])
+def test_every_number_at_an_edge_is_refused_in_one_line_or_builds_the_rig(tmp_path, group):
+    """0, -1, 10^9 (and 10^-9 for a float) for every numeric key of the group: the loader refuses the value in one
+    ScenarioError line naming the file and a section, or the world, the driver, the controller and the person build
+    from it. Before, such values passed the loader and failed in the run as a traceback: a division by zero (torque
+    constant, resistance, inductance, gear ratio or efficiency, the person's tick at 0), a value the driver's SDO
+    download could not encode (currents, gear ratio, encoder counts at 10^9), MuJoCo refusing the plant's model
+    (stop angle -1), a master node id outside 1..127; or the run never ended (physics, the person's tick or the
+    driver's status every 10^-9 s, a current loop at 10^9 Hz)."""
+    import tomllib
+    keys = _numeric_keys()[group]
+    assert len(keys) >= 5
+    built = refused = 0
+    for section, name, real in keys:
+        for value in (0, -1, 10 ** 9) + ((1e-9,) if real else ()):
+            raw = tomllib.loads(DEFAULT_SCENARIO.read_text())
+            table = raw
+            for part in section.split("."):
+                table = table.setdefault(part, {})
+            table[name] = value
+            path = tmp_path / "edge.toml"
+            path.write_text(_dump(raw))
+            try:
+                scn = load(path)
+            except ScenarioError as exc:
+                text = str(exc)
+                # one line, naming the file and a section: the value's own, or the one a value derived from it
+                # fails in (a winding's resistance as the current loop's gain, a limb's stiffness in a law's loop)
+                assert "\n" not in text and text.startswith(f"{path}: ["), (section, name, value, text)
+                refused += 1
+                continue
+            for component in ("sim", "driver", "controller", "human"):
+                build(scn, component, "zero_force", None)
+            built += 1
+    assert refused and built, (refused, built)   # both sides met: the sweep reaches the checks and past them
+
+
 def test_the_toml_writer_round_trips_the_default_scenario():
     import tomllib
     raw = tomllib.loads(DEFAULT_SCENARIO.read_text())

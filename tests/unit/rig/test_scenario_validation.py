@@ -7,6 +7,7 @@ from rig.scenario import DEFAULT_SCENARIO, ScenarioError, load
 BASE = DEFAULT_SCENARIO.read_text()
 DRIVER = '[driver]\nchannel = "can0"'
 
+R = "flush_interval = 0.25"   # the file's last line: a table after it is a new section
 CASES = [
     ("duration = 7.0", "duration = nan", r"duration must be a finite number, got nan"),
     ("duration = 7.0", "duration = inf", r"duration must be a finite number, got inf"),
@@ -29,6 +30,24 @@ CASES = [
     ("move_time = 2.0 ", "move_time = 2.0\nstiffness = -50 ", r"\[human\] stiffness must not be negative"),
     ("targets = [0.5]", "targets = [nan]", r"\[human\] targets holds nan"),
     ("gamma = 0.06", "gamma = nan", r"\[controller.params.zero_force\] gamma must be a finite number"),
+    # values the driver would write at boot, checked against the node's EDS: the 70/10's 25 A peak (0x6410:2), and a
+    # gear ratio whose software position limit (0x607D) does not fit INTEGER32
+    ("max_current = 5.0", "max_current = 26.0",
+     r"\[driver.axis\] max_current: 26000 is outside the EDS's 0\.\.25000 for 0x6410:02 \(Output Current Limit\)"),
+    (R, R + "\n[plant.gear]\nratio = 1e9", r"\[driver.axis\] position_min, limit_margin, gear_ratio, counts_per_turn: "
+     r"-\d+ is outside its data type's -2147483648\.\.2147483647 for 0x607D:01"),
+    # physical values: each was a ZeroDivisionError, a MuJoCo compile error or a run that never ends
+    (R, R + "\n[plant.motor]\ntorque_constant = 0.0", r"\[plant.motor\] torque_constant must be positive, got 0.0"),
+    (R, R + "\n[plant.motor]\nsupply_voltage = 5.0", r"\[plant.motor\] supply_voltage 5.0 V is outside the EPOS2's 11\.\.70 V"),
+    (R, R + "\n[plant.gear]\nefficiency = 1.5", r"\[plant.gear\] efficiency must be in \(0, 1\], got 1.5"),
+    (R, R + "\n[plant.link]\nflange_mass = -1.0", r"\[plant.link\] flange_mass must not be negative, got -1.0"),
+    (R, R + "\n[plant.link]\nstop_angle = -1.0", r"\[plant.link\] stop_angle must be positive, got -1.0"),
+    (R, R + "\n[plant.current_loop]\nrate_hz = 1e9", r"\[plant.current_loop\] rate_hz must be 1 kHz \.\. 100 kHz"),
+    (R, R + "\n[plant]\nphysics_dt = 1e-9", r"\[plant\] physics_dt 1e-09 s is outside 10 us \.\. 1 ms"),
+    ("move_time = 2.0 ", "move_time = 2.0\nperiod_s = 0.0 ", r"\[human\] cocontraction_time must be positive and "
+     r"period_s 0.1 \.\. 100 ms, got 0.1 and 0.0"),
+    (DRIVER, DRIVER + "\nmaster_node_id = 0", r"\[driver\] master_node_id 0 must be 1\.\.127 and not a drive's node id \[1\]"),
+    (DRIVER, DRIVER + "\nstatus_period_s = 1e-9", r"\[driver\] status_period_s must be at least 1 ms, got 1e-09"),
     ("gamma = 0.06", "gamma = 300.0", r"\[controller.params.zero_force\]: the intention estimate against the limb "
      r"of zero_force, \(6.8\), has a dt = 1.5 >= 1 \(a = 1500 1/s at dt = 0.001 s\), beyond its sampled-data limit"),
 ]

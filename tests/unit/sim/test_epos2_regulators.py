@@ -141,3 +141,16 @@ def test_after_a_quick_stop_and_disable_voltage_a_new_enabling_follows_the_set_p
     assert E.sw_state(epos.statusword) == E.SW_SWITCH_ON_DISABLED
     enable()
     assert abs(move_to(2000) - 2000) <= 20   # a step below the following-error limit (0x6065, 2000 qc)
+
+
+def test_a_register_past_its_range_wraps_as_the_firmwares_does(drive):
+    """Position actual (0x6064, INTEGER32) is a counter: past 2^31 quadcounts it wraps in two's complement, as the
+    drive's 32-bit register does, instead of failing the TxPDO that reads it (a diverged plant spun the wrist
+    60 000 rad and the emulator raised on the next SYNC); within range a value is its own."""
+    d = drive.drive
+    for qc, held in ((2 ** 31 + 5, -(2 ** 31) + 5), (-(2 ** 31) - 1, 2 ** 31 - 1), (123_456, 123_456), (-7, -7)):
+        d.position_qc = qc
+        data = drive.od.get_data(0x6064, 0)
+        assert len(data) == 4 and int.from_bytes(data, "little", signed=True) == held
+    d.velocity_rpm = 2 ** 32 + 3                         # velocity actual (0x606C, INTEGER32) the same way
+    assert int.from_bytes(drive.od.get_data(0x606C, 0), "little", signed=True) == 3
