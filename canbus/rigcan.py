@@ -80,8 +80,8 @@ class _FilterReader:
 
 def parse_channel(channel: str | None) -> tuple[str, int]:
     host, _, port = (channel or DEFAULT_CHANNEL).rpartition(":")
-    if not host or not port.isdigit():
-        raise ValueError(f"rigcan channel must be 'host:port', got {channel!r}")
+    if not host or not port.isdigit() or int(port) > 65535:
+        raise ValueError(f"rigcan channel must be 'host:port' with a port 0 .. 65535, got {channel!r}")
     return host, int(port)
 
 

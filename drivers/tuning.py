@@ -72,6 +72,9 @@ class MotorData:
         return self.gear_ratio * 60.0 / (2 * math.pi)
 
 
+SOFT_LIMIT_FACTOR = 1.1   # the session's software position limits 0x607D at start +- this x the travel
+
+
 @dataclass(frozen=True)
 class Limits:
     max_current: float = 2.0          # A, the drive's output current limit while tuning
@@ -79,6 +82,8 @@ class Limits:
     max_velocity: float = 1.0         # rad/s at the joint
     heartbeat_period_s: float = 0.01  # the tuner's heartbeat
     heartbeat_timeout_s: float = 0.25  # the drive's consumer time for it
+    joint_range: tuple[float, float] | None = None   # rad: where the joint may go ([driver.axis] position_min/max);
+                                                     # the session's software limits must lie inside it
 
 
 @dataclass(frozen=True)
@@ -588,6 +593,14 @@ class Tuner:
     def _start_session(self, saved: dict) -> None:
         lim, m = self.limits, self.motor
         self._home_qc = self._get(0x6064)   # travel counts from here
+        if lim.joint_range is not None:     # before anything moves: the session's limits inside the joint's range
+            q0, reach = self._home_qc / m.qc_per_rad, SOFT_LIMIT_FACTOR * lim.travel
+            lo, hi = lim.joint_range
+            if not (lo <= q0 - reach and q0 + reach <= hi):
+                room = max(min(q0 - lo, hi - q0), 0.0) / SOFT_LIMIT_FACTOR
+                raise TuningError(f"node {self.node.id}: at {q0:+.3f} rad a travel of {lim.travel} rad (software limits "
+                                  f"+-{reach:.3f} rad) leaves the joint's range [{lo}, {hi}] rad: a travel of at most "
+                                  f"{room:.3f} rad from here")
         self._set(0x1017, 10)           # the drive's heartbeat: the tuner's clock
         if not self._clock.seen.wait(5.0):
             raise TuningError(f"node {self.node.id} sends no heartbeat")
@@ -604,8 +617,8 @@ class Tuner:
         span = int(lim.travel * m.qc_per_rad)
         self._set(0x6410, int(lim.max_current * 1000), 2)
         self._set(0x6410, max(1, int(lim.max_velocity * m.rpm_per_rad_s)), 4)
-        self._set(0x607D, self._home_qc - int(1.1 * span), 1)
-        self._set(0x607D, self._home_qc + int(1.1 * span), 2)
+        self._set(0x607D, self._home_qc - int(SOFT_LIMIT_FACTOR * span), 1)
+        self._set(0x607D, self._home_qc + int(SOFT_LIMIT_FACTOR * span), 2)
         self._set(0x6065, span)     # the following error a move of the identification may run up (EMCY 0x8611 past it)
         for other in self.hold:   # profile position mode at the present position: the drive's own loop holds it
             sdo = other.sdo

@@ -803,6 +803,17 @@ def _positive_floats(text: str) -> list[float]:
     return [_positive_float(part.strip()) for part in text.split(",")]
 
 
+def _port(text: str) -> int:
+    """A TCP port, 0 (a free one) .. 65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{value} is not a port: 0 (a free one) .. 65535")
+    return value
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -829,9 +840,9 @@ def _placement(text: str) -> str:
 
 def _port_options(p) -> None:
     _security_option(p)
-    p.add_argument("--zenoh-port", type=int, metavar="N",
+    p.add_argument("--zenoh-port", type=_port, metavar="N",
                    help="real-time executor: the zenoh router on 127.0.0.1:N (0: a free port); default: the scenario's")
-    p.add_argument("--can-port", type=int, metavar="N",
+    p.add_argument("--can-port", type=_port, metavar="N",
                    help="real-time executor: the virtual CAN hub on 127.0.0.1:N (0: a free port); default: the scenario's")
 
 
@@ -870,7 +881,7 @@ def parser() -> argparse.ArgumentParser:
     dv = sub.add_parser("devices", help="the emulated EPOS2 and ATI board alone on the virtual CAN bus (no driver), "
                                         "for your own CANopen master")
     dv.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO))
-    dv.add_argument("--can-port", type=int, metavar="N", help="the hub's loopback port (0: a free one); default: "
+    dv.add_argument("--can-port", type=_port, metavar="N", help="the hub's loopback port (0: a free one); default: "
                                                                  "the scenario's [bus] channel")
     dv.set_defaults(fn=cmd_devices)
     s = sub.add_parser("service", help="run one process of the real-time executor (used by the launcher and docker compose)")
@@ -955,7 +966,7 @@ def parser() -> argparse.ArgumentParser:
     vw.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="for the rig id and the zenoh endpoint")
     vw.add_argument("--zenoh", metavar="ENDPOINT", help="the rig's router (default: the scenario's)")
     vw.add_argument("--host", default="127.0.0.1")
-    vw.add_argument("--port", type=int, default=8765, help="the WebSocket port (0: a free one)")
+    vw.add_argument("--port", type=_port, default=8765, help="the WebSocket port (0: a free one)")
     _security_option(vw)
     vw.set_defaults(fn=cmd_viewer)
     ak = sub.add_parser("acknowledge", help="acknowledge the driver's safe state after a fault: it re-arms the drives "

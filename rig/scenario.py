@@ -10,6 +10,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
+from canbus.rigcan import parse_channel
 from control import stability
 from control.laws import LAWS, check_periodic_learning, make_law
 from drivers.canopen_master import value_problem
@@ -301,6 +302,11 @@ def load(path: Path | str) -> Scenario:
         except ValueError as exc:
             raise ScenarioError(f"{path}: {exc}") from None
     bus = _take(raw.get("bus", {}), BusConfig, "bus", path)
+    if bus.interface == "rigcan":
+        try:
+            parse_channel(bus.channel)
+        except ValueError as exc:
+            raise ScenarioError(f"{path}: [bus] {exc}") from None
     if not 10_000 <= bus.bitrate <= 1_000_000:
         raise ScenarioError(f"{path}: [bus] bitrate {bus.bitrate} is outside classical CAN's 10 kbit/s .. 1 Mbit/s")
     drv_cfg = _driver(dict(raw.get("driver", {})), plant if arm is None else arm_drive, arm, period, bus, path)
@@ -319,12 +325,18 @@ def load(path: Path | str) -> Scenario:
     if unknown or not isinstance(zen.get("endpoint", ""), str) or not isinstance(zen.get("security", ""), str):
         raise ScenarioError(f"{path}: [zenoh] takes endpoint and security, both strings"
                             + (f" (unknown: {', '.join(unknown)})" if unknown else ""))
+    endpoint = zen.get("endpoint", "tcp/127.0.0.1:7447")
+    protocol, _, address = endpoint.partition("/")
+    port = address.rpartition(":")[2]
+    if not (protocol and address) or (port.isdigit() and int(port) > 65535):
+        raise ScenarioError(f"{path}: [zenoh] endpoint must be <protocol>/<address>, a port 0 .. 65535 (e.g. "
+                            f"tcp/127.0.0.1:7447), got {endpoint!r}")
     security = str(path.parent / zen["security"]) if zen.get("security") else None
     return Scenario(name=str(raw.get("name", path.stem)), path=path, duration=duration, seed=seed,
                     rig_id=str(raw.get("rig_id", "wrist")), laws=laws, law_params=law_params, plant=plant,
                     human=human, driver=drv_cfg, bus=bus, period=period,
                     flush_interval=float(flush_interval),
-                    zenoh_endpoint=str(raw.get("zenoh", {}).get("endpoint", "tcp/127.0.0.1:7447")),
+                    zenoh_endpoint=endpoint,
                     description=str(raw.get("description", "")), raw=raw, arm=arm, arm_drive=arm_drive,
                     realtime=realtime, latency=latency, security=security)
 

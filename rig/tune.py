@@ -8,6 +8,8 @@ the scenario's [bus] (socketcan, ...), a real EPOS2 that moves a real motor with
 """
 from __future__ import annotations
 
+import dataclasses
+
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -140,7 +142,9 @@ def tune(scn: Scenario, limits: Limits, targets: Targets | dict, hardware: bool 
             _, motor = motor_data(scn, nid)
             if len(ids) > 1:
                 progress(f"axis node {nid}")
-            result = Tuner(nodes[nid], motor, limits, targets[nid] if isinstance(targets, dict) else targets,
+            ax = next(a for a in scn.driver.axes if a.node_id == nid)
+            within = dataclasses.replace(limits, joint_range=(ax.position_min, ax.position_max))
+            result = Tuner(nodes[nid], motor, within, targets[nid] if isinstance(targets, dict) else targets,
                            progress=progress,
                            hold=[n for k, n in nodes.items() if k != nid]).run()
             out.append((result, nid, None if hardware else plant_truth(scn, nid)))

@@ -78,6 +78,21 @@ def test_a_move_past_the_travel_limit_stops_the_tuning_with_the_drive_disabled(s
     assert s.node.sdo[0x607D][2].raw == 2 ** 31 - 1          # the software limits restored
 
 
+def test_a_travel_beyond_the_joints_range_is_refused_before_anything_moves(session):
+    """The session's software limits (start +- 1.1 x travel) must lie inside the joint's range: `rig tune --travel 100`
+    on the wrist (range +-1.6 rad) tuned the emulated axis with limits at +-110 rad; a real joint would have met its
+    end stop. Now the tuner refuses at its start, says how much travel there is, and leaves the drive's limits and
+    its power stage as they were; `rig.tune.tune` gives it the scenario's position_min/max."""
+    from rig.tune import tune
+    scn, s, motor = session
+    with pytest.raises(TuningError, match=r"node 1: at \+0\.000 rad a travel of 2\.0 rad \(software limits \+-2\.200 rad\) "
+                                          r"leaves the joint's range \[-1\.6, 1\.6\] rad: a travel of at most 1\.455 rad"):
+        Tuner(s.node, motor, Limits(travel=2.0, joint_range=(-1.6, 1.6))).run()
+    assert _disabled(s.node) and s.node.sdo[0x607D][2].raw == 2 ** 31 - 1 and s.node.sdo[0x6410][2].raw == 25000
+    with pytest.raises(TuningError, match=r"leaves the joint's range \[-1\.6, 1\.6\] rad"):
+        tune(scn, Limits(travel=100.0), Targets(), progress=lambda text: None)
+
+
 def test_a_tuner_that_dies_leaves_a_drive_that_faults_on_its_missing_heartbeat(session):
     scn, s, motor = session
     tuner = Tuner(s.node, motor, Limits(heartbeat_timeout_s=0.1))

@@ -228,3 +228,16 @@ def test_a_log_that_is_not_there_is_one_line_naming_it(tmp_path, capsys, command
     missing = tmp_path / "nosuch.mcap"
     assert main([*command, str(missing)]) == 2
     assert capsys.readouterr().err == f"error: {missing}: no such file\n"
+
+
+@pytest.mark.parametrize("argv", [["devices", "--can-port", "99999"], ["devices", "--can-port", "-1"],
+                                  ["run", "wrist_point_to_point", "--zenoh-port", "70000"], ["viewer", "--port", "x"]])
+def test_a_port_outside_0_to_65535_is_a_usage_error(capsys, argv):
+    """A port on the command line is 0 (a free one) .. 65535: argparse's one line and exit 2 (the CAN hub raised
+    OverflowError from bind() with a traceback)."""
+    from rig import cli
+    with pytest.raises(SystemExit) as stop:
+        cli.main(argv)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "is not a port" in err and "Traceback" not in err, err

@@ -48,6 +48,10 @@ CASES = [
      r"period_s 0.1 \.\. 100 ms, got 0.1 and 0.0"),
     (DRIVER, DRIVER + "\nmaster_node_id = 0", r"\[driver\] master_node_id 0 must be 1\.\.127 and not a drive's node id \[1\]"),
     (DRIVER, DRIVER + "\nstatus_period_s = 1e-9", r"\[driver\] status_period_s must be at least 1 ms, got 1e-09"),
+    ('channel = "127.0.0.1:29536"', 'channel = "127.0.0.1:99999"',
+     r"\[bus\] rigcan channel must be 'host:port' with a port 0 \.\. 65535, got '127.0.0.1:99999'"),
+    (R, R + '\n[zenoh]\nendpoint = "tcp/127.0.0.1:70000"', r"\[zenoh\] endpoint must be <protocol>/<address>, a port 0 "
+     r"\.\. 65535"),
     ("gamma = 0.06", "gamma = 300.0", r"\[controller.params.zero_force\]: the intention estimate against the limb "
      r"of zero_force, \(6.8\), has a dt = 1.5 >= 1 \(a = 1500 1/s at dt = 0.001 s\), beyond its sampled-data limit"),
 ]
