@@ -156,6 +156,12 @@ class FtBoard:
             raise ValueError(f"ft protocol {self.protocol!r} is not one of netcanoem, netft")
         if self.calibration not in MINI40:
             raise ValueError(f"ft calibration {self.calibration!r} is not one of {', '.join(MINI40)}")
+        if not 0 <= self.calibration_index < MAX_CALIBRATIONS:
+            raise ValueError(f"calibration_index must be 0 .. {MAX_CALIBRATIONS - 1} (the board's calibrations), got "
+                             f"{self.calibration_index!r}")
+        for name in ("counts_per_force", "counts_per_torque"):   # READ_COUNTSPERU's two UNSIGNED32 (COUNTS)
+            if not 0 < getattr(self, name) < 1 << 32:
+                raise ValueError(f"{name} must be 1 .. 2^32 - 1 counts per unit, got {getattr(self, name)!r}")
         if self.base_id is None:
             self.base_id = DEFAULT_BASE_ID if self.protocol == "netcanoem" else DEFAULT_NETFT_BASE
 

@@ -22,7 +22,6 @@ def _require(group, positive=(), nonnegative=()) -> None:
             raise ValueError(f"{name} must not be negative, got {getattr(group, name)!r}")
 
 
-
 @dataclass(frozen=True)
 class Motor:
     """maxon RE 30 (310007, 24 V) [assumed: a motor size that an EPOS2 70/10 drives for a humanoid wrist]."""

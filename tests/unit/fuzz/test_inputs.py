@@ -142,6 +142,7 @@ def _numeric_keys():
     configuration classes themselves (a field added there is swept here)."""
     import dataclasses
     from drivers.driver import AxisConfig, DriverConfig
+    from drivers.ft import FtConfig
     from plants.params import WristParams
     from sim.person import Person
 
@@ -155,17 +156,19 @@ def _numeric_keys():
     keys["driver"] = [("driver", k, real) for k, real in numeric(DriverConfig)
                       if k not in ("period_s", "bitrate")]   # [control] period, [bus] bitrate
     keys["driver.axis"] = [("driver.axis", k, real) for k, real in numeric(AxisConfig)]
+    keys["driver.ft"] = [("driver.ft", k, real) for k, real in numeric(FtConfig)]
     return keys
 
 
-@pytest.mark.parametrize("group", ["plant", "human", "driver", "driver.axis"])
+@pytest.mark.parametrize("group", ["plant", "human", "driver", "driver.axis", "driver.ft"])
 def test_every_number_at_an_edge_is_refused_in_one_line_or_builds_the_rig(tmp_path, group):
     """0, -1, 10^9 (and 10^-9 for a float) for every numeric key of the group: the loader refuses the value in one
     ScenarioError line naming the file and a section, or the world, the driver, the controller and the person build
     from it. Before, such values passed the loader and failed in the run as a traceback: a division by zero (torque
     constant, resistance, inductance, gear ratio or efficiency, the person's tick at 0), a value the driver's SDO
     download could not encode (currents, gear ratio, encoder counts at 10^9), MuJoCo refusing the plant's model
-    (stop angle -1), a master node id outside 1..127; or the run never ended (physics, the person's tick or the
+    (stop angle -1), a master node id outside 1..127, an F/T calibration index or counts per unit the board's
+    frames cannot carry; or the run never ended (physics, the person's tick or the
     driver's status every 10^-9 s, a current loop at 10^9 Hz)."""
     import tomllib
     keys = _numeric_keys()[group]

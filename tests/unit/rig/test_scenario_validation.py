@@ -52,6 +52,8 @@ CASES = [
      r"\[bus\] rigcan channel must be 'host:port' with a port 0 \.\. 65535, got '127.0.0.1:99999'"),
     (R, R + '\n[zenoh]\nendpoint = "tcp/127.0.0.1:70000"', r"\[zenoh\] endpoint must be <protocol>/<address>, a port 0 "
      r"\.\. 65535"),
+    (R, R + "\n[driver.ft]\ncalibration_index = -1", r"\[driver.ft\] calibration_index must be 0 \.\. 15"),
+    (R, R + "\n[driver.ft]\ncounts_per_torque = -1", r"\[driver.ft\] counts_per_torque must be 1 \.\. 2\^32 - 1"),
     ("gamma = 0.06", "gamma = 300.0", r"\[controller.params.zero_force\]: the intention estimate against the limb "
      r"of zero_force, \(6.8\), has a dt = 1.5 >= 1 \(a = 1500 1/s at dt = 0.001 s\), beyond its sampled-data limit"),
 ]
