@@ -134,8 +134,8 @@ def check_bus_load(cfg: DriverConfig) -> float:
 def check_config(cfg: DriverConfig) -> float:
     """What the driver refuses to start with (ValueError, one line): joints or node ids twice, a master node id
     outside 1..127 or a drive's, an unknown recovery policy or reaction to foreign traffic, the interpolated position
-    mode off whole milliseconds, a status period under 1 ms, a cycle that does not fit the bus; returns the cycle's
-    worst-case bus load."""
+    mode off whole milliseconds, a status period under 1 ms, command windows shorter than the cycle, a cycle that does
+    not fit the bus; returns the cycle's worst-case bus load."""
     joints = [a.joint for a in cfg.axes]
     nodes = [a.node_id for a in cfg.axes]
     if len(set(joints)) != len(joints) or len(set(nodes)) != len(nodes):
@@ -151,6 +151,11 @@ def check_config(cfg: DriverConfig) -> float:
         raise ValueError(f"driver: foreign_traffic {cfg.foreign_traffic!r} is not one of {', '.join(FOREIGN_REACTIONS)}")
     if not cfg.status_period_s >= 1e-3:
         raise ValueError(f"driver: status_period_s must be at least 1 ms, got {cfg.status_period_s!r}")
+    # a command answers the state of the cycle before: shorter windows refuse every command, and the drive stays safe
+    if not (cfg.command_timeout_s >= 2 * cfg.period_s and cfg.max_command_age_s >= cfg.period_s):
+        raise ValueError(f"driver: command_timeout_s must be at least 2 control periods and max_command_age_s one "
+                         f"({2 * cfg.period_s * 1e3:g} and {cfg.period_s * 1e3:g} ms), got {cfg.command_timeout_s!r} "
+                         f"and {cfg.max_command_age_s!r} s")
     return check_bus_load(cfg)
 
 

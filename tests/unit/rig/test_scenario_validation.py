@@ -47,6 +47,8 @@ CASES = [
     ("move_time = 2.0 ", "move_time = 2.0\nperiod_s = 0.0 ", r"\[human\] cocontraction_time must be positive and "
      r"period_s 0.1 \.\. 100 ms, got 0.1 and 0.0"),
     (DRIVER, DRIVER + "\nmaster_node_id = 0", r"\[driver\] master_node_id 0 must be 1\.\.127 and not a drive's node id \[1\]"),
+    (DRIVER, DRIVER + "\ncommand_timeout_s = 1e-9", r"\[driver\] command_timeout_s must be at least 2 control periods and "
+     r"max_command_age_s one \(2 and 1 ms\), got 1e-09 and 0.02 s"),
     (DRIVER, DRIVER + "\nstatus_period_s = 1e-9", r"\[driver\] status_period_s must be at least 1 ms, got 1e-09"),
     ('channel = "127.0.0.1:29536"', 'channel = "127.0.0.1:99999"',
      r"\[bus\] rigcan channel must be 'host:port' with a port 0 \.\. 65535, got '127.0.0.1:99999'"),
