@@ -91,6 +91,11 @@ class ArmConfig:
             raise ValueError(f"trials must be >= 1, got {self.trials}")
         if self.trial_s is not None and self.trial_s <= 0:
             raise ValueError(f"trial_s must be positive, got {self.trial_s}")
+        if self.velocity not in ("observer", "filter"):
+            raise ValueError(f"velocity must be observer or filter, got {self.velocity!r}")
+        if not (self.velocity_bandwidth > 0 if self.velocity == "observer" else self.velocity_bandwidth >= 0):
+            raise ValueError(f"velocity_bandwidth must be {'positive' if self.velocity == 'observer' else '>= 0'} for "
+                             f"the {self.velocity}, got {self.velocity_bandwidth!r}")
         if len(self.joints) != len(self.node_ids) or len(set(self.node_ids)) != len(self.node_ids):
             raise ValueError(f"joints {self.joints} and node_ids {self.node_ids} must pair one distinct node per joint")
         self.arm_case = dataclasses.replace(base, trials=self.trials or base.trials, trial_s=self.trial_s or base.trial_s)
@@ -202,6 +207,13 @@ def _positive(path: Path, where: str, **values) -> None:
     for key, v in values.items():
         if not v > 0:
             raise ScenarioError(f"{path}: [{where}] {key} must be positive, got {v!r}")
+
+
+def _axis_section(arm, axes: list, i: int) -> str:
+    """Where an axis's values come from, for messages: [driver.axis], [[driver.axes]] #i, or an [arm] joint."""
+    if arm is not None:
+        return f"arm, joint {arm.joints[i]}"
+    return "driver.axis" if len(axes) == 1 else f"driver.axes #{i + 1}"
 
 
 def _fits_drive(path: Path, where: str, ax, eds: str | None) -> None:
@@ -418,13 +430,14 @@ def _driver(drv: dict, drive: WristParams, arm: ArmConfig | None, period: float,
         drives = [drive] * len(axis_tabs)
     axes = []
     for i, tab in enumerate(axis_tabs):
-        where = "[driver.axis]" if len(axis_tabs) == 1 else f"[[driver.axes]] #{i + 1}"
+        section = _axis_section(arm, axis_tabs, i)
+        where = f"[{section}]"
         try:
             ax = axis_from_plant(drives[i], tab)
         except (TypeError, ValueError) as exc:
             raise ScenarioError(f"{path}: {where} {exc}") from None
-        check_fields(ax, where.strip("[]#0123456789 "), path)
-        _positive(path, where.strip("[]"), max_current=ax.max_current, continuous_current=ax.continuous_current,
+        check_fields(ax, section, path)
+        _positive(path, section, max_current=ax.max_current, continuous_current=ax.continuous_current,
                   max_position_step=ax.max_position_step, max_velocity=ax.max_velocity,
                   max_following_error=ax.max_following_error, gear_ratio=ax.gear_ratio,
                   torque_constant=ax.torque_constant, counts_per_turn=ax.counts_per_turn)
@@ -447,7 +460,7 @@ def _driver(drv: dict, drive: WristParams, arm: ArmConfig | None, period: float,
         raise ScenarioError(f"{path}: [driver] heartbeat_timeout_factor must be >= 1, recovery_delay_s >= 0, "
                             f"max_bus_load <= 1 and heartbeat_ms <= 65535")
     for i, ax in enumerate(cfg.axes):
-        _fits_drive(path, "[driver.axis]" if len(cfg.axes) == 1 else f"[[driver.axes]] #{i + 1}", ax, cfg.eds)
+        _fits_drive(path, f"[{_axis_section(arm, cfg.axes, i)}]", ax, cfg.eds)
     cfg.sensor = cfg.sensor or None  # sensor = "": no F/T board on the bus
     cfg.bitrate = bus.bitrate
     try:
