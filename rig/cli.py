@@ -601,7 +601,16 @@ def cmd_campaign(args) -> int:
 def cmd_report(args) -> int:
     from experiments.events import plant_instability
     from experiments.wrist_report import Metrics, plot, score
-    scn = _scenario(args.scenario)
+    if args.scenario is not None:
+        scn = _scenario(args.scenario)
+    else:   # the scenario and the law the log ran (before, the default wrist scenario scored every log)
+        from core.mcaplog import LogError
+        from rig.rerun import logged_scenario
+        try:
+            scn, meta = logged_scenario(Path(args.log))
+        except LogError as exc:
+            raise RigError(f"{exc}; give --scenario") from None
+        args.law = args.law or meta.get("law")
     unstable = plant_instability(Path(args.log))
     if scn.arm is not None:
         args.executor, args.no_plot = "log", False
@@ -995,8 +1004,8 @@ def parser() -> argparse.ArgumentParser:
     cp.set_defaults(fn=cmd_campaign)
     rp = sub.add_parser("report", help="metrics and a plot from a log")
     rp.add_argument("log")
-    rp.add_argument("--scenario", default=str(DEFAULT_SCENARIO))
-    rp.add_argument("--law")
+    rp.add_argument("--scenario", help="score against this scenario (default: the one the log ran)")
+    rp.add_argument("--law", help="the row's label (default: the law the log ran)")
     rp.set_defaults(fn=cmd_report)
     lg = sub.add_parser("log", help="inspect or recover an MCAP log")
     lg.add_argument("action", choices=("info", "recover", "export"),

@@ -66,3 +66,24 @@ def test_the_regression_is_zero_for_the_law_that_made_the_log_and_measured_for_a
     assert 1e-5 < changed.rms["position"] < 0.5 and changed.first_difference_ns is not None
     with pytest.raises(Exception, match="not a number"):
         regress(log, assignments=["gamma=fast"])
+
+
+def test_rig_report_scores_a_log_against_the_scenario_and_law_it_ran(tmp_path, capsys):
+    """`rig report LOG` takes the log's own scenario and law: a forward-back run is scored on its own targets, as
+    `score` gives with the scenario from its metadata. Before, the point-to-point scenario scored every log and the
+    row was labelled '?'."""
+    from experiments.wrist_report import score
+    from rig.assembly import run_deterministic
+    from rig.cli import main
+    from rig.rerun import logged_scenario
+    from rig.scenario import load
+    scn = load("wrist_forward_back")
+    scn.duration = 2.0
+    path = tmp_path / "fb.mcap"
+    run_deterministic(scn, "impedance", path)
+    rows = {}
+    for extra in ([], ["--scenario", "wrist_point_to_point", "--law", "impedance"]):
+        assert main(["report", str(path), *extra]) == 0
+        rows[bool(extra)] = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("impedance"))
+    own = score(path, logged_scenario(path)[0], "impedance").row()
+    assert rows[False] == own and rows[True] != own, rows
