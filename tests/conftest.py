@@ -39,13 +39,17 @@ def realtime_host():
     lies below, with a margin for the host's changes from minute to minute; the number is printed. The host is
     measured again before a test when the last measure is more than REALTIME_GATE_REUSE_S old: this VM's speed
     halves and doubles within minutes, and a gate taken once at the session's start let the fault campaign run
-    into a slow quarter of an hour (2 of its runs failed on a host's stall). A loop that needs little CPU but
-    still misses its cycles (1 665 of 1 916 at 587 us, a VM whose host gives it no time) skips too."""
+    into a slow quarter of an hour (2 of its runs failed on a host's stall). A measure that skips is not reused:
+    skipping takes no time, so one unlucky second (101 of 1 999 cycles missed, where the next four seconds missed
+    none) skipped all 23 real-time tests that followed it; each now measures the host again first. A loop that
+    needs little CPU but still misses its cycles (1 665 of 1 916 at 587 us, a VM whose host gives it no time)
+    skips too."""
     import time
     from rig.bench import realtime_loop_cost   # it times the run only, not the imports or the build
-    if time.monotonic() - _gate.get("at", -1e9) > REALTIME_GATE_REUSE_S:
+    if time.monotonic() - _gate.get("at", -1e9) > REALTIME_GATE_REUSE_S or not _gate.get("fit", False):
         us, missed, cycles = realtime_loop_cost(1.0)
-        _gate.update(at=time.monotonic(), us=us, missed=missed, cycles=cycles)
+        fit = us <= REALTIME_MAX_LOOP_US and missed <= REALTIME_MAX_MISSED * cycles
+        _gate.update(at=time.monotonic(), us=us, missed=missed, cycles=cycles, fit=fit)
         print(f"\nhost: the fast loop needs {us:.0f} us of CPU per 1 ms cycle here ({missed} of {cycles} cycles missed)")
     us, missed, cycles = _gate["us"], _gate["missed"], _gate["cycles"]
     if us > REALTIME_MAX_LOOP_US:

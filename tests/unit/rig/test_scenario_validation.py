@@ -36,7 +36,8 @@ CASES = [
      r"\[driver.axis\] max_current: 26000 is outside the EDS's 0\.\.25000 for 0x6410:02 \(Output Current Limit\)"),
     (R, R + "\n[plant.gear]\nratio = 1e9", r"\[driver.axis\] position_min, limit_margin, gear_ratio, counts_per_turn: "
      r"-\d+ is outside its data type's -2147483648\.\.2147483647 for 0x607D:01"),
-    # physical values: each was a ZeroDivisionError, a MuJoCo compile error or a run that never ends
+    # physical values: each was a ZeroDivisionError, a MuJoCo compile error, a run that never ends, or a run of
+    # impossible physics without a word (a negative mass, a gear that makes energy, a drive on 5 V)
     (R, R + "\n[plant.motor]\ntorque_constant = 0.0", r"\[plant.motor\] torque_constant must be positive, got 0.0"),
     (R, R + "\n[plant.motor]\nsupply_voltage = 5.0", r"\[plant.motor\] supply_voltage 5.0 V is outside the EPOS2's 11\.\.70 V"),
     (R, R + "\n[plant.gear]\nefficiency = 1.5", r"\[plant.gear\] efficiency must be in \(0, 1\], got 1.5"),
