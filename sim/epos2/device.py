@@ -235,8 +235,10 @@ class Epos2Emulator:
         if self.nmt.state == E.NMT_STATE_OPERATIONAL:
             raise SdoAbortedError(0x0F00FFC0)  # maxon: wrong NMT state (mapping changes in pre-operational only)
         if sub == 0:
-            bits = sum(self.od.value(index, i) & 0xFF for i in range(1, value + 1))
-            if bits > 64:
+            entries = [self.od.value(index, i) for i in range(1, value + 1)]
+            if not all(entries):   # an empty entry maps nothing (CiA 301: every entry up to the count is checked)
+                raise SdoAbortedError(0x06040041)
+            if sum(e & 0xFF for e in entries) > 64:
                 raise SdoAbortedError(0x06040042)
             return
         if self.od.value(index, 0) != 0:

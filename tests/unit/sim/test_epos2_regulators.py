@@ -154,3 +154,37 @@ def test_a_register_past_its_range_wraps_as_the_firmwares_does(drive):
         assert len(data) == 4 and int.from_bytes(data, "little", signed=True) == held
     d.velocity_rpm = 2 ** 32 + 3                         # velocity actual (0x606C, INTEGER32) the same way
     assert int.from_bytes(drive.od.get_data(0x606C, 0), "little", signed=True) == 3
+
+
+def test_a_pdo_mapping_count_over_empty_entries_is_refused(booted_world):
+    """0x1A00:0 = 8 over TxPDO1's one default entry (an outside master's mistake, found by writing every object's edge
+    values): the emulator accepted it, then raised out of its next SYNC building TxPDO1 from entry 0x0000:00. Now
+    the write is refused with CiA 301's 0x06040041 (object cannot be mapped), the mapping is as it was, and the
+    drive goes on answering SYNCs with the statusword its one entry maps."""
+    import struct
+    import can
+    ex = booted_world.ex
+    port = ex.can("can0", node="master")
+    sdo, tpdo1 = [], []
+    port.on_frame(lambda m: (sdo if m.arbitration_id == 0x581 else tpdo1 if m.arbitration_id == 0x181 else []).append(
+        bytes(m.data)))
+
+    def download(index, sub, value):
+        port.send(can.Message(arbitration_id=0x601, is_extended_id=False,
+                              data=struct.pack("<BHBB", 0x2F, index, sub, value) + b"\x00\x00\x00"))
+        ex.run(ex.now_ns() + 2_000_000)
+        return sdo[-1]
+
+    od = booted_world.epos.od
+    assert od.value(0x1A00, 0) == 1 and od.value(0x1A00, 2) == 0          # the EPOS2's default: the statusword
+    assert download(0x1A00, 0, 0)[0] == 0x60                               # accepted: the mapping may now change
+    for count in (8, 2):
+        abort = download(0x1A00, 0, count)
+        assert abort[0] == 0x80 and struct.unpack_from("<I", abort, 4)[0] == 0x06040041, (count, abort.hex())
+    assert download(0x1A00, 0, 1)[0] == 0x60 and od.value(0x1A00, 1) == 0x60410010
+    assert download(0x1800, 2, 1)[0] == 0x60                               # TxPDO1 on every SYNC
+    port.send(can.Message(arbitration_id=0x000, data=bytes([1, 1]), is_extended_id=False))   # NMT start
+    for _ in range(3):
+        port.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))          # SYNC
+        ex.run(ex.now_ns() + 1_000_000)
+    assert len(tpdo1) == 3 and all(len(d) == 2 for d in tpdo1), tpdo1
