@@ -62,6 +62,9 @@ class Outcome:
     log_loss_ms: float | None = None   # recorder faults: fault time minus the last logged message's
     hand_torque: float | None = None   # human faults: max |tau_human| from 0.2 s after the fault while it lasts, N m
     stall_ms: float | None = None   # the host's longest stall of the rig around the fault (`_host_stall`)
+    late_commands: int = 0          # the driver's stale-command events from command_timeout_s before the fault to its
+                                    # detection: the host delayed the controller, so which watchdog ran out first
+                                    # (the command timeout or the lost node's) was the host's doing, not the fault's
     applied: bool = True            # False: the rig never reached running, or left it before the fault (the note
                                     # says why): the fault met no running rig, so nothing of it was measured
     note: str = ""
@@ -331,6 +334,9 @@ def run_fault(scn: Scenario, fault: Fault, workdir: Path, settle_s: float = 1.0,
         t_detect + int(((out.safe_cycles or 0.0) + 2) * period_ns)
     with obs.lock:
         out.stall_ms = _host_stall(s, fault.target, t_fault, t_until, period_ns)
+        t_from = t_fault - int(scn.driver.command_timeout_s * 1e9)
+        out.late_commands = sum(1 for e in s.events if e[1] == "command_stale"
+                                and t_from <= e[0] <= (t_detect if t_detect is not None else t_until))
     if fault.target == "sim" and fault.signal == "kill":
         out.drive_end, out.power_off = "gone with the sim (a power loss)", None
     else:

@@ -45,8 +45,11 @@ KILL_TEARDOWN_MS = 100   # a SIGKILLed process seen gone by its liveliness token
 
 def _run(campaign, name, stall_ms=STALL_MS):
     """One run of the fault whose rig the host did not stall around it, nor before it (a rig that never reached
-    running, or left it before the fault was applied: the driver's own events say why); skipped, with what each
-    attempt met, after ATTEMPTS."""
+    running, or left it before the fault was applied: the driver's own events say why), and whose controller's
+    commands were not refused as stale around it: a command refused before the fault starts the command timeout
+    early, so that it may run out before the lost node's watchdog (CI once met `kill sim` and `stop canbus` detected
+    by the command timeout, 248 and 204 ms after the fault; beside a CPU hog here the commands came 22-24 ms late
+    and were refused just before `kill sim`); skipped, with what each attempt met, after ATTEMPTS."""
     scn, work = campaign
     met = []
     for _ in range(ATTEMPTS):
@@ -54,6 +57,9 @@ def _run(campaign, name, stall_ms=STALL_MS):
         print(out.row())
         if not out.applied:
             met.append(out.note)     # the host, not the fault: the fault was not applied, so it is tried again
+            continue
+        if out.late_commands:   # the controller's commands came late before the fault: the host's doing
+            met.append(f"{out.late_commands} stale-command events around the fault")
             continue
         if out.stall_ms <= stall_ms:
             return out
