@@ -8,10 +8,8 @@ the scenario's [bus] (socketcan, ...), a real EPOS2 that moves a real motor with
 """
 from __future__ import annotations
 
-import dataclasses
-
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from drivers.tuning import Limits, MotorData, Targets, Tuner, TuningResult
@@ -143,7 +141,7 @@ def tune(scn: Scenario, limits: Limits, targets: Targets | dict, hardware: bool 
             if len(ids) > 1:
                 progress(f"axis node {nid}")
             ax = next(a for a in scn.driver.axes if a.node_id == nid)
-            within = dataclasses.replace(limits, joint_range=(ax.position_min, ax.position_max))
+            within = replace(limits, joint_range=(ax.position_min, ax.position_max))
             result = Tuner(nodes[nid], motor, within, targets[nid] if isinstance(targets, dict) else targets,
                            progress=progress,
                            hold=[n for k, n in nodes.items() if k != nid]).run()
