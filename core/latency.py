@@ -23,6 +23,8 @@ class Latency:
     def __post_init__(self):
         if not 0 <= self.median_s <= 1.0 or not self.median_s <= self.p99_s <= 10.0:
             raise ValueError(f"latency needs 0 <= median ({self.median_s} s) <= p99 ({self.p99_s} s) <= 10 s")
+        if self.median_s == 0 < self.p99_s:   # a lognormal has no zero median: the p99 would be ignored
+            raise ValueError(f"latency with a zero median is zero: its p99 must be 0 too, got {self.p99_s} s")
 
     @property
     def constant(self) -> bool:
@@ -31,7 +33,7 @@ class Latency:
     def sampler(self, rng: np.random.Generator, block: int = 4096):
         """A function returning one latency in ns per call (draws `block` at a time)."""
         median_ns = int(self.median_s * 1e9)
-        if self.constant or self.median_s == 0:
+        if self.constant:
             return lambda: median_ns
         sigma = math.log(self.p99_s / self.median_s) / Z99
         mu = math.log(self.median_s * 1e9)
