@@ -12,6 +12,7 @@ from devices import epos2 as E
 PDO_COMM = frozenset(range(0x1400, 0x1404)) | frozenset(range(0x1800, 0x1804))
 PDO_MAP = frozenset(range(0x1600, 0x1604)) | frozenset(range(0x1A00, 0x1A04))
 _PACK_CODES = {0x02: "b", 0x03: "h", 0x04: "l", 0x05: "B", 0x06: "H", 0x07: "L"}   # CiA 301 INTEGER8 .. UNSIGNED32
+_REGISTERS = {t: (struct.calcsize("<" + c) * 8, c.islower()) for t, c in _PACK_CODES.items()}   # type -> bits, signed
 
 
 class Dictionary:
@@ -93,11 +94,11 @@ class Dictionary:
             raise SdoAbortedError(0x06010001)
         value = self._live(index, subindex)
         if value is not None:
-            code = _PACK_CODES.get(obj.data_type)
-            if code is not None:   # an integer register keeps its low bits: a counter past its range wraps, as the
-                bits = struct.calcsize("<" + code) * 8   # firmware's does, instead of failing the frame that reads it
+            register = _REGISTERS.get(obj.data_type)
+            if register is not None:   # an integer register keeps its low bits: a counter past its range wraps, as
+                bits, signed = register   # the firmware's does, instead of failing the frame that reads it
                 value = int(value) & ((1 << bits) - 1)
-                if code.islower() and value >> (bits - 1):
+                if signed and value >> (bits - 1):
                     value -= 1 << bits
             return obj.encode_raw(value)
         stored = self.data_store.get(index, {}).get(subindex)
