@@ -5,6 +5,7 @@ so the types, sizes and signs are those of the EDS; the transfers follow CiA 301
 """
 from __future__ import annotations
 
+import math
 import struct
 
 import can
@@ -33,9 +34,10 @@ def value_problem(var, value) -> str | None:
         lo, where = var.min, "the EDS's"
     if var.max is not None and var.max < hi:
         hi, where = var.max, "the EDS's"
-    if lo <= int(value) <= hi:
+    finite = math.isfinite(value)
+    if finite and lo <= int(value) <= hi:
         return None
-    return f"{int(value)} is outside {where} {lo}..{hi} for 0x{var.index:04X}:{var.subindex:02X} ({var.name})"
+    return f"{int(value) if finite else value} is outside {where} {lo}..{hi} for 0x{var.index:04X}:{var.subindex:02X} ({var.name})"
 
 
 class CanopenMaster:

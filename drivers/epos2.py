@@ -40,6 +40,12 @@ CW_PPM = E.CW_ENABLE_OPERATION | 0x20  # enable operation + change set immediate
 CW_NEW_SETPOINT = 0x10                # PPM new set-point / HMM start / IPM enable
 
 
+def _whole(x: float, rounding=int):
+    """An object's integer value from a float; one past a float's range (1e305 A in mA) stays as it is, for the check
+    of the value against the object (drivers/canopen_master.py value_problem) to refuse."""
+    return rounding(x) if math.isfinite(x) else x
+
+
 @dataclass
 class AxisConfig:
     """One EPOS2 axis: the device constants the driver needs to convert to SI, its limits and its tuning."""
@@ -88,13 +94,13 @@ class AxisConfig:
         """The drive objects the driver writes from this configuration at boot, in the order it writes them:
         (index, sub, value, the fields it comes from)."""
         qc = self.qc_per_rad
-        out = [(0x6410, 1, int(self.continuous_current * 1000), "continuous_current"),
-               (0x6410, 2, int(self.max_current * 1000), "max_current"),
+        out = [(0x6410, 1, _whole(self.continuous_current * 1000), "continuous_current"),
+               (0x6410, 2, _whole(self.max_current * 1000), "max_current"),
                (0x6065, 0, self.max_following_error, "max_following_error"),
                # the drive's own software position limits: it faults (EMCY 0xFF09) past them whatever the master does
-               (0x607D, 1, math.floor((self.position_min - self.limit_margin) * qc),
+               (0x607D, 1, _whole((self.position_min - self.limit_margin) * qc, math.floor),
                 "position_min, limit_margin, gear_ratio, counts_per_turn"),
-               (0x607D, 2, math.ceil((self.position_max + self.limit_margin) * qc),
+               (0x607D, 2, _whole((self.position_max + self.limit_margin) * qc, math.ceil),
                 "position_max, limit_margin, gear_ratio, counts_per_turn")]
         for index, key in ((0x60F6, "current_gains"), (0x60F9, "velocity_gains"), (0x60FB, "position_gains")):
             out += [(index, sub, int(value), key) for sub, value in enumerate(getattr(self, key) or (), start=1)]

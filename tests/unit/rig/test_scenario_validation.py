@@ -34,6 +34,8 @@ CASES = [
     # gear ratio whose software position limit (0x607D) does not fit INTEGER32
     ("max_current = 5.0", "max_current = 26.0",
      r"\[driver.axis\] max_current: 26000 is outside the EDS's 0\.\.25000 for 0x6410:02 \(Output Current Limit\)"),
+    ("max_current = 5.0", "max_current = 1.8e305",   # 1.8e308 mA: past a float, refused as such (hypothesis found it)
+     r"\[driver.axis\] max_current: inf is outside the EDS's 0\.\.25000 for 0x6410:02"),
     (R, R + "\n[plant.gear]\nratio = 1e9", r"\[driver.axis\] position_min, limit_margin, gear_ratio, counts_per_turn: "
      r"-\d+ is outside its data type's -2147483648\.\.2147483647 for 0x607D:01"),
     # physical values: each was a ZeroDivisionError, a MuJoCo compile error, a run that never ends, or a run of
