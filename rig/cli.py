@@ -366,7 +366,7 @@ def cmd_tune(args) -> int:
     """Regulation tuning of the scenario's axis through CANopen (drivers/tuning.py), emulated or on hardware."""
     from drivers.tuning import Limits, Targets, TuningError
     from experiments import tuning_report as R
-    from rig.tune import tune, write_outputs
+    from rig.tune import SessionError, tune, write_outputs
     scn = _scenario(args.scenario)
     limits = Limits(max_current=args.max_current, travel=args.travel, max_velocity=args.max_velocity,
                     heartbeat_timeout_s=args.heartbeat_timeout)
@@ -386,6 +386,8 @@ def cmd_tune(args) -> int:
     try:
         results = tune(scn, limits, targets, hardware=args.hardware, node_id=args.node,
                        progress=lambda text: print(f"  {text}", flush=True))
+    except SessionError as exc:
+        raise RigError(f"tuning did not start, no drive was enabled: {exc}") from None
     except (TuningError, ValueError) as exc:
         raise RigError(f"tuning stopped, drives disabled: {exc}") from None
     for result, node_id, truth in results:

@@ -18,6 +18,7 @@ from drivers.driver import AxisConfig, DriverConfig, check_config
 from drivers.ft import FtConfig
 from devices import epos2 as E
 from sim.person import Person
+from plants import INITIAL_Q
 from plants.params import ARM_DRIVE, ParamError, WristParams, arm_joint_drive, with_overrides
 from core.latency import LatencyConfig
 from rig.placement import RealtimeConfig
@@ -99,6 +100,10 @@ class ArmConfig:
         if len(self.joints) != len(self.node_ids) or len(set(self.node_ids)) != len(self.node_ids):
             raise ValueError(f"joints {self.joints} and node_ids {self.node_ids} must pair one distinct node per joint")
         self.arm_case = dataclasses.replace(base, trials=self.trials or base.trials, trial_s=self.trial_s or base.trial_s)
+        start = max(abs(q) for q in INITIAL_Q[base.plant])
+        if not start < self.position_limit < math.inf:
+            raise ValueError(f"position_limit must be finite and above the start pose's largest |q| {start:.3f} rad "
+                             f"(the drive would fault at enable), got {self.position_limit!r}")
 
 
 @dataclass

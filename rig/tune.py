@@ -19,6 +19,11 @@ LOCKSTEP_SPEED = 1.0   # simulated s per wall s at most: the master's own time (
 SWITCH_INTERVAL_S = 0.0005
 
 
+class SessionError(RuntimeError):
+    """The tuning did not start: the bus did not open, a node's EDS did not load or a node did not boot; no drive
+    was enabled."""
+
+
 def motor_data(scn: Scenario, node_id: int | None = None) -> tuple[int, MotorData]:
     """The axis's node id and motor data from the scenario's [driver.axis] (one definition with the plant)."""
     axes = scn.driver.axes
@@ -105,20 +110,30 @@ def emulated_session(scn: Scenario) -> EmulatedSession:
     bus.advance(E.BOOT_TIME_S + 0.05)
     if any(d.nmt_state is None for d in world.epos2_nodes):
         session.close()
-        raise RuntimeError("an emulated node did not boot")
+        raise SessionError("an emulated node did not boot")
     return session
 
 
 def hardware_session(scn: Scenario):
+    """A canopen network on the scenario's [bus] with a node per axis (its EDS), or SessionError."""
     import canopen
     from devices import epos2 as E
-    bus = scn.bus.open()
+    from rig.scenario import ScenarioError
+    try:
+        bus = scn.bus.open()
+    except ScenarioError as exc:
+        raise SessionError(str(exc)) from None
     net = canopen.Network(bus)
     net.connect()
     nodes = {}
-    for ax in scn.driver.axes:
-        nodes[ax.node_id] = canopen.RemoteNode(ax.node_id, ax.eds or scn.driver.eds or str(E.EDS_PATH))
-        net.add_node(nodes[ax.node_id])
+    try:
+        for ax in scn.driver.axes:
+            eds = ax.eds or scn.driver.eds or str(E.EDS_PATH)
+            nodes[ax.node_id] = canopen.RemoteNode(ax.node_id, eds)
+            net.add_node(nodes[ax.node_id])
+    except (OSError, ValueError, KeyError) as exc:
+        net.disconnect()
+        raise SessionError(f"node {ax.node_id}: EDS {eds} did not load: {exc}") from None
     return net, nodes
 
 
@@ -127,7 +142,10 @@ def tune(scn: Scenario, limits: Limits, targets: Targets | dict, hardware: bool 
     """Tune one axis (`node_id`) or all of them, the last (distal) first: the tuned ones keep their new gains in
     their drives and hold their joints while the next is tuned. `targets`: for every axis, or per node id. Per axis:
     (result, node id, the plant's true values when emulated)."""
-    ids = [motor_data(scn, node_id)[0]] if node_id is not None else [a.node_id for a in reversed(scn.driver.axes)]
+    try:
+        ids = [motor_data(scn, node_id)[0]] if node_id is not None else [a.node_id for a in reversed(scn.driver.axes)]
+    except ValueError as exc:
+        raise SessionError(str(exc)) from None
     if hardware:
         net, nodes = hardware_session(scn)
         close = net.disconnect

@@ -135,11 +135,17 @@ def test_arm_scenario_errors_name_the_key(tmp_path):
     with pytest.raises(ScenarioError, match="unknown law 'zero_force' for arm case ch3-free-rig"):
         _scenario(tmp_path, "ch3-free-rig", ["zero_force"])
     for key, message in (("velocity_bandwidth", r"\[arm\] velocity_bandwidth must be positive for the observer, got -1"),
-                         ("max_current", r"\[arm, joint q1\] max_current must be positive, got -1")):
+                         ("max_current", r"\[arm, joint q1\] max_current must be positive, got -1"),
+                         ("position_limit", r"\[arm\] position_limit must be finite and above the start pose's "
+                                            r"largest \|q\| 2.094 rad \(the drive would fault at enable\), got -1")):
         bad = tmp_path / f"{key}.toml"
         bad.write_text(f'[arm]\ncase = "ch3-free-rig"\n{key} = -1\n[control]\nperiod = 0.00125\n')
         with pytest.raises(ScenarioError, match=message):
             load(bad)
+    below = tmp_path / "below.toml"   # positive, but q2 starts at 2 pi / 3
+    below.write_text('[arm]\ncase = "ch3-free-rig"\nposition_limit = 2.0\n[control]\nperiod = 0.00125\n')
+    with pytest.raises(ScenarioError, match=r"\[arm\] position_limit .* 2.094 rad .* got 2.0"):
+        load(below)
     with pytest.raises(ScenarioError, match=r"not \[\[driver.axes\]\]"):
         _scenario(tmp_path, "ch3-free-rig", ["nn_learning"], extra="[[driver.axes]]\nnode_id = 1")
     path = tmp_path / "fast.toml"
