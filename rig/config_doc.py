@@ -89,7 +89,8 @@ def _table(title: str, cls, skip=(), instance=None, note: str = "") -> str:
             continue
         default = _default(f) if instance is None else _default(
             dataclasses.replace(f, default=getattr(instance, f.name), default_factory=dataclasses.MISSING))
-        rows.append(f"| `{f.name}` | {default} | {comments.get(f.name, '')} |")
+        what = comments.get(f.name, "").replace("|", "\\|")   # a |f| in a comment is not a column
+        rows.append(f"| `{f.name}` | {default} | {what} |")
     head = f"### `[{title}]`\n\n" + (note + "\n\n" if note else "")
     return head + "| key | default | what |\n|---|---|---|\n" + "\n".join(rows) + "\n"
 

@@ -82,8 +82,9 @@ class ArmConfig:
     velocity: str = "observer"           # "observer" (model-based, from the encoder angles) or "filter"
     velocity_bandwidth: float = 30.0     # observer: rad/s; filter: low-pass cut-off in Hz (0: the drives' own)
     max_current: float = 10.0            # A per drive (EPOS2 70/10: 10 A continuous)
-    position_limit: float = 3.0          # rad, |q| beyond: the drive's software limit 0x607D faults it
-    drive: dict = field(default_factory=dict)  # overrides of sim.params.ARM_DRIVE, e.g. {gear = {ratio = 33.0}}
+    position_limit: float = 3.0          # rad either way, beyond it the drive's software limit 0x607D faults it;
+                                         # above the start pose's largest angle
+    drive: dict = field(default_factory=dict)  # overrides of plants.params.ARM_DRIVE, e.g. {gear = {ratio = 33.0}}
 
     def __post_init__(self):
         from experiments import cases as arm_cases

@@ -53,6 +53,11 @@ def test_configuration_reference_is_generated_from_the_configuration_classes():
     text = (ROOT / "docs" / "configuration.md").read_text()
     block = text[text.index(BEGIN): text.index(END) + len(END)]
     assert block == markdown(), "docs/configuration.md is stale: paste `python -m rig.config_doc` between its markers"
+    import re
+    rows = [line for line in block.splitlines() if line.startswith("| `")]
+    assert len(rows) > 100
+    split = [line for line in rows if len(re.findall(r"(?<!\\)\|", line)) != 4]   # key, default, what: 4 bars
+    assert not split, f"a table row with more than three columns (a '|' in a comment): {split[:3]}"
 
 
 def test_every_scenario_key_is_in_the_reference():
