@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 Z99 = 2.3263478740408408   # the standard normal's 99th percentile
+MAX_TAIL = 100.0   # p99 / median at most: the zenoh hop's is ~2 (bus.md §2); at 100 one draw in 10^4 is already 36 000
+                   # times the median, and at 10^10 (1 ns median, 10 s p99) one was months, a message that never came
 
 
 @dataclass(frozen=True)
@@ -25,6 +27,9 @@ class Latency:
             raise ValueError(f"latency needs 0 <= median ({self.median_s} s) <= p99 ({self.p99_s} s) <= 10 s")
         if self.median_s == 0 < self.p99_s:   # a lognormal has no zero median: the p99 would be ignored
             raise ValueError(f"latency with a zero median is zero: its p99 must be 0 too, got {self.p99_s} s")
+        if self.p99_s > MAX_TAIL * self.median_s:
+            raise ValueError(f"latency p99 ({self.p99_s} s) more than {MAX_TAIL:.0f} x its median ({self.median_s} s): "
+                             f"a lognormal tail that long delays a message by hours once in a while")
 
     @property
     def constant(self) -> bool:

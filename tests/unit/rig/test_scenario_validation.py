@@ -61,6 +61,8 @@ CASES = [
     (R, R + "\n[driver.ft]\ncounts_per_torque = -1", r"\[driver.ft\] counts_per_torque must be 1 \.\. 2\^32 - 1"),
     (R, R + "\n[latency]\nmessage_median = 0.0", r"\[latency\] latency with a zero median is zero: its p99 must be 0 "
      r"too, got 0.0001 s"),
+    (R, R + "\n[latency]\ncontroller_median = 1e-9\ncontroller_p99 = 1e-3", r"\[latency\] latency p99 \(0.001 s\) more "
+     r"than 100 x its median \(1e-09 s\): a lognormal tail that long"),
     ("gamma = 0.06", "gamma = 300.0", r"\[controller.params.zero_force\]: the intention estimate against the limb "
      r"of zero_force, \(6.8\), has a dt = 1.5 >= 1 \(a = 1500 1/s at dt = 0.001 s\), beyond its sampled-data limit"),
 ]
