@@ -124,7 +124,8 @@ def markdown() -> str:
                         f"{', '.join(f.name for f in dataclasses.fields(FtBoard))}) and the host's processing."))
     parts.append(_table("bus", BusConfig))
     parts.append(_table("latency", LatencyConfig, note="Modelled latencies (`core/latency.py`), the same in every "
-                        "executor; a median below its p99 (at most 100 x the median) makes the hop lognormal, drawn from the scenario's seed."))
+                        "executor; a median below its p99 (at most 100 x the median) makes the hop lognormal, drawn "
+                        "from the scenario's seed."))
     parts.append(_table("realtime", RealtimeConfig, note="The real-time executor (`rig/placement.py`): where the "
                         "components run and what makes a run valid; the deterministic and lockstep executors ignore it."))
     parts.append(_table("arm", ArmConfig, note="One of the thesis's arm cases on the rig (experiments/cases.py); "
