@@ -53,3 +53,22 @@ class Progress:
             self.stream.write(self._pending + "\n")
         self._width, self._last_s, self._pending = 0, None, None
         self.stream.flush()
+
+
+def pace(simulated_s: float, total_s: float, wall_s: float) -> str:
+    """How fast a simulated-time run goes and how long it has left at that speed, for its progress line:
+    "2.4 x real time, 3 min 20 s left" ("" before there is a speed to tell)."""
+    if simulated_s <= 0 or wall_s <= 0:
+        return ""
+    speed = simulated_s / wall_s
+    left = max(total_s - simulated_s, 0.0) / speed
+    if left < 60:
+        when = f"{left:.0f} s"
+    elif left < 3600:
+        when = f"{left // 60:.0f} min {left % 60:02.0f} s"
+    elif left < 172800:
+        when = f"{left // 3600:.0f} h {left % 3600 // 60:02.0f} min"
+    else:
+        when = f"{left / 86400:.0f} days"
+    return f"{speed:.1f} x real time, {when} left" if speed >= 1 else f"{speed:.2f} x real time, {when} left"
+

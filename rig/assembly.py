@@ -4,7 +4,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from core.progress import Progress
+from core.progress import Progress, pace
 from executors.deterministic import DeterministicExecutor
 from rig.scenario import Scenario
 
@@ -100,9 +100,13 @@ def run_deterministic(scn: Scenario, law: str, log_path: Path, progress: bool = 
     t_total = scn.duration + boot_margin_s
 
     line = Progress(enabled=progress)
+    wall = time.perf_counter()
+
+    def show(t_ns: int) -> None:
+        line.show(f"  [{law}] simulated {t_ns / 1e9:5.1f} / {t_total:.1f} s  driver {driver.state}  "
+                  f"{pace(t_ns / 1e9, t_total, time.perf_counter() - wall)}")
     try:
-        ex.run(int(t_total * 1e9), progress=(lambda t_ns: line.show(f"  [{law}] simulated {t_ns / 1e9:5.1f} / {t_total:.1f} "
-                                                                    f"s  driver {driver.state}")) if progress else None)
+        ex.run(int(t_total * 1e9), progress=show if progress else None)
     finally:
         ex.finish()
         line.done()

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from core import topics
-from core.progress import Progress
+from core.progress import Progress, pace
 from rig.placement import services_for, spin_refusal
 from rig.scenario import Scenario
 
@@ -302,7 +302,8 @@ def run_lockstep(scn: Scenario, law: str, log: Path, progress: bool = True, plac
         line = Progress(enabled=progress)
         wall = time.perf_counter()
         co.run(int(t_total * 1e9),
-               progress=(lambda t_ns: line.show(f"  [{law}] lockstep {t_ns / 1e9:5.1f} / {t_total:.1f} s simulated"))
+               progress=(lambda t_ns: line.show(f"  [{law}] lockstep {t_ns / 1e9:5.1f} / {t_total:.1f} s simulated  "
+                                                f"{pace(t_ns / 1e9, t_total, time.perf_counter() - wall)}"))
                if progress else None)
         co.wall_s = time.perf_counter() - wall
         line.done()

@@ -73,3 +73,13 @@ def test_a_period_of_zero_writes_every_state_once_in_a_file():
         line.show(name)
     line.done()
     assert out.getvalue() == "kill sim\nstop sim\nkill driver\n"
+
+
+def test_pace_tells_the_speed_and_the_time_left_at_it():
+    from core.progress import pace
+    assert pace(0.0, 10.0, 0.0) == ""                       # nothing run yet: no speed to tell
+    assert pace(5.0, 10.0, 2.0) == "2.5 x real time, 2 s left"
+    assert pace(1.0, 241.0, 2.0) == "0.50 x real time, 8 min 00 s left"
+    assert pace(10.0, 10.0, 4.0) == "2.5 x real time, 0 s left"
+    assert pace(1.0, 1e9, 0.4) == "2.5 x real time, 4630 days left"   # a duration typed with three zeros too many
+    assert pace(3600.0, 7200.0 + 3600.0, 3600.0) == "1.0 x real time, 2 h 00 min left"
