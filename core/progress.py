@@ -71,4 +71,3 @@ def pace(simulated_s: float, total_s: float, wall_s: float) -> str:
     else:
         when = f"{left / 86400:.0f} days"
     return f"{speed:.1f} x real time, {when} left" if speed >= 1 else f"{speed:.2f} x real time, {when} left"
-
