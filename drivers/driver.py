@@ -68,6 +68,10 @@ SETTING_UP = frozenset({DriverState.BOOTING, DriverState.CONFIGURING, DriverStat
 MAX_RPDOS_PER_CYCLE = 2   # per axis: the answer to the cycle's state and one correction; the newest of any more goes
 RPDO_DEADLINE_S = 200e-6  # out this long before the next SYNC (an 8-byte frame at 1 Mbit/s takes up to 135 us)
 RECOVERY_POLICIES = ("acknowledge", "auto", "never")
+MAX_WATCHDOG_S = 1.0      # the longest wait any watchdog may have before the safe state (the command timeout, the
+                          # TxPDO timeout, the heartbeat consumers both ways): 4-7 x the defaults (0.25, 0.1, 0.15 s);
+                          # a watchdog of minutes is one switched off in all but name, so it is refused, not taken
+MAX_ARMING_S = 60.0       # enabled and never commanded: disabled after at most this
 FOREIGN_REACTIONS = ("safe", "report")
 
 
@@ -135,7 +139,7 @@ def check_config(cfg: DriverConfig) -> float:
     """What the driver refuses to start with (ValueError, one line): joints or node ids twice, a master node id
     outside 1..127 or a drive's, an unknown recovery policy or reaction to foreign traffic, the interpolated position
     mode off whole milliseconds, a status period under 1 ms, command windows shorter than the cycle, a cycle that does
-    not fit the bus; returns the cycle's worst-case bus load."""
+    not fit the bus, a watchdog longer than MAX_WATCHDOG_S; returns the cycle's worst-case bus load."""
     joints = [a.joint for a in cfg.axes]
     nodes = [a.node_id for a in cfg.axes]
     if len(set(joints)) != len(joints) or len(set(nodes)) != len(nodes):
@@ -156,6 +160,19 @@ def check_config(cfg: DriverConfig) -> float:
         raise ValueError(f"driver: command_timeout_s must be at least 2 control periods and max_command_age_s one "
                          f"({2 * cfg.period_s * 1e3:g} and {cfg.period_s * 1e3:g} ms), got {cfg.command_timeout_s!r} "
                          f"and {cfg.max_command_age_s!r} s")
+    waits = {"command_timeout_s": cfg.command_timeout_s, "pdo_timeout_s": cfg.pdo_timeout_s,
+             "heartbeat_ms x heartbeat_timeout_factor": cfg.heartbeat_ms * cfg.heartbeat_timeout_factor / 1e3,
+             "controller_loss_cycles x the period": cfg.controller_loss_cycles * cfg.period_s}
+    for name, wait in waits.items():   # the cycles' one period over: `rig serve` rounds the command timeout's up
+        if not wait <= MAX_WATCHDOG_S + (cfg.period_s if name.startswith("controller") else 0.0):
+            raise ValueError(f"driver: {name} must wait at most {MAX_WATCHDOG_S:g} s before the safe state (a longer "
+                             f"watchdog is one switched off), got {wait:g} s")
+    if not cfg.max_command_age_s <= cfg.command_timeout_s:
+        raise ValueError(f"driver: max_command_age_s must be at most command_timeout_s ({cfg.command_timeout_s:g} s): "
+                         f"an older command would keep a timed-out drive moving, got {cfg.max_command_age_s!r} s")
+    if not cfg.arming_timeout_s <= MAX_ARMING_S:
+        raise ValueError(f"driver: arming_timeout_s must be at most {MAX_ARMING_S:g} s (enabled, never commanded), "
+                         f"got {cfg.arming_timeout_s!r} s")
     return check_bus_load(cfg)
 
 

@@ -117,7 +117,9 @@ def markdown() -> str:
         parts.append(_table(f"controller.params.{name}", cls, skip=("name",),
                             note=(cls.__doc__ or "").strip().split("\n")[0]))
     parts.append(_table("driver", DriverConfig, skip=DERIVED, note="The driver (`drivers/driver.py`); the period, bit "
-                        "rate and channel come from `[control]` and `[bus]`."))
+                        "rate and channel come from `[control]` and `[bus]`. Its watchdogs wait at most 1 s before the "
+                        "safe state (`command_timeout_s`, `pdo_timeout_s`, `heartbeat_ms` x `heartbeat_timeout_factor`, "
+                        "`controller_loss_cycles` x the period; docs/safety.md §1): a longer one is refused at load."))
     parts.append(_table("driver.axis", AxisConfig, note="One EPOS2 axis (`[[driver.axes]]` for several); the "
                         "device constants default to `[plant.*]`'s, the gains are computed from them."))
     parts.append(_table("driver.ft", FtConfig, note=f"The F/T board on the bus (`devices.ati.FtBoard`: "

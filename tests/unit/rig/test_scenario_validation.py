@@ -53,6 +53,19 @@ CASES = [
     (DRIVER, DRIVER + "\ncommand_timeout_s = 1e-9", r"\[driver\] command_timeout_s must be at least 2 control periods and "
      r"max_command_age_s one \(2 and 1 ms\), got 1e-09 and 0.02 s"),
     (DRIVER, DRIVER + "\nstatus_period_s = 1e-9", r"\[driver\] status_period_s must be at least 1 ms, got 1e-09"),
+    # a watchdog of hours is one switched off: refused at 1 s, not taken
+    (DRIVER, DRIVER + "\ncommand_timeout_s = 1e9", r"\[driver\] command_timeout_s must wait at most 1 s before the "
+     r"safe state \(a longer watchdog is one switched off\), got 1e\+09 s"),
+    (DRIVER, DRIVER + "\npdo_timeout_s = 1.5", r"\[driver\] pdo_timeout_s must wait at most 1 s .* got 1.5 s"),
+    (DRIVER, DRIVER + "\nheartbeat_ms = 500", r"\[driver\] heartbeat_ms x heartbeat_timeout_factor must wait at most "
+     r"1 s .* got 1.5 s"),
+    (DRIVER, DRIVER + "\nheartbeat_timeout_factor = 1e9", r"\[driver\] heartbeat_ms x heartbeat_timeout_factor .* "
+     r"got 5e\+07 s"),
+    (DRIVER, DRIVER + "\ncontroller_loss_cycles = 100000", r"\[driver\] controller_loss_cycles x the period must wait "
+     r"at most 1 s .* got 100 s"),
+    (DRIVER, DRIVER + "\nmax_command_age_s = 0.5", r"\[driver\] max_command_age_s must be at most command_timeout_s "
+     r"\(0.25 s\): an older command would keep a timed-out drive moving, got 0.5 s"),
+    (DRIVER, DRIVER + "\narming_timeout_s = 1e9", r"\[driver\] arming_timeout_s must be at most 60 s"),
     ('channel = "127.0.0.1:29536"', 'channel = "127.0.0.1:99999"',
      r"\[bus\] rigcan channel must be 'host:port' with a port 0 \.\. 65535, got '127.0.0.1:99999'"),
     (R, R + '\n[zenoh]\nendpoint = "tcp/127.0.0.1:70000"', r"\[zenoh\] endpoint must be <protocol>/<address>, a port 0 "
