@@ -170,6 +170,12 @@ def check_config(cfg: DriverConfig) -> float:
     if not cfg.max_command_age_s <= cfg.command_timeout_s:
         raise ValueError(f"driver: max_command_age_s must be at most command_timeout_s ({cfg.command_timeout_s:g} s): "
                          f"an older command would keep a timed-out drive moving, got {cfg.max_command_age_s!r} s")
+    for a in cfg.axes:   # a window wider than the whole travel never trips: the drive's following-error fault off
+        travel_qc = (a.position_max - a.position_min + 2 * a.limit_margin) * a.qc_per_rad
+        if not a.max_following_error < travel_qc:
+            raise ValueError(f"driver: axis {a.joint!r} max_following_error {a.max_following_error} qc must be below "
+                             f"the joint's travel, {travel_qc:.0f} qc ({a.position_min:g}..{a.position_max:g} rad and "
+                             f"the limit margins): a wider window never trips")
     if not cfg.arming_timeout_s <= MAX_ARMING_S:
         raise ValueError(f"driver: arming_timeout_s must be at most {MAX_ARMING_S:g} s (enabled, never commanded), "
                          f"got {cfg.arming_timeout_s!r} s")

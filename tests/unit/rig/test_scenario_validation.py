@@ -66,6 +66,8 @@ CASES = [
     (DRIVER, DRIVER + "\nmax_command_age_s = 0.5", r"\[driver\] max_command_age_s must be at most command_timeout_s "
      r"\(0.25 s\): an older command would keep a timed-out drive moving, got 0.5 s"),
     (DRIVER, DRIVER + "\narming_timeout_s = 1e9", r"\[driver\] arming_timeout_s must be at most 60 s"),
+    ("[driver.axis]", "[driver.axis]\nmax_following_error = 200000", r"\[driver\] axis 'wrist' max_following_error 200000 qc "
+     r"must be below the joint's travel, 123013 qc \(-1.6..1.6 rad and the limit margins\): a wider window never trips"),
     ('channel = "127.0.0.1:29536"', 'channel = "127.0.0.1:99999"',
      r"\[bus\] rigcan channel must be 'host:port' with a port 0 \.\. 65535, got '127.0.0.1:99999'"),
     (R, R + '\n[zenoh]\nendpoint = "tcp/127.0.0.1:70000"', r"\[zenoh\] endpoint must be <protocol>/<address>, a port 0 "
