@@ -164,7 +164,7 @@ def check_config(cfg: DriverConfig) -> float:
              "heartbeat_ms x heartbeat_timeout_factor": cfg.heartbeat_ms * cfg.heartbeat_timeout_factor / 1e3,
              "controller_loss_cycles x the period": cfg.controller_loss_cycles * cfg.period_s}
     for name, wait in waits.items():   # the cycles' one period over: `rig serve` rounds the command timeout's up
-        if not wait <= MAX_WATCHDOG_S + (cfg.period_s if name.startswith("controller") else 0.0):
+        if not wait <= MAX_WATCHDOG_S + (cfg.period_s + 1e-9 if name.startswith("controller") else 0.0):
             raise ValueError(f"driver: {name} must wait at most {MAX_WATCHDOG_S:g} s before the safe state (a longer "
                              f"watchdog is one switched off), got {wait:g} s")
     if not cfg.max_command_age_s <= cfg.command_timeout_s:
