@@ -21,6 +21,7 @@ The same code runs against a real bus: the CAN channel is configuration (rigcan,
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 
 
@@ -180,6 +181,13 @@ def check_config(cfg: DriverConfig) -> float:
         raise ValueError(f"driver: arming_timeout_s must be at most {MAX_ARMING_S:g} s (enabled, never commanded), "
                          f"got {cfg.arming_timeout_s!r} s")
     return check_bus_load(cfg)
+
+
+def loss_cycles_across_processes(cfg: DriverConfig) -> int:
+    """controller_loss_cycles for a controller in another process, on the wall clock: the command timeout's, rounded
+    up (the host stalls processes for up to ~15 ms, docs/benchmarks.md: three unanswered cycles there are no evidence
+    of a lost controller)."""
+    return max(cfg.controller_loss_cycles, math.ceil(cfg.command_timeout_s / cfg.period_s))
 
 
 class Driver(Component):

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import math
 import signal
 import sys
 import time
@@ -260,10 +259,9 @@ def cmd_service(args) -> int:
     if args.lockstep:
         return _serve_lockstep(scn, args, names, proc.name)
     if "driver" in names and "controller" not in names:
-        # the commands come from another process, on the wall clock: this host stalls processes for up to ~15 ms
-        # (docs/benchmarks.md), so three unanswered cycles would be no evidence of a lost controller; the command
-        # timeout is then the watch
-        cycles = max(scn.driver.controller_loss_cycles, math.ceil(scn.driver.command_timeout_s / scn.period))
+        # the commands come from another process, on the wall clock: the command timeout is then the watch
+        from drivers.driver import loss_cycles_across_processes
+        cycles = loss_cycles_across_processes(scn.driver)
         print(f"{proc.name}: the controller runs in another process: controller loss after {cycles} unanswered "
               f"cycles ({scn.driver.command_timeout_s:g} s)", file=sys.stderr, flush=True)
         scn.driver.controller_loss_cycles = cycles

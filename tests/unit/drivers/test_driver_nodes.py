@@ -481,3 +481,24 @@ def test_a_flood_of_commands_does_not_flood_the_bus_and_the_newest_wins():
     assert max(per_cycle) <= 3 and sum(per_cycle) > 400     # two in the cycle, one before the next SYNC at most
     assert drv.state == "running"
     assert abs(bench.drives[1].od.value(0x2062) - round(0.019 * a.qc_per_rad)) <= 1
+
+
+@pytest.mark.parametrize("period", [0.0007, 0.001, 0.00125, 0.002, 0.003, 0.01])
+def test_no_watchdog_waits_past_a_second_and_a_controller_in_another_process_still_fits(period):
+    """check_config refuses a watchdog longer than MAX_WATCHDOG_S (one both ways: at the bound it passes, past it
+    it does not), and `rig serve`'s controller loss cycles for a controller in another process (the command
+    timeout's, rounded up) pass it at every command timeout up to the bound."""
+    from dataclasses import replace
+    from drivers.driver import MAX_WATCHDOG_S, check_config, loss_cycles_across_processes
+    base = DriverConfig(axes=[axis(1)], period_s=period, sensor=None, max_bus_load=100.0)
+    for timeout in (max(2 * period, base.max_command_age_s), 0.25, 0.7, MAX_WATCHDOG_S):
+        cfg = replace(base, command_timeout_s=timeout)
+        cfg = replace(cfg, controller_loss_cycles=loss_cycles_across_processes(cfg))
+        assert cfg.controller_loss_cycles * period >= timeout - 1e-12
+        check_config(cfg)
+    check_config(replace(base, pdo_timeout_s=MAX_WATCHDOG_S))
+    for bad in (dict(command_timeout_s=MAX_WATCHDOG_S * 1.01), dict(pdo_timeout_s=MAX_WATCHDOG_S * 1.01),
+                dict(heartbeat_ms=400, heartbeat_timeout_factor=2.6),
+                dict(controller_loss_cycles=math.ceil(MAX_WATCHDOG_S / period) + 2)):
+        with pytest.raises(ValueError, match="must wait at most 1 s before the safe state"):
+            check_config(replace(base, **bad))
