@@ -25,6 +25,7 @@ ratios where they compare.
 """
 from __future__ import annotations
 
+import os
 import platform
 import tempfile
 import time
@@ -54,6 +55,17 @@ def _cpu_s(pid: int) -> float:
     import os
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def steal_s(stat: str = "/proc/stat") -> float | None:
+    """CPU time the hypervisor gave to others while this VM's CPUs wanted it, summed over the CPUs, s (the `steal`
+    column of /proc/stat's cpu line, proc(5)); None where the kernel does not report it."""
+    import os
+    try:
+        fields = Path(stat).read_text().split("\n", 1)[0].split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK") if fields[0] == "cpu" and len(fields) > 8 else None
+    except (OSError, ValueError):
+        return None
 
 
 def _rss_kib(pid: int, field: str = "VmRSS:") -> int:
@@ -108,14 +120,19 @@ def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: b
             time.sleep(1.0)
             pids = {name: p.pid for name, p in rig.procs.items()}
             cpu0 = {n: _cpu_s(pid) for n, pid in pids.items()}
-            t0 = time.monotonic()
-            rss_marks = {}
+            t0, steal0 = time.monotonic(), steal_s()
+            rss_marks, steal_last = {}, steal0
             for mark in soak_marks_s:
                 time.sleep(max(0.0, t0 + mark - time.monotonic()))
                 rss_marks[mark] = {n: _rss_kib(pid) for n, pid in pids.items()}
-                print(f"  soak: {mark:.0f} of {seconds:.0f} s; " + _soak_progress(stats, rss_marks[mark]), flush=True)
+                steal_now = steal_s()
+                stolen = "" if steal_now is None else f"; host steal {(steal_now - steal_last) * 1e3:.0f} ms this minute"
+                steal_last = steal_now
+                print(f"  soak: {mark:.0f} of {seconds:.0f} s; " + _soak_progress(stats, rss_marks[mark]) + stolen,
+                      flush=True)
             time.sleep(max(0.0, t0 + seconds - time.monotonic()))
             wall = time.monotonic() - t0
+            steal1 = steal_s()
             cpu = {n: (_cpu_s(pid) - cpu0[n]) / (wall / period_s) * 1e6 for n, pid in pids.items()}
             rss = {n: _rss_kib(pid, "VmHWM:") / 1024 for n, pid in pids.items()}
             watch.close()
@@ -143,7 +160,8 @@ def rig_run(period_s: float, seconds: float, placement: str = "fastloop", arm: b
             "period_p99_us": last.period_p99_us, "period_min_us": last.period_min_us,
             "period_max_us": last.period_max_us,
             "driver_missed": last.missed_cycles - first.missed_cycles, "driver_cycles": last.cycles - first.cycles,
-            "steps_skipped": skipped, "timing": run_timing, "cpu_us": cpu, "rss_mib": rss, "rss_marks": rss_marks}
+            "steps_skipped": skipped, "timing": run_timing, "cpu_us": cpu, "rss_mib": rss, "rss_marks": rss_marks,
+            "steal_ms": None if steal0 is None or steal1 is None else (steal1 - steal0) * 1e3, "wall_s": wall}
 
 
 class _ZeroTorque:
@@ -661,6 +679,10 @@ def _print_rig(r: dict) -> None:
     print("  CPU per cycle (us, /proc): " + ", ".join(f"{n} {v:.0f}" for n, v in r["cpu_us"].items()) +
           f"; total {sum(r['cpu_us'].values()):.0f} of the {2 * r['period_ms'] * 1e3:.0f} two cores give")
     print("  peak RSS MiB: " + ", ".join(f"{n} {v:.0f}" for n, v in r["rss_mib"].items()))
+    if r.get("steal_ms") is not None:   # what no set-up of the rig can win back: the hypervisor ran something else
+        cpu_s = (os.cpu_count() or 1) * r["wall_s"]
+        print(f"  host steal (the hypervisor's, /proc/stat): {r['steal_ms']:.0f} ms of the {cpu_s:.0f} CPU s "
+              f"({r['steal_ms'] / (10 * cpu_s):.2f} %)")
     if r["fifo"]:
         print(f"  {rt_throttling()}")
 

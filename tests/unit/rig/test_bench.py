@@ -86,3 +86,15 @@ def test_the_anatomy_sums_its_rows_by_the_class_whose_handler_ran():
             ("message wrist/can/can0/frames -> Recorder.on_message", 15.0, 7.0), ("event CanSegment._arbitrate", 5.0, 2.0),
             ("event Driver._cycle_start", 4.0, 1.0), ("frame 0x281 -> Driver.on_frame", 33.0, 1.0)]
     assert anatomy_owners(rows) == [("CanSegment", 75.0), ("Driver", 37.0), ("_Board", 30.0), ("Recorder", 15.0)]
+
+
+def test_host_steal_is_read_from_the_cpu_line_of_proc_stat(tmp_path):
+    import os
+    from rig.bench import steal_s
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  7022301 0 688865 6353611 18696 0 95933 10108 0 0\ncpu0 3112144 0 322378 3611321 1708 0 46681 "
+                    "5074 0 0\n")
+    assert steal_s(str(stat)) == 10108 / os.sysconf("SC_CLK_TCK")     # the 8th number: steal
+    stat.write_text("cpu  7022301 0 688865 6353611\n")                  # a kernel without the column
+    assert steal_s(str(stat)) is None
+    assert steal_s(str(tmp_path / "none")) is None
