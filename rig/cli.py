@@ -106,7 +106,7 @@ def cmd_run(args) -> int:
         import os
         from rig.launcher import RT_PRIORITY_ENV
         os.environ[RT_PRIORITY_ENV] = str(args.rt_priority)  # the services started from here inherit it
-    logs = {}
+    logs, stolen = {}, {}   # stolen: law -> the host's steal time over its real-time run, ms (None: not reported)
     for law in laws:
         if law not in scn.known_laws:
             raise RigError(f"unknown law {law!r} (known: {', '.join(scn.known_laws)})")
@@ -118,9 +118,13 @@ def cmd_run(args) -> int:
             from rig.launcher import run_lockstep
             run_lockstep(scn, law, log, progress=not args.quiet, placement=getattr(args, "placement", None) or "split")
         else:
+            from rig.bench import steal_s
             from rig.launcher import run_realtime
+            steal0 = steal_s()
             run_realtime(scn, law, log, progress=not args.quiet, components=services,
                          placement=getattr(args, "placement", None), pin=getattr(args, "pin", False))
+            steal1 = steal_s()
+            stolen[law] = None if steal0 is None or steal1 is None else (steal1 - steal0) * 1e3
         logs[law] = log
         print(f"  {law}: {log} ({time.perf_counter() - t:.1f} s wall)", file=sys.stderr)
     from experiments.events import plant_instability
@@ -132,7 +136,7 @@ def cmd_run(args) -> int:
     if unstable:
         return 1
     unsafe = [r.line(law) for law, r in ((law, safe_state_time(log, scn)) for law, log in logs.items()) if r.seconds > 0]
-    invalid = _timing_results(scn, logs) if args.executor == "realtime" else []
+    invalid = _timing_results(scn, logs, stolen) if args.executor == "realtime" else []
     if invalid and not getattr(args, "hardware", False):
         for law in invalid:
             print(f"error: the {law} run is invalid: the real-time loop did not keep up (above); its metrics are "
@@ -148,8 +152,9 @@ def cmd_run(args) -> int:
     return 1 if unsafe or invalid else rc
 
 
-def _timing_results(scn, logs: dict) -> list[str]:
-    """Print each real-time run's timing per process; return the laws whose run is invalid."""
+def _timing_results(scn, logs: dict, stolen: dict | None = None) -> list[str]:
+    """Print each real-time run's timing per process (and the host's steal time over it, where `stolen` has it);
+    return the laws whose run is invalid."""
     from experiments.timing import ProcessTiming, timing
     invalid = []
     for law, log in logs.items():
@@ -164,6 +169,8 @@ def _timing_results(scn, logs: dict) -> list[str]:
         for p in t.processes:
             print(p.row())
         print(t.verdict())
+        if (stolen or {}).get(law) is not None:   # the hypervisor ran something else: no set-up of the rig wins it back
+            print(f"host steal during the run: {stolen[law]:.0f} ms (the hypervisor's, /proc/stat)")
         if not t.valid:
             invalid.append(law)
     return invalid

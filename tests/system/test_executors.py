@@ -1,6 +1,8 @@
 """The executors against each other: lockstep across processes gives the deterministic executor's payloads; the
 real-time fast-loop placement records every cycle and every physics step; an overloaded real-time run is
 reported invalid with its missed cycles, never as a result. Processes are stopped by PID, also on failure."""
+import os
+import re
 import subprocess
 import sys
 import time
@@ -95,15 +97,21 @@ def test_an_overloaded_realtime_run_is_reported_invalid_with_its_missed_cycles(r
     text = rig_scenario.read_text().replace("duration = 7.0", "duration = 1.5")
     overloaded = tmp_path / "overloaded.toml"
     overloaded.write_text(text + "\n[plant]\nphysics_dt = 0.00002\n")   # 50 kHz physics: ~5x the loop's CPU
+    wall = time.monotonic()
     out = subprocess.run([sys.executable, "-m", "rig", "run", str(overloaded), "--executor", "realtime", "--law",
                           "impedance", "--no-plot", "--quiet", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=120)
+    wall = time.monotonic() - wall
     assert out.returncode == 1, out.stdout + out.stderr
     verdict = next(line for line in out.stdout.splitlines() if line.startswith(("INVALID", "valid")))
     assert verdict.startswith("INVALID: sim+controller+human+driver missed "), verdict
     missed, cycles = (int(x) for x in verdict.split("missed ")[1].split(" control")[0].split(" of "))
     # the overloaded loop covers as much of the 2.5 s (boot included) as the host gives it (500, 700, 800 on slow hosts)
     assert 200 <= cycles <= 2200 and missed > 0.1 * cycles
+    # beside the verdict, what the hypervisor took meanwhile (Linux reports the steal column since 2.6.11): at most
+    # every CPU for the whole command
+    stolen = re.search(r"^host steal during the run: (\d+) ms \(the hypervisor's, /proc/stat\)$", out.stdout, re.M)
+    assert stolen and 0 <= int(stolen.group(1)) <= wall * 1e3 * os.cpu_count(), out.stdout
     assert "the impedance run is invalid" in out.stderr
     assert "RMS T Nm" not in out.stdout        # no metrics table for an invalid run
 
