@@ -452,6 +452,13 @@ def _driver(drv: dict, drive: WristParams, arm: ArmConfig | None, period: float,
         if not ax.position_min < ax.position_max:
             raise ScenarioError(f"{path}: {where} position_min {ax.position_min} must be below position_max "
                                 f"{ax.position_max}")
+        stop = drives[i].link.stop_angle   # the wrist's end stops; an unhomed axis counts from the plant's zero
+        if arm is None and ax.homing_method is None and \
+                not -stop < ax.position_min - ax.limit_margin < ax.position_max + ax.limit_margin < stop:
+            raise ScenarioError(f"{path}: {where} position_min/max {ax.position_min:g}/{ax.position_max:g} rad and "
+                                f"limit_margin {ax.limit_margin:g} reach the wrist's mechanical stops at +-{stop:g} rad "
+                                f"([plant.link] stop_angle): the drive's software limit 0x607D would act at the stop "
+                                f"or never")
         axes.append(ax)
     ft_tab = dict(drv.pop("ft", {}))
     ft_tab.setdefault("base_id", RIG_FT_BASE_ID)

@@ -66,6 +66,9 @@ CASES = [
     (DRIVER, DRIVER + "\nmax_command_age_s = 0.5", r"\[driver\] max_command_age_s must be at most command_timeout_s "
      r"\(0.25 s\): an older command would keep a timed-out drive moving, got 0.5 s"),
     (DRIVER, DRIVER + "\narming_timeout_s = 1e9", r"\[driver\] arming_timeout_s must be at most 60 s"),
+    ("[driver.axis]", "[driver.axis]\nposition_max = 1.95", r"\[driver.axis\] position_min/max -1.6/1.95 rad and "
+     r"limit_margin 0.1 reach the wrist's mechanical stops at \+-2 rad \(\[plant.link\] stop_angle\): the drive's "
+     r"software limit 0x607D would act at the stop or never"),
     ("[driver.axis]", "[driver.axis]\nmax_following_error = 200000", r"\[driver\] axis 'wrist' max_following_error 200000 qc "
      r"must be below the joint's travel, 123013 qc \(-1.6..1.6 rad and the limit margins\): a wider window never trips"),
     ('channel = "127.0.0.1:29536"', 'channel = "127.0.0.1:99999"',
