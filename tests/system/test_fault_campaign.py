@@ -43,13 +43,14 @@ ATTEMPTS = 3
 KILL_TEARDOWN_MS = 100   # a SIGKILLed process seen gone by its liveliness token, its socket closed by the kernel
 
 
-def _run(campaign, name, stall_ms=STALL_MS):
+def _run(campaign, name, stall_ms=STALL_MS, commands_matter=True):
     """One run of the fault whose rig the host did not stall around it, nor before it (a rig that never reached
-    running, or left it before the fault was applied: the driver's own events say why), and whose controller's
-    commands were not refused as stale around it: a command refused before the fault starts the command timeout
-    early, so that it may run out before the lost node's watchdog (CI once met `kill sim` and `stop canbus` detected
-    by the command timeout, 248 and 204 ms after the fault; beside a CPU hog here the commands came 22-24 ms late
-    and were refused just before `kill sim`); skipped, with what each attempt met, after ATTEMPTS."""
+    running, or left it before the fault was applied: the driver's own events say why), and, where the driver still
+    raises events after the fault (`commands_matter`), whose controller's commands were not refused as stale around
+    it: a command refused before the fault starts the command timeout early, so that it may run out before the lost
+    node's watchdog (CI once met `kill sim` and `stop canbus` detected by the command timeout, 248 and 204 ms after
+    the fault; beside a CPU hog here the commands came 22-24 ms late and were refused just before `kill sim`);
+    skipped, with what each attempt met, after ATTEMPTS."""
     scn, work = campaign
     met = []
     for _ in range(ATTEMPTS):
@@ -58,7 +59,7 @@ def _run(campaign, name, stall_ms=STALL_MS):
         if not out.applied:
             met.append(out.note)     # the host, not the fault: the fault was not applied, so it is tried again
             continue
-        if out.late_commands:   # the controller's commands came late before the fault: the host's doing
+        if out.late_commands and commands_matter:   # the controller's commands came late before the fault
             met.append(f"{out.late_commands} stale-command events around the fault")
             continue
         if out.stall_ms <= stall_ms:
@@ -70,7 +71,8 @@ def _run(campaign, name, stall_ms=STALL_MS):
 @pytest.mark.parametrize("name", ["kill driver", "stop driver"])
 def test_a_dead_or_hung_driver_leaves_the_drive_to_fault_itself(campaign, name):
     scn, _ = campaign
-    out = _run(campaign, name, COARSE_STALL_MS)
+    # the driver, dead or frozen from the fault on, raises no event: late commands before it change nothing
+    out = _run(campaign, name, COARSE_STALL_MS, commands_matter=False)
     assert out.detected_by == "drive: EMCY 0x8130", out.row()
     # the consumer counts from the last heartbeat (at most one heartbeat period before the fault)
     assert _consumer_ms(scn) - scn.driver.heartbeat_ms - 5 <= out.detect_ms <= _consumer_ms(scn) + 100, out.row()
