@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 Z99 = 2.3263478740408408   # the standard normal's 99th percentile
-MAX_TAIL = 100.0   # p99 / median at most: the zenoh hop's is ~2 (bus.md §2); at 100 one draw in 10^4 is already 36 000
-                   # times the median, and at 10^10 (1 ns median, 10 s p99) one was months, a message that never came
+MAX_TAIL = 100.0   # p99 / median at most: the zenoh hop's is ~2 (bus.md §2); at 100 one draw in 10^4 is already 1 600
+                   # times the median, and at 10^10 (1 ns median, 10 s p99) one was 110 days, a message that never came
 
 
 @dataclass(frozen=True)

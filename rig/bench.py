@@ -60,7 +60,6 @@ def _cpu_s(pid: int) -> float:
 def steal_s(stat: str = "/proc/stat") -> float | None:
     """CPU time the hypervisor gave to others while this VM's CPUs wanted it, summed over the CPUs, s (the `steal`
     column of /proc/stat's cpu line, proc(5)); None where the kernel does not report it."""
-    import os
     try:
         fields = Path(stat).read_text().split("\n", 1)[0].split()
         return int(fields[8]) / os.sysconf("SC_CLK_TCK") if fields[0] == "cpu" and len(fields) > 8 else None
