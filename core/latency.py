@@ -29,7 +29,8 @@ class Latency:
             raise ValueError(f"latency with a zero median is zero: its p99 must be 0 too, got {self.p99_s} s")
         if self.p99_s > MAX_TAIL * self.median_s:
             raise ValueError(f"latency p99 ({self.p99_s} s) more than {MAX_TAIL:.0f} x its median ({self.median_s} s): "
-                             f"a lognormal tail that long delays a message by hours once in a while")
+                             f"a lognormal tail that long is no hop's (one message in 10^4 would come over 1 600 x the "
+                             f"median late)")
 
     @property
     def constant(self) -> bool:
