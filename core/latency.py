@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 Z99 = 2.3263478740408408   # the standard normal's 99th percentile
+Z9999 = 3.7190164854556804   # and its 99.99th
 MAX_TAIL = 100.0   # p99 / median at most: the zenoh hop's is ~2 (bus.md §2); at 100 one draw in 10^4 is already 1 600
                    # times the median, and at 10^10 (1 ns median, 10 s p99) one was 110 days, a message that never came
 
@@ -29,8 +30,8 @@ class Latency:
             raise ValueError(f"latency with a zero median is zero: its p99 must be 0 too, got {self.p99_s} s")
         if self.p99_s > MAX_TAIL * self.median_s:
             raise ValueError(f"latency p99 ({self.p99_s} s) more than {MAX_TAIL:.0f} x its median ({self.median_s} s): "
-                             f"a lognormal tail that long is no hop's (one message in 10^4 would come over 1 600 x the "
-                             f"median late)")
+                             f"a lognormal tail that long is no hop's (one message in 10^4 would come over "
+                             f"{MAX_TAIL ** (Z9999 / Z99):.0f} x the median late)")
 
     @property
     def constant(self) -> bool:

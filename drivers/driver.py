@@ -161,11 +161,12 @@ def check_config(cfg: DriverConfig) -> float:
         raise ValueError(f"driver: command_timeout_s must be at least 2 control periods and max_command_age_s one "
                          f"({2 * cfg.period_s * 1e3:g} and {cfg.period_s * 1e3:g} ms), got {cfg.command_timeout_s!r} "
                          f"and {cfg.max_command_age_s!r} s")
-    waits = {"command_timeout_s": cfg.command_timeout_s, "pdo_timeout_s": cfg.pdo_timeout_s,
-             "heartbeat_ms x heartbeat_timeout_factor": cfg.heartbeat_ms * cfg.heartbeat_timeout_factor / 1e3,
-             "controller_loss_cycles x the period": cfg.controller_loss_cycles * cfg.period_s}
-    for name, wait in waits.items():   # the cycles' one period over: `rig serve` rounds the command timeout's up
-        if not wait <= MAX_WATCHDOG_S + (cfg.period_s + 1e-9 if name.startswith("controller") else 0.0):
+    waits = (("command_timeout_s", cfg.command_timeout_s, 0.0), ("pdo_timeout_s", cfg.pdo_timeout_s, 0.0),
+             ("heartbeat_ms x heartbeat_timeout_factor", cfg.heartbeat_ms * cfg.heartbeat_timeout_factor / 1e3, 0.0),
+             # one period over: `rig serve` rounds the command timeout's cycles up (loss_cycles_across_processes)
+             ("controller_loss_cycles x the period", cfg.controller_loss_cycles * cfg.period_s, cfg.period_s + 1e-9))
+    for name, wait, slack in waits:
+        if not wait <= MAX_WATCHDOG_S + slack:
             raise ValueError(f"driver: {name} must wait at most {MAX_WATCHDOG_S:g} s before the safe state (a longer "
                              f"watchdog is one switched off), got {wait:g} s")
     if not cfg.max_command_age_s <= cfg.command_timeout_s:

@@ -678,7 +678,7 @@ def _print_rig(r: dict) -> None:
     print("  CPU per cycle (us, /proc): " + ", ".join(f"{n} {v:.0f}" for n, v in r["cpu_us"].items()) +
           f"; total {sum(r['cpu_us'].values()):.0f} of the {2 * r['period_ms'] * 1e3:.0f} two cores give")
     print("  peak RSS MiB: " + ", ".join(f"{n} {v:.0f}" for n, v in r["rss_mib"].items()))
-    if r.get("steal_ms") is not None:   # what no set-up of the rig can win back: the hypervisor ran something else
+    if r["steal_ms"] is not None:   # what no set-up of the rig can win back: the hypervisor ran something else
         cpu_s = (os.cpu_count() or 1) * r["wall_s"]
         print(f"  host steal (the hypervisor's, /proc/stat): {r['steal_ms']:.0f} ms of the {cpu_s:.0f} CPU s "
               f"({r['steal_ms'] / (10 * cpu_s):.2f} %)")

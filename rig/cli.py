@@ -152,8 +152,8 @@ def cmd_run(args) -> int:
     return 1 if unsafe or invalid else rc
 
 
-def _timing_results(scn, logs: dict, stolen: dict | None = None) -> list[str]:
-    """Print each real-time run's timing per process (and the host's steal time over it, where `stolen` has it);
+def _timing_results(scn, logs: dict, stolen: dict) -> list[str]:
+    """Print each real-time run's timing per process and the host's steal time over it (`stolen`, ms or None);
     return the laws whose run is invalid."""
     from experiments.timing import ProcessTiming, timing
     invalid = []
@@ -169,7 +169,7 @@ def _timing_results(scn, logs: dict, stolen: dict | None = None) -> list[str]:
         for p in t.processes:
             print(p.row())
         print(t.verdict())
-        if (stolen or {}).get(law) is not None:   # the hypervisor ran something else: no set-up of the rig wins it back
+        if stolen.get(law) is not None:   # the hypervisor ran something else: no set-up of the rig wins it back
             print(f"host steal during the run: {stolen[law]:.0f} ms (the hypervisor's, /proc/stat)")
         if not t.valid:
             invalid.append(law)

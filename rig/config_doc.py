@@ -11,9 +11,9 @@ import tokenize
 
 from control.laws import LAWS
 from core.conventions import ARM_CONTROL_PERIOD_S, CONTROL_PERIOD_S
-from core.latency import LatencyConfig
+from core.latency import MAX_TAIL, LatencyConfig
 from devices.ati import FtBoard
-from drivers.driver import DriverConfig
+from drivers.driver import MAX_WATCHDOG_S, DriverConfig
 from drivers.epos2 import AxisConfig
 from drivers.ft import FtConfig
 from plants.params import WristParams
@@ -117,17 +117,18 @@ def markdown() -> str:
         parts.append(_table(f"controller.params.{name}", cls, skip=("name",),
                             note=(cls.__doc__ or "").strip().split("\n")[0]))
     parts.append(_table("driver", DriverConfig, skip=DERIVED, note="The driver (`drivers/driver.py`); the period, bit "
-                        "rate and channel come from `[control]` and `[bus]`. Its watchdogs wait at most 1 s before the "
-                        "safe state (`command_timeout_s`, `pdo_timeout_s`, `heartbeat_ms` x `heartbeat_timeout_factor`, "
-                        "`controller_loss_cycles` x the period; docs/safety.md §1): a longer one is refused at load."))
+                        f"rate and channel come from `[control]` and `[bus]`. Its watchdogs wait at most "
+                        f"{MAX_WATCHDOG_S:g} s before the safe state (`command_timeout_s`, `pdo_timeout_s`, "
+                        "`heartbeat_ms` x `heartbeat_timeout_factor`, `controller_loss_cycles` x the period; "
+                        "docs/safety.md §1): a longer one is refused at load."))
     parts.append(_table("driver.axis", AxisConfig, note="One EPOS2 axis (`[[driver.axes]]` for several); the "
                         "device constants default to `[plant.*]`'s, the gains are computed from them."))
     parts.append(_table("driver.ft", FtConfig, note=f"The F/T board on the bus (`devices.ati.FtBoard`: "
                         f"{', '.join(f.name for f in dataclasses.fields(FtBoard))}) and the host's processing."))
     parts.append(_table("bus", BusConfig))
     parts.append(_table("latency", LatencyConfig, note="Modelled latencies (`core/latency.py`), the same in every "
-                        "executor; a median below its p99 (at most 100 x the median) makes the hop lognormal, drawn "
-                        "from the scenario's seed."))
+                        f"executor; a median below its p99 (at most {MAX_TAIL:g} x the median) makes the hop "
+                        f"lognormal, drawn from the scenario's seed."))
     parts.append(_table("realtime", RealtimeConfig, note="The real-time executor (`rig/placement.py`): where the "
                         "components run and what makes a run valid; the deterministic and lockstep executors ignore it."))
     parts.append(_table("arm", ArmConfig, note="One of the thesis's arm cases on the rig (experiments/cases.py); "
